@@ -1,0 +1,5 @@
+import sys
+
+from perch.cli import main
+
+sys.exit(main())

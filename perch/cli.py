@@ -1,0 +1,54 @@
+"""The ``perch`` command line: one subcommand per user job.
+
+Each subcommand lives in ``perch/commands/<name>.py`` and exposes
+``register(subparsers)``, which adds its parser and sets ``func`` to a
+callable taking the parsed arguments and returning the exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from perch import __version__
+
+#: Subcommand modules under perch.commands, in the order ``perch --help`` lists them.
+COMMANDS = ("pattern", "estimate", "profile")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="perch",
+        description="Follow a moving ground robot with a multirotor and land on it, "
+                    "from a downward camera and an ArUco marker pattern.",
+    )
+    parser.add_argument("--version", action="version", version=f"perch {__version__}")
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"perch.commands.{name}")
+        except ModuleNotFoundError as exc:
+            if exc.name == f"perch.commands.{name}":
+                continue  # not built yet
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args.func(args))
+    except KeyboardInterrupt:
+        print("perch: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Subcommands of the ``perch`` command line (see :mod:`perch.cli`)."""

@@ -1,0 +1,152 @@
+"""Rotations, rigid transforms and frame conversions.
+
+Conventions (``docs/conventions.md``): right-handed frames, metres, radians.
+A transform ``T_a_b`` is a 4x4 homogeneous matrix mapping coordinates in
+frame ``b`` to frame ``a`` (the pose of ``b`` in ``a``). Quaternions are
+``(x, y, z, w)``, scalar last, as in :mod:`scipy.spatial.transform`. Euler
+angles are intrinsic z-y'-x'' (yaw, pitch, roll), as ROS ``getRPY``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial.transform import Rotation
+
+from perch.messages import Attitude, RelativePose
+
+__all__ = [
+    "R_B_C_DOWNWARD",
+    "average_quaternions",
+    "check_rotation_matrix",
+    "check_transform",
+    "invert_transform",
+    "relative_pose_from_transform",
+    "rotation_s_b",
+    "transform_from",
+    "transform_from_relative_pose",
+    "wrap_angle",
+    "yaw_from_rotation",
+]
+
+#: Rotation of a camera looking straight down, image top = body forward, in
+#: the FLU body frame: columns are the camera axes (x right, y down, z optical)
+#: in ``b``: x_c = -y_b, y_c = -x_b, z_c = -z_b.
+R_B_C_DOWNWARD: NDArray[np.float64] = np.array(
+    [[0.0, -1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]
+)
+
+
+def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:
+    """Wrap an angle (or array of angles) to (-pi, pi]."""
+    a = np.asarray(angle_rad, dtype=float)
+    wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    if wrapped.ndim == 0:
+        return float(wrapped)
+    return wrapped
+
+
+def check_rotation_matrix(R: ArrayLike, tol: float = 1e-6) -> NDArray[np.float64]:
+    """Return ``R`` as a float (3, 3) array; raise ``ValueError`` if it is not a rotation."""
+    M = np.asarray(R, dtype=float)
+    if M.shape != (3, 3):
+        raise ValueError(f"expected a rotation matrix of shape (3, 3), got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"rotation matrix has non-finite entries: {M.tolist()}")
+    if np.abs(M @ M.T - np.eye(3)).max() > tol or np.linalg.det(M) < 0:
+        raise ValueError(f"not a proper rotation matrix: {M.tolist()}")
+    return M
+
+
+def check_transform(T: ArrayLike) -> NDArray[np.float64]:
+    """Return ``T`` as a float (4, 4) rigid transform; raise ``ValueError`` otherwise."""
+    M = np.asarray(T, dtype=float)
+    if M.shape != (4, 4):
+        raise ValueError(f"expected a transform of shape (4, 4), got shape {M.shape}")
+    check_rotation_matrix(M[:3, :3])
+    if not np.all(np.isfinite(M[:3, 3])) or not np.allclose(M[3], [0, 0, 0, 1]):
+        raise ValueError(f"not a rigid transform: {M.tolist()}")
+    return M
+
+
+def transform_from(R: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
+    """4x4 transform from rotation ``R`` (3, 3) and translation ``t`` (3,)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=float)
+    T[:3, 3] = np.asarray(t, dtype=float).reshape(3)
+    return T
+
+
+def invert_transform(T: ArrayLike) -> NDArray[np.float64]:
+    """Inverse of a rigid transform: ``T_b_a`` from ``T_a_b``."""
+    M = np.asarray(T, dtype=float)
+    R = M[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ M[:3, 3]
+    return out
+
+
+def rotation_s_b(attitude: Attitude) -> NDArray[np.float64]:
+    """``R_s_b``: body (FLU) to stabilized frame from roll and pitch (see :class:`Attitude`)."""
+    return np.asarray(
+        Rotation.from_euler("ZYX", [0.0, attitude.pitch_rad, attitude.roll_rad]).as_matrix()
+    )
+
+
+def yaw_from_rotation(R: ArrayLike) -> float:
+    """Yaw (rad, (-pi, pi]) of the intrinsic z-y'-x'' decomposition, as ROS tf2 getRPY."""
+    M = np.asarray(R, dtype=float)
+    return float(wrap_angle(math.atan2(M[1, 0], M[0, 0])))
+
+
+def relative_pose_from_transform(T: ArrayLike) -> RelativePose:
+    """The 4-DOF view ``(x, y, z, yaw)`` of a transform (roll and pitch dropped)."""
+    M = np.asarray(T, dtype=float)
+    return RelativePose(
+        x_m=float(M[0, 3]), y_m=float(M[1, 3]), z_m=float(M[2, 3]),
+        yaw_rad=yaw_from_rotation(M[:3, :3]),
+    )
+
+
+def transform_from_relative_pose(pose: RelativePose) -> NDArray[np.float64]:
+    """Level transform (rotation about z only) from a 4-DOF relative pose."""
+    c, s = math.cos(pose.yaw_rad), math.sin(pose.yaw_rad)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return transform_from(R, [pose.x_m, pose.y_m, pose.z_m])
+
+
+def average_quaternions(
+    quaternions_xyzw: ArrayLike, weights: ArrayLike | None = None
+) -> NDArray[np.float64]:
+    """Weighted mean of nearby unit quaternions, paper eq. 3.
+
+    Element-wise weighted mean followed by normalisation (Gramkow 2001), with
+    the double-cover fix: each quaternion whose dot product with the reference
+    (the one of largest weight) is negative is negated first, since q and -q
+    are the same rotation. Accurate for quaternions close to each other; for
+    widely spread ones use the eigenvector method (Markley 2007,
+    ``scipy.spatial.transform.Rotation.mean``).
+
+    quaternions_xyzw : array-like, shape (n, 4), scalar last.
+    weights : array-like, shape (n,), non-negative, not all zero (default: equal).
+    Returns a unit quaternion, shape (4,), scalar last, with w >= 0.
+    """
+    q = np.asarray(quaternions_xyzw, dtype=float)
+    if q.ndim != 2 or q.shape[1] != 4 or q.shape[0] == 0:
+        raise ValueError(f"expected quaternions of shape (n, 4) with n >= 1, got {q.shape}")
+    w = np.ones(len(q)) if weights is None else np.asarray(weights, dtype=float)
+    if w.shape != (len(q),) or np.any(w < 0) or not np.any(w > 0) or not np.all(np.isfinite(w)):
+        raise ValueError(f"weights must be {len(q)} finite non-negative numbers, not all zero: "
+                         f"got {w.tolist()}")
+    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    reference = q[int(np.argmax(w))]
+    signs = np.where(q @ reference < 0.0, -1.0, 1.0)
+    mean = (signs[:, None] * q * w[:, None]).sum(axis=0) / w.sum()
+    norm = np.linalg.norm(mean)
+    if norm < 1e-9:
+        raise ValueError("quaternions cancel out; they are not close enough to average")
+    mean /= norm
+    return mean if mean[3] >= 0 else -mean
