@@ -1,0 +1,241 @@
+"""ArUco marker detection with tracking, for speed and range.
+
+Strategies, chosen per frame from where the pattern was last seen:
+
+- ``full``: the whole image at full resolution (first frame, after a loss,
+  and the fallback of every other strategy).
+- ``roi``: a window around the pattern's predicted outline (the whole
+  pattern projected with the last pose, plus a margin).
+- ``roi-up``: the same window upsampled (``upsample_factor``) when the
+  markers are small in the image (far away): the upsampled binarization keeps
+  the marker borders and the narrow white gaps between markers apart longer,
+  which extends the detection range.
+- ``roi-down``: the window downscaled by 2 when every marker in view is large
+  (low altitude); corners are then refined on the full-resolution image.
+
+A tracked strategy is accepted only if it finds every pattern marker the
+previous frame found that is still predicted fully inside the image;
+otherwise the frame is detected again with ``full``, so tracking never loses
+a marker that a full-image detection of the same frame finds.
+
+Corners are in full-resolution pixel coordinates (pixel centres at integer
+coordinates, OpenCV), ArUco order (top-left, top-right, bottom-right,
+bottom-left of the printed marker).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perch.pattern import Pattern
+
+__all__ = [
+    "Detections",
+    "DetectorConfig",
+    "MarkerDetection",
+    "MarkerDetector",
+    "plain_detector_parameters",
+]
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Detector tuning; the defaults are tuned for the paper's pattern and camera.
+
+    tracking : search around the last detection first.
+    roi_margin : margin added on each side of the predicted pattern outline,
+        as a fraction of the outline's larger side.
+    roi_margin_min_px : the smallest margin, pixels.
+    upsample_below_px : upsample the window when the largest marker expected
+        in view has a side shorter than this (pixels).
+    upsample_factor : the upsampling factor for ``roi-up``.
+    downscale_above_px : detect on a half-size window when the smallest
+        marker expected in view has a side longer than this (pixels).
+    min_marker_perimeter_rate : ArUco ``minMarkerPerimeterRate`` (relative to
+        the larger image side); lowered from 0.03 to find far markers.
+    adaptive_window_min_px / _max_px / _step_px : ArUco adaptive threshold
+        window sizes.
+    """
+
+    tracking: bool = True
+    roi_margin: float = 0.4
+    roi_margin_min_px: float = 24.0
+    upsample_below_px: float = 22.0
+    upsample_factor: float = 3.0
+    downscale_above_px: float = 90.0
+    min_marker_perimeter_rate: float = 0.01
+    adaptive_window_min_px: int = 3
+    adaptive_window_max_px: int = 23
+    adaptive_window_step_px: int = 10
+
+    def __post_init__(self) -> None:
+        for name in ("roi_margin", "roi_margin_min_px", "upsample_below_px", "upsample_factor",
+                     "downscale_above_px", "min_marker_perimeter_rate"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
+                                 f"got {value!r}")
+        if self.upsample_factor < 1:
+            raise ValueError(f"DetectorConfig.upsample_factor must be >= 1, "
+                             f"got {self.upsample_factor!r}")
+        if not 3 <= self.adaptive_window_min_px <= self.adaptive_window_max_px:
+            raise ValueError("DetectorConfig adaptive window sizes must satisfy "
+                             "3 <= adaptive_window_min_px <= adaptive_window_max_px")
+
+
+@dataclass(frozen=True)
+class MarkerDetection:
+    """One detected pattern marker: its id and its 4 corners (4, 2), pixels."""
+
+    marker_id: int
+    corners_px: NDArray[np.float64]
+
+    @property
+    def area_px(self) -> float:
+        """Area of the corner quadrilateral, square pixels."""
+        return float(cv2.contourArea(self.corners_px.astype(np.float32)))
+
+    @property
+    def side_px(self) -> float:
+        """Mean side length, pixels."""
+        d = self.corners_px - np.roll(self.corners_px, -1, axis=0)
+        return float(np.linalg.norm(d, axis=1).mean())
+
+
+@dataclass(frozen=True)
+class Detections:
+    """The pattern markers found in one image, and the ids that are not in the pattern."""
+
+    markers: tuple[MarkerDetection, ...]
+    unknown_ids: tuple[int, ...]
+    strategy: str
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        return tuple(m.marker_id for m in self.markers)
+
+
+def plain_detector_parameters() -> cv2.aruco.DetectorParameters:
+    """OpenCV's default detector parameters (the benchmark's baseline)."""
+    return cv2.aruco.DetectorParameters()
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """Where the pattern is expected in the next image.
+
+    outline_px : (n, 2) projected pattern corners (all markers), pixels.
+    marker_corners_px : predicted corners of each marker, by id.
+    expected_ids : markers found last frame and predicted fully inside the image.
+    """
+
+    outline_px: NDArray[np.float64]
+    marker_corners_px: dict[int, NDArray[np.float64]]
+    expected_ids: frozenset[int]
+
+
+class MarkerDetector:
+    """Detects the pattern's markers; ``detect(gray, prediction)`` per frame."""
+
+    def __init__(self, pattern: Pattern, config: DetectorConfig | None = None) -> None:
+        self.pattern = pattern
+        self.config = config or DetectorConfig()
+        params = cv2.aruco.DetectorParameters()
+        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+        params.cornerRefinementWinSize = 3
+        params.cornerRefinementMaxIterations = 30
+        params.cornerRefinementMinAccuracy = 0.01
+        params.minMarkerPerimeterRate = self.config.min_marker_perimeter_rate
+        params.adaptiveThreshWinSizeMin = self.config.adaptive_window_min_px
+        params.adaptiveThreshWinSizeMax = self.config.adaptive_window_max_px
+        params.adaptiveThreshWinSizeStep = self.config.adaptive_window_step_px
+        params.minDistanceToBorder = 1
+        self._params = params
+        self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
+
+    def _run(self, gray: NDArray[Any]) -> tuple[list[NDArray[np.float64]], list[int]]:
+        corners, ids, _ = self._detector.detectMarkers(gray)
+        if ids is None:
+            return [], []
+        return [c.reshape(4, 2).astype(np.float64) for c in corners], [int(i) for i in ids.ravel()]
+
+    def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
+               ) -> Detections:
+        known = self.pattern.by_id
+        markers: dict[int, MarkerDetection] = {}
+        unknown: list[int] = []
+        for c, i in zip(corners, ids, strict=True):
+            if i not in known:
+                unknown.append(i)
+            elif i in markers:
+                # The same id twice: a reflection or a second pattern; keep the larger.
+                if MarkerDetection(i, c).area_px > markers[i].area_px:
+                    markers[i] = MarkerDetection(i, c)
+            else:
+                markers[i] = MarkerDetection(i, c)
+        ordered = tuple(markers[i] for i in sorted(markers))
+        return Detections(ordered, tuple(sorted(unknown)), strategy)
+
+    def detect_full(self, gray: NDArray[np.uint8]) -> Detections:
+        corners, ids = self._run(gray)
+        return self._split(corners, ids, "full")
+
+    def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None
+               ) -> Detections:
+        """Detect pattern markers in a grayscale image (H, W) uint8."""
+        if prediction is None or not self.config.tracking or len(prediction.outline_px) == 0:
+            return self.detect_full(gray)
+        tracked = self._detect_window(gray, prediction)
+        if tracked is not None and prediction.expected_ids <= set(tracked.ids):
+            return tracked
+        return self.detect_full(gray)
+
+    def _detect_window(self, gray: NDArray[np.uint8], prediction: Prediction
+                       ) -> Detections | None:
+        cfg = self.config
+        h, w = gray.shape
+        lo = prediction.outline_px.min(axis=0)
+        hi = prediction.outline_px.max(axis=0)
+        margin = max(cfg.roi_margin * float((hi - lo).max()), cfg.roi_margin_min_px)
+        x0 = max(math.floor(lo[0] - margin), 0)
+        y0 = max(math.floor(lo[1] - margin), 0)
+        x1 = min(math.ceil(hi[0] + margin) + 1, w)
+        y1 = min(math.ceil(hi[1] + margin) + 1, h)
+        if x1 - x0 < 8 or y1 - y0 < 8:
+            return None
+        window = gray[y0:y1, x0:x1]
+        sides = []
+        for c in prediction.marker_corners_px.values():
+            inside = np.all((c >= 0) & (c < [w, h]))
+            if inside:
+                sides.append(float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).mean()))
+        if not sides:
+            return None
+        if max(sides) < cfg.upsample_below_px and cfg.upsample_factor > 1:
+            f = cfg.upsample_factor
+            big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
+            corners, ids = self._run(big)
+            corners = [(c + 0.5) / f - 0.5 for c in corners]
+            strategy = "roi-up"
+        elif min(sides) > cfg.downscale_above_px:
+            small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            corners, ids = self._run(small)
+            corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
+            if corners:
+                stacked = np.vstack(corners).astype(np.float32).reshape(-1, 1, 2)
+                criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
+                cv2.cornerSubPix(window, stacked, (5, 5), (-1, -1), criteria)
+                refined = stacked.reshape(-1, 4, 2).astype(np.float64)
+                corners = list(refined)
+            strategy = "roi-down"
+        else:
+            corners, ids = self._run(window)
+            strategy = "roi"
+        offset = np.array([x0, y0], dtype=np.float64)
+        return self._split([c + offset for c in corners], ids, strategy)

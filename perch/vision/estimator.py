@@ -1,0 +1,279 @@
+"""The relative pose estimator: image + attitude -> :class:`PoseEstimate`.
+
+Pipeline per frame:
+
+1. detect the pattern's markers (:class:`~perch.vision.detect.MarkerDetector`,
+   tracking around the last pose);
+2. solve each marker with IPPE, keeping the solution that agrees with
+   gravity (:func:`~perch.vision.marker_pose.solve_marker`), and bring it to
+   the stabilized frame ``s`` through ``T_b_c`` and the attitude;
+3. reject markers whose own estimate disagrees with the others (position,
+   yaw) or whose plane is tilted past ``max_tilt_deg`` (the platform is level);
+4. fuse: ``method="board"`` (default) fits position and yaw jointly to all
+   corners with gravity known; ``method="paper"`` is eq. 2-4 of the paper.
+
+See ``docs/estimator.md`` for the figures measured.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from perch.camera import CameraModel
+from perch.geometry import (
+    invert_transform,
+    relative_pose_from_transform,
+    rotation_s_b,
+    transform_from,
+    transform_from_relative_pose,
+    yaw_from_rotation,
+)
+from perch.messages import Attitude, MarkerPose, PoseEstimate
+from perch.pattern import PAPER_PATTERN, Pattern
+from perch.vision.detect import (
+    Detections,
+    DetectorConfig,
+    MarkerDetection,
+    MarkerDetector,
+    Prediction,
+)
+from perch.vision.fusion import fit_level_pattern, fuse_paper, reprojection_rms_px
+from perch.vision.marker_pose import MarkerSolution, solve_marker
+
+__all__ = ["METHODS", "EstimatorConfig", "FrameResult", "PoseEstimator"]
+
+METHODS = ("board", "paper")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator settings.
+
+    method : ``"board"`` (gravity-aided joint fit, default) or ``"paper"``.
+    max_tilt_deg : a marker whose kept IPPE plane is tilted more than this
+        from level is rejected (the platform is level; only the ``paper``
+        method uses per-marker orientation, but both use this gate).
+    outlier_distance_fraction : a marker whose own pattern position differs
+        from the median of all markers by more than this fraction of the
+        height (plus ``outlier_distance_min_m``) is rejected.
+    outlier_yaw_deg : the same for yaw, degrees.
+    max_residual_px : after the joint fit, a marker whose RMS corner residual
+        exceeds this (and 4x the median) is dropped and the fit redone.
+    detector : detection tuning.
+    """
+
+    method: Literal["board", "paper"] = "board"
+    max_tilt_deg: float = 30.0
+    outlier_distance_fraction: float = 0.08
+    outlier_distance_min_m: float = 0.03
+    outlier_yaw_deg: float = 10.0
+    max_residual_px: float = 2.5
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f"EstimatorConfig.method must be one of {METHODS}, "
+                             f"got {self.method!r}")
+        for name in ("max_tilt_deg", "outlier_distance_fraction", "outlier_distance_min_m",
+                     "outlier_yaw_deg", "max_residual_px"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ValueError(f"EstimatorConfig.{name} must be a positive number, "
+                                 f"got {value!r}")
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Everything the estimator learned from one frame.
+
+    estimate : the fused pose, or None (then ``reason`` says why).
+    detections : the markers found (pattern markers and unknown ids).
+    """
+
+    t_s: float
+    estimate: PoseEstimate | None
+    detections: Detections
+    reason: str | None = None
+
+
+def _as_gray(image: NDArray[Any]) -> NDArray[np.uint8]:
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"image must be 8-bit (uint8), got dtype {img.dtype}")
+    if img.ndim == 2:
+        return img
+    if img.ndim == 3 and img.shape[2] == 3:
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
+    if img.ndim == 3 and img.shape[2] == 4:
+        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY), dtype=np.uint8)
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[:, :, 0]
+    raise ValueError(f"image must be (H, W) gray or (H, W, 3) BGR, got shape {img.shape}")
+
+
+class PoseEstimator:
+    """Estimates the pattern pose in the stabilized frame, one frame at a time.
+
+    Keeps the last pose to track the pattern (:meth:`reset` forgets it).
+    Not thread-safe; one instance per camera.
+    """
+
+    def __init__(self, camera: CameraModel, pattern: Pattern = PAPER_PATTERN,
+                 config: EstimatorConfig | None = None) -> None:
+        self.camera = camera
+        self.pattern = pattern
+        self.config = config or EstimatorConfig()
+        self.detector = MarkerDetector(pattern, self.config.detector)
+        self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
+        self._prediction: Prediction | None = None
+
+    def reset(self) -> None:
+        """Forget the tracked pattern (the next frame is searched whole)."""
+        self._prediction = None
+
+    def process(self, image: NDArray[Any], attitude: Attitude,
+                t_s: float | None = None) -> FrameResult:
+        """Estimate from one image taken at ``t_s`` (default: ``attitude.t_s``).
+
+        image : (H, W) gray or (H, W, 3) BGR uint8 of the camera's size.
+        attitude : roll and pitch at the image's capture time.
+        """
+        gray = _as_gray(image)
+        if gray.shape != (self.camera.height_px, self.camera.width_px):
+            raise ValueError(f"image is {gray.shape[1]}x{gray.shape[0]}, the camera model is "
+                             f"{self.camera.width_px}x{self.camera.height_px}")
+        t = attitude.t_s if t_s is None else float(t_s)
+        detections = self.detector.detect(gray, self._prediction)
+        T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
+        estimate, reason = self._estimate(detections, T_s_c, t)
+        self._prediction = self._predict(estimate, T_s_c) if estimate else None
+        return FrameResult(t_s=t, estimate=estimate, detections=detections, reason=reason)
+
+    # -- fusion -------------------------------------------------------------------------------
+
+    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64], t_s: float
+                  ) -> tuple[PoseEstimate | None, str | None]:
+        if not detections.markers:
+            if detections.unknown_ids:
+                return None, f"only markers not in the pattern: {list(detections.unknown_ids)}"
+            return None, "no pattern marker detected"
+        cfg = self.config
+        solutions: dict[int, MarkerSolution] = {}
+        for det in detections.markers:
+            sol = solve_marker(self.pattern.by_id[det.marker_id], det.corners_px, self.camera,
+                               T_s_c)
+            if sol is not None:
+                solutions[det.marker_id] = sol
+        rejected = self._reject_outliers(solutions)
+        used = [d for d in detections.markers if d.marker_id in solutions
+                and d.marker_id not in rejected]
+        if not used:
+            return None, f"all detected markers rejected: {sorted(rejected)}"
+        if cfg.method == "paper":
+            T_s_p = fuse_paper([solutions[d.marker_id].T_s_p for d in used],
+                               [d.area_px for d in used])
+        else:
+            T_s_p, used, dropped = self._fit_board(used, T_s_c)
+            rejected |= dropped
+        points_p = np.vstack([self.pattern.by_id[d.marker_id].corners_p() for d in used])
+        pixels = np.vstack([d.corners_px for d in used])
+        T_c_p = invert_transform(T_s_c) @ T_s_p
+        rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
+        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
+                           for d in detections.markers if d.marker_id in solutions)
+        estimate = PoseEstimate(
+            t_s=t_s,
+            pattern_in_stabilized=relative_pose_from_transform(T_s_p),
+            uav_in_pattern=relative_pose_from_transform(invert_transform(T_s_p)),
+            method=cfg.method,
+            marker_ids=tuple(d.marker_id for d in used),
+            marker_areas_px=tuple(d.area_px for d in used),
+            reprojection_error_px=rms,
+            rejected_ids=tuple(sorted(rejected)),
+            per_marker=per_marker,
+        )
+        return estimate, None
+
+    @staticmethod
+    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, rejected: bool) -> MarkerPose:
+        p = sol.T_s_p[:3, 3]
+        q = Rotation.from_matrix(sol.T_s_p[:3, :3]).as_quat()
+        return MarkerPose(
+            marker_id=det.marker_id,
+            position_s_m=(float(p[0]), float(p[1]), float(p[2])),
+            quaternion_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+            yaw_rad=yaw_from_rotation(sol.T_s_p[:3, :3]),
+            area_px=det.area_px,
+            reprojection_error_px=sol.reprojection_error_px,
+            rejected=rejected,
+        )
+
+    def _reject_outliers(self, solutions: dict[int, MarkerSolution]) -> set[int]:
+        cfg = self.config
+        rejected = {i for i, s in solutions.items()
+                    if s.tilt_rad > math.radians(cfg.max_tilt_deg)}
+        ids = [i for i in solutions if i not in rejected]
+        if len(ids) < 2:
+            return rejected
+        positions = np.array([solutions[i].T_s_p[:3, 3] for i in ids])
+        yaws = np.array([yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in ids])
+        areas = {i: self.pattern.by_id[i].side_m for i in ids}
+        if len(ids) == 2:
+            # Two that disagree: trust the physically larger marker.
+            reference = max(ids, key=lambda i: areas[i])
+            center = solutions[reference].T_s_p[:3, 3]
+            yaw_c = yaw_from_rotation(solutions[reference].T_s_p[:3, :3])
+        else:
+            center = np.median(positions, axis=0)
+            yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
+        height = abs(float(center[2]))
+        limit = cfg.outlier_distance_min_m + cfg.outlier_distance_fraction * height
+        for i, p, y in zip(ids, positions, yaws, strict=True):
+            dyaw = abs(math.remainder(y - yaw_c, 2 * math.pi))
+            if np.linalg.norm(p - center) > limit or dyaw > math.radians(cfg.outlier_yaw_deg):
+                rejected.add(i)
+        return rejected
+
+    def _fit_board(self, used: list[MarkerDetection], T_s_c: NDArray[np.float64]
+                   ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:
+        dropped: set[int] = set()
+        while True:
+            points_p = np.vstack([self.pattern.by_id[d.marker_id].corners_p() for d in used])
+            pixels = np.vstack([d.corners_px for d in used])
+            T_s_p, residuals = fit_level_pattern(points_p, pixels, self.camera, T_s_c)
+            if len(used) < 2:
+                return T_s_p, used, dropped
+            per_marker = np.sqrt((residuals.reshape(-1, 4) ** 2).mean(axis=1))
+            worst = int(np.argmax(per_marker))
+            median = float(np.median(per_marker))
+            if per_marker[worst] <= max(self.config.max_residual_px, 4.0 * median):
+                return T_s_p, used, dropped
+            dropped.add(used[worst].marker_id)
+            used = used[:worst] + used[worst + 1:]
+
+    # -- tracking -----------------------------------------------------------------------------
+
+    def _predict(self, estimate: PoseEstimate, T_s_c: NDArray[np.float64]) -> Prediction:
+        """Project the whole pattern with this frame's pose, for the next frame's search."""
+        T_c_p = invert_transform(T_s_c) @ transform_from_relative_pose(
+            estimate.pattern_in_stabilized)
+        pts = self._corners_p.reshape(-1, 3)
+        P_c = pts @ T_c_p[:3, :3].T + T_c_p[:3, 3]
+        if np.any(P_c[:, 2] <= 1e-3):
+            return Prediction(np.zeros((0, 2)), {}, frozenset())
+        pixels = self.camera.project(P_c).reshape(-1, 4, 2)
+        w, h = self.camera.width_px, self.camera.height_px
+        by_id = {m.marker_id: pixels[k] for k, m in enumerate(self.pattern.markers)}
+        margin = 2.0
+        expected = frozenset(
+            i for i in estimate.marker_ids
+            if np.all((by_id[i] >= margin) & (by_id[i] <= [w - 1 - margin, h - 1 - margin])))
+        return Prediction(outline_px=pixels.reshape(-1, 2), marker_corners_px=by_id,
+                          expected_ids=expected)

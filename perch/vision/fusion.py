@@ -1,0 +1,131 @@
+"""Fusion of the markers into one pattern pose ``T_s_p``.
+
+- :func:`fuse_paper`: the paper's eq. 2 to 4 over per-marker estimates: mean
+  x and y (erratum: the paper prints sums), area-weighted z, area-weighted
+  quaternion mean with the double-cover fix, yaw of the mean.
+- :func:`fit_level_pattern`: one joint fit over all corners of all used
+  markers with gravity known from the attitude: the pattern is level in
+  ``s``, so only its position and yaw are unknown (4 DOF). A closed-form
+  2D similarity on the ground-plane ray slopes gives the start, and a few
+  Gauss-Newton steps minimise the reprojection error (in undistorted
+  pixels). No IPPE ambiguity can enter: roll and pitch are not estimated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from perch.camera import CameraModel
+from perch.geometry import average_quaternions, transform_from
+
+__all__ = ["fit_level_pattern", "fuse_paper", "level_transform", "reprojection_rms_px"]
+
+
+def level_transform(yaw_rad: float, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return transform_from(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), t_s)
+
+
+def fuse_paper(T_s_p_list: list[NDArray[np.float64]], areas_px: list[float]
+               ) -> NDArray[np.float64]:
+    """Paper eq. 2-4: per-marker pattern poses (4, 4) and their image areas -> T_s_p."""
+    positions = np.array([T[:3, 3] for T in T_s_p_list])
+    weights = np.asarray(areas_px, dtype=float)
+    xy = positions[:, :2].mean(axis=0)
+    z = float((positions[:, 2] * weights).sum() / weights.sum())
+    quats = Rotation.from_matrix(np.array([T[:3, :3] for T in T_s_p_list])).as_quat()
+    q = average_quaternions(quats, weights)
+    return transform_from(Rotation.from_quat(q).as_matrix(), [xy[0], xy[1], z])
+
+
+def _normalized(camera: CameraModel, pixels: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Undistorted normalized image coordinates (n, 2) of pixels (n, 2)."""
+    pts = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    return np.asarray(cv2.undistortPoints(pts, camera.camera_matrix, camera.distortion)
+                      .reshape(-1, 2))
+
+
+def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64],
+                      camera: CameraModel, T_s_c: NDArray[np.float64],
+                      iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Level pattern pose from corner correspondences and the camera's attitude.
+
+    points_p : (n, 3) corner positions in ``p`` (z = 0), n >= 2.
+    pixels : (n, 2) their image positions, pixels.
+    T_s_c : (4, 4) camera pose in ``s``.
+    Returns ``(T_s_p, residuals_px)``: the pattern pose (rotation about s z
+    only) and per-point reprojection residuals (n,), undistorted pixels.
+    """
+    X = np.asarray(points_p, dtype=float)[:, :2]
+    rays_c = np.hstack([_normalized(camera, pixels), np.ones((len(X), 1))])
+    R_s_c = T_s_c[:3, :3]
+    c_s = T_s_c[:3, 3]
+    rays_s = rays_c @ R_s_c.T
+    if np.any(rays_s[:, 2] >= -1e-6):
+        raise ValueError("a corner's ray does not point below the horizon")
+    # A corner P = R X + t (level pattern, so P_z = t_z) seen from the camera
+    # centre c along a ray of slope u = (P - c)_xy / (P - c)_z. With
+    # d = t_z - c_z < 0 (pattern below the camera):
+    #   u = (1/d) R2(yaw) X + (t_xy - c_xy) / d,
+    # a 2D similarity u = [[a, -b], [b, a]] X + tau, linear in (a, b, tau).
+    u = rays_s[:, :2] / rays_s[:, 2:3]
+    n = len(X)
+    A = np.zeros((2 * n, 4))
+    A[0::2] = np.column_stack([X[:, 0], -X[:, 1], np.ones(n), np.zeros(n)])
+    A[1::2] = np.column_stack([X[:, 1], X[:, 0], np.zeros(n), np.ones(n)])
+    (a, b, tau_x, tau_y), *_ = np.linalg.lstsq(A, u.reshape(-1), rcond=None)
+    scale = math.hypot(a, b)
+    if not scale > 0:
+        raise ValueError("degenerate corner configuration")
+    d = -1.0 / scale
+    yaw = math.atan2(b * d, a * d)
+    t = np.array([c_s[0] + tau_x * d, c_s[1] + tau_y * d, c_s[2] + d])
+    # Gauss-Newton on the reprojection error in normalized coordinates.
+    f = float(np.sqrt(camera.camera_matrix[0, 0] * camera.camera_matrix[1, 1]))
+    measured = rays_c[:, :2]
+    R_c_s = R_s_c.T
+    Xh = np.column_stack([X, np.zeros(n)])
+    for _ in range(iterations):
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+        dRz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
+        P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
+        z = P_c[:, 2]
+        proj = P_c[:, :2] / z[:, None]
+        r = (proj - measured).reshape(-1)
+        # d proj / d P_c
+        J_proj = np.zeros((n, 2, 3))
+        J_proj[:, 0, 0] = 1 / z
+        J_proj[:, 1, 1] = 1 / z
+        J_proj[:, 0, 2] = -P_c[:, 0] / z**2
+        J_proj[:, 1, 2] = -P_c[:, 1] / z**2
+        dP_dyaw = (Xh @ dRz.T) @ R_c_s.T  # (n, 3)
+        J = np.zeros((n, 2, 4))
+        J[:, :, 0] = np.einsum("nij,nj->ni", J_proj, dP_dyaw)
+        J[:, :, 1:] = J_proj @ R_c_s
+        Jm = J.reshape(-1, 4)
+        step, *_ = np.linalg.lstsq(Jm, -r, rcond=None)
+        yaw += float(step[0])
+        t = t + step[1:]
+        if np.abs(step).max() < 1e-10:
+            break
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
+    residuals = np.linalg.norm(P_c[:, :2] / P_c[:, 2:3] - measured, axis=1) * f
+    return level_transform(yaw, t), residuals
+
+
+def reprojection_rms_px(T_c_p: NDArray[np.float64], points_p: NDArray[np.float64],
+                        pixels: NDArray[np.float64], camera: CameraModel) -> float:
+    """RMS reprojection error (pixels, with distortion) of points under ``T_c_p``."""
+    rvec = cv2.Rodrigues(T_c_p[:3, :3])[0]
+    projected, _ = cv2.projectPoints(np.asarray(points_p, dtype=np.float64).reshape(-1, 1, 3),
+                                     rvec, T_c_p[:3, 3], camera.camera_matrix, camera.distortion)
+    diff = projected.reshape(-1, 2) - np.asarray(pixels).reshape(-1, 2)
+    return float(np.sqrt((diff**2).sum(axis=1).mean()))
