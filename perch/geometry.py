@@ -43,6 +43,8 @@ def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:
     """Wrap an angle (or array of angles) to (-pi, pi]."""
     a = np.asarray(angle_rad, dtype=float)
     wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    # np.mod rounds to 2 pi for a just above pi (e.g. nextafter(pi, 4)); keep (-pi, pi].
+    wrapped = np.where(wrapped <= -np.pi, np.pi, wrapped)
     if wrapped.ndim == 0:
         return float(wrapped)
     return wrapped
@@ -141,7 +143,10 @@ def average_quaternions(
     if w.shape != (len(q),) or np.any(w < 0) or not np.any(w > 0) or not np.all(np.isfinite(w)):
         raise ValueError(f"weights must be {len(q)} finite non-negative numbers, not all zero: "
                          f"got {w.tolist()}")
-    q = q / np.linalg.norm(q, axis=1, keepdims=True)
+    norms = np.linalg.norm(q, axis=1, keepdims=True)
+    if not np.all(np.isfinite(q)) or np.any(norms < 1e-9):
+        raise ValueError(f"quaternions must be finite and non-zero, got {q.tolist()}")
+    q = q / norms
     reference = q[int(np.argmax(w))]
     signs = np.where(q @ reference < 0.0, -1.0, 1.0)
     mean = (signs[:, None] * q * w[:, None]).sum(axis=0) / w.sum()
