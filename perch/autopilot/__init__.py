@@ -1,0 +1,12 @@
+"""The autopilot boundary: what flight code may ask of a vehicle.
+
+:class:`~perch.autopilot.base.Autopilot` is implemented by the built-in
+simulator's vehicle and (later) by the MAVLink adapter, so the flight code
+cannot tell them apart. Frames: everything perch sends and receives here is
+in the stabilized frame (FLU); conversion to NED/FRD happens only inside the
+MAVLink adapter.
+"""
+
+from perch.autopilot.base import Autopilot, AutopilotError, VehicleStatus
+
+__all__ = ["Autopilot", "AutopilotError", "VehicleStatus"]

@@ -1,0 +1,1 @@
+"""The high-level controller: modes, commands, landing, target loss, limits."""
