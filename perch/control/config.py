@@ -1,0 +1,254 @@
+"""Configuration of the set-point generator: limits, gains, loop rate, switches.
+
+One frozen, validated :class:`ControlConfig` holds every parameter of
+section 4.2 of the paper; Table 2 is the default. A file (YAML, TOML or JSON)
+may override any subset of it::
+
+    dt_s: 0.05
+    latency_compensation: true
+    x: {max_speed: 1.0, kp_per_s: 0.5}
+    yaw: {max_accel: 0.3}
+
+Unknown keys, NaN, non-positive limits and negative gains are refused with a
+:class:`ControlConfigError` naming the field and the value.
+
+Gains (erratum on eq. 6, see ``docs/control.md``): the paper accumulates
+``c(k) = c(k-1) + e(k)`` without a time step, so its ``k_i`` is per sample of a
+loop rate it does not state. perch integrates ``c(k) = c(k-1) + e(k) dt_s`` and
+holds ``ki_per_s2`` in continuous units; the defaults are Table 2's ``k_i``
+times :data:`PAPER_LOOP_RATE_HZ` (the detector's 14 Hz: the paper computes one
+set-point per pose estimate), so they behave the same at any ``dt_s``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+__all__ = [
+    "AXES",
+    "PAPER_LOOP_RATE_HZ",
+    "AxisConfig",
+    "ControlConfig",
+    "ControlConfigError",
+    "ki_per_s2_from_per_sample",
+    "load_control_config",
+]
+
+#: Order of the four controlled axes in every (4,) array of :mod:`perch.control`:
+#: x, y, z in metres (or m/s), yaw in radians (or rad/s).
+AXES: tuple[str, str, str, str] = ("x", "y", "z", "yaw")
+
+#: Loop rate (Hz) the paper's per-sample ``k_i`` (Table 2) is taken to assume: one
+#: set-point per pose estimate, at the detector's maximum 14 Hz (section 5.1).
+PAPER_LOOP_RATE_HZ: float = 14.0
+
+
+class ControlConfigError(ValueError):
+    """An impossible or unknown control parameter; the message names the field."""
+
+
+def ki_per_s2_from_per_sample(ki_per_sample: float, rate_hz: float) -> float:
+    """Continuous integral gain (1/s^2) from a per-sample one (the paper's ``k_i``).
+
+    ``c(k) = c(k-1) + e(k)`` at ``rate_hz`` equals ``rate_hz * sum(e dt)``, so the
+    equivalent gain on the time integral of the error is ``ki_per_sample * rate_hz``.
+    """
+    return ki_per_sample * rate_hz
+
+
+@dataclass(frozen=True)
+class AxisConfig:
+    """Limits and PI gains of one axis (x, y, z: metres; yaw: radians).
+
+    - ``max_speed``: cruise speed of the trapezoidal profile, m/s (rad/s for yaw), > 0.
+    - ``max_accel``: acceleration of the profile, m/s^2 (rad/s^2), > 0.
+    - ``kp_per_s``: proportional gain, speed per unit of error, 1/s, >= 0.
+    - ``ki_per_s2``: integral gain on the time integral of the error, 1/s^2, >= 0.
+    - ``max_setpoint``: saturation of the total speed set-point sent, |v| <=, > 0;
+      at least ``max_speed`` so that the planned profile itself is never clipped.
+    - ``max_integral``: anti-windup clamp on the integral term ``|ki * c|``, same
+      unit as the speed, >= 0.
+    """
+
+    max_speed: float
+    max_accel: float
+    kp_per_s: float
+    ki_per_s2: float
+    max_setpoint: float
+    max_integral: float
+
+    def check(self, axis: str) -> None:
+        """Raise :class:`ControlConfigError` naming ``<axis>.<field>`` if impossible."""
+        for f in fields(self):
+            value = getattr(self, f.name)
+            name = f"{axis}.{f.name}"
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise ControlConfigError(f"{name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ControlConfigError(f"{name} must be finite, got {value!r}")
+        for name in ("max_speed", "max_accel", "max_setpoint"):
+            if getattr(self, name) <= 0.0:
+                raise ControlConfigError(
+                    f"{axis}.{name} must be > 0, got {getattr(self, name)!r}")
+        for name in ("kp_per_s", "ki_per_s2", "max_integral"):
+            if getattr(self, name) < 0.0:
+                raise ControlConfigError(
+                    f"{axis}.{name} must be >= 0, got {getattr(self, name)!r}")
+        if self.max_setpoint < self.max_speed:
+            raise ControlConfigError(
+                f"{axis}.max_setpoint ({self.max_setpoint!r}) must be >= {axis}.max_speed "
+                f"({self.max_speed!r}), or the planned profile itself would be clipped")
+
+
+def _table2(v: float, a: float, kp: float, ki_per_sample: float, sat: float) -> AxisConfig:
+    return AxisConfig(max_speed=v, max_accel=a, kp_per_s=kp,
+                      ki_per_s2=ki_per_s2_from_per_sample(ki_per_sample, PAPER_LOOP_RATE_HZ),
+                      max_setpoint=sat, max_integral=sat)
+
+
+def _default_xy() -> AxisConfig:
+    return _table2(0.8, 0.4, 0.4, 0.01, 2.0)
+
+
+def _default_z() -> AxisConfig:
+    return _table2(0.35, 0.17, 0.4, 0.01, 1.0)
+
+
+def _default_yaw() -> AxisConfig:
+    return _table2(0.5, 0.25, 0.5, 0.02, 1.0)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Every parameter of the set-point generator (defaults: paper Table 2).
+
+    - ``x``, ``y``, ``z``, ``yaw``: per-axis limits and gains (:class:`AxisConfig`).
+      x, y, z are the axes of the stabilized frame ``s`` for the PI controllers and
+      of the pattern frame ``p`` for the trajectory (both level, z up).
+    - ``dt_s``: control period, s (> 0); call :meth:`SetpointGenerator.update` at
+      this rate. Default 0.05 s (20 Hz), faster than the 14 Hz detector.
+    - ``latency_compensation``: bring each estimate from its capture time up to
+      the update time with the vehicle's velocity history (``docs/control.md``).
+    - ``estimate_timeout_s``: an estimate older than this (update time minus
+      capture time) counts as lost; no set-point is produced (> 0).
+    - Saturation speeds in ``AxisConfig`` must let the UAV keep up with the
+      target; the defaults (2 m/s horizontal) cover a Jackal's top speed.
+    """
+
+    x: AxisConfig = field(default_factory=_default_xy)
+    y: AxisConfig = field(default_factory=_default_xy)
+    z: AxisConfig = field(default_factory=_default_z)
+    yaw: AxisConfig = field(default_factory=_default_yaw)
+    dt_s: float = 0.05
+    latency_compensation: bool = True
+    estimate_timeout_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        for axis in AXES:
+            cfg = getattr(self, axis)
+            if not isinstance(cfg, AxisConfig):
+                raise ControlConfigError(f"{axis} must be an AxisConfig, got {cfg!r}")
+            cfg.check(axis)
+        for name in ("dt_s", "estimate_timeout_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value) or value <= 0.0:
+                raise ControlConfigError(f"{name} must be a finite number > 0, got {value!r}")
+        if not isinstance(self.latency_compensation, bool):
+            raise ControlConfigError(
+                f"latency_compensation must be true or false, got {self.latency_compensation!r}")
+        if self.estimate_timeout_s < self.dt_s:
+            raise ControlConfigError(
+                f"estimate_timeout_s ({self.estimate_timeout_s!r}) must be >= dt_s "
+                f"({self.dt_s!r})")
+
+    @property
+    def rate_hz(self) -> float:
+        """Control rate, 1 / ``dt_s``."""
+        return 1.0 / self.dt_s
+
+    def axis_array(self, name: str) -> NDArray[np.float64]:
+        """One :class:`AxisConfig` field of all axes, shape (4,), order :data:`AXES`."""
+        return np.array([getattr(getattr(self, axis), name) for axis in AXES], dtype=float)
+
+    @property
+    def max_speed(self) -> NDArray[np.float64]:
+        """Profile speed limits, shape (4,): m/s for x, y, z; rad/s for yaw."""
+        return self.axis_array("max_speed")
+
+    @property
+    def max_accel(self) -> NDArray[np.float64]:
+        """Profile acceleration limits, shape (4,): m/s^2 for x, y, z; rad/s^2 for yaw."""
+        return self.axis_array("max_accel")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict, the layout :meth:`from_dict` and the config files use."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> ControlConfig:
+        """Defaults overridden by ``data``; unknown keys raise :class:`ControlConfigError`."""
+        if not isinstance(data, Mapping):
+            raise ControlConfigError(f"control config must be a mapping, got {data!r}")
+        default = cls()
+        top = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - top)
+        if unknown:
+            raise ControlConfigError(
+                f"unknown control config key(s) {unknown}; known: {sorted(top)}")
+        kwargs: dict[str, Any] = {}
+        for key, value in data.items():
+            if key in AXES:
+                if not isinstance(value, Mapping):
+                    raise ControlConfigError(f"{key} must be a mapping of axis fields, "
+                                             f"got {value!r}")
+                axis_fields = {f.name for f in fields(AxisConfig)}
+                bad = sorted(set(value) - axis_fields)
+                if bad:
+                    raise ControlConfigError(
+                        f"unknown key(s) {[f'{key}.{b}' for b in bad]}; "
+                        f"known: {sorted(axis_fields)}")
+                merged = {**asdict(getattr(default, key)), **value}
+                kwargs[key] = AxisConfig(**merged)
+            else:
+                kwargs[key] = value
+        return cls(**kwargs)
+
+
+def load_control_config(path: str | Path) -> ControlConfig:
+    """Read a :class:`ControlConfig` from a ``.yaml``/``.yml``, ``.toml`` or ``.json`` file.
+
+    Raises :class:`ControlConfigError` (naming the file) on a parse error, an
+    unknown extension or key, or an impossible value; ``OSError`` if unreadable.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    suffix = p.suffix.lower()
+    try:
+        if suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text)
+        elif suffix == ".toml":
+            data = tomllib.loads(text)
+        elif suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise ControlConfigError(
+                f"{p}: unknown config format {suffix!r}; use .yaml, .yml, .toml or .json")
+    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise ControlConfigError(f"{p}: cannot parse: {exc}") from exc
+    if data is None:
+        data = {}
+    try:
+        return ControlConfig.from_dict(data)
+    except ControlConfigError as exc:
+        raise ControlConfigError(f"{p}: {exc}") from exc

@@ -1,0 +1,300 @@
+"""The speed set-point generator of paper section 4.2 (figure 7): trajectory + 4 PI.
+
+Lifecycle::
+
+    gen = SetpointGenerator(ControlConfig())        # configure (Table 2 defaults)
+    gen.command(RelativePose(0.0, 0.0, 1.5, 0.0))   # a set-point T_p_s, pattern frame
+    while flying:                                   # every config.dt_s
+        gen.report_velocity(v_s)                    # optional: autopilot's velocity in s
+        out = gen.update(t_s, estimate)             # estimate: PoseEstimate or None
+        if out.setpoint is not None:
+            send(out.setpoint)                      # VelocitySetpoint in s (FLU)
+        else:
+            ...                                     # out.status says why; the caller decides
+
+Frames and signs (``docs/control.md``): the set-point and the trajectory are
+``T_p_s``, the UAV's stabilized frame in the pattern frame (x, y, height z,
+yaw). With ``p_hat`` the estimated ``T_p_s`` and ``p_d`` the trajectory's
+desired one, the error is ``e_p = p_d - p_hat`` (yaw: ``wrap(yaw_d - yaw_hat)``),
+rotated into ``s`` by the estimated yaw: ``e_s = R_z(-yaw_hat) e_p``. A positive
+error along an ``s`` axis thus gives a positive speed set-point along it (the
+DESIGN.md erratum on eq. 6: the paper's ``p_d - T_s_p`` has the opposite sign).
+The set-point is ``v_s = R_z(-yaw_hat) v_d + kp e_s + ki c_s``, saturated per
+axis. The accumulated error ``c`` is kept in pattern axes (rotated into ``s``
+with the yaw of each update), so a disturbance fixed to the pattern (the ground
+robot driving forward) stays compensated while the UAV turns relative to it.
+
+Integrator policy: ``c`` is kept across new set-points (the disturbance it
+learned, e.g. the robot's speed, outlives a set-point, and zeroing it would
+make the set-point jump); it is frozen while no estimate is fresh (nothing to
+integrate); it is zeroed only by :meth:`SetpointGenerator.reset`, which the
+high-level controller calls on a mode change.
+
+Markers lost: if the newest estimate is older than ``estimate_timeout_s`` (or
+there is none), :meth:`SetpointGenerator.update` returns ``status ==
+NO_ESTIMATE`` and ``setpoint is None``: it never extrapolates beyond the
+timeout. When estimates come back, the current set-point is replanned from
+where the UAV then is. Between estimates (the control loop runs faster than
+the detector) the newest estimate is used, brought up to date by latency
+compensation if enabled; ``estimate_age_s`` says how old it is.
+
+Replanning: a set-point commanded while a trajectory runs is planned from the
+estimated pose, starting at the velocity last commanded minus its integral
+part, braking along it before the straight line to the new goal (see
+:func:`perch.control.trajectory.plan`), so the speed set-point changes by at
+most ``max_accel * dt_s`` per axis and step, plus what feedback adds.
+
+The generator never reads a clock: every time is passed in (seconds, the
+clock of ``PoseEstimate.t_s``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from perch.control.config import ControlConfig
+from perch.control.latency import VelocityHistory, propagate
+from perch.control.pi import DiscretePI
+from perch.control.trajectory import Trajectory, plan
+from perch.geometry import wrap_angle
+from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
+
+__all__ = ["GeneratorOutput", "GeneratorStatus", "SetpointGenerator"]
+
+#: An estimate may carry a capture time up to this far (s) after the update time
+#: (clock rounding between processes); later than that is refused.
+_CLOCK_TOLERANCE_S = 1e-3
+
+
+class GeneratorStatus(Enum):
+    """What :meth:`SetpointGenerator.update` did."""
+
+    IDLE = "idle"                # no set-point commanded: nothing to do
+    NO_ESTIMATE = "no_estimate"  # no estimate, or the newest is older than the timeout
+    TRACKING = "tracking"        # following the planned trajectory
+    HOLDING = "holding"          # trajectory finished; the PI holds the set-point
+
+
+@dataclass(frozen=True)
+class GeneratorOutput:
+    """Result of one update at ``t_s``.
+
+    - ``setpoint``: speed set-point in ``s`` (FLU) to send, or None when
+      ``status`` is IDLE or NO_ESTIMATE.
+    - ``desired``: the trajectory's desired ``T_p_s`` now (None without a plan).
+    - ``estimated``: ``T_p_s`` used (latency-compensated if enabled), or None.
+    - ``error_s``: the error in ``s`` (x, y, z in m, yaw in rad; positive = the
+      UAV must move/turn positively along that ``s`` axis), or None.
+    - ``estimate_age_s``: ``t_s`` minus the capture time of the estimate used
+      (``math.inf`` if none).
+    - ``saturated``: per axis (x, y, z, yaw), whether the set-point was clipped.
+    """
+
+    t_s: float
+    status: GeneratorStatus
+    setpoint: VelocitySetpoint | None
+    desired: RelativePose | None
+    estimated: RelativePose | None
+    error_s: RelativePose | None
+    estimate_age_s: float
+    saturated: tuple[bool, bool, bool, bool] = (False, False, False, False)
+
+
+def _rot2(yaw_rad: float, xy: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Rotate the 2-vector ``xy`` by ``yaw_rad`` about z."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+
+
+def _p_to_s(yaw_hat: float, v4: NDArray[np.float64]) -> NDArray[np.float64]:
+    """(x, y, z, yaw) quantity from pattern axes to ``s`` axes: x, y rotated by -yaw."""
+    out = v4.copy()
+    out[:2] = _rot2(-yaw_hat, v4[:2])
+    return out
+
+
+def _s_to_p(yaw_hat: float, v4: NDArray[np.float64]) -> NDArray[np.float64]:
+    out = v4.copy()
+    out[:2] = _rot2(yaw_hat, v4[:2])
+    return out
+
+
+class SetpointGenerator:
+    """Turns a ``T_p_s`` set-point and a stream of pose estimates into speed set-points.
+
+    See the module docstring for the lifecycle, the sign conventions, the
+    integrator policy and the behaviour when the markers are lost. One instance
+    per vehicle; not thread-safe; ``update`` times must strictly increase.
+    """
+
+    def __init__(self, config: ControlConfig | None = None) -> None:
+        self._config = config if config is not None else ControlConfig()
+        cfg = self._config
+        self._pi = DiscretePI(kp=cfg.axis_array("kp_per_s"), ki=cfg.axis_array("ki_per_s2"),
+                              dt_s=cfg.dt_s, output_limit=cfg.axis_array("max_setpoint"),
+                              integral_limit=cfg.axis_array("max_integral"))
+        horizon = cfg.estimate_timeout_s + 2.0 * cfg.dt_s
+        self._reported = VelocityHistory(horizon)
+        self._sent = VelocityHistory(horizon)
+        self.reset()
+
+    # -- configuration and state -------------------------------------------------
+    @property
+    def config(self) -> ControlConfig:
+        """The configuration (immutable)."""
+        return self._config
+
+    @property
+    def target(self) -> RelativePose | None:
+        """The commanded ``T_p_s`` set-point, or None."""
+        return self._target
+
+    @property
+    def trajectory(self) -> Trajectory | None:
+        """The trajectory being followed (None before the first plan)."""
+        return self._trajectory
+
+    @property
+    def integral_p(self) -> NDArray[np.float64]:
+        """Accumulated error ``c`` in pattern axes (x, y, z m*s; yaw rad*s), shape (4,)."""
+        return self._pi_integral_p()
+
+    def reset(self) -> None:
+        """Forget the set-point, the trajectory, the integrators and the velocity history.
+
+        Call on a mode change (e.g. teleoperated -> autonomous). The config stays.
+        """
+        self._target: RelativePose | None = None
+        self._trajectory: Trajectory | None = None
+        self._needs_plan = False
+        self._estimate: PoseEstimate | None = None
+        self._last_t_s: float | None = None
+        self._last_yaw: float | None = None
+        self._last_sent: VelocitySetpoint | None = None  # None unless sent at the last update
+        self._pi.reset()
+        self._reported.clear()
+        self._sent.clear()
+
+    def _pi_integral_p(self) -> NDArray[np.float64]:
+        c_s = self._pi.integral
+        return c_s if self._last_yaw is None else _s_to_p(self._last_yaw, c_s)
+
+    # -- inputs ------------------------------------------------------------------
+    def command(self, target: RelativePose) -> None:
+        """Command a set-point ``T_p_s`` (x, y, height z in m, yaw in rad; pattern frame).
+
+        It is planned at the next :meth:`update` with a fresh estimate, from the
+        pose the UAV is then estimated at. Integrators are kept (module docstring).
+        """
+        if not isinstance(target, RelativePose):
+            raise TypeError(f"target must be a RelativePose, got {type(target).__name__}")
+        self._target = target
+        self._needs_plan = True
+
+    def report_velocity(self, velocity: VelocitySetpoint) -> None:
+        """Feed the vehicle's measured velocity in ``s`` (FLU), stamped with its time.
+
+        Used for latency compensation (and as the initial speed of a plan after
+        a loss). Once any report is fed, reports replace the set-points sent as
+        the motion history. ``VelocitySetpoint`` is reused as the carrier: same
+        frame, fields and signs, but it is a measurement here.
+        """
+        self._reported.add(velocity)
+
+    # -- the step ------------------------------------------------------------------
+    def update(self, t_s: float, estimate: PoseEstimate | None = None) -> GeneratorOutput:
+        """Advance to time ``t_s`` (s) with the newest ``estimate`` if one arrived.
+
+        Passing the same or an older estimate again is harmless (the newest by
+        capture time is kept). Raises ``ValueError`` if ``t_s`` is not finite or
+        does not increase, or if the estimate was captured after ``t_s``.
+        """
+        if not math.isfinite(t_s):
+            raise ValueError(f"t_s must be finite, got {t_s!r}")
+        if self._last_t_s is not None and t_s <= self._last_t_s:
+            raise ValueError(f"update times must increase: t_s={t_s!r} after "
+                             f"{self._last_t_s!r}")
+        self._last_t_s = t_s
+        if estimate is not None:
+            if estimate.t_s > t_s + _CLOCK_TOLERANCE_S:
+                raise ValueError(f"estimate captured at t_s={estimate.t_s!r}, after the update "
+                                 f"time {t_s!r}: clocks disagree")
+            if self._estimate is None or estimate.t_s > self._estimate.t_s:
+                self._estimate = estimate
+
+        age = math.inf if self._estimate is None else max(t_s - self._estimate.t_s, 0.0)
+        if self._target is None:
+            self._last_sent = None
+            return GeneratorOutput(t_s, GeneratorStatus.IDLE, None, None, None, None, age)
+        if self._estimate is None or age > self._config.estimate_timeout_s:
+            self._last_sent = None
+            self._needs_plan = True  # replan from wherever the UAV is when markers return
+            return GeneratorOutput(t_s, GeneratorStatus.NO_ESTIMATE, None, None, None, None, age)
+
+        p_hat = self._current_pose(t_s, self._estimate)
+        yaw_hat = p_hat.yaw_rad
+        # Keep the accumulated error fixed in pattern axes while s turns in p.
+        if self._last_yaw is not None:
+            self._pi.integral = _p_to_s(yaw_hat, _s_to_p(self._last_yaw, self._pi.integral))
+        self._last_yaw = yaw_hat
+
+        if self._needs_plan:
+            self._plan(t_s, p_hat)
+        assert self._trajectory is not None
+        desired = self._trajectory.sample(t_s)
+        d = desired.pose
+        e_p = np.array([d.x_m - p_hat.x_m, d.y_m - p_hat.y_m, d.z_m - p_hat.z_m,
+                        float(wrap_angle(d.yaw_rad - yaw_hat))])
+        v_d_p = np.array([desired.vx_m_s, desired.vy_m_s, desired.vz_m_s, desired.wz_rad_s])
+        e_s = _p_to_s(yaw_hat, e_p)
+        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p))
+        v = step.output
+        setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))
+        self._sent.add(setpoint)
+        self._last_sent = setpoint
+        status = (GeneratorStatus.TRACKING if t_s < self._trajectory.t_end_s
+                  else GeneratorStatus.HOLDING)
+        sat = tuple(bool(b) for b in step.saturated)
+        return GeneratorOutput(
+            t_s, status, setpoint, d, p_hat,
+            RelativePose(float(e_s[0]), float(e_s[1]), float(e_s[2]), float(e_s[3])),
+            age, (sat[0], sat[1], sat[2], sat[3]),
+        )
+
+    # -- internals -----------------------------------------------------------------
+    def _current_pose(self, t_s: float, estimate: PoseEstimate) -> RelativePose:
+        """Estimated ``T_p_s`` at ``t_s``: compensated for latency if enabled."""
+        if not self._config.latency_compensation:
+            return estimate.uav_in_pattern
+        history = self._reported if len(self._reported) else self._sent
+        t_from = min(estimate.t_s, t_s)
+        return propagate(estimate.uav_in_pattern, history.motion(t_from, t_s))
+
+    def _initial_velocity_s(self, t_s: float) -> NDArray[np.float64]:
+        """Feed-forward to start a plan with, in ``s``: keeps the set-point continuous.
+
+        The set-point sent at the previous update, if any, else the newest fresh
+        reported velocity, else rest; minus the integral term, which carries on.
+        """
+        source = self._last_sent
+        if source is None:
+            latest = self._reported.latest()
+            if latest is not None and t_s - latest.t_s <= self._config.estimate_timeout_s:
+                source = latest
+        if source is None:
+            return np.zeros(4)
+        v = np.array([source.vx_m_s, source.vy_m_s, source.vz_m_s, source.wz_rad_s])
+        return v - self._pi.i_term
+
+    def _plan(self, t_s: float, p_hat: RelativePose) -> None:
+        assert self._target is not None
+        v0_p = _s_to_p(p_hat.yaw_rad, self._initial_velocity_s(t_s))
+        self._trajectory = plan(p_hat, self._target, self._config.max_speed,
+                                self._config.max_accel, t0_s=t_s, initial_velocity=v0_p)
+        self._needs_plan = False
+
