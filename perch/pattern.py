@@ -17,12 +17,15 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 import yaml
 from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = [
     "DICTIONARIES",
@@ -30,7 +33,9 @@ __all__ = [
     "Marker",
     "Pattern",
     "PatternError",
+    "PrintSheet",
     "load_pattern",
+    "print_sheet",
 ]
 
 
@@ -146,6 +151,8 @@ class Pattern:
             u1 = round((m.x_m + h - x0) * px_per_m)
             v0 = round((y1 - (m.y_m + h)) * px_per_m)
             v1 = round((y1 - (m.y_m - h)) * px_per_m)
+            if u1 <= u0 or v1 <= v0:
+                continue  # smaller than a pixel: nothing to draw
             cell_img = cv2.aruco.generateImageMarker(dictionary, m.marker_id, cells, borderBits=1)
             resized = cv2.resize(cell_img, (u1 - u0, v1 - v0), interpolation=cv2.INTER_NEAREST)
             cu0, cv0 = max(u0, 0), max(v0, 0)
@@ -156,7 +163,7 @@ class Pattern:
 
 
 def _validate(markers: Sequence[Marker], dictionary: str) -> None:
-    if dictionary not in DICTIONARIES:
+    if not isinstance(dictionary, str) or dictionary not in DICTIONARIES:
         raise PatternError(f"unknown ArUco dictionary {dictionary!r}; "
                            f"use one of {', '.join(DICTIONARIES)}")
     if not markers:
@@ -213,6 +220,8 @@ def _markers_from_rows(rows: Iterable[Any], source: str) -> list[Marker]:
         if not isinstance(row, dict):
             raise PatternError(f"{where}: expected a mapping with keys id, side_m, x_m, y_m, "
                                f"got {row!r}")
+        if None in row:  # csv.DictReader puts surplus values under the key None
+            raise PatternError(f"{where}: more values than the header's columns: {row[None]!r}")
         unknown = set(row) - _MARKER_KEYS
         missing = _MARKER_KEYS - set(row)
         if unknown:
@@ -246,6 +255,8 @@ def load_pattern(path: str | Path) -> Pattern:
         text = path.read_text()
     except OSError as exc:
         raise PatternError(f"{path}: cannot read pattern file: {exc.strerror}") from None
+    except UnicodeDecodeError:
+        raise PatternError(f"{path}: not a text pattern file (YAML, JSON or CSV)") from None
     dictionary = "DICT_4X4_1000"
     if path.suffix.lower() == ".csv":
         rows: Any = list(csv.DictReader(text.splitlines()))
@@ -269,3 +280,187 @@ def load_pattern(path: str | Path) -> Pattern:
         return Pattern(markers=tuple(markers), dictionary=dictionary)
     except PatternError as exc:
         raise PatternError(f"{path}: {exc}") from None
+
+
+# --- print-ready sheet -------------------------------------------------------
+
+_MM = 1e-3
+_INCH_M = 0.0254
+_PT_M = _INCH_M / 72.0
+_CAPTION_PT = 7.0
+_LINE_M = 1.45 * _CAPTION_PT * _PT_M
+_MIN_CONTENT_WIDTH_M = 0.135  # room for the 10 cm scale bar and the caption lines
+_GAP_BELOW_M = 8 * _MM        # white between the lowest marker and the scale bar
+_CROSS_CLEARANCE_M = 3 * _MM  # the red axes stop this far from any marker
+_CROSS_WIDTH_M = 0.3 * _MM
+_SCALE_BAR_M = 0.1
+
+
+@dataclass(frozen=True, eq=False)
+class PrintSheet:
+    """A print-ready page of a pattern at true scale (see :func:`print_sheet`).
+
+    figure : a matplotlib Figure of exactly ``width_m`` x ``height_m``; its one
+        axes spans the whole page with data coordinates in metres of ``p``.
+    extent_m : ``(x_min, y_min, x_max, y_max)`` of the page in ``p`` (m).
+    dpi : resolution of the PNG; the page is a whole number of pixels at it,
+        and pixel ``(u, v)`` has its centre at ``x = x_min + (u + 0.5) * 0.0254 / dpi``,
+        ``y = y_max - (v + 0.5) * 0.0254 / dpi`` (the convention of :meth:`Pattern.render`).
+    """
+
+    figure: Figure
+    extent_m: tuple[float, float, float, float]
+    dpi: int
+
+    @property
+    def width_m(self) -> float:
+        return self.extent_m[2] - self.extent_m[0]
+
+    @property
+    def height_m(self) -> float:
+        return self.extent_m[3] - self.extent_m[1]
+
+    @property
+    def size_px(self) -> tuple[int, int]:
+        """``(width, height)`` of the PNG in pixels."""
+        return (round(self.width_m / _INCH_M * self.dpi),
+                round(self.height_m / _INCH_M * self.dpi))
+
+    def save(self, base: str | Path) -> tuple[Path, Path]:
+        """Write ``base.pdf`` (vector, page = physical size) and ``base.png`` (at
+        ``dpi``, with the DPI in its metadata). A ``.pdf`` or ``.png`` suffix
+        of ``base`` is replaced, any other is kept. Returns both paths."""
+        base = Path(base)
+        if base.suffix.lower() in (".pdf", ".png"):
+            base = base.with_suffix("")
+        pdf_path = base.with_name(base.name + ".pdf")
+        png_path = base.with_name(base.name + ".png")
+        self.figure.savefig(pdf_path, format="pdf", metadata={"Creator": "perch pattern"})
+        self.figure.savefig(png_path, format="png", dpi=self.dpi)
+        return pdf_path, png_path
+
+
+def _free_segments(lo: float, hi: float, blocked: Iterable[tuple[float, float]],
+                   ) -> list[tuple[float, float]]:
+    """Parts of the interval ``[lo, hi]`` outside every ``blocked`` interval."""
+    segments = [(lo, hi)]
+    for b_lo, b_hi in blocked:
+        segments = [piece for a, b in segments
+                    for piece in ((a, min(b, b_lo)), (max(a, b_hi), b)) if piece[1] > piece[0]]
+    return segments
+
+
+_MIN_SEGMENT_M = 2 * _MM  # shorter pieces of the red axes are left out (they read as dirt)
+
+
+def _marker_path(marker: Marker, dictionary: cv2.aruco.Dictionary, cells: int) -> Any:
+    """One matplotlib Path holding every black cell of a marker (one fill, no seams)."""
+    from matplotlib.path import Path as MplPath
+
+    bits = cv2.aruco.generateImageMarker(dictionary, marker.marker_id, cells, borderBits=1)
+    cell_m = marker.side_m / cells
+    left, top = marker.x_m - marker.side_m / 2, marker.y_m + marker.side_m / 2
+    vertices: list[tuple[float, float]] = []
+    codes: list[Any] = []
+    for row, col in zip(*np.nonzero(bits == 0), strict=True):
+        xa, xb = left + col * cell_m, left + (col + 1) * cell_m
+        ya, yb = top - (row + 1) * cell_m, top - row * cell_m  # image rows go down, +y up
+        vertices += [(xa, ya), (xb, ya), (xb, yb), (xa, yb), (xa, ya)]
+        codes += [MplPath.MOVETO, MplPath.LINETO, MplPath.LINETO, MplPath.LINETO,
+                  MplPath.CLOSEPOLY]
+    return MplPath(vertices, codes)
+
+
+def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> PrintSheet:
+    """Lay out a pattern for printing at true scale.
+
+    The page holds the markers (vector squares drawn from the dictionary's
+    bits) with a white ``margin_m`` around them, the pattern's x and y axes in
+    thin red lines that cross at its origin (stopping 3 mm short of every
+    marker, so they never touch a marker's outline or bits and cannot break
+    its detection), a 10 cm scale bar with 1 cm ticks and a caption
+    (dictionary, each marker's id, side and centre, "print at 100 %").
+    The page is rounded up to whole pixels at ``dpi``.
+    """
+    if isinstance(dpi, bool) or not isinstance(dpi, int | np.integer) or not 10 <= dpi <= 2400:
+        raise ValueError(f"dpi must be an integer from 10 to 2400, got {dpi!r}")
+    if not (math.isfinite(margin_m) and 0.0 <= margin_m <= 1.0):
+        raise ValueError(f"margin_m must be from 0 to 1 m, got {margin_m!r}")
+    from matplotlib.figure import Figure
+    from matplotlib.patches import PathPatch, Rectangle
+
+    dpi = int(dpi)
+    bx0, by0, bx1, by1 = pattern.bounds_m()
+    bx0, by0, bx1, by1 = min(bx0, 0.0), min(by0, 0.0), max(bx1, 0.0), max(by1, 0.0)
+    inset = max(margin_m, 5 * _MM)
+    lines = [
+        f"perch marker pattern: {pattern.dictionary}, {len(pattern.markers)} markers "
+        f"(sizes are the outer black squares)",
+        *(f"id {m.marker_id}: side {m.side_m / _MM:.2f} mm, centre x {m.x_m / _MM:+.2f} mm, "
+          f"y {m.y_m / _MM:+.2f} mm" for m in pattern.markers),
+        "Red lines: the pattern's x (right) and y (up) axes, crossing at its origin.",
+        "Mount with +y towards the ground robot's front.",
+        "Print at 100 % (no 'fit to page') and check the scale bar is 10 cm long.",
+    ]
+    content_w = bx1 - bx0
+    extra_w = max(0.0, _MIN_CONTENT_WIDTH_M - content_w)
+    x0 = bx0 - margin_m - extra_w / 2
+    y1 = by1 + margin_m
+    band_top = by0 - _GAP_BELOW_M
+    bar_y0 = band_top - 10 * _MM
+    caption_top = bar_y0 - 4 * _MM
+    y0 = caption_top - len(lines) * _LINE_M - inset
+    px_m = _INCH_M / dpi
+    width_px = math.ceil((bx1 + margin_m + extra_w / 2 - x0) / px_m - 1e-9)
+    height_px = math.ceil((y1 - y0) / px_m - 1e-9)
+    x1, y0 = x0 + width_px * px_m, y1 - height_px * px_m
+    # matplotlib truncates the canvas size to whole pixels: nudge up by far less than a pixel.
+    figure = Figure(figsize=((width_px + 1e-6) / dpi, (height_px + 1e-6) / dpi), dpi=dpi,
+                    facecolor="white")
+    ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_axis_off()
+
+    dictionary = pattern.aruco_dictionary()
+    cells = pattern.marker_bits + 2
+    for m in pattern.markers:
+        ax.add_patch(PathPatch(_marker_path(m, dictionary, cells), facecolor="black",
+                               edgecolor="none", linewidth=0.0, snap=False))
+
+    # Red axes through the origin, interrupted around the markers.
+    c = _CROSS_CLEARANCE_M
+    grown = [(m.x_m - m.side_m / 2 - c, m.y_m - m.side_m / 2 - c,
+              m.x_m + m.side_m / 2 + c, m.y_m + m.side_m / 2 + c) for m in pattern.markers]
+    edge = min(2 * _MM, margin_m / 2)
+    red: dict[str, Any] = {"color": (0.85, 0.0, 0.0), "linewidth": _CROSS_WIDTH_M / _PT_M,
+                           "solid_capstyle": "butt"}
+    for a, b in _free_segments(x0 + edge, x1 - edge,
+                               [(g[0], g[2]) for g in grown if g[1] < 0.0 < g[3]]):
+        if b - a >= _MIN_SEGMENT_M:
+            ax.plot([a, b], [0.0, 0.0], **red)
+    for a, b in _free_segments(by0 - _GAP_BELOW_M / 2, y1 - edge,
+                               [(g[1], g[3]) for g in grown if g[0] < 0.0 < g[2]]):
+        if b - a >= _MIN_SEGMENT_M:
+            ax.plot([0.0, 0.0], [a, b], **red)
+    if margin_m >= 8 * _MM:
+        label: dict[str, Any] = {"color": red["color"], "fontsize": _CAPTION_PT}
+        ax.text(x1 - edge, 0.5 * _MM, "+x", ha="right", va="bottom", **label)
+        ax.text(0.8 * _MM, y1 - edge, "+y", ha="left", va="top", **label)
+
+    # Scale bar: 10 cm, ticks every centimetre, longer at 0, 5 and 10 cm.
+    sx0 = x0 + inset
+    ax.add_patch(Rectangle((sx0, bar_y0), _SCALE_BAR_M, 1.5 * _MM, facecolor="black",
+                           edgecolor="none", snap=False))
+    for k in range(11):
+        tick_x = sx0 + k * _SCALE_BAR_M / 10
+        tick_h = (3.0 if k % 5 == 0 else 1.5) * _MM
+        ax.add_patch(Rectangle((tick_x - 0.1 * _MM, bar_y0 + 1.5 * _MM), 0.2 * _MM, tick_h,
+                               facecolor="black", edgecolor="none", snap=False))
+    for k, text in ((0, "0"), (5, "5"), (10, "10 cm")):
+        ax.text(sx0 + k * _SCALE_BAR_M / 10, bar_y0 + 5 * _MM, text, ha="center", va="bottom",
+                fontsize=_CAPTION_PT)
+    for n, text in enumerate(lines):
+        ax.text(sx0, caption_top - n * _LINE_M, text, ha="left", va="top",
+                fontsize=_CAPTION_PT)
+    return PrintSheet(figure=figure, extent_m=(x0, y0, x1, y1), dpi=dpi)
