@@ -60,8 +60,11 @@ class CameraModel:
         if d.size not in (0, 4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
             raise CameraError(f"distortion must have 0, 4, 5, 8, 12 or 14 finite coefficients, "
                               f"got {d.tolist()}")
-        if self.width_px <= 0 or self.height_px <= 0:
-            raise CameraError(f"image size must be positive, got {self.width_px}x{self.height_px}")
+        for name in ("width_px", "height_px"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
+                raise CameraError(f"{name} must be a positive integer, got {value!r}")
+            object.__setattr__(self, name, int(value))
         try:
             T = check_transform(self.T_b_c)
         except ValueError as exc:
@@ -119,15 +122,22 @@ class CameraModel:
 
 def _matrix(value: Any, name: str, path: Path) -> NDArray[np.float64]:
     """A matrix given as nested lists, a flat list, or a ROS ``{rows, cols, data}`` mapping."""
+    if isinstance(value, np.ndarray):
+        return value.astype(float)
     if isinstance(value, dict):
         if "data" not in value:
             raise CameraError(f"{path}: {name} has no 'data'")
-        data = np.asarray(value["data"], dtype=float)
-        rows, cols = value.get("rows"), value.get("cols")
-        if rows is not None and cols is not None:
-            if data.size != int(rows) * int(cols):
-                raise CameraError(f"{path}: {name} has {data.size} values for {rows}x{cols}")
-            data = data.reshape(int(rows), int(cols))
+        try:
+            data = np.asarray(value["data"], dtype=float)
+            rows, cols = value.get("rows"), value.get("cols")
+            if rows is not None and cols is not None:
+                if data.size != int(rows) * int(cols):
+                    raise CameraError(f"{path}: {name} has {data.size} values for {rows}x{cols}")
+                data = data.reshape(int(rows), int(cols))
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, CameraError):
+                raise
+            raise CameraError(f"{path}: {name} is not a numeric matrix: {value!r}") from None
         return data
     try:
         return np.asarray(value, dtype=float)
@@ -149,8 +159,25 @@ def _first(data: dict[str, Any], keys: tuple[str, ...]) -> Any:
     return None
 
 
+class _OpenCVYamlLoader(yaml.SafeLoader):
+    """PyYAML loader for ``cv2.FileStorage`` YAML: ``!!opencv-matrix`` is a mapping
+    ``{rows, cols, dt, data}``."""
+
+
+_OpenCVYamlLoader.add_constructor(
+    "tag:yaml.org,2002:opencv-matrix",
+    lambda loader, node: loader.construct_mapping(node, deep=True),  # type: ignore[arg-type]
+)
+
+
 def _load_opencv_filestorage(path: Path) -> dict[str, Any]:
-    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    """Read an OpenCV XML calibration file with ``cv2.FileStorage``."""
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except (cv2.error, SystemError) as exc:  # cv2 raises SystemError wrapping its parse error
+        cause = exc.__cause__ if exc.__cause__ is not None else exc
+        raise CameraError(f"{path}: not a valid OpenCV calibration file: "
+                          f"{str(cause).strip().splitlines()[-1]}") from None
     if not fs.isOpened():
         raise CameraError(f"{path}: OpenCV cannot open this calibration file")
     out: dict[str, Any] = {}
@@ -161,6 +188,8 @@ def _load_opencv_filestorage(path: Path) -> dict[str, Any]:
                 continue
             if node.isInt() or node.isReal():
                 out[key] = node.real()
+            elif node.isSeq():
+                out[key] = [node.at(i).real() for i in range(node.size())]
             else:
                 mat = node.mat()
                 out[key] = mat if mat is not None else None
@@ -186,11 +215,17 @@ def load_camera(path: str | Path) -> CameraModel:
     except UnicodeDecodeError:
         raise CameraError(f"{path}: not a text calibration file") from None
     data: Any
-    if text.lstrip().startswith("%YAML") or "opencv-matrix" in text or path.suffix == ".xml":
+    stripped = text.lstrip()
+    if path.suffix.lower() == ".xml" or stripped.startswith("<"):
         data = _load_opencv_filestorage(path)
     else:
+        if stripped.startswith("%YAML:"):  # OpenCV's header, not a valid YAML directive
+            stripped = stripped.split("\n", 1)[1] if "\n" in stripped else ""
         try:
-            data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+            if path.suffix.lower() == ".json" or stripped.startswith("{"):
+                data = json.loads(stripped)
+            else:
+                data = yaml.load(stripped, Loader=_OpenCVYamlLoader)  # a SafeLoader subclass
         except (json.JSONDecodeError, yaml.YAMLError) as exc:
             raise CameraError(f"{path}: not valid YAML/JSON: {exc}") from None
     if not isinstance(data, dict):
@@ -207,15 +242,20 @@ def load_camera(path: str | Path) -> CameraModel:
     if model not in (None, "plumb_bob", "rational_polynomial"):
         raise CameraError(f"{path}: distortion_model {model!r} is not supported "
                           f"(use plumb_bob or rational_polynomial)")
-    width = _first(data, _W_KEYS)
-    height = _first(data, _H_KEYS)
+    size = []
+    for keys, default in ((_W_KEYS, 848), (_H_KEYS, 480)):
+        value = _first(data, keys)
+        try:
+            size.append(default if value is None else int(value))
+        except (TypeError, ValueError):
+            raise CameraError(f"{path}: {keys[0]} must be an integer, got {value!r}") from None
     T_raw = data.get("T_b_c")
     try:
         return CameraModel(
             camera_matrix=K,
             distortion=D,
-            width_px=int(width) if width is not None else 848,
-            height_px=int(height) if height is not None else 480,
+            width_px=size[0],
+            height_px=size[1],
             T_b_c=_default_T_b_c() if T_raw is None else _matrix(T_raw, "T_b_c", path),
         )
     except CameraError as exc:
