@@ -69,7 +69,8 @@ def test_synchronized_duration_equals_slowest_axis_for_table2_limits():
     start, goal = RelativePose(0, 0, 1.5, 0), RelativePose(0, 0.5, 3.0, math.pi / 2)
     tr = plan(start, goal, V, A)
     d = [0.0, 0.5, 1.5, math.pi / 2]
-    slowest = max(2 * t1 + t2 for t1, t2 in (trapezoid_times(*x) for x in zip(d, V, A, strict=True)))
+    times = [trapezoid_times(*x) for x in zip(d, V, A, strict=True)]
+    slowest = max(2 * t1 + t2 for t1, t2 in times)
     assert tr.duration_s == pytest.approx(slowest)  # z: 2 * 0.35/0.17 + (1.5/0.35 - 0.35/0.17)
     end = tr.sample(tr.t_end_s).pose
     assert (end.x_m, end.y_m, end.z_m, end.yaw_rad) == pytest.approx((0, 0.5, 3.0, math.pi / 2))

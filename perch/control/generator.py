@@ -58,7 +58,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.control.config import ControlConfig
-from perch.control.latency import VelocityHistory, propagate
+from perch.control.latency import VelocityHistory, constant_motion, propagate
 from perch.control.pi import DiscretePI
 from perch.control.trajectory import Trajectory, plan
 from perch.geometry import wrap_angle
@@ -268,12 +268,22 @@ class SetpointGenerator:
 
     # -- internals -----------------------------------------------------------------
     def _current_pose(self, t_s: float, estimate: PoseEstimate) -> RelativePose:
-        """Estimated ``T_p_s`` at ``t_s``: compensated for latency if enabled."""
+        """Estimated ``T_p_s`` at ``t_s``: compensated for latency if enabled.
+
+        Relative motion since capture = the UAV's own motion (reported velocities,
+        else the set-points sent) less the motion the pattern would have carried
+        it through, taken to be the PI's integral term held as a velocity in
+        ``s`` (in steady following the integral is exactly the velocity that keeps
+        the UAV fixed to the pattern; on a still pattern it is ~0). Without that
+        a moving pattern would bias the estimate by its speed times the latency.
+        """
         if not self._config.latency_compensation:
             return estimate.uav_in_pattern
         history = self._reported if len(self._reported) else self._sent
         t_from = min(estimate.t_s, t_s)
-        return propagate(estimate.uav_in_pattern, history.motion(t_from, t_s))
+        carried = constant_motion(VelocitySetpoint(t_from, *map(float, self._pi.i_term)),
+                                  t_s - t_from)
+        return propagate(estimate.uav_in_pattern, history.motion(t_from, t_s), carried)
 
     def _initial_velocity_s(self, t_s: float) -> NDArray[np.float64]:
         """Feed-forward to start a plan with, in ``s``: keeps the set-point continuous.

@@ -7,8 +7,8 @@ was sent). :class:`VelocityHistory` stores those velocities in the stabilized
 frame ``s`` (FLU; each sample holds until the next, zero-order hold) and
 :meth:`VelocityHistory.motion` integrates them exactly (constant speed in a
 frame turning at a constant rate) into the pose of ``s(t_to)`` in ``s(t_from)``.
-:func:`propagate` composes it with the estimated ``T_p_s``. The pattern is
-assumed still over the interval; its own motion is the PI's disturbance.
+:func:`propagate` composes it with the estimated ``T_p_s`` and, if known, the
+motion the pattern carried the UAV through, if known (:func:`constant_motion`).
 """
 
 from __future__ import annotations
@@ -18,10 +18,37 @@ import math
 
 import numpy as np
 
-from perch.geometry import relative_pose_from_transform, transform_from_relative_pose, wrap_angle
+from perch.geometry import (
+    invert_transform,
+    relative_pose_from_transform,
+    transform_from_relative_pose,
+    wrap_angle,
+)
 from perch.messages import RelativePose, VelocitySetpoint
 
-__all__ = ["VelocityHistory", "propagate"]
+__all__ = ["VelocityHistory", "constant_motion", "propagate"]
+
+
+def _advance(yaw: float, v: VelocitySetpoint, h: float) -> tuple[float, float, float, float]:
+    """Displacement (in the frame where the start heading is ``yaw``) and new heading
+    after ``h`` s at velocity ``v`` held constant in the moving frame."""
+    w = v.wz_rad_s
+    if abs(w * h) < 1e-9:
+        c, s = math.cos(yaw) * h, math.sin(yaw) * h
+    else:  # integral of R(yaw + w tau) over [0, h]: [[c, -s], [s, c]]
+        c = (math.sin(yaw + w * h) - math.sin(yaw)) / w
+        s = -(math.cos(yaw + w * h) - math.cos(yaw)) / w
+    return (c * v.vx_m_s - s * v.vy_m_s, s * v.vx_m_s + c * v.vy_m_s, v.vz_m_s * h,
+            yaw + w * h)
+
+
+def constant_motion(velocity: VelocitySetpoint, duration_s: float) -> RelativePose:
+    """Pose after ``duration_s`` of a frame moving at ``velocity`` held in its own axes.
+
+    x, y, z in m, yaw in rad, expressed in the frame's starting pose.
+    """
+    x, y, z, yaw = _advance(0.0, velocity, duration_s)
+    return RelativePose(x, y, z, float(wrap_angle(yaw)))
 
 
 class VelocityHistory:
@@ -85,25 +112,25 @@ class VelocityHistory:
             hi = min(self._t[i + 1] if i + 1 < n else math.inf, t_to_s)
             if hi <= lo:
                 continue
-            v, h = self._v[i], hi - lo
-            w = v.wz_rad_s
-            if abs(w * h) < 1e-9:
-                c, s = math.cos(yaw) * h, math.sin(yaw) * h
-            else:  # integral of R(yaw + w tau) over [0, h]: [[S, -C], [C, S]]
-                c = (math.sin(yaw + w * h) - math.sin(yaw)) / w
-                s = -(math.cos(yaw + w * h) - math.cos(yaw)) / w
-            x += c * v.vx_m_s - s * v.vy_m_s
-            y += s * v.vx_m_s + c * v.vy_m_s
-            z += v.vz_m_s * h
-            yaw += w * h
+            dx, dy, dz, yaw = _advance(yaw, self._v[i], hi - lo)
+            x, y, z = x + dx, y + dy, z + dz
         return RelativePose(x, y, z, float(wrap_angle(yaw)))
 
 
-def propagate(uav_in_pattern: RelativePose, motion: RelativePose) -> RelativePose:
-    """``T_p_s(now) = T_p_s(capture) * T_s(capture)_s(now)`` as 4-DOF poses.
+def propagate(uav_in_pattern: RelativePose, motion: RelativePose,
+              carried_motion: RelativePose | None = None) -> RelativePose:
+    """``T_p_s(now) = T_p_s(capture) * inv(M_c) * M_s`` as 4-DOF poses.
 
-    ``uav_in_pattern``: estimated ``T_p_s`` at capture; ``motion``: the UAV's own
-    motion since then (:meth:`VelocityHistory.motion`). Returns ``T_p_s`` now.
+    ``uav_in_pattern``: estimated ``T_p_s`` at capture. ``motion`` ``M_s``: the
+    UAV's own motion since then, pose of ``s(now)`` in ``s(capture)``
+    (:meth:`VelocityHistory.motion`). ``carried_motion`` ``M_c``: how ``s`` would
+    have moved over the same interval had it been fixed to the pattern, i.e. the
+    pattern's motion seen from ``s`` (None: the pattern stood still). Exact:
+    with ``M_p`` the pattern's own motion, ``M_c = T_s_p M_p T_p_s``, and
+    ``inv(M_p) T_p_s M_s = T_p_s inv(M_c) M_s``. Returns ``T_p_s`` now.
     """
-    T = transform_from_relative_pose(uav_in_pattern) @ transform_from_relative_pose(motion)
+    T = transform_from_relative_pose(uav_in_pattern)
+    if carried_motion is not None:
+        T = T @ invert_transform(transform_from_relative_pose(carried_motion))
+    T = T @ transform_from_relative_pose(motion)
     return relative_pose_from_transform(np.asarray(T))
