@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.pattern import Pattern
+from perch.vision.refine import refine_corners_from_edges
 
 __all__ = [
     "Detections",
@@ -49,6 +50,9 @@ class DetectorConfig:
     """Detector tuning; the defaults are tuned for the paper's pattern and camera.
 
     tracking : search around the last detection first.
+    refine_edges : refine corners from the marker edges
+        (:func:`perch.vision.refine.refine_corners_from_edges`, unbiased)
+        instead of OpenCV's ``CORNER_REFINE_SUBPIX`` (biased inwards).
     roi_margin : margin added on each side of the predicted pattern outline,
         as a fraction of the outline's larger side.
     roi_margin_min_px : the smallest margin, pixels.
@@ -64,6 +68,7 @@ class DetectorConfig:
     """
 
     tracking: bool = True
+    refine_edges: bool = True
     roi_margin: float = 0.4
     roi_margin_min_px: float = 24.0
     upsample_below_px: float = 22.0
@@ -147,10 +152,9 @@ class MarkerDetector:
         self.pattern = pattern
         self.config = config or DetectorConfig()
         params = cv2.aruco.DetectorParameters()
-        params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-        params.cornerRefinementWinSize = 3
-        params.cornerRefinementMaxIterations = 30
-        params.cornerRefinementMinAccuracy = 0.01
+        # Corners are refined from the marker edges afterwards (perch.vision.refine).
+        params.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_NONE if self.config.refine_edges
+                                         else cv2.aruco.CORNER_REFINE_SUBPIX)
         params.minMarkerPerimeterRate = self.config.min_marker_perimeter_rate
         params.adaptiveThreshWinSizeMin = self.config.adaptive_window_min_px
         params.adaptiveThreshWinSizeMax = self.config.adaptive_window_max_px
@@ -182,9 +186,19 @@ class MarkerDetector:
         ordered = tuple(markers[i] for i in sorted(markers))
         return Detections(ordered, tuple(sorted(unknown)), strategy)
 
+    def _refined(self, gray: NDArray[np.uint8], detections: Detections) -> Detections:
+        if not self.config.refine_edges:
+            return detections
+        cells = self.pattern.marker_bits + 2
+        markers = tuple(MarkerDetection(m.marker_id,
+                                        refine_corners_from_edges(gray, m.corners_px, cells))
+                        for m in detections.markers)
+        return Detections(markers, detections.unknown_ids, detections.strategy)
+
     def detect_full(self, gray: NDArray[np.uint8]) -> Detections:
+        """Detect in the whole image at full resolution (no tracking)."""
         corners, ids = self._run(gray)
-        return self._split(corners, ids, "full")
+        return self._refined(gray, self._split(corners, ids, "full"))
 
     def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None
                ) -> Detections:
@@ -193,7 +207,7 @@ class MarkerDetector:
             return self.detect_full(gray)
         tracked = self._detect_window(gray, prediction)
         if tracked is not None and prediction.expected_ids <= set(tracked.ids):
-            return tracked
+            return self._refined(gray, tracked)
         return self.detect_full(gray)
 
     def _detect_window(self, gray: NDArray[np.uint8], prediction: Prediction
@@ -227,12 +241,6 @@ class MarkerDetector:
             small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
             corners, ids = self._run(small)
             corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
-            if corners:
-                stacked = np.vstack(corners).astype(np.float32).reshape(-1, 1, 2)
-                criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-                cv2.cornerSubPix(window, stacked, (5, 5), (-1, -1), criteria)
-                refined = stacked.reshape(-1, 4, 2).astype(np.float64)
-                corners = list(refined)
             strategy = "roi-down"
         else:
             corners, ids = self._run(window)

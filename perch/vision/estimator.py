@@ -60,19 +60,24 @@ class EstimatorConfig:
     max_tilt_deg : a marker whose kept IPPE plane is tilted more than this
         from level is rejected (the platform is level; only the ``paper``
         method uses per-marker orientation, but both use this gate).
-    outlier_distance_fraction : a marker whose own pattern position differs
-        from the median of all markers by more than this fraction of the
-        height (plus ``outlier_distance_min_m``) is rejected.
+    outlier_xy_fraction, outlier_z_fraction : a marker whose own pattern
+        position differs from the median of all markers by more than this
+        fraction of the height (plus ``outlier_distance_min_m``) horizontally,
+        or vertically, is rejected. Per-marker IPPE is good horizontally and
+        poor in depth for small markers (measured on rendered views up to 4 m:
+        99th percentile 0.4 % of the height horizontally, 2.7 % vertically).
     outlier_yaw_deg : the same for yaw, degrees.
-    max_residual_px : after the joint fit, a marker whose RMS corner residual
-        exceeds this (and 4x the median) is dropped and the fit redone.
+    max_residual_px : after the joint fit, the marker with the largest RMS
+        corner residual is dropped and the fit redone while that residual
+        exceeds this (pixels).
     detector : detection tuning.
     """
 
     method: Literal["board", "paper"] = "board"
     max_tilt_deg: float = 30.0
-    outlier_distance_fraction: float = 0.08
-    outlier_distance_min_m: float = 0.03
+    outlier_xy_fraction: float = 0.02
+    outlier_z_fraction: float = 0.08
+    outlier_distance_min_m: float = 0.02
     outlier_yaw_deg: float = 10.0
     max_residual_px: float = 2.5
     detector: DetectorConfig = field(default_factory=DetectorConfig)
@@ -81,7 +86,8 @@ class EstimatorConfig:
         if self.method not in METHODS:
             raise ValueError(f"EstimatorConfig.method must be one of {METHODS}, "
                              f"got {self.method!r}")
-        for name in ("max_tilt_deg", "outlier_distance_fraction", "outlier_distance_min_m",
+        for name in ("max_tilt_deg", "outlier_xy_fraction", "outlier_z_fraction",
+                     "outlier_distance_min_m",
                      "outlier_yaw_deg", "max_residual_px"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -234,10 +240,12 @@ class PoseEstimator:
             center = np.median(positions, axis=0)
             yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
         height = abs(float(center[2]))
-        limit = cfg.outlier_distance_min_m + cfg.outlier_distance_fraction * height
+        limit_xy = cfg.outlier_distance_min_m + cfg.outlier_xy_fraction * height
+        limit_z = cfg.outlier_distance_min_m + cfg.outlier_z_fraction * height
         for i, p, y in zip(ids, positions, yaws, strict=True):
             dyaw = abs(math.remainder(y - yaw_c, 2 * math.pi))
-            if np.linalg.norm(p - center) > limit or dyaw > math.radians(cfg.outlier_yaw_deg):
+            if (np.linalg.norm(p[:2] - center[:2]) > limit_xy or abs(p[2] - center[2]) > limit_z
+                    or dyaw > math.radians(cfg.outlier_yaw_deg)):
                 rejected.add(i)
         return rejected
 
@@ -252,8 +260,7 @@ class PoseEstimator:
                 return T_s_p, used, dropped
             per_marker = np.sqrt((residuals.reshape(-1, 4) ** 2).mean(axis=1))
             worst = int(np.argmax(per_marker))
-            median = float(np.median(per_marker))
-            if per_marker[worst] <= max(self.config.max_residual_px, 4.0 * median):
+            if per_marker[worst] <= self.config.max_residual_px:
                 return T_s_p, used, dropped
             dropped.add(used[worst].marker_id)
             used = used[:worst] + used[worst + 1:]
