@@ -47,6 +47,7 @@ from perch.sim.ground import GroundTexture, default_ground
 __all__ = ["RenderError", "Renderer", "motion_blur_kernel"]
 
 
+#: Mip level k serves 2**(k - _MIP_SWITCH) to 2**(k + _MIP_SWITCH) level-0 texels per pixel.
 _MIP_SWITCH = 0.5
 
 
@@ -372,7 +373,7 @@ class Renderer:
                  platform_size_m: tuple[float, float] = (0.50, 0.56),
                  pattern_m_per_texel: float = 2.5e-4, board_gray: int = 230,
                  ink_gray: int = 25, sky_gray: int = 200, near_m: float = 1e-3,
-                 ground_margin_m: float = 6.0) -> None:
+                 ground_margin_m: float = 6.0, ground_max_downscale: int = 2) -> None:
         if not isinstance(camera, CameraModel):
             raise RenderError(f"camera must be a CameraModel, got {type(camera).__name__}")
         size = tuple(float(v) for v in platform_size_m)
@@ -398,6 +399,9 @@ class Renderer:
         self.ground = ground if ground is not None else default_ground()
         self.platform_size_m = (size[0], size[1])
         self.sky_gray = int(sky_gray)
+        if ground_max_downscale not in (0, 1, 2, 3):
+            raise RenderError(f"ground_max_downscale must be 0 to 3, got {ground_max_downscale!r}")
+        self.ground_max_downscale = int(ground_max_downscale)
         self.near_m = float(near_m)
         self._ground = _ground_plane(self.ground, ground_margin_m)
         self._platform = _platform_plane(pattern, self.platform_size_m, pattern_m_per_texel,
@@ -552,15 +556,45 @@ class Renderer:
         plane = self._ground
         n = len(plane.levels)
         root = math.sqrt(abs(np.linalg.det(plane.texel_from_plane(0) @ G)))
-        far = (root / 2.0 ** (n - 0.5)) ** (2.0 / 3.0)
-        exact = bool(inv_depth.min() > far)
-        if not exact:
+        far = (root / 2.0 ** (n - 1 + _MIP_SWITCH)) ** (2.0 / 3.0)
+        if inv_depth.min() > far:
+            # Magnified ground (at most one texel per pixel even on a 2**j coarser canvas):
+            # render it on that canvas, then upsample; it cannot hold more detail.
+            s_max = root * float(inv_depth.min()) ** -1.5
+            j = 0
+            while j < self.ground_max_downscale and s_max * 2.0 ** (j + 1) <= 1.0:
+                j += 1
+            if j > 0:
+                self._draw_ground_downscaled(image, G, 2**j)
+                return
+        else:
             image[...] = self._ground_mean
             sky = _clip_halfplane(rect, -G[2])
             if len(sky) >= 3:
                 points = np.rint(sky * 16.0).astype(np.int32)
                 cv2.fillConvexPoly(image, points, self.sky_gray, lineType=cv2.LINE_8, shift=4)
         _draw_plane(image, (0, 0), plane, G, rect, True, far)
+
+    def _draw_ground_downscaled(self, image: NDArray[np.uint8], G: NDArray[np.float64],
+                                factor: int) -> None:
+        """The ground on a canvas ``factor`` times coarser, upsampled bilinearly.
+
+        Canvas pixel i (with one pixel of margin) has its centre on image pixel
+        ``factor * (i - 1) + (factor - 1) / 2``, which is the pixel-centre
+        convention of ``cv2.resize``; the margin keeps the upsampling exact at
+        the image borders.
+        """
+        height, width = image.shape
+        w_low = -(-width // factor) + 2
+        h_low = -(-height // factor) + 2
+        off = (factor - 1) / 2.0 - factor
+        S = np.array([[factor, 0.0, off], [0.0, factor, off], [0.0, 0.0, 1.0]])
+        G_low = G @ S
+        low = np.empty((h_low, w_low), np.uint8)
+        rect = _rect_polygon(-0.5, -0.5, w_low - 0.5, h_low - 0.5)
+        _draw_plane(low, (0, 0), self._ground, G_low, rect, True, 0.0)
+        up = cv2.resize(low, (w_low * factor, h_low * factor), interpolation=cv2.INTER_LINEAR)
+        image[...] = up[factor:factor + height, factor:factor + width]
 
     def _draw_platform(self, image: NDArray[np.uint8], T_w_c: NDArray[np.float64],
                        T_w_p: NDArray[np.float64]) -> None:
