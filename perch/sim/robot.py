@@ -281,10 +281,11 @@ def segments_from_dicts(entries: Sequence[Mapping[str, Any]]) -> tuple[Segment, 
     return tuple(out)
 
 
-def _entry_speed(segment: Segment | None) -> float:
-    """The speed a segment wants at its start (0 for stop, end or teleop)."""
+def _entry_velocity(segment: Segment | None) -> float:
+    """The forward speed a segment wants at its start, signed (negative = reverse;
+    0 for stop, waypoints, teleop or the end of the script)."""
     if isinstance(segment, Straight):
-        return abs(segment.speed_m_s)
+        return segment.speed_m_s
     if isinstance(segment, Arc | Circle):
         return segment.speed_m_s
     return 0.0
@@ -364,7 +365,7 @@ class Robot:
         while self._index < len(self.segments):
             seg = self.segments[self._index]
             nxt = self.segments[self._index + 1] if self._index + 1 < len(self.segments) else None
-            cmd = self._segment_command(seg, _entry_speed(nxt))
+            cmd = self._segment_command(seg, _entry_velocity(nxt))
             if cmd is not None:
                 return cmd
             self._index += 1
@@ -372,13 +373,16 @@ class Robot:
             self._wp = 0
         return (0.0, None, 0.0)
 
-    def _brake_speed(self, speed: float, remaining_m: float, next_speed: float) -> float:
-        """Speed that still ends a bounded segment at ``next_speed`` (a braking ramp)."""
-        v_end = min(speed, next_speed)
+    def _brake_speed(self, speed: float, remaining_m: float, next_velocity: float,
+                     reverse: bool = False) -> float:
+        """Speed (magnitude) that still ends a bounded segment at the next segment's
+        speed (a braking ramp); 0 at the end if the next one drives the other way."""
+        same_way = (next_velocity < 0) == reverse and next_velocity != 0
+        v_end = min(speed, abs(next_velocity)) if same_way else 0.0
         return min(speed, math.sqrt(v_end * v_end
                                     + 2.0 * self.config.accel_max_m_s2 * max(remaining_m, 0.0)))
 
-    def _segment_command(self, seg: Segment, next_speed: float,
+    def _segment_command(self, seg: Segment, next_velocity: float,
                          ) -> tuple[float, float | None, float] | None:
         eps = 1e-4
         if isinstance(seg, Stop):
@@ -394,10 +398,14 @@ class Robot:
                     return None
             else:
                 assert seg.distance_m is not None
-                remaining = seg.distance_m - self._seg_dist
+                # Progress along the segment's own direction (braking the wrong way first
+                # does not count).
+                travelled = self._seg_dist if seg.speed_m_s > 0 else -self._seg_dist
+                remaining = seg.distance_m - travelled
                 if remaining <= eps:
                     return None
-                speed = self._brake_speed(speed, remaining, next_speed)
+                speed = self._brake_speed(speed, remaining, next_velocity,
+                                          reverse=seg.speed_m_s < 0)
             return (math.copysign(speed, seg.speed_m_s), 0.0, 0.0)
         if isinstance(seg, Arc):
             curvature = 1.0 / seg.radius_m
@@ -407,10 +415,11 @@ class Robot:
                     return None
             else:
                 assert seg.angle_rad is not None
-                remaining = (seg.angle_rad - self._seg_angle) * abs(seg.radius_m)
+                turned = self._seg_angle if seg.radius_m > 0 else -self._seg_angle
+                remaining = (seg.angle_rad - turned) * abs(seg.radius_m)
                 if remaining <= eps:
                     return None
-                speed = self._brake_speed(speed, remaining, next_speed)
+                speed = self._brake_speed(speed, remaining, next_velocity)
             return (speed, curvature, 0.0)
         if isinstance(seg, Waypoints):
             tolerance = self.config.waypoint_tolerance_m
@@ -425,7 +434,7 @@ class Robot:
             error = float(wrap_angle(math.atan2(py - self._y, px - self._x) - self._heading))
             speed = seg.speed_m_s * max(0.0, math.cos(error))
             if self._wp == len(seg.points) - 1:
-                speed = self._brake_speed(speed, dist - 0.5 * tolerance, next_speed)
+                speed = self._brake_speed(speed, dist - 0.5 * tolerance, next_velocity)
             return (speed, None, self.config.heading_gain_1_s * error)
         raise TypeError(f"unknown segment {seg!r}")
 
@@ -463,8 +472,8 @@ class Robot:
         self._n += 1
         self._t = self._t0 + self._n * dt
         self._seg_t += dt
-        self._seg_dist += abs(v) * dt
-        self._seg_angle += abs(w) * dt
+        self._seg_dist += v * dt  # signed: forward +
+        self._seg_angle += w * dt  # signed: counter-clockwise +
 
     # ------------------------------------------------------------------ outputs
 
