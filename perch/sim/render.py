@@ -146,7 +146,9 @@ class _MipPlane:
     row, counted from the array's first texel after ``pad[k]`` texels of wrapped
     margin) has its centre at ``x = x_min_m + (j + 0.5) * m_per_texel * 2**k``,
     ``y = y_max_m - (i + 0.5) * m_per_texel * 2**k`` in the plane's frame.
-    ``period`` (cols, rows) per level for a texture repeated infinitely, else None.
+    ``period`` (cols, rows) per level for a texture repeated infinitely, else None;
+    then ``tiles`` holds each level without its margin (period-exact
+    ``BORDER_WRAP``, for views that do not fit in the margin).
     """
 
     levels: tuple[NDArray[np.uint8], ...]
@@ -156,6 +158,7 @@ class _MipPlane:
     pad: tuple[int, ...]
     period: tuple[tuple[int, int], ...] | None
     border_mode: int
+    tiles: tuple[NDArray[np.uint8], ...] | None = None
 
     def texel_from_plane(self, k: int) -> NDArray[np.float64]:
         """(3, 3) affine map from plane ``(x, y, 1)`` to level-k array indices ``(u, v, 1)``."""
@@ -196,7 +199,7 @@ def _ground_plane(ground: GroundTexture, margin_m: float) -> _MipPlane:
         periods.append((cols, rows))
     rows0 = ground.image.shape[0]
     return _MipPlane(tuple(levels), ground.m_per_texel, 0.0, rows0 * ground.m_per_texel,
-                     tuple(pads), tuple(periods), cv2.BORDER_WRAP)
+                     tuple(pads), tuple(periods), cv2.BORDER_WRAP, tuple(raw))
 
 
 def _coverage_1d(edges_m: NDArray[np.float64], t0_m: float, texel_m: float, n: int,
@@ -280,12 +283,19 @@ def _draw_plane(out: NDArray[np.uint8], origin: tuple[int, int], plane: _MipPlan
 
     G : image pixel -> plane homography from :func:`_plane_from_image` (third
         component = inverse depth).
-    region : convex polygon (image pixels) where the plane may be drawn; pixels
-        outside it are left untouched when ``region_is_exact`` is False... and
-        drawn (the texture border decides) when True.
+    region : convex polygon (image pixels) where the plane is drawn.
+    region_is_exact : True if the whole bounding box of ``region`` may be
+        written (the region is the whole buffer, or the texture is transparent
+        outside it); False masks the writes to the region's polygon.
     lowest_inv_depth : the coarsest level stops at this inverse depth (1/m).
-    Bands of equal mip level are drawn from the coarsest to the finest, each a
-    little wider than its own range so that they leave no gap.
+
+    The footprint's area depends on the depth only, so bands of equal mip level
+    (by the footprint's geometric mean, ``sqrt(det J)`` texels per pixel) lie
+    between lines parallel to the horizon. They are drawn from the coarsest to
+    the finest, each a little wider than its range so that they leave no gap.
+    A band seen obliquely takes the level of its footprint's longer axis at its
+    centroid (the largest singular value of ``J``), as GPU mip-mapping does,
+    so that grazing views blur instead of aliasing.
     """
     height, width = out.shape[:2]
     ox, oy = origin
@@ -308,7 +318,8 @@ def _draw_plane(out: NDArray[np.uint8], origin: tuple[int, int], plane: _MipPlan
     while k_hi < n_levels - 1 and bounds[k_hi] >= lowest:
         k_hi += 1
     slack = 2.0 * math.hypot(inv_depth[0], inv_depth[1])  # two pixels of inverse depth
-    for k in range(k_hi, k_lo - 1, -1):
+    for band in range(k_hi, k_lo - 1, -1):
+        k = band
         lower = max(lowest_inv_depth, bounds[k]) if k < n_levels - 1 else lowest_inv_depth
         upper = bounds[k - 1] + slack if k > 0 else math.inf
         poly = _clip_halfplane(local, inv_depth, lower)
@@ -321,10 +332,16 @@ def _draw_plane(out: NDArray[np.uint8], origin: tuple[int, int], plane: _MipPlan
         if box is None:
             continue
         bx0, by0, bx1, by1 = box
+        centroid = poly.mean(axis=0) + np.array([ox, oy])
+        k = max(k, _level_of_longer_axis(plane, G, centroid, n_levels))
         M = plane.texel_from_plane(k) @ G @ _translation(ox + bx0, oy + by0)
-        if plane.period is not None:
-            M = _wrap_shift(M, poly - (bx0, by0), plane.period[k], plane.pad[k])
-        warped = cv2.warpPerspective(plane.levels[k], M, (bx1 - bx0, by1 - by0),
+        source = plane.levels[k]
+        if plane.period is not None and plane.tiles is not None:
+            M, inside = _wrap_shift(M, poly - (bx0, by0), plane.period[k], source.shape)
+            if not inside:  # wrap on the bare tile: exact period, OpenCV's slow path
+                source = plane.tiles[k]
+                M = _translation(-plane.pad[k], -plane.pad[k]) @ M
+        warped = cv2.warpPerspective(source, M, (bx1 - bx0, by1 - by0),
                                      flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                                      borderMode=plane.border_mode, borderValue=0)
         view = out[by0:by1, bx0:bx1]
@@ -334,18 +351,40 @@ def _draw_plane(out: NDArray[np.uint8], origin: tuple[int, int], plane: _MipPlan
             view[...] = warped
 
 
+def _level_of_longer_axis(plane: _MipPlane, G: NDArray[np.float64], pixel: NDArray[np.float64],
+                          n_levels: int) -> int:
+    """Mip level for the longer axis of the footprint at an image pixel."""
+    M = plane.texel_from_plane(0) @ G
+    q = M @ np.array([pixel[0], pixel[1], 1.0])
+    if q[2] <= 0:
+        return n_levels - 1
+    uv = q[:2] / q[2]
+    J = (M[:2, :2] - np.outer(uv, M[2, :2])) / q[2]
+    sigma_max = float(np.linalg.norm(J, 2))
+    if sigma_max <= 0:
+        return 0
+    return int(min(n_levels - 1, max(0, math.floor(math.log2(sigma_max) + _MIP_SWITCH))))
+
+
 def _wrap_shift(M: NDArray[np.float64], poly: NDArray[np.float64], period: tuple[int, int],
-                pad: int) -> NDArray[np.float64]:
+                shape: tuple[int, ...]) -> tuple[NDArray[np.float64], bool]:
     """Shift a periodic texture's coordinates by whole periods so that the polygon's
-    texels start just inside the wrapped margin (fast path of the warp, small ints)."""
+    texels start at the padded array's first texels (fast path of the warp, small ints).
+
+    Returns the shifted map and whether all the polygon's texels (and their
+    bilinear neighbours) then lie inside the padded array of ``shape``.
+    """
     q = np.column_stack([poly, np.ones(len(poly))]) @ M.T
     uv = q[:, :2] / q[:, 2:3]
     shift = []
-    for axis in range(2):
+    inside = True
+    for axis, size in ((0, shape[1]), (1, shape[0])):
         n = period[axis]
-        lo = float(uv[:, axis].min())
-        shift.append(-math.floor((lo + pad) / n) * n)
-    return _translation(shift[0], shift[1]) @ M
+        lo, hi = float(uv[:, axis].min()), float(uv[:, axis].max())
+        d = -math.floor((lo - 1.0) / n) * n  # the smallest lo + d >= 1 (bilinear neighbour)
+        shift.append(d)
+        inside = inside and lo + d >= 1.0 and hi + d <= size - 2.0
+    return _translation(shift[0], shift[1]) @ M, inside
 
 
 # ---------------------------------------------------------------------------
