@@ -63,6 +63,14 @@ def test_default_file_documents_every_parameter() -> None:
     assert config.angle_max_deg == 30.0
 
 
+def test_every_parameter_is_documented() -> None:
+    doc = (DATA_FILE.parents[2] / "docs" / "simulator-models.md").read_text()
+    for name in MultirotorConfig.__dataclass_fields__:
+        assert f"`{name}`" in doc, name
+    for name in RobotConfig.__dataclass_fields__:
+        assert f"`{name}`" in doc, name
+
+
 def test_config_refuses_unknown_nonfinite_and_nonpositive_naming_the_field(
         tmp_path: Path) -> None:
     base = MultirotorConfig.default()
