@@ -393,3 +393,18 @@ def test_world_refuses_mismatched_time_steps() -> None:
     wind = Wind(WindConfig(), config.dt_s, rng)
     with pytest.raises(ValueError, match="robot dt_s"):
         World(config, robot, wind, rng)
+
+
+def test_takeoff_from_a_moving_platform_leaves_it_behind() -> None:
+    world = make_world((Straight(speed_m_s=1.0, duration_s=30.0),))
+    world.advance(2.0)
+    start = world.vehicle.position_w
+    assert world.vehicle.state.velocity_w[:2] == pytest.approx(world.robot.state.velocity_w)
+    assert world.vehicle.takeoff(3.0)
+    world.advance(8.0)
+    v = world.vehicle
+    assert v.mode is FlightMode.GUIDED and v.height_above_home_m == pytest.approx(3.0, abs=0.05)
+    # Lifted off carrying the robot's speed, then braked and holds its position in w.
+    assert math.hypot(*v.state.velocity_w[:2]) < 0.05
+    assert math.hypot(v.position_w[0] - start[0], v.position_w[1] - start[1]) < 2.0
+    assert world.uav_in_pattern().y_m < -5.0  # the robot drove on
