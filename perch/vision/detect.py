@@ -13,10 +13,11 @@ Strategies, chosen per frame from where the pattern was last seen:
 - ``roi-down``: the window downscaled by 2 when every marker in view is large
   (low altitude); corners are then refined on the full-resolution image.
 
-A tracked strategy is accepted only if it finds every pattern marker the
-previous frame found that is still predicted fully inside the image;
-otherwise the frame is detected again with ``full``, so tracking never loses
-a marker that a full-image detection of the same frame finds.
+A tracked strategy is accepted only if it confirms the prediction (it finds
+the largest marker of the previous frame, and every marker near where it was
+predicted): the window then holds the whole pattern, so a full-image
+detection could not find a pattern marker that the window missed. Otherwise
+the frame is detected again with ``full``.
 
 Corners are in full-resolution pixel coordinates (pixel centres at integer
 coordinates, OpenCV), ArUco order (top-left, top-right, bottom-right,
@@ -34,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.pattern import Pattern
-from perch.vision.refine import refine_corners_from_edges
+from perch.vision.refine import refine_markers_from_edges
 
 __all__ = [
     "Detections",
@@ -61,8 +62,12 @@ class DetectorConfig:
     upsample_factor : the upsampling factor for ``roi-up``.
     downscale_above_px : detect on a half-size window when the smallest
         marker expected in view has a side longer than this (pixels).
-    min_marker_perimeter_rate : ArUco ``minMarkerPerimeterRate`` (relative to
-        the larger image side); lowered from 0.03 to find far markers.
+    min_marker_perimeter_px : the smallest marker perimeter searched for in
+        a full-image detection, pixels (OpenCV's default ``minMarkerPerimeterRate``
+        of 0.03 is 25 px on an 848 px image; 20 px reaches a 5 px marker).
+        In a tracked window it is set from the predicted marker sizes instead
+        (``window_perimeter_fraction`` of the smallest predicted perimeter,
+        at least 16 px), so the window does not drown in noise contours.
     adaptive_window_min_px / _max_px / _step_px : ArUco adaptive threshold
         window sizes.
     """
@@ -74,14 +79,16 @@ class DetectorConfig:
     upsample_below_px: float = 22.0
     upsample_factor: float = 3.0
     downscale_above_px: float = 90.0
-    min_marker_perimeter_rate: float = 0.01
+    min_marker_perimeter_px: float = 20.0
+    window_perimeter_fraction: float = 0.4
     adaptive_window_min_px: int = 3
     adaptive_window_max_px: int = 23
     adaptive_window_step_px: int = 10
 
     def __post_init__(self) -> None:
         for name in ("roi_margin", "roi_margin_min_px", "upsample_below_px", "upsample_factor",
-                     "downscale_above_px", "min_marker_perimeter_rate"):
+                     "downscale_above_px", "min_marker_perimeter_px",
+                     "window_perimeter_fraction"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
@@ -155,7 +162,6 @@ class MarkerDetector:
         # Corners are refined from the marker edges afterwards (perch.vision.refine).
         params.cornerRefinementMethod = (cv2.aruco.CORNER_REFINE_NONE if self.config.refine_edges
                                          else cv2.aruco.CORNER_REFINE_SUBPIX)
-        params.minMarkerPerimeterRate = self.config.min_marker_perimeter_rate
         params.adaptiveThreshWinSizeMin = self.config.adaptive_window_min_px
         params.adaptiveThreshWinSizeMax = self.config.adaptive_window_max_px
         params.adaptiveThreshWinSizeStep = self.config.adaptive_window_step_px
@@ -163,7 +169,12 @@ class MarkerDetector:
         self._params = params
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
 
-    def _run(self, gray: NDArray[Any]) -> tuple[list[NDArray[np.float64]], list[int]]:
+    def _run(self, gray: NDArray[Any], min_perimeter_px: float
+             ) -> tuple[list[NDArray[np.float64]], list[int]]:
+        rate = min_perimeter_px / max(gray.shape[:2])
+        if rate != self._params.minMarkerPerimeterRate:
+            self._params.minMarkerPerimeterRate = rate
+            self._detector.setDetectorParameters(self._params)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
             return [], []
@@ -189,15 +200,18 @@ class MarkerDetector:
     def _refined(self, gray: NDArray[np.uint8], detections: Detections) -> Detections:
         if not self.config.refine_edges:
             return detections
+        if not detections.markers:
+            return detections
         cells = self.pattern.marker_bits + 2
-        markers = tuple(MarkerDetection(m.marker_id,
-                                        refine_corners_from_edges(gray, m.corners_px, cells))
-                        for m in detections.markers)
+        refined = refine_markers_from_edges(
+            gray, np.array([m.corners_px for m in detections.markers]), cells)
+        markers = tuple(MarkerDetection(m.marker_id, c)
+                        for m, c in zip(detections.markers, refined, strict=True))
         return Detections(markers, detections.unknown_ids, detections.strategy)
 
     def detect_full(self, gray: NDArray[np.uint8]) -> Detections:
         """Detect in the whole image at full resolution (no tracking)."""
-        corners, ids = self._run(gray)
+        corners, ids = self._run(gray, self.config.min_marker_perimeter_px)
         return self._refined(gray, self._split(corners, ids, "full"))
 
     def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None
@@ -206,9 +220,34 @@ class MarkerDetector:
         if prediction is None or not self.config.tracking or len(prediction.outline_px) == 0:
             return self.detect_full(gray)
         tracked = self._detect_window(gray, prediction)
-        if tracked is not None and prediction.expected_ids <= set(tracked.ids):
+        if tracked is not None and self._confirms(tracked, prediction):
             return self._refined(gray, tracked)
         return self.detect_full(gray)
+
+    def _confirms(self, tracked: Detections, prediction: Prediction) -> bool:
+        """True when the window's detections prove the prediction right.
+
+        The window holds the whole predicted pattern plus a margin, so once a
+        marker is found where it was predicted (within the margin), every
+        other marker of the pattern lies inside the window too, and a
+        full-image detection cannot find one that the window missed. If the
+        largest marker seen last frame is missing, or a marker is far from its
+        prediction, the pattern moved more than predicted: search the full image.
+        """
+        if not prediction.expected_ids:
+            return bool(tracked.markers)
+        largest = max(prediction.expected_ids, key=lambda i: self.pattern.by_id[i].side_m)
+        found = {m.marker_id: m for m in tracked.markers}
+        if largest not in found:
+            return False
+        for marker_id, m in found.items():
+            predicted = prediction.marker_corners_px.get(marker_id)
+            if predicted is None:
+                continue
+            side = float(np.linalg.norm(predicted[0] - predicted[1]))
+            if np.abs(m.corners_px - predicted).max() > max(0.5 * side, 8.0):
+                return False
+        return True
 
     def _detect_window(self, gray: NDArray[np.uint8], prediction: Prediction
                        ) -> Detections | None:
@@ -231,19 +270,20 @@ class MarkerDetector:
                 sides.append(float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).mean()))
         if not sides:
             return None
+        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * min(sides))
         if max(sides) < cfg.upsample_below_px and cfg.upsample_factor > 1:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            corners, ids = self._run(big)
+            corners, ids = self._run(big, min_perimeter * f)
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
         elif min(sides) > cfg.downscale_above_px:
             small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-            corners, ids = self._run(small)
+            corners, ids = self._run(small, min_perimeter * 0.5)
             corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
             strategy = "roi-down"
         else:
-            corners, ids = self._run(window)
+            corners, ids = self._run(window, min_perimeter)
             strategy = "roi"
         offset = np.array([x0, y0], dtype=np.float64)
         return self._split([c + offset for c in corners], ids, strategy)

@@ -194,10 +194,15 @@ class PoseEstimator:
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
         per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
                            for d in detections.markers if d.marker_id in solutions)
+        # Both views are 4-DOF and exact inverses: the platform is level, so a
+        # residual roll/pitch of the paper's quaternion mean is noise, and
+        # inverting the tilted transform would leak it into x, y (tilt x height).
+        pattern_in_s = relative_pose_from_transform(T_s_p)
         estimate = PoseEstimate(
             t_s=t_s,
-            pattern_in_stabilized=relative_pose_from_transform(T_s_p),
-            uav_in_pattern=relative_pose_from_transform(invert_transform(T_s_p)),
+            pattern_in_stabilized=pattern_in_s,
+            uav_in_pattern=relative_pose_from_transform(
+                invert_transform(transform_from_relative_pose(pattern_in_s))),
             method=cfg.method,
             marker_ids=tuple(d.marker_id for d in used),
             marker_areas_px=tuple(d.area_px for d in used),

@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["refine_corners_from_edges"]
+__all__ = ["refine_corners_from_edges", "refine_markers_from_edges"]
 
 _FRACTIONS = np.linspace(0.12, 0.88, 16)
 
@@ -29,61 +29,76 @@ def refine_corners_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
                               cells: int = 6) -> NDArray[np.float64]:
     """Refine one marker's corners (4, 2) from its 4 edges; returns (4, 2).
 
+    See :func:`refine_markers_from_edges`.
+    """
+    c = np.asarray(corners_px, dtype=np.float64).reshape(1, 4, 2)
+    return refine_markers_from_edges(gray, c, cells)[0]
+
+
+def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.float64],
+                              cells: int = 6) -> NDArray[np.float64]:
+    """Refine the corners (n, 4, 2) of n markers from their edges; returns (n, 4, 2).
+
     cells : marker cells per side including the black border (6 for 4x4).
     The search across each edge reaches half a cell inwards and outwards, so
-    it stays inside the black border and inside the white gap; a marker too
-    small (cells under 1.5 px) or an edge with no contrast keeps its corners.
+    it stays inside the black border and inside the white gap. A marker too
+    small (cells under 1.5 px), with an edge of too little contrast, or whose
+    refined corners move more than half a cell keeps its corners.
+    All markers are sampled with one ``cv2.remap``.
     """
-    c = np.asarray(corners_px, dtype=np.float64).reshape(4, 2)
-    side = float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).mean())
+    c = np.asarray(corners_px, dtype=np.float64).reshape(-1, 4, 2)
+    n_markers = len(c)
+    if n_markers == 0:
+        return c.copy()
+    b = np.roll(c, -1, axis=1)  # edge k runs from corner k to corner k+1
+    side = np.linalg.norm(b - c, axis=2).mean(axis=1)  # (n,)
     cell = side / cells
-    if cell < 1.5:
-        return c
     reach = 0.5 * cell
-    offsets = np.linspace(-reach, reach, max(int(4 * reach) + 1, 7))
-    step = offsets[1] - offsets[0]
-    a = c
-    b = np.roll(c, -1, axis=0)  # edge k runs from corner k to corner k+1
-    direction = (b - a) / np.linalg.norm(b - a, axis=1, keepdims=True)
-    normal = np.column_stack([-direction[:, 1], direction[:, 0]])
-    outwards = np.einsum("ij,ij->i", normal, (a + b) / 2 - c.mean(axis=0)) >= 0
-    normal[~outwards] *= -1.0
-    base = a[:, None, :] + _FRACTIONS[None, :, None] * (b - a)[:, None, :]  # (4, m, 2)
-    pts = base[:, :, None, :] + offsets[None, None, :, None] * normal[:, None, None, :]
-    m, n = len(_FRACTIONS), len(offsets)
-    flat = pts.reshape(4 * m, n, 2).astype(np.float32)
+    n_off = 9
+    unit = np.linspace(-1.0, 1.0, n_off)  # offsets in units of reach
+    direction = (b - c) / np.linalg.norm(b - c, axis=2, keepdims=True)
+    normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # (n, 4, 2)
+    centre = c.mean(axis=1, keepdims=True)
+    outwards = np.einsum("nkj,nkj->nk", normal, (c + b) / 2 - centre) >= 0
+    normal = np.where(outwards[..., None], normal, -normal)
+    m = len(_FRACTIONS)
+    base = c[:, :, None, :] + _FRACTIONS[None, None, :, None] * (b - c)[:, :, None, :]
+    offsets = unit[None, :] * reach[:, None]  # (n, s)
+    pts = (base[:, :, :, None, :]
+           + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
+    flat = pts.reshape(-1, n_off, 2).astype(np.float32)
     profile = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
-                        borderMode=cv2.BORDER_REPLICATE).astype(np.float64)  # (4m, n)
-    dark = profile[:, :2].mean(axis=1)
-    light = profile[:, -2:].mean(axis=1)
+                        borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    profile = profile.reshape(n_markers, 4, m, n_off)
+    dark = profile[..., :2].mean(axis=-1)
+    light = profile[..., -2:].mean(axis=-1)
     level = (dark + light) / 2.0
-    idx = np.argmax(profile >= level[:, None], axis=1)  # first dark-to-light crossing
+    idx = np.argmax(profile >= level[..., None], axis=-1)  # first dark-to-light crossing
     valid = ((light - dark) > 20.0) & (idx > 0)
-    rows = np.arange(4 * m)
-    i1 = np.maximum(idx, 1)
-    p0 = profile[rows, i1 - 1]
-    p1 = profile[rows, i1]
+    i1 = np.maximum(idx, 1)[..., None]
+    p0 = np.take_along_axis(profile, i1 - 1, axis=-1)[..., 0]
+    p1 = np.take_along_axis(profile, i1, axis=-1)[..., 0]
     frac = (level - p0) / np.maximum(p1 - p0, 1e-9)
-    s = offsets[i1 - 1] + frac * step
-    edge_pts = base.reshape(4 * m, 2) + s[:, None] * np.repeat(normal, m, axis=0)
-    lines = []
-    for k in range(4):
-        sel = valid[k * m:(k + 1) * m]
-        if sel.sum() < 4:
-            return c
-        e = edge_pts[k * m:(k + 1) * m][sel]
-        mean = e.mean(axis=0)
-        _, _, vt = np.linalg.svd(e - mean)
-        lines.append((mean, vt[0]))
-    refined = np.empty((4, 2))
-    for k in range(4):
-        # Corner k is where edge k-1 (from corner k-1 to k) meets edge k.
-        (p, d), (q, e) = lines[k - 1], lines[k]
-        A = np.column_stack([d, -e])
-        if abs(np.linalg.det(A)) < 1e-6:
-            return c
-        t = np.linalg.solve(A, q - p)
-        refined[k] = p + t[0] * d
-    if np.abs(refined - c).max() > max(1.5, 0.5 * cell):
-        return c  # the edges disagree with the detection; keep it
-    return refined
+    step = (unit[1] - unit[0]) * reach
+    s = (unit[i1[..., 0] - 1] * reach[:, None, None]) + frac * step[:, None, None]
+    edge_pts = base + s[..., None] * normal[:, :, None, :]  # (n, 4, m, 2)
+    w = valid.astype(np.float64)
+    count = w.sum(axis=-1)  # (n, 4)
+    mean = (edge_pts * w[..., None]).sum(axis=2) / np.maximum(count, 1)[..., None]
+    d = (edge_pts - mean[:, :, None, :]) * w[..., None]
+    cxx = (d[..., 0] ** 2).sum(axis=-1)
+    cyy = (d[..., 1] ** 2).sum(axis=-1)
+    cxy = (d[..., 0] * d[..., 1]).sum(axis=-1)
+    angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
+    line_dir = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (n, 4, 2)
+    # Corner k is where edge k-1 (from corner k-1 to k) meets edge k.
+    p, dp = np.roll(mean, 1, axis=1), np.roll(line_dir, 1, axis=1)
+    q, dq = mean, line_dir
+    det = dp[..., 0] * (-dq[..., 1]) - (-dq[..., 0]) * dp[..., 1]
+    rhs = q - p
+    t = (rhs[..., 0] * (-dq[..., 1]) - (-dq[..., 0]) * rhs[..., 1]) / np.where(
+        np.abs(det) < 1e-6, 1.0, det)
+    refined = p + t[..., None] * dp
+    ok = ((cell >= 1.5) & np.all(count >= 4, axis=1) & np.all(np.abs(det) >= 1e-6, axis=1)
+          & (np.abs(refined - c).max(axis=(1, 2)) <= np.maximum(1.5, 0.5 * cell)))
+    return np.where(ok[:, None, None], refined, c)
