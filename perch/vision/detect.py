@@ -169,12 +169,26 @@ class MarkerDetector:
         self._params = params
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
 
-    def _run(self, gray: NDArray[Any], min_perimeter_px: float
+    def _run(self, gray: NDArray[Any], min_perimeter_px: float,
+             threshold_window_px: int | None = None
              ) -> tuple[list[NDArray[np.float64]], list[int]]:
+        """Run ArUco; ``threshold_window_px`` gives the first of two adaptive
+        threshold windows instead of the configured range."""
+        cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
-        if rate != self._params.minMarkerPerimeterRate:
-            self._params.minMarkerPerimeterRate = rate
-            self._detector.setDetectorParameters(self._params)
+        if threshold_window_px is None:
+            windows = (cfg.adaptive_window_min_px, cfg.adaptive_window_max_px,
+                       cfg.adaptive_window_step_px)
+        else:
+            windows = (threshold_window_px, threshold_window_px + 10, 10)
+        p = self._params
+        if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
+                                                           p.adaptiveThreshWinSizeMax,
+                                                           p.adaptiveThreshWinSizeStep)):
+            p.minMarkerPerimeterRate = rate
+            p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = windows[0], windows[1]
+            p.adaptiveThreshWinSizeStep = windows[2]
+            self._detector.setDetectorParameters(p)
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
             return [], []
@@ -271,19 +285,28 @@ class MarkerDetector:
         if not sides:
             return None
         min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * min(sides))
+        # Two adaptive threshold passes, the first window about 1.5 cells of the
+        # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
+        # markers open), the second 10 px wider, instead of the three passes.
+        cell_px = min(sides) / (self.pattern.marker_bits + 2)
+
+        def threshold_window(scale: float) -> int:
+            size = int(np.clip(1.5 * cell_px * scale, 3, 23))
+            return size if size % 2 else size + 1
+
         if max(sides) < cfg.upsample_below_px and cfg.upsample_factor > 1:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            corners, ids = self._run(big, min_perimeter * f)
+            corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
         elif min(sides) > cfg.downscale_above_px:
             small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-            corners, ids = self._run(small, min_perimeter * 0.5)
+            corners, ids = self._run(small, min_perimeter * 0.5, threshold_window(0.5))
             corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
             strategy = "roi-down"
         else:
-            corners, ids = self._run(window, min_perimeter)
+            corners, ids = self._run(window, min_perimeter, threshold_window(1.0))
             strategy = "roi"
         offset = np.array([x0, y0], dtype=np.float64)
         return self._split([c + offset for c in corners], ids, strategy)

@@ -192,8 +192,11 @@ class PoseEstimator:
         pixels = np.vstack([d.corners_px for d in used])
         T_c_p = invert_transform(T_s_c) @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
-        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
-                           for d in detections.markers if d.marker_id in solutions)
+        solved = [d for d in detections.markers if d.marker_id in solutions]
+        quats = Rotation.from_matrix(
+            np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved])).as_quat()
+        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], q, d.marker_id in rejected)
+                           for d, q in zip(solved, quats, strict=True))
         # Both views are 4-DOF and exact inverses: the platform is level, so a
         # residual roll/pitch of the paper's quaternion mean is noise, and
         # inverting the tilted transform would leak it into x, y (tilt x height).
@@ -213,9 +216,9 @@ class PoseEstimator:
         return estimate, None
 
     @staticmethod
-    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, rejected: bool) -> MarkerPose:
+    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, q: NDArray[np.float64],
+                     rejected: bool) -> MarkerPose:
         p = sol.T_s_p[:3, 3]
-        q = Rotation.from_matrix(sol.T_s_p[:3, :3]).as_quat()
         return MarkerPose(
             marker_id=det.marker_id,
             position_s_m=(float(p[0]), float(p[1]), float(p[2])),
