@@ -176,7 +176,12 @@ def solar_farm_ground(rng: np.random.Generator, size_m: float = 20.48,
     x = ((np.arange(n, dtype=np.float64) + 0.5) * m_per_texel)[None, :]
     y = (tile_m - (np.arange(n, dtype=np.float64) + 0.5) * m_per_texel)[:, None]
 
-    # Position within the row (0..depth is the row) and within the module.
+    # Position within the row (0..depth is the row) and within the module; rows
+    # start 0.3 pitch north of the tile's edge and modules 0.37 module east of
+    # it, so that no line of the layout runs along the seam (any offset keeps
+    # the tile periodic).
+    y = y - 0.3 * pitch_m
+    x = x - 0.37 * module_m
     y_row = np.mod(y, pitch_m)
     in_row = y_row < depth_m
     module_y_m = depth_m / 2.0
@@ -196,7 +201,7 @@ def solar_farm_ground(rng: np.random.Generator, size_m: float = 20.48,
     # Per-module glass brightness (sky reflection varies by module) and a gentle gradient.
     n_rows, n_cols = round(tile_m / pitch_m), round(tile_m / module_m)
     module_gray = 42.0 + 10.0 * rng.standard_normal((n_rows, 2, n_cols))
-    glass = module_gray[row_index, half_index, col_index] + 12.0 * (x_mod / module_m - 0.5) * 0
+    glass = module_gray[row_index, half_index, col_index]
     glass = glass + 8.0 * np.sin(2.0 * np.pi * x / tile_m + 1.0) * np.cos(2.0 * np.pi * y / tile_m)
     glass = glass + 3.0 * rng.standard_normal((n, n))
     cell_x, cell_y = module_m / 6.0, module_y_m / 6.0

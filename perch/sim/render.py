@@ -49,6 +49,10 @@ __all__ = ["RenderError", "Renderer", "motion_blur_kernel"]
 
 #: Mip level k serves 2**(k - _MIP_SWITCH) to 2**(k + _MIP_SWITCH) level-0 texels per pixel.
 _MIP_SWITCH = 0.5
+#: A magnified ground is drawn on a coarser canvas (then upsampled) while that
+#: canvas keeps at least 2 pixels per texel: with fewer, the bilinear
+#: reconstruction of hard texel edges turns into visible steps.
+_CANVAS_TEXELS_PER_PX = 0.5
 
 
 class RenderError(ValueError):
@@ -597,11 +601,12 @@ class Renderer:
         root = math.sqrt(abs(np.linalg.det(plane.texel_from_plane(0) @ G)))
         far = (root / 2.0 ** (n - 1 + _MIP_SWITCH)) ** (2.0 / 3.0)
         if inv_depth.min() > far:
-            # Magnified ground (at most one texel per pixel even on a 2**j coarser canvas):
-            # render it on that canvas, then upsample; it cannot hold more detail.
+            # Magnified ground (at least 2 pixels per texel even on a 2**j coarser
+            # canvas): render it on that canvas, then upsample; nothing is lost.
             s_max = root * float(inv_depth.min()) ** -1.5
             j = 0
-            while j < self.ground_max_downscale and s_max * 2.0 ** (j + 1) <= 1.0:
+            limit = _CANVAS_TEXELS_PER_PX
+            while j < self.ground_max_downscale and s_max * 2.0 ** (j + 1) <= limit:
                 j += 1
             if j > 0:
                 self._draw_ground_downscaled(image, G, 2**j)
