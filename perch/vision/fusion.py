@@ -52,7 +52,7 @@ def _normalized(camera: CameraModel, pixels: NDArray[np.float64]) -> NDArray[np.
 
 def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64],
                       camera: CameraModel, T_s_c: NDArray[np.float64],
-                      iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                      iterations: int = 3) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Level pattern pose from corner correspondences and the camera's attitude.
 
     points_p : (n, 3) corner positions in ``p`` (z = 0), n >= 2.
@@ -85,34 +85,30 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     d = -1.0 / scale
     yaw = math.atan2(b * d, a * d)
     t = np.array([c_s[0] + tau_x * d, c_s[1] + tau_y * d, c_s[2] + d])
-    # Gauss-Newton on the reprojection error in normalized coordinates.
+    # Gauss-Newton on the reprojection error in normalized coordinates. The
+    # closed form is already close, so few iterations are needed.
     f = float(np.sqrt(camera.camera_matrix[0, 0] * camera.camera_matrix[1, 1]))
     measured = rays_c[:, :2]
     R_c_s = R_s_c.T
     Xh = np.column_stack([X, np.zeros(n)])
+    D = np.empty((n, 4, 3))  # d P_c / d (yaw, tx, ty, tz) per point
+    D[:, 1:, :] = R_c_s.T  # d P_c / d t_j = column j of R_c_s
     for _ in range(iterations):
         cy, sy = math.cos(yaw), math.sin(yaw)
         Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
         dRz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
         P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
-        z = P_c[:, 2]
-        proj = P_c[:, :2] / z[:, None]
-        r = (proj - measured).reshape(-1)
-        # d proj / d P_c
-        J_proj = np.zeros((n, 2, 3))
-        J_proj[:, 0, 0] = 1 / z
-        J_proj[:, 1, 1] = 1 / z
-        J_proj[:, 0, 2] = -P_c[:, 0] / z**2
-        J_proj[:, 1, 2] = -P_c[:, 1] / z**2
-        dP_dyaw = (Xh @ dRz.T) @ R_c_s.T  # (n, 3)
-        J = np.zeros((n, 2, 4))
-        J[:, :, 0] = np.einsum("nij,nj->ni", J_proj, dP_dyaw)
-        J[:, :, 1:] = J_proj @ R_c_s
-        Jm = J.reshape(-1, 4)
-        step, *_ = np.linalg.lstsq(Jm, -r, rcond=None)
+        inv_z = 1.0 / P_c[:, 2]
+        proj = P_c[:, :2] * inv_z[:, None]
+        r = np.concatenate([proj[:, 0] - measured[:, 0], proj[:, 1] - measured[:, 1]])
+        D[:, 0, :] = Xh @ (R_c_s @ dRz).T
+        Ju = (D[:, :, 0] - proj[:, 0:1] * D[:, :, 2]) * inv_z[:, None]
+        Jv = (D[:, :, 1] - proj[:, 1:2] * D[:, :, 2]) * inv_z[:, None]
+        J = np.vstack([Ju, Jv])
+        step = np.linalg.solve(J.T @ J, -(J.T @ r))
         yaw += float(step[0])
         t = t + step[1:]
-        if np.abs(step).max() < 1e-10:
+        if np.abs(step).max() < 1e-9:
             break
     cy, sy = math.cos(yaw), math.sin(yaw)
     Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
