@@ -24,6 +24,7 @@ from functools import lru_cache
 from typing import Literal
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 
 __all__ = [
@@ -114,19 +115,25 @@ def _periodic_noise(rng: np.random.Generator, n: int, m_per_texel: float,
     deviation ``weight``. Periodic with period ``n`` texels in both axes.
     """
     white = rng.standard_normal((n, n), dtype=np.float32)
-    spectrum = np.fft.rfft2(white)
+    spectrum = scipy.fft.rfft2(white)
     fy = np.fft.fftfreq(n, d=m_per_texel)[:, None]
     fx = np.fft.rfftfreq(n, d=m_per_texel)[None, :]
     radius = np.sqrt(fx * fx + fy * fy)
-    out = np.zeros((n, n), np.float32)
+    # Each rfft column but the first (and the last, n even) stands for two bins.
+    multiplicity = np.full(fx.shape, 2.0)
+    multiplicity[0, 0] = 1.0
+    if n % 2 == 0:
+        multiplicity[0, -1] = 1.0
+    total = np.zeros(radius.shape)
     for wavelength_m, weight in bands:
         f0 = 1.0 / wavelength_m
         gain = np.exp(-0.5 * ((radius - f0) / (0.5 * f0)) ** 2)
-        band = np.fft.irfft2(spectrum * gain, s=(n, n)).astype(np.float32)
-        std = float(band.std())
+        # Unit white noise filtered by gain has variance mean(gain**2) over all bins.
+        std = math.sqrt(float((multiplicity * gain * gain).sum()) / (n * n))
         if std > 0:
-            out += band * np.float32(weight / std)
-    return out
+            total += gain * (weight / std)
+    return np.asarray(scipy.fft.irfft2(spectrum * total.astype(np.float32), s=(n, n)),
+                      dtype=np.float32)
 
 
 def _natural_ground(rng: np.random.Generator, n: int, m_per_texel: float,
@@ -205,8 +212,10 @@ def solar_farm_ground(rng: np.random.Generator, size_m: float = 20.48,
     glass = glass + 8.0 * np.sin(2.0 * np.pi * x / tile_m + 1.0) * np.cos(2.0 * np.pi * y / tile_m)
     glass = glass + 3.0 * rng.standard_normal((n, n))
     cell_x, cell_y = module_m / 6.0, module_y_m / 6.0
-    line_m = 0.6 * m_per_texel
-    on_line = ((np.mod(x_mod, cell_x) < line_m) | (np.mod(y_mod, cell_y) < line_m))
+    # One texel wide lines: the texel whose centre is nearest each cell boundary.
+    half = 0.5 * m_per_texel
+    on_line = ((np.mod(x_mod + half, cell_x) < m_per_texel)
+               | (np.mod(y_mod + half, cell_y) < m_per_texel))
     glass = np.where(on_line, glass + 30.0, glass)
     frame_m, gap_m = 0.03, 0.02
     dx = np.minimum(x_mod, module_m - x_mod)
