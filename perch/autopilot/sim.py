@@ -1,0 +1,174 @@
+"""The :class:`~perch.autopilot.base.Autopilot` of the built-in simulator.
+
+:class:`SimAutopilot` wraps a :class:`perch.sim.world.World` and talks to its
+:class:`~perch.sim.multirotor.Multirotor` the way the MAVLink adapter talks to
+ArduCopter in GUIDED mode: velocity and yaw-rate set-points in the stabilized
+frame ``s`` (FLU), a take-off to a height, LAND, and a status stream. Flight
+code given a ``SimAutopilot`` cannot tell it from a real vehicle: nothing it
+returns is in the world frame ``w``.
+
+Attitude as the companion computer receives it: the multirotor samples its
+roll and pitch at ``attitude_rate_hz``, with a constant bias and white noise,
+and each sample arrives ``attitude_latency_s`` after it was taken (parameters
+of :class:`~perch.sim.multirotor.MultirotorConfig`). :meth:`SimAutopilot.poll`
+(called by the simulator after every physics step) appends the samples that
+have arrived to a history of ``history_s`` seconds; :meth:`attitude_at`
+interpolates it linearly and returns None outside it, exactly as an estimator
+on a real vehicle finds the attitude at an image's capture time.
+
+Times are seconds on the simulator's clock (``World.t_s``).
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+
+from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.messages import Attitude, VelocitySetpoint
+from perch.sim.multirotor import FlightMode
+from perch.sim.world import World
+
+__all__ = ["SimAutopilot", "interpolate_attitude"]
+
+#: Times this close (s) to the ends of the attitude history count as inside it.
+_EDGE_TOLERANCE_S = 1e-9
+
+
+def interpolate_attitude(times_s: list[float], history: list[Attitude] | deque[Attitude],
+                         t_s: float) -> Attitude | None:
+    """Roll and pitch at ``t_s``, linear between the two samples around it.
+
+    times_s : increasing sample times (s), ``times_s[i] == history[i].t_s``.
+    Returns None if ``t_s`` is not finite or lies outside
+    ``[times_s[0], times_s[-1]]``. The result's ``t_s`` is ``t_s``.
+    """
+    if not times_s or not math.isfinite(t_s):
+        return None
+    if t_s < times_s[0] - _EDGE_TOLERANCE_S or t_s > times_s[-1] + _EDGE_TOLERANCE_S:
+        return None
+    i = bisect.bisect_left(times_s, t_s)
+    if i >= len(times_s):
+        i = len(times_s) - 1
+    if i == 0 or abs(times_s[i] - t_s) <= _EDGE_TOLERANCE_S:
+        a = history[i]
+        return Attitude(t_s=t_s, roll_rad=a.roll_rad, pitch_rad=a.pitch_rad)
+    a, b = history[i - 1], history[i]
+    u = (t_s - a.t_s) / (b.t_s - a.t_s)
+    return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
+                    pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))
+
+
+class SimAutopilot:
+    """An autopilot in GUIDED mode over the simulated multirotor of ``world``.
+
+    world : the simulated world; this adapter commands ``world.vehicle`` and
+        never steps the world (the simulator does, then calls :meth:`poll`).
+    history_s : how much attitude history :meth:`attitude_at` keeps (s, > 0);
+        it must cover the estimator's processing delay.
+
+    Errors follow the protocol: a command the vehicle refuses raises
+    :class:`~perch.autopilot.base.AutopilotError` saying why.
+    """
+
+    def __init__(self, world: World, history_s: float = 2.0) -> None:
+        if not (math.isfinite(history_s) and history_s > 0):
+            raise ValueError(f"SimAutopilot history_s must be > 0, got {history_s!r}")
+        self._world = world
+        self._vehicle = world.vehicle
+        self._history_s = float(history_s)
+        self._times: list[float] = []
+        self._samples: list[Attitude] = []
+        self._sent = 0
+        self.poll()
+
+    # ------------------------------------------------------------------ clock and sensing
+
+    def time_s(self) -> float:
+        """The simulator's time now (s)."""
+        return self._world.t_s
+
+    def poll(self) -> None:
+        """Take in the attitude sample that has arrived by now, if it is new, and
+        drop samples older than ``history_s``. Call after every physics step."""
+        report = self._vehicle.reported_attitude()
+        if not self._times or report.t_s > self._times[-1] + _EDGE_TOLERANCE_S:
+            self._times.append(report.t_s)
+            self._samples.append(report)
+            horizon = report.t_s - self._history_s
+            if self._times[0] < horizon - 1.0:  # trim in batches, not every sample
+                k = bisect.bisect_left(self._times, horizon)
+                del self._times[:k]
+                del self._samples[:k]
+
+    def attitude_at(self, t_s: float) -> Attitude | None:
+        """Roll and pitch (FLU, :class:`~perch.messages.Attitude`) at ``t_s``, linear
+        between the reported samples around it; None outside the arrived history
+        (too old, or newer than the latest sample that has arrived)."""
+        return interpolate_attitude(self._times, self._samples, t_s)
+
+    def latest_attitude(self) -> Attitude | None:
+        """The newest attitude sample that has arrived (its ``t_s`` is its sample time)."""
+        return self._samples[-1] if self._samples else None
+
+    def status(self) -> VehicleStatus:
+        """Flight state, velocity in ``s``, yaw rate, height above the take-off point
+        and the latest attitude report, as the autopilot would stream them."""
+        vehicle = self._vehicle
+        state = vehicle.state
+        mode = state.mode
+        return VehicleStatus(
+            t_s=state.t_s,
+            armed=state.armed,
+            in_air=not state.landed,
+            landed=state.landed,
+            guided=mode is not FlightMode.LAND,
+            velocity_s=state.velocity_s,
+            yaw_rate_rad_s=state.yaw_rate_rad_s,
+            altitude_m=vehicle.height_above_home_m,
+            attitude=self.latest_attitude(),
+        )
+
+    @property
+    def flight_mode(self) -> FlightMode:
+        """The simulated autopilot's own mode (for logs; flight code uses :meth:`status`)."""
+        return self._vehicle.mode
+
+    @property
+    def setpoints_sent(self) -> int:
+        """How many velocity set-points the vehicle has accepted."""
+        return self._sent
+
+    # ------------------------------------------------------------------ commands
+
+    def arm_and_takeoff(self, height_m: float) -> None:
+        """Arm and climb to ``height_m`` above the take-off point (GUIDED take-off)."""
+        if not (isinstance(height_m, int | float) and math.isfinite(height_m) and height_m > 0):
+            raise AutopilotError(f"take-off height_m must be a finite number > 0, "
+                                 f"got {height_m!r}")
+        if not self._vehicle.takeoff(float(height_m)):
+            raise AutopilotError(f"take-off refused: the vehicle is {self._vehicle.mode.value}, "
+                                 f"not landed")
+
+    def send_velocity(self, setpoint: VelocitySetpoint) -> None:
+        """A velocity + yaw-rate set-point in ``s`` (FLU); it holds until the next one or
+        the guided timeout. Refused in LAND or on the ground."""
+        if not isinstance(setpoint, VelocitySetpoint):
+            raise AutopilotError(f"send_velocity needs a VelocitySetpoint, "
+                                 f"got {type(setpoint).__name__}")
+        if not self._vehicle.command_velocity(setpoint):
+            raise AutopilotError(f"velocity set-point refused: the vehicle is "
+                                 f"{self._vehicle.mode.value}")
+        self._sent += 1
+
+    def land(self) -> None:
+        """Switch to LAND (hold the horizontal position, descend, disarm on touchdown).
+        Already landed: nothing to do."""
+        self._vehicle.land()
+
+    def hold(self) -> None:
+        """Stop and hold: a zero velocity set-point in GUIDED. On the ground or in
+        LAND there is nothing to hold, and nothing is sent."""
+        if self._vehicle.mode in (FlightMode.GUIDED, FlightMode.TAKEOFF):
+            self._vehicle.command_velocity(VelocitySetpoint.zero(self._world.t_s))
