@@ -1,0 +1,294 @@
+"""Every threshold of the high-level controller in one validated :class:`MissionConfig`.
+
+The defaults suit the paper's system: a ~0.5 m platform (Table 1's pattern) on
+a Jackal, a 69 x 42 deg camera, markers seen from ~0.23 m to ~4 m (section 5.2).
+A file or mapping (YAML, TOML or JSON) may override any subset of the fields::
+
+    land_xy_error_m: 0.05
+    land_strictness: hover
+    failsafe: teleoperated
+
+Unknown keys, wrong types, NaN and impossible values (and inconsistent pairs,
+e.g. a search height above the highest altitude markers are seen at) are
+refused with a :class:`MissionConfigError` naming the field and the value.
+``docs/mission.md`` maps the landing fields to ArduPilot's ``PLND_*``
+parameters and to PX4's precision-land phases.
+"""
+
+from __future__ import annotations
+
+import enum
+import json
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+__all__ = [
+    "Failsafe",
+    "LandStrictness",
+    "MissionConfig",
+    "MissionConfigError",
+    "load_mission_config",
+]
+
+
+class MissionConfigError(ValueError):
+    """An impossible or unknown mission parameter; the message names the field."""
+
+
+class LandStrictness(enum.Enum):
+    """What a failed landing attempt does (ArduPilot ``PLND_STRICT``).
+
+    - ``RETRY`` (``PLND_STRICT = 1``, perch's default): climb back to
+      ``abort_height_m`` above the robot and realign, up to ``land_retries``
+      times; then hold above the robot.
+    - ``LAND_ANYWAY`` (``PLND_STRICT = 0``): hand over to the autopilot's own
+      landing, straight down where the UAV is (on a moving robot: likely beside it).
+    - ``HOVER`` (``PLND_STRICT = 2``): stop and hold where the UAV is, no retry.
+    """
+
+    RETRY = "retry"
+    LAND_ANYWAY = "land_anyway"
+    HOVER = "hover"
+
+
+class Failsafe(enum.Enum):
+    """What the UAV does after the target-loss search gave up.
+
+    - ``HOVER``: the autopilot holds position (autonomous mode, state ``failsafe``).
+    - ``TELEOPERATED``: hand control back to the operator: teleoperated mode,
+      zero speed until a Teleop set-point arrives.
+    """
+
+    HOVER = "hover"
+    TELEOPERATED = "teleoperated"
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    """Limits and thresholds of :class:`perch.mission.controller.HighLevelController`.
+
+    Heights are above the pattern (the commanded view ``T_p_s``) unless said
+    otherwise; times in s; speeds in m/s (rad/s for yaw).
+
+    Command limits
+    - ``min_height_m`` (0.3): lowest height of a GoTo set-point or a take-off;
+      just above the ~0.23 m under which the paper's camera loses the markers.
+    - ``max_height_m`` (30): highest take-off height (above the take-off point).
+    - ``max_xy_m`` (10): largest |x| and |y| of a GoTo set-point; the pattern
+      must stay in view, so a set-point far off the robot is a typing error.
+    - ``teleop_max_xy_m_s`` (2.0), ``teleop_max_vz_m_s`` (1.0),
+      ``teleop_max_wz_rad_s`` (1.0): teleoperation speeds are clipped to these
+      (horizontal: the norm of (vx, vy)); 2 m/s covers a Jackal's top speed.
+    - ``teleop_deadman_s`` (0.5): no Teleop set-point for longer than this means
+      zero speed (the operator let go, or the link dropped).
+
+    Take-off
+    - ``takeoff_tolerance_m`` (0.15): the take-off is complete once the
+      autopilot's altitude is within this of the commanded height.
+    - ``takeoff_timeout_s`` (30): with no altitude reported, the take-off is
+      taken as complete after this long in the air (and failed if still on the ground).
+
+    Estimates
+    - ``estimate_max_age_s`` (0.5): an estimate older than this (step time minus
+      its image's capture time) never drives the vehicle; 0.5 s is ~7 frames of
+      the 14 Hz detector, well above its 70-100 ms latency.
+    - ``marker_min_height_m`` (0.35): lowest height at which the markers are
+      reliably seen (paper: 0.23 m at best; with margin for the Table 1 pattern
+      and camera). Below it the landing is a committed blind final phase.
+    - ``marker_max_height_m`` (4.0): highest height markers are seen at (section
+      5.2); a GoTo above it is refused, and the search never climbs past it.
+
+    Landing (section 5.4 (b); ArduPilot AC_PrecLand, PX4 precision land)
+    - ``land_x_m``, ``land_y_m`` (0, 0): where on the pattern to land (the red
+      cross, the platform's centre).
+    - ``land_align_max_height_m`` (2.0): alignment happens at the current
+      set-point's height, capped at this (the paper aligned at 1.5 m).
+    - ``land_xy_error_m`` (0.08), ``land_yaw_error_deg`` (5), ``land_dwell_s``
+      (1.5): descent starts once the horizontal distance to the landing point
+      and the yaw error stay under these for the dwell time.
+    - ``descent_xy_max_m`` (0.15, like ``PLND_XY_DIST_MAX``): the descent pauses
+      (height held) while the horizontal error exceeds this, and resumes once it
+      is back under ``land_xy_error_m``.
+    - ``abort_xy_error_m`` (0.4): a horizontal error past this during the descent
+      fails the attempt (the robot accelerated away, a gust).
+    - ``descent_lost_s`` (0.5): the pattern unseen for longer than this during the
+      centred descent fails the attempt (until then the UAV coasts, height held).
+    - ``final_descent_speed_m_s`` (0.3): blind descent speed below
+      ``marker_min_height_m``; ~1.2 s from 0.35 m, a firm but safe touchdown.
+    - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
+      start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``).
+    - ``abort_height_m`` (1.5): safe height above the robot an aborted attempt
+      climbs back to (the paper's approach set-point ``p_a``).
+    - ``land_retries`` (2, like ``PLND_RET_MAX``): realignments after failed
+      attempts before giving up (holding above the robot).
+    - ``land_strictness`` (``retry``, like ``PLND_STRICT``): see :class:`LandStrictness`.
+
+    Target loss (the paper's section 5.2 future work; PX4's search phase)
+    - ``coast_s`` (0.7): after the estimate went stale, keep the last speed
+      set-point (height held) for this long: a short occlusion or a missed
+      detection costs nothing.
+    - ``search_s`` (6.0): then search for at most this long: fly towards where
+      the robot is predicted (last seen + its estimated velocity x time), climbing.
+    - ``search_speed_m_s`` (1.0): approach speed on top of the robot's velocity.
+    - ``search_gain_per_s`` (1.0): approach speed per metre of predicted offset,
+      capped at ``search_speed_m_s``.
+    - ``search_max_speed_m_s`` (3.0): cap of the total horizontal search speed.
+    - ``search_climb_m_s`` (0.4), ``search_height_m`` (3.5): climb at this speed
+      up to this height (the view widens with height; below ``marker_max_height_m``).
+    - ``robot_velocity_window_s`` (1.0): the robot's velocity is estimated from
+      the estimates of this last window.
+    - ``failsafe`` (``hover``): what the UAV does when the search gives up; see
+      :class:`Failsafe`.
+    """
+
+    min_height_m: float = 0.3
+    max_height_m: float = 30.0
+    max_xy_m: float = 10.0
+    teleop_max_xy_m_s: float = 2.0
+    teleop_max_vz_m_s: float = 1.0
+    teleop_max_wz_rad_s: float = 1.0
+    teleop_deadman_s: float = 0.5
+    takeoff_tolerance_m: float = 0.15
+    takeoff_timeout_s: float = 30.0
+    estimate_max_age_s: float = 0.5
+    marker_min_height_m: float = 0.35
+    marker_max_height_m: float = 4.0
+    land_x_m: float = 0.0
+    land_y_m: float = 0.0
+    land_align_max_height_m: float = 2.0
+    land_xy_error_m: float = 0.08
+    land_yaw_error_deg: float = 5.0
+    land_dwell_s: float = 1.5
+    descent_xy_max_m: float = 0.15
+    abort_xy_error_m: float = 0.4
+    descent_lost_s: float = 0.5
+    final_descent_speed_m_s: float = 0.3
+    final_timeout_s: float = 3.0
+    abort_height_m: float = 1.5
+    land_retries: int = 2
+    land_strictness: LandStrictness = LandStrictness.RETRY
+    coast_s: float = 0.7
+    search_s: float = 6.0
+    search_speed_m_s: float = 1.0
+    search_gain_per_s: float = 1.0
+    search_max_speed_m_s: float = 3.0
+    search_climb_m_s: float = 0.4
+    search_height_m: float = 3.5
+    robot_velocity_window_s: float = 1.0
+    failsafe: Failsafe = Failsafe.HOVER
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "land_strictness":
+                _coerce_enum(self, f.name, LandStrictness, value)
+            elif f.name == "failsafe":
+                _coerce_enum(self, f.name, Failsafe, value)
+            elif f.name == "land_retries":
+                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                    raise MissionConfigError(
+                        f"land_retries must be an integer >= 0, got {value!r}")
+            else:
+                if isinstance(value, bool) or not isinstance(value, int | float) \
+                        or not math.isfinite(value):
+                    raise MissionConfigError(f"{f.name} must be a finite number, got {value!r}")
+                if f.name in ("land_x_m", "land_y_m"):
+                    continue
+                if value <= 0.0:
+                    raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
+        self._check_order()
+
+    def _check_order(self) -> None:
+        """Pairs that must be ordered; each error names both fields and values."""
+        pairs = [
+            ("min_height_m", "marker_max_height_m"),
+            ("min_height_m", "max_height_m"),
+            ("marker_min_height_m", "marker_max_height_m"),
+            ("marker_min_height_m", "abort_height_m"),
+            ("abort_height_m", "marker_max_height_m"),
+            ("marker_min_height_m", "land_align_max_height_m"),
+            ("land_align_max_height_m", "marker_max_height_m"),
+            ("search_height_m", "marker_max_height_m"),
+            ("land_xy_error_m", "descent_xy_max_m"),
+            ("descent_xy_max_m", "abort_xy_error_m"),
+            ("search_speed_m_s", "search_max_speed_m_s"),
+        ]
+        for low, high in pairs:
+            a, b = getattr(self, low), getattr(self, high)
+            if a > b:
+                raise MissionConfigError(f"{low} ({a!r}) must be <= {high} ({b!r})")
+        for name in ("land_x_m", "land_y_m"):
+            if abs(getattr(self, name)) > self.max_xy_m:
+                raise MissionConfigError(f"|{name}| ({getattr(self, name)!r}) must be <= "
+                                         f"max_xy_m ({self.max_xy_m!r})")
+
+    @property
+    def land_yaw_error_rad(self) -> float:
+        """``land_yaw_error_deg`` in radians."""
+        return math.radians(self.land_yaw_error_deg)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain dict (enums as their string values), the layout :meth:`from_dict` reads."""
+        out = asdict(self)
+        out["land_strictness"] = self.land_strictness.value
+        out["failsafe"] = self.failsafe.value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> MissionConfig:
+        """Defaults overridden by ``data``; unknown keys raise :class:`MissionConfigError`."""
+        if not isinstance(data, Mapping):
+            raise MissionConfigError(f"mission config must be a mapping, got {data!r}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MissionConfigError(
+                f"unknown mission config key(s) {unknown}; known: {sorted(known)}")
+        return cls(**dict(data))
+
+
+def _coerce_enum(config: MissionConfig, name: str, kind: type[enum.Enum], value: Any) -> None:
+    """Accept an enum member or its string value (from a file); refuse anything else."""
+    if isinstance(value, kind):
+        return
+    try:
+        member = kind(value)
+    except ValueError:
+        raise MissionConfigError(f"{name} must be one of {[m.value for m in kind]}, "
+                                 f"got {value!r}") from None
+    object.__setattr__(config, name, member)
+
+
+def load_mission_config(path: str | Path) -> MissionConfig:
+    """Read a :class:`MissionConfig` from a ``.yaml``/``.yml``, ``.toml`` or ``.json`` file.
+
+    Raises :class:`MissionConfigError` (naming the file) on a parse error, an
+    unknown extension or key, or an impossible value; ``OSError`` if unreadable.
+    """
+    p = Path(path)
+    text = p.read_text(encoding="utf-8")
+    suffix = p.suffix.lower()
+    try:
+        if suffix in (".yaml", ".yml"):
+            data = yaml.safe_load(text)
+        elif suffix == ".toml":
+            data = tomllib.loads(text)
+        elif suffix == ".json":
+            data = json.loads(text)
+        else:
+            raise MissionConfigError(
+                f"{p}: unknown config format {suffix!r}; use .yaml, .yml, .toml or .json")
+    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise MissionConfigError(f"{p}: cannot parse: {exc}") from exc
+    if data is None:
+        data = {}
+    try:
+        return MissionConfig.from_dict(data)
+    except MissionConfigError as exc:
+        raise MissionConfigError(f"{p}: {exc}") from exc

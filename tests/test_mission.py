@@ -1,0 +1,523 @@
+"""HighLevelController: every transition, command validation, landing, target loss.
+
+The controller is driven in closed loop with a small kinematic plant (the test's
+own, not a mock of perch): a level UAV that does what the output's action says
+(TAKEOFF climbs, SEND_VELOCITY integrates the set-point in s, HOLD stops, LAND
+descends), a pattern on a ground robot that may drive, and a detector that
+sees the pattern while it is in the 69 x 42 deg view between 0.23 m and 4 m,
+at 14 Hz with 80 ms latency. Control runs at 20 Hz.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import pytest
+
+from perch.autopilot.base import VehicleStatus
+from perch.geometry import (
+    invert_transform,
+    relative_pose_from_transform,
+    transform_from_relative_pose,
+    wrap_angle,
+)
+from perch.messages import Attitude, PoseEstimate, RelativePose
+from perch.mission import (
+    AbortLanding,
+    Action,
+    Command,
+    ControllerOutput,
+    Failsafe,
+    GoTo,
+    HighLevelController,
+    Hold,
+    Land,
+    LandStrictness,
+    MissionConfig,
+    MissionConfigError,
+    Mode,
+    SetMode,
+    TakeOff,
+    Teleop,
+    load_mission_config,
+)
+
+P_A = RelativePose(0.0, 0.0, 1.5, 0.0)
+P_F = RelativePose(0.0, 0.5, 3.0, math.pi / 2)
+DT = 0.05
+HALF_FOV_X = math.radians(21.0)   # body forward: the image's 42 deg side
+HALF_FOV_Y = math.radians(34.5)   # body left: the image's 69 deg side
+
+
+@dataclass
+class Plant:
+    """A level UAV (x, y, z, yaw in the world w), a pattern on a robot, a detector."""
+
+    uav_w: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 0.0]))
+    pattern_w: np.ndarray = field(default_factory=lambda: np.array([0.0, 0.0, 0.0, 0.0]))
+    robot_v_p: np.ndarray = field(default_factory=lambda: np.zeros(3))  # vx, vy (p axes), wz
+    t_s: float = 0.0
+    ap_mode: str = "ground"          # ground | takeoff | guided | land
+    takeoff_h: float = 0.0
+    v_s: np.ndarray = field(default_factory=lambda: np.zeros(4))
+    occluded: bool = False
+    detect_touchdown: bool = True
+    landed: bool = True
+    detector_hz: float = 14.0
+    latency_s: float = 0.08
+    attitude_ok: bool = True
+    _next_capture: float = 0.0
+    _queue: list[PoseEstimate] = field(default_factory=list)
+
+    def T_p_s(self) -> np.ndarray:
+        T_w_s = transform_from_relative_pose(RelativePose(*self.uav_w))
+        T_w_p = transform_from_relative_pose(RelativePose(*self.pattern_w))
+        return invert_transform(T_w_p) @ T_w_s
+
+    def uav_in_pattern(self) -> RelativePose:
+        return relative_pose_from_transform(self.T_p_s())
+
+    def visible(self) -> bool:
+        if self.occluded:
+            return False
+        p = relative_pose_from_transform(invert_transform(self.T_p_s()))  # T_s_p
+        h = -p.z_m
+        return (0.23 <= h <= 4.0 and abs(p.x_m) <= h * math.tan(HALF_FOV_X)
+                and abs(p.y_m) <= h * math.tan(HALF_FOV_Y))
+
+    def status(self) -> VehicleStatus:
+        v = self.v_s
+        return VehicleStatus(
+            t_s=self.t_s, armed=not self.landed, in_air=not self.landed, landed=self.landed,
+            guided=self.ap_mode != "land",
+            velocity_s=(float(v[0]), float(v[1]), float(v[2])), yaw_rate_rad_s=float(v[3]),
+            altitude_m=float(self.uav_w[2]),
+            attitude=Attitude.level(self.t_s) if self.attitude_ok else None)
+
+    def apply(self, out: ControllerOutput) -> None:
+        if out.action is Action.TAKEOFF:
+            assert out.takeoff_height_m is not None
+            self.ap_mode, self.takeoff_h, self.landed = "takeoff", out.takeoff_height_m, False
+        elif out.action is Action.SEND_VELOCITY and self.ap_mode in ("guided", "takeoff"):
+            assert out.setpoint is not None
+            s = out.setpoint
+            self.ap_mode = "guided"
+            self.v_s = np.array([s.vx_m_s, s.vy_m_s, s.vz_m_s, s.wz_rad_s])
+        elif out.action is Action.HOLD and self.ap_mode != "ground":
+            self.ap_mode = "guided"
+            self.v_s = np.zeros(4)
+        elif out.action is Action.LAND:
+            self.ap_mode = "land"
+
+    def advance(self, dt: float) -> None:
+        if self.ap_mode == "takeoff":
+            self.v_s = np.array([0.0, 0.0, 1.0 if self.uav_w[2] < self.takeoff_h else 0.0, 0.0])
+        elif self.ap_mode == "land":
+            self.v_s = np.array([0.0, 0.0, -0.5, 0.0])
+        elif self.ap_mode == "ground":
+            self.v_s = np.zeros(4)
+        n = 5
+        h = dt / n
+        for _ in range(n):
+            c, s = math.cos(self.uav_w[3]), math.sin(self.uav_w[3])
+            v = self.v_s
+            self.uav_w += h * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
+            c, s = math.cos(self.pattern_w[3]), math.sin(self.pattern_w[3])
+            r = self.robot_v_p
+            self.pattern_w += h * np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], 0.0, r[2]])
+        if self.uav_w[2] <= 0.0 and self.ap_mode != "ground" and self.v_s[2] <= 0.0:
+            self.uav_w[2] = 0.0
+            if self.detect_touchdown:
+                self.landed, self.ap_mode, self.v_s = True, "ground", np.zeros(4)
+        self.t_s += dt
+
+    def estimate(self) -> PoseEstimate | None:
+        """The newest estimate delivered by now (captured ``latency_s`` earlier)."""
+        while self._next_capture <= self.t_s + 1e-9:
+            if self.visible():
+                T = self.T_p_s()
+                self._queue.append(PoseEstimate(
+                    t_s=self.t_s, uav_in_pattern=relative_pose_from_transform(T),
+                    pattern_in_stabilized=relative_pose_from_transform(invert_transform(T)),
+                    method="simulated", marker_ids=(1,), marker_areas_px=(900.0,),
+                    reprojection_error_px=0.1))
+            self._next_capture += 1.0 / self.detector_hz
+        ready = [e for e in self._queue if e.t_s + self.latency_s <= self.t_s + 1e-9]
+        self._queue = [e for e in self._queue if e.t_s + self.latency_s > self.t_s + 1e-9]
+        return ready[-1] if ready else None
+
+
+@dataclass
+class Log:
+    outputs: list[ControllerOutput] = field(default_factory=list)
+    truth: list[RelativePose] = field(default_factory=list)
+
+    @property
+    def states(self) -> list[str]:
+        return [o.state for o in self.outputs]
+
+    @property
+    def events(self) -> list[str]:
+        return [e for o in self.outputs for e in o.events]
+
+    def first(self, state: str) -> int:
+        return self.states.index(state)
+
+
+def fly(ctrl: HighLevelController, plant: Plant, duration_s: float,
+        commands: dict[float, Command] | None = None, until: str | None = None,
+        log: Log | None = None) -> Log:
+    """Closed loop at 20 Hz for ``duration_s`` (or until ``state == until``)."""
+    log = log if log is not None else Log()
+    pending = sorted((commands or {}).items(), key=lambda kv: kv[0])
+    t_end = plant.t_s + duration_s
+    while plant.t_s < t_end - 1e-9:
+        plant.advance(DT)
+        while pending and pending[0][0] <= plant.t_s + 1e-9:
+            _, cmd = pending.pop(0)
+            result = ctrl.command(cmd, plant.t_s)
+            assert result.accepted, f"{cmd} refused: {result.reason}"
+        out = ctrl.step(plant.t_s, plant.estimate(), plant.status())
+        plant.apply(out)
+        log.outputs.append(out)
+        log.truth.append(plant.uav_in_pattern())
+        if until is not None and out.state == until:
+            break
+    return log
+
+
+def airborne(config: MissionConfig | None = None, at: RelativePose = P_A,
+             robot_v_p: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> tuple[
+                 HighLevelController, Plant]:
+    """A controller in autonomous mode holding ``at`` over a (possibly moving) robot."""
+    ctrl = HighLevelController(config)
+    plant = Plant()
+    plant.uav_w = np.array([0.3, -0.2, 0.0, 0.0])
+    fly(ctrl, plant, 6.0, {0.1: TakeOff(2.0)}, until="teleop")
+    assert ctrl.state == "teleop"
+    fly(ctrl, plant, 0.2, {0.0: SetMode(Mode.AUTONOMOUS)})
+    assert ctrl.state == "hold"
+    fly(ctrl, plant, 14.0, {0.0: GoTo(at)})
+    truth = plant.uav_in_pattern()
+    assert ctrl.state == "goto"
+    assert math.hypot(truth.x_m - at.x_m, truth.y_m - at.y_m) < 0.03
+    plant.robot_v_p = np.array(robot_v_p, dtype=float)
+    return ctrl, plant
+
+
+# -- config ------------------------------------------------------------------------------------
+
+def test_default_config_is_valid_and_round_trips() -> None:
+    cfg = MissionConfig()
+    assert cfg.land_strictness is LandStrictness.RETRY and cfg.failsafe is Failsafe.HOVER
+    assert MissionConfig.from_dict(cfg.to_dict()) == cfg
+    assert math.isclose(cfg.land_yaw_error_rad, math.radians(5.0))
+
+
+@pytest.mark.parametrize(("data", "field_name"), [
+    ({"land_dwell_s": float("nan")}, "land_dwell_s"),
+    ({"coast_s": -1.0}, "coast_s"),
+    ({"land_retries": 1.5}, "land_retries"),
+    ({"land_retries": -1}, "land_retries"),
+    ({"estimate_max_age_s": True}, "estimate_max_age_s"),
+    ({"land_strictness": "sometimes"}, "land_strictness"),
+    ({"failsafe": "explode"}, "failsafe"),
+    ({"search_height_m": 5.0}, "search_height_m"),
+    ({"descent_xy_max_m": 0.05}, "descent_xy_max_m"),
+    ({"land_x_m": 11.0}, "land_x_m"),
+    ({"no_such_threshold": 1.0}, "no_such_threshold"),
+])
+def test_config_refuses_impossible_values_naming_the_field(data: dict[str, object],
+                                                          field_name: str) -> None:
+    with pytest.raises(MissionConfigError, match=field_name):
+        MissionConfig.from_dict(data)
+
+
+def test_config_files_yaml_toml_json(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    (tmp_path / "m.yaml").write_text("land_strictness: hover\nfailsafe: teleoperated\n")
+    (tmp_path / "m.toml").write_text("land_dwell_s = 2.0\n")
+    (tmp_path / "m.json").write_text(json.dumps({"land_retries": 4}))
+    (tmp_path / "bad.yaml").write_text("coast_s: [1, 2]\n")
+    (tmp_path / "m.ini").write_text("")
+    y = load_mission_config(tmp_path / "m.yaml")
+    assert y.land_strictness is LandStrictness.HOVER and y.failsafe is Failsafe.TELEOPERATED
+    assert load_mission_config(tmp_path / "m.toml").land_dwell_s == 2.0
+    assert load_mission_config(tmp_path / "m.json").land_retries == 4
+    with pytest.raises(MissionConfigError, match=r"bad\.yaml: coast_s"):
+        load_mission_config(tmp_path / "bad.yaml")
+    with pytest.raises(MissionConfigError, match="unknown config format"):
+        load_mission_config(tmp_path / "m.ini")
+
+
+# -- start, take-off, teleoperation, modes -----------------------------------------------------
+
+def test_starts_on_the_ground_teleoperated_and_takes_off_once() -> None:
+    ctrl = HighLevelController()
+    assert ctrl.state == "on_ground" and ctrl.mode is Mode.TELEOPERATED
+    plant = Plant()
+    log = fly(ctrl, plant, 0.5)
+    assert {o.action for o in log.outputs} == {Action.NONE}
+    log = fly(ctrl, plant, 5.0, {0.0: TakeOff(2.0)})
+    takeoffs = [o for o in log.outputs if o.action is Action.TAKEOFF]
+    assert len(takeoffs) == 1 and takeoffs[0].takeoff_height_m == 2.0
+    assert "taking_off" in log.states and ctrl.state == "teleop"
+    # entering teleoperation holds: zero speed until a Teleop set-point arrives
+    last = log.outputs[-1]
+    assert last.action is Action.SEND_VELOCITY and last.setpoint is not None
+    assert (last.setpoint.vx_m_s, last.setpoint.vz_m_s) == (0.0, 0.0)
+    assert abs(plant.uav_w[2] - 2.0) <= MissionConfig().takeoff_tolerance_m + 0.01
+
+
+def test_takeoff_in_autonomous_mode_ends_in_hold() -> None:
+    ctrl = HighLevelController()
+    assert ctrl.command(SetMode(Mode.AUTONOMOUS), 0.0).accepted
+    assert ctrl.state == "on_ground"
+    plant = Plant()
+    log = fly(ctrl, plant, 5.0, {0.0: TakeOff(1.5)})
+    assert ctrl.state == "hold" and log.outputs[-1].action is Action.SEND_VELOCITY
+
+
+def test_takeoff_times_out_on_the_ground() -> None:
+    ctrl = HighLevelController(MissionConfig(takeoff_timeout_s=1.0))
+    ctrl.command(TakeOff(2.0), 0.0)
+    grounded = VehicleStatus(0.0, False, False, True, True, None, None, 0.0, Attitude.level())
+    states = [ctrl.step(0.05 * k, None, grounded).state for k in range(1, 30)]
+    assert states[0] == "taking_off" and states[-1] == "on_ground"
+
+
+def test_vehicle_already_in_the_air_is_held() -> None:
+    ctrl = HighLevelController()
+    flying = VehicleStatus(0.0, True, True, False, True, (0.0, 0.0, 0.0), 0.0, 2.0,
+                           Attitude.level())
+    out = ctrl.step(0.05, None, flying)
+    assert out.state == "teleop" and out.action is Action.SEND_VELOCITY
+
+
+@pytest.mark.parametrize("cmd", [TakeOff(float("nan")), TakeOff(0.1), TakeOff(31.0)])
+def test_takeoff_refused_with_reason(cmd: TakeOff) -> None:
+    ctrl = HighLevelController()
+    result = ctrl.command(cmd, 0.0)
+    assert not result.accepted and "height_m" in result.reason
+    assert ctrl.state == "on_ground"
+
+
+def test_takeoff_refused_in_the_air() -> None:
+    ctrl, plant = airborne()
+    result = ctrl.command(TakeOff(2.0), plant.t_s)
+    assert not result.accepted and "already flying" in result.reason
+
+
+def test_teleop_passes_through_limited_and_dead_man_stops() -> None:
+    ctrl = HighLevelController()
+    plant = Plant()
+    fly(ctrl, plant, 5.0, {0.0: TakeOff(2.0)}, until="teleop")
+    ok = ctrl.command(Teleop(0.5, -0.2, 0.1, 0.3), plant.t_s)
+    assert ok.accepted and ok.reason == ""
+    out = fly(ctrl, plant, DT).outputs[-1]
+    assert out.setpoint is not None
+    assert (out.setpoint.vx_m_s, out.setpoint.vy_m_s, out.setpoint.vz_m_s,
+            out.setpoint.wz_rad_s) == (0.5, -0.2, 0.1, 0.3)
+    limited = ctrl.command(Teleop(3.0, 4.0, -5.0, 9.0), plant.t_s)
+    assert limited.accepted and "limited" in limited.reason
+    sp = fly(ctrl, plant, DT).outputs[-1].setpoint
+    assert sp is not None
+    assert math.isclose(math.hypot(sp.vx_m_s, sp.vy_m_s), 2.0)
+    assert math.isclose(sp.vx_m_s / sp.vy_m_s, 0.75)
+    assert (sp.vz_m_s, sp.wz_rad_s) == (-1.0, 1.0)
+    bad = ctrl.command(Teleop(float("nan"), 0.0, 0.0, 0.0), plant.t_s)
+    assert not bad.accepted and "vx_m_s" in bad.reason
+    sp = fly(ctrl, plant, DT).outputs[-1].setpoint
+    assert sp is not None and sp.vz_m_s == -1.0  # kept doing what it did
+    log = fly(ctrl, plant, 1.0)
+    speeds = [o.setpoint.vz_m_s for o in log.outputs if o.setpoint is not None]
+    assert speeds[0] == -1.0 and speeds[-1] == 0.0
+    assert any("dead-man" in e for e in log.events)
+
+
+def test_teleop_refused_in_autonomous_mode_and_on_the_ground() -> None:
+    ctrl = HighLevelController()
+    assert "take off first" in ctrl.command(Teleop(0.1, 0.0, 0.0, 0.0), 0.0).reason
+    ctrl, plant = airborne()
+    result = ctrl.command(Teleop(0.1, 0.0, 0.0, 0.0), plant.t_s)
+    assert not result.accepted and "teleoperated mode" in result.reason
+
+
+def test_mode_switch_is_explicit_logged_and_holds() -> None:
+    ctrl, plant = airborne(robot_v_p=(0.0, 0.0, 0.0))
+    result = ctrl.command(SetMode(Mode.TELEOPERATED), plant.t_s)
+    assert result.accepted and ctrl.state == "teleop"
+    out = fly(ctrl, plant, DT).outputs[-1]
+    assert any("mode autonomous -> teleoperated" in e for e in out.events)
+    assert out.setpoint is not None and out.setpoint.vx_m_s == 0.0
+    assert ctrl.command(SetMode(Mode.TELEOPERATED), plant.t_s).reason.startswith("already")
+    ctrl.command(SetMode(Mode.AUTONOMOUS), plant.t_s)
+    log = fly(ctrl, plant, 2.0)
+    assert log.states[0] == "hold"
+    assert any("mode teleoperated -> autonomous" in e for e in log.events)
+    # holding relative to the pattern where it was: the UAV stays put
+    start, end = log.truth[0], log.truth[-1]
+    assert math.hypot(end.x_m - start.x_m, end.y_m - start.y_m) < 0.05
+
+
+# -- GoTo and following ------------------------------------------------------------------------
+
+def test_goto_paper_setpoints_and_follow_a_moving_robot() -> None:
+    ctrl, plant = airborne(at=P_A)
+    fly(ctrl, plant, 20.0, {0.0: GoTo(P_F)})
+    t = plant.uav_in_pattern()
+    assert abs(t.x_m - P_F.x_m) < 0.05 and abs(t.y_m - P_F.y_m) < 0.05
+    assert abs(t.z_m - P_F.z_m) < 0.05 and abs(wrap_angle(t.yaw_rad - P_F.yaw_rad)) < 0.03
+    plant.robot_v_p = np.array([0.0, 0.4, 0.05])  # forward along pattern +y, turning gently
+    log = fly(ctrl, plant, 30.0)
+    assert set(log.states) == {"goto"}
+    err = [math.hypot(p.x_m - P_F.x_m, p.y_m - P_F.y_m) for p in log.truth[-200:]]
+    assert max(err) < 0.15
+
+
+@pytest.mark.parametrize(("setpoint", "word"), [
+    (RelativePose(11.0, 0.0, 1.5, 0.0), "x_m"),
+    (RelativePose(0.0, -10.5, 1.5, 0.0), "y_m"),
+    (RelativePose(0.0, 0.0, 0.1, 0.0), "z_m"),
+    (RelativePose(0.0, 0.0, 6.0, 0.0), "z_m"),
+])
+def test_goto_out_of_limits_refused_and_uav_keeps_going(setpoint: RelativePose,
+                                                        word: str) -> None:
+    ctrl, plant = airborne(at=P_A)
+    result = ctrl.command(GoTo(setpoint), plant.t_s)
+    assert not result.accepted and word in result.reason
+    fly(ctrl, plant, 3.0)
+    t = plant.uav_in_pattern()
+    assert ctrl.state == "goto" and abs(t.z_m - 1.5) < 0.05
+
+
+def test_goto_nan_refused() -> None:
+    ctrl, plant = airborne(at=P_A)
+    forged = RelativePose(0.0, 0.0, 1.5, 0.0)
+    object.__setattr__(forged, "z_m", float("nan"))  # bypasses RelativePose's own check
+    result = ctrl.command(GoTo(forged), plant.t_s)
+    assert not result.accepted and "z_m" in result.reason and "finite" in result.reason
+    assert not ctrl.command(GoTo("up"), plant.t_s).accepted  # type: ignore[arg-type]
+
+
+def test_autonomous_commands_refused_in_teleop_and_unknown_commands() -> None:
+    ctrl = HighLevelController()
+    plant = Plant()
+    fly(ctrl, plant, 5.0, {0.0: TakeOff(2.0)}, until="teleop")
+    for cmd in (GoTo(P_A), Land(), Hold(), AbortLanding()):
+        result = ctrl.command(cmd, plant.t_s)
+        assert not result.accepted and "autonomous mode" in result.reason
+    assert not ctrl.command("land", plant.t_s).accepted  # type: ignore[arg-type]
+    assert not ctrl.command(Hold(), float("nan")).accepted
+    assert ctrl.state == "teleop"
+
+
+def test_goto_refused_when_pattern_not_in_view() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.occluded = True
+    fly(ctrl, plant, 0.7)
+    result = ctrl.command(GoTo(P_F), plant.t_s)
+    assert not result.accepted and "not in view" in result.reason
+
+
+def test_step_times_must_increase() -> None:
+    ctrl = HighLevelController()
+    status = Plant().status()
+    ctrl.step(1.0, None, status)
+    with pytest.raises(ValueError, match="increase"):
+        ctrl.step(1.0, None, status)
+    with pytest.raises(ValueError, match="finite"):
+        ctrl.step(float("inf"), None, status)
+
+
+# -- estimates ---------------------------------------------------------------------------------
+
+def test_stale_estimates_never_drive_the_vehicle() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.latency_s = 0.7  # every estimate arrives older than estimate_max_age_s
+    log = fly(ctrl, plant, 1.5)
+    assert any("estimate ignored" in e and "old" in e for e in log.events)
+    assert "lost_coast" in log.states
+    # the set-points sent after loss are the coast (height held), not the generator's
+    lost = log.first("lost_coast")
+    assert all(o.setpoint is not None and o.setpoint.vz_m_s == 0.0
+               for o in log.outputs[lost:] if o.state == "lost_coast")
+
+
+def test_estimates_without_attitude_or_from_the_future_ignored() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.attitude_ok = False
+    log = fly(ctrl, plant, 1.5)
+    assert any("no attitude" in e for e in log.events) and "lost_coast" in log.states
+    ctrl2, plant2 = airborne(at=P_A)
+    future = plant2.estimate() or PoseEstimate(
+        plant2.t_s, RelativePose(0, 0, -1.5, 0), RelativePose(0, 0, 1.5, 0), "x", (), (), 0.0)
+    future = PoseEstimate(plant2.t_s + 1.0, future.pattern_in_stabilized,
+                          future.uav_in_pattern, "x", (), (), 0.0)
+    out = ctrl2.step(plant2.t_s + DT, future, plant2.status())
+    assert any("clocks disagree" in e for e in out.events)
+
+
+# -- landing -----------------------------------------------------------------------------------
+
+def _land(ctrl: HighLevelController, plant: Plant, duration_s: float = 25.0) -> Log:
+    return fly(ctrl, plant, duration_s, {0.0: Land()}, until="landed")
+
+
+def test_land_aligns_with_dwell_descends_and_touches_down_centred() -> None:
+    ctrl, plant = airborne(at=RelativePose(0.3, -0.2, 1.5, 0.3))  # off-centre, turned
+    log = _land(ctrl, plant)
+    assert ctrl.state == "landed" and plant.landed
+    order = ["land_align", "land_descend", "land_final", "landed"]
+    assert [s for i, s in enumerate(log.states) if i == 0 or log.states[i - 1] != s] == order
+    # the descent began only after the errors stayed under the thresholds for the dwell
+    cfg = MissionConfig()
+    k = log.first("land_descend")
+    n_dwell = round(cfg.land_dwell_s / DT)
+    window = log.truth[k - n_dwell:k]
+    assert all(math.hypot(p.x_m, p.y_m) < cfg.land_xy_error_m + 0.02 for p in window)
+    assert all(abs(wrap_angle(p.yaw_rad - 0.3)) < cfg.land_yaw_error_rad + 0.01 for p in window)
+    assert any("landing accepted" in e for e in log.events)
+    # the final phase is blind at the configured speed; touchdown on the pattern's centre
+    final = [o for o in log.outputs if o.state == "land_final"]
+    assert final and all(o.setpoint is not None
+                         and o.setpoint.vz_m_s == -cfg.final_descent_speed_m_s for o in final)
+    touch = log.truth[-1]
+    assert math.hypot(touch.x_m, touch.y_m) < 0.08
+    assert ctrl.command(TakeOff(1.5), plant.t_s).accepted  # and it can fly again
+
+
+def test_land_on_a_moving_robot() -> None:
+    ctrl, plant = airborne(at=P_A, robot_v_p=(0.0, 0.3, 0.0))
+    fly(ctrl, plant, 10.0)  # the integrators learn the robot's speed
+    log = _land(ctrl, plant, 40.0)
+    assert ctrl.state == "landed"
+    touch = log.truth[-1]
+    assert math.hypot(touch.x_m, touch.y_m) < 0.15  # on a 0.5 x 0.56 m platform
+
+
+def test_land_refused_when_pattern_not_in_view_or_already_landing() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.occluded = True
+    fly(ctrl, plant, 0.7)
+    result = ctrl.command(Land(), plant.t_s)
+    assert not result.accepted and "not in view" in result.reason
+    plant.occluded = False
+    fly(ctrl, plant, 1.0)
+    assert ctrl.command(Land(), plant.t_s).accepted
+    again = ctrl.command(Land(), plant.t_s)
+    assert not again.accepted and "already landing" in again.reason
+
+
+def test_dwell_restarts_when_the_error_grows() -> None:
+    ctrl, plant = airborne(at=P_A)
+    log = fly(ctrl, plant, 1.0, {0.0: Land()})
+    assert ctrl.state == "land_align"
+    plant.uav_w[0] += 0.2  # a gust pushes the UAV 0.2 m off: the dwell restarts
+    t_push = plant.t_s
+    log = fly(ctrl, plant, 15.0, until="land_descend", log=log)
+    t_descend = log.outputs[-1].t_s
+    assert ctrl.state == "land_descend"
+    assert t_descend - t_push > MissionConfig().land_dwell_s + 0.5
