@@ -66,11 +66,17 @@ def main() -> None:
     rng = np.random.default_rng(0)
     low = _poses(rng, args.frames, 1.5, 4.0)
     high = _poses(rng, args.frames, 10.0, 30.0)
+    landing = _poses(rng, args.frames, 0.3, 1.5)
+    lens = CameraModel(camera.camera_matrix, np.array([-0.12, 0.05, 0.001, -0.0008, 0.0]),
+                       camera.width_px, camera.height_px)
+    distorted = Renderer(lens)
     noise_rng = np.random.default_rng(1)
     cases = {
         "clean, 1.5-4 m": (renderer.render, low),
         "clean, 10-30 m": (renderer.render, high),
+        "clean, 0.3-1.5 m (landing)": (renderer.render, landing),
         "ground only, 1.5-4 m": (lambda T_w_c, T_w_p: renderer.render(T_w_c, None), low),
+        "clean, lens distortion k1 = -0.12, 1.5-4 m": (distorted.render, low),
         "noise 3 + blur (4, 2) px + gain 1.2, 1.5-4 m": (
             lambda T_w_c, T_w_p: renderer.render(T_w_c, T_w_p, rng=noise_rng, noise_sigma=3.0,
                                                  motion_blur_px=(4.0, 2.0), exposure_gain=1.2),
