@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -164,6 +165,10 @@ class _MipPlane:
     border_mode: int
     tiles: tuple[NDArray[np.uint8], ...] | None = None
 
+    def __post_init__(self) -> None:
+        for level in (*self.levels, *(self.tiles or ())):
+            level.setflags(write=False)  # shared between renderers through the caches
+
     def texel_from_plane(self, k: int) -> NDArray[np.float64]:
         """(3, 3) affine map from plane ``(x, y, 1)`` to level-k array indices ``(u, v, 1)``."""
         s = 1.0 / (self.m_per_texel * 2.0**k)
@@ -184,6 +189,7 @@ def _halvings(image: NDArray[np.uint8], min_texels: int) -> list[NDArray[np.uint
     return levels
 
 
+@lru_cache(maxsize=4)
 def _ground_plane(ground: GroundTexture, margin_m: float) -> _MipPlane:
     """Ground mip levels, each with a wrapped margin so that most views warp inside it.
 
@@ -216,9 +222,14 @@ def _coverage_1d(edges_m: NDArray[np.float64], t0_m: float, texel_m: float, n: i
     return np.asarray(np.clip(overlap, 0.0, None) / texel_m)
 
 
+@lru_cache(maxsize=8)
 def _platform_plane(pattern: Pattern, size_m: tuple[float, float], m_per_texel: float,
                     board_gray: int, ink_gray: int, n_levels: int) -> _MipPlane:
-    """Premultiplied (gray * alpha, alpha) texture of the board and its markers."""
+    """Premultiplied (gray * alpha, alpha) texture of the board and its markers.
+
+    Cached, like :func:`_ground_plane`: renderers of the same scene share their
+    (read-only) mip levels.
+    """
     align = 2 ** (n_levels - 1)
     half_x, half_y = size_m[0] / 2.0, size_m[1] / 2.0
     cols = math.ceil((2.0 * half_x / m_per_texel + 4) / align) * align
