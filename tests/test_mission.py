@@ -521,3 +521,258 @@ def test_dwell_restarts_when_the_error_grows() -> None:
     t_descend = log.outputs[-1].t_s
     assert ctrl.state == "land_descend"
     assert t_descend - t_push > MissionConfig().land_dwell_s + 0.5
+
+
+def _descending(config: MissionConfig | None = None) -> tuple[HighLevelController, Plant, Log]:
+    ctrl, plant = airborne(config, at=P_A)
+    log = fly(ctrl, plant, 15.0, {0.0: Land()}, until="land_descend")
+    assert ctrl.state == "land_descend"
+    log = fly(ctrl, plant, 1.5, log=log)  # part of the way down
+    assert ctrl.state == "land_descend" and plant.uav_in_pattern().z_m < 1.4
+    return ctrl, plant, log
+
+
+def test_descent_pauses_while_off_centre_and_resumes() -> None:
+    ctrl, plant, _ = _descending()
+    plant.uav_w[1] += 0.25  # pushed off: 0.15 m < error < 0.4 m
+    log = fly(ctrl, plant, 1.0)
+    assert any("descent paused" in e for e in log.events)
+    z_paused = log.truth[-1].z_m
+    assert ctrl.state == "land_descend"
+    log = fly(ctrl, plant, 25.0, until="landed", log=log)
+    assert any("descent resumed" in e for e in log.events)
+    i = next(i for i, e in enumerate(o.events for o in log.outputs)
+             if any("descent resumed" in m for m in e))
+    assert abs(log.truth[i].z_m - z_paused) < 0.1  # height was held while paused
+    assert ctrl.state == "landed" and math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.08
+
+
+def test_error_past_limit_aborts_climbs_and_retries() -> None:
+    ctrl, plant, _ = _descending()
+    plant.uav_w[1] += 0.6  # error past abort_xy_error_m
+    log = fly(ctrl, plant, 15.0, until="land_align")
+    assert any("attempt 1 failed" in e and "abort_xy_error_m" in e for e in log.events)
+    assert "land_abort" in log.states and ctrl.landing_attempt == 1
+    assert abs(plant.uav_in_pattern().z_m - MissionConfig().abort_height_m) < 0.15
+    log = fly(ctrl, plant, 25.0, until="landed")
+    assert ctrl.state == "landed"
+
+
+def test_retries_exhausted_holds_above_the_robot() -> None:
+    ctrl, plant, _ = _descending(MissionConfig(land_retries=0))
+    plant.uav_w[1] += 0.6
+    log = fly(ctrl, plant, 15.0, until="goto")
+    assert ctrl.state == "goto" and any("no retries left" in e for e in log.events)
+    fly(ctrl, plant, 3.0)
+    t = plant.uav_in_pattern()
+    assert abs(t.z_m - 1.5) < 0.1 and math.hypot(t.x_m, t.y_m) < 0.1
+    assert ctrl.state == "goto"
+
+
+def test_pattern_lost_during_descent_fails_the_attempt() -> None:
+    ctrl, plant, _ = _descending()
+    plant.occluded = True
+    log = fly(ctrl, plant, 1.5)
+    assert any("pattern lost for more than" in e for e in log.events)
+    assert "land_abort" in log.states and ctrl.state == "lost_coast"
+    plant.occluded = False
+    log = fly(ctrl, plant, 20.0, until="land_align")
+    assert "land_abort" in log.states and ctrl.state == "land_align"
+
+
+def test_short_occlusion_during_descent_coasts_height_held() -> None:
+    ctrl, plant, _ = _descending()
+    plant.occluded = True
+    log = fly(ctrl, plant, 0.8)  # stale after 0.5 s, then < descent_lost_s
+    assert set(log.states) == {"land_descend"}
+    assert log.outputs[-1].setpoint is not None and log.outputs[-1].setpoint.vz_m_s == 0.0
+    plant.occluded = False
+    log = fly(ctrl, plant, 20.0, until="landed")
+    assert ctrl.state == "landed"
+
+
+def test_final_phase_timeout_without_touchdown_fails_the_attempt() -> None:
+    ctrl, plant, _ = _descending(MissionConfig(land_retries=0))
+    plant.detect_touchdown = False  # the vehicle never reports landed
+    log = fly(ctrl, plant, 20.0, until="land_abort")
+    assert "land_final" in log.states
+    assert any("final_timeout_s" in e for e in log.events)
+    k = log.first("land_final")
+    assert log.outputs[-1].t_s - log.outputs[k].t_s > MissionConfig().final_timeout_s
+
+
+def test_user_abort_climbs_and_holds_above() -> None:
+    ctrl, plant, _ = _descending()
+    log = fly(ctrl, plant, 15.0, {0.0: AbortLanding()}, until="goto")
+    assert log.states[0] == "land_abort" and ctrl.state == "goto"
+    assert abs(plant.uav_in_pattern().z_m - 1.5) < 0.15
+    result = ctrl.command(AbortLanding(), plant.t_s)
+    assert not result.accepted and "no landing in progress" in result.reason
+
+
+def test_goto_cancels_landing_but_not_the_committed_final_phase() -> None:
+    ctrl, plant, _ = _descending()
+    assert ctrl.command(GoTo(P_A), plant.t_s).accepted and ctrl.state == "goto"
+    ctrl.command(Land(), plant.t_s)
+    fly(ctrl, plant, 25.0, until="land_final")
+    result = ctrl.command(GoTo(P_A), plant.t_s)
+    assert not result.accepted and "committed" in result.reason
+    assert not ctrl.command(Hold(), plant.t_s).accepted
+    assert ctrl.command(AbortLanding(), plant.t_s).accepted and ctrl.state == "land_abort"
+
+
+def test_strictness_hover_holds_after_a_failed_attempt() -> None:
+    ctrl, plant, _ = _descending(MissionConfig(land_strictness=LandStrictness.HOVER))
+    plant.uav_w[1] += 0.6
+    log = fly(ctrl, plant, 0.5)
+    assert ctrl.state == "hold" and "land_abort" not in log.states
+
+
+def test_strictness_land_anyway_hands_over_to_the_autopilot() -> None:
+    ctrl, plant, _ = _descending(MissionConfig(land_strictness="land_anyway"))  # type: ignore[arg-type]
+    plant.uav_w[1] += 0.6
+    log = fly(ctrl, plant, 10.0, until="landed")
+    assert [o.action for o in log.outputs].count(Action.LAND) == 1
+    assert "autopilot_land" in log.states and ctrl.state == "landed"
+    assert any("left the guided mode" in e for e in log.events)
+
+
+# -- target loss ----------------------------------------------------------------------------------
+
+def test_short_loss_coasts_then_regains_and_resumes() -> None:
+    ctrl, plant = airborne(at=P_A, robot_v_p=(0.0, 0.3, 0.0))
+    fly(ctrl, plant, 8.0)
+    plant.occluded = True
+    log = fly(ctrl, plant, 1.0)
+    assert ctrl.state == "lost_coast"
+    coast = [o.setpoint for o in log.outputs if o.state == "lost_coast"]
+    assert all(s is not None and s.vz_m_s == 0.0 and s.vy_m_s > 0.2 for s in coast)  # robot speed
+    plant.occluded = False
+    log = fly(ctrl, plant, 8.0)
+    assert log.states[-1] == "goto" and any("pattern regained" in e for e in log.events)
+    t = plant.uav_in_pattern()
+    assert math.hypot(t.x_m, t.y_m) < 0.1 and abs(t.z_m - 1.5) < 0.1
+
+
+def test_longer_loss_searches_towards_the_robot_climbing_and_regains() -> None:
+    ctrl, plant = airborne(at=P_A, robot_v_p=(0.6, 0.0, 0.0))
+    fly(ctrl, plant, 8.0)
+    plant.occluded = True
+    log = fly(ctrl, plant, 3.0)
+    assert ctrl.state == "lost_search" and "lost_coast" in log.states
+    search = [o.setpoint for o in log.outputs if o.state == "lost_search"]
+    assert search and all(s is not None for s in search)
+    vx = np.array([s.vx_m_s for s in search if s is not None])
+    vz = np.array([s.vz_m_s for s in search if s is not None])
+    assert np.all(vz > 0.0) and np.all(vx >= 0.5)  # at least the robot's speed, towards it
+    assert plant.uav_in_pattern().z_m > 1.6  # climbing widens the view
+    plant.occluded = False
+    log = fly(ctrl, plant, 10.0)
+    assert log.states[-1] == "goto" and any("pattern regained" in e for e in log.events)
+    t = plant.uav_in_pattern()
+    assert math.hypot(t.x_m, t.y_m) < 0.15 and abs(t.z_m - 1.5) < 0.1
+
+
+def test_search_finds_a_robot_that_drove_out_of_view() -> None:
+    """The robot speeds away while the camera is blind; coasting alone would not
+    bring it back into view, the search (robot velocity + approach) does."""
+    ctrl, plant = airborne(at=P_A, robot_v_p=(0.3, 0.0, 0.0))
+    fly(ctrl, plant, 6.0)
+    plant.occluded = True
+    plant.robot_v_p = np.array([0.9, 0.0, 0.0])
+    fly(ctrl, plant, 2.0)
+    plant.robot_v_p = np.array([0.0, 0.0, 0.0])  # it stops, out of view
+    plant.occluded = False
+    assert not plant.visible()
+    log = fly(ctrl, plant, 8.0)
+    assert "lost_search" in log.states and log.states[-1] == "goto"
+
+
+def test_loss_gives_up_to_hover_and_says_so() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.occluded = True
+    cfg = MissionConfig()
+    log = fly(ctrl, plant, cfg.estimate_max_age_s + cfg.coast_s + cfg.search_s + 1.0)
+    assert ctrl.state == "failsafe" and log.outputs[-1].action is Action.HOLD
+    assert any("search gave up" in e and "hovering" in e for e in log.events)
+    assert not ctrl.command(Land(), plant.t_s).accepted
+    assert ctrl.command(SetMode(Mode.TELEOPERATED), plant.t_s).accepted
+    assert ctrl.state == "teleop"
+
+
+def test_loss_gives_up_to_the_operator() -> None:
+    ctrl, plant = airborne(MissionConfig(failsafe=Failsafe.TELEOPERATED, search_s=1.0), at=P_A)
+    plant.occluded = True
+    log = fly(ctrl, plant, 3.0)
+    assert ctrl.state == "teleop" and ctrl.mode is Mode.TELEOPERATED
+    assert any("handed back to the operator" in e for e in log.events)
+    last = log.outputs[-1].setpoint
+    assert last is not None and (last.vx_m_s, last.vy_m_s, last.vz_m_s) == (0.0, 0.0, 0.0)
+    assert ctrl.command(Teleop(0.2, 0.0, 0.0, 0.0), plant.t_s).accepted
+
+
+def test_loss_during_alignment_resumes_the_landing() -> None:
+    ctrl, plant = airborne(at=P_A)
+    fly(ctrl, plant, 0.5, {0.0: Land()})
+    plant.occluded = True
+    log = fly(ctrl, plant, 1.0)
+    assert ctrl.state == "lost_coast" and "land_align" in log.states
+    plant.occluded = False
+    log = fly(ctrl, plant, 25.0, until="landed")
+    assert log.states[0] in ("lost_coast", "lost_search") and "land_align" in log.states
+    assert ctrl.state == "landed"
+
+
+def test_abort_while_lost_in_a_landing_resumes_as_abort() -> None:
+    ctrl, plant = airborne(at=P_A)
+    fly(ctrl, plant, 0.5, {0.0: Land()})
+    plant.occluded = True
+    fly(ctrl, plant, 1.5)
+    result = ctrl.command(AbortLanding(), plant.t_s)
+    assert result.accepted and "once regained" in result.reason
+    plant.occluded = False
+    log = fly(ctrl, plant, 15.0, until="goto")
+    assert "land_abort" in log.states and ctrl.state == "goto"
+
+
+def test_hold_follows_the_pattern_and_falls_back_to_position_hold() -> None:
+    ctrl, plant = airborne(at=RelativePose(0.2, 0.0, 2.0, 0.0))
+    fly(ctrl, plant, 3.0, {0.0: Hold()})
+    assert ctrl.state == "hold"
+    held = plant.uav_in_pattern()
+    plant.robot_v_p = np.array([0.0, 0.3, 0.0])
+    fly(ctrl, plant, 15.0)
+    t = plant.uav_in_pattern()
+    assert math.hypot(t.x_m - held.x_m, t.y_m - held.y_m) < 0.1  # held relative to the pattern
+    plant.occluded = True
+    log = fly(ctrl, plant, 2.0)
+    assert set(log.states) == {"hold"} and log.outputs[-1].action is Action.HOLD
+    assert any("autopilot position hold" in e for e in log.events)
+
+
+def test_commands_from_failsafe_and_lost_states() -> None:
+    ctrl, plant = airborne(MissionConfig(search_s=0.5), at=P_A)
+    plant.occluded = True
+    fly(ctrl, plant, 1.0)
+    assert ctrl.state == "lost_coast"
+    assert ctrl.command(Hold(), plant.t_s).accepted and ctrl.state == "hold"
+    ctrl.command(GoTo(P_A), plant.t_s - 0.9)  # refused: not in view at that time either
+    fly(ctrl, plant, 0.1)
+    plant.occluded = False
+    fly(ctrl, plant, 1.0)
+    assert ctrl.command(GoTo(P_A), plant.t_s).accepted
+    plant.occluded = True
+    fly(ctrl, plant, 3.0)
+    assert ctrl.state == "failsafe"
+    plant.occluded = False
+    fly(ctrl, plant, 1.0)
+    assert ctrl.state == "failsafe"  # after giving up it waits for the operator
+    assert ctrl.command(GoTo(P_A), plant.t_s).accepted and ctrl.state == "goto"
+
+
+def test_unexpected_touchdown_is_reported() -> None:
+    ctrl, plant = airborne(at=P_A)
+    plant.landed = True  # e.g. the pilot landed it with the radio
+    out = fly(ctrl, plant, DT).outputs[-1]
+    assert out.state == "landed" and out.action is Action.NONE
+    assert any("reports it landed" in e for e in out.events)
