@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from perch.autopilot.base import Autopilot, AutopilotError
 from perch.autopilot.sim import SimAutopilot, interpolate_attitude
-from perch.messages import Attitude, VelocitySetpoint
+from perch.messages import Attitude, RelativePose, VelocitySetpoint
+from perch.mission.commands import GoTo
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.robot import Robot, RobotConfig
+from perch.sim.runner import SimResult, run_scenario
+from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario, scenario_from_dict
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
 
@@ -121,3 +126,129 @@ def test_take_off_hover_and_refusals() -> None:
     _advance(world, ap, 8.0)
     assert ap.status().landed
     assert world.landed_on_platform
+
+
+# --------------------------------------------------------------------------- scenarios
+
+SHIPPED = ("paper", "follow-line", "follow-circle", "land-static", "gusty", "smoke")
+
+_MINIMAL = {"name": "t", "timeline": [{"at_s": 0.5, "command": "land"}]}
+
+
+def test_shipped_scenarios_load_and_are_listed() -> None:
+    names = [name for name, _ in list_scenarios()]
+    for name in SHIPPED:
+        assert name in names
+        scenario = load_scenario(name)
+        assert scenario.name == name
+        assert scenario.description
+    paper = load_scenario("paper")
+    gotos = [e.command.setpoint for e in paper.timeline if isinstance(e.command, GoTo)]
+    assert gotos[0] == RelativePose(0.0, 0.0, 1.5, 0.0)  # p_a
+    assert gotos[1] == RelativePose(0.0, 0.5, 3.0, math.pi / 2)  # p_f
+    assert paper.robot.segments[0].radius_m == 4.0 and paper.robot.segments[0].speed_m_s == 0.5
+    assert load_scenario("gusty").wind.speed_m_s == 5.0
+
+
+@pytest.mark.parametrize(("change", "message"), [
+    ({"nmae": "x"}, r"unknown key\(s\) \['nmae'\]"),
+    ({"timeline": []}, "timeline: expected a non-empty list"),
+    ({"timeline": [{"command": {"type": "lnd"}}]}, r"timeline\[0\]\.command\.type: unknown "
+                                                   r"command 'lnd'"),
+    ({"timeline": [{"at_s": 1}, {"command": {"type": "goto", "x_m": 0, "y_m": 0}}]},
+     r"timeline\[1\]\.command \(goto\): missing \['z_m'\]"),
+    ({"timeline": [{"command": {"type": "takeoff", "height_m": -1}}]},
+     r"timeline\[0\]\.command \(takeoff\)\.height_m must be > 0"),
+    ({"timeline": [{"when": "soon"}]}, r"timeline\[0\]\.when: unknown condition 'soon'"),
+    ({"timeline": [{"at_s": 1, "when": "landed"}]}, "give at_s or when, not both"),
+    ({"timeline": [{"action": "dance"}]}, r"timeline\[0\]\.action: unknown action 'dance'"),
+    ({"timeline": [{"command": {"type": "set_mode", "mode": "auto"}}]},
+     r"mode: unknown mode 'auto'"),
+    ({"robot": {"segments": [{"type": "circle", "speed_m_s": 0.5}]}},
+     r"robot\.segments: robot segment 0 \(circle\)"),
+    ({"robot": {"config": {"top_speed": 3}}}, r"robot\.config: unknown key"),
+    ({"wind": {"speed_m_s": -1}}, r"wind: WindConfig\.speed_m_s must be >= 0"),
+    ({"vehicle": {"config": {"angle_max_deg": 95}}}, r"vehicle\.config: .*angle_max_deg"),
+    ({"camera": {"rate_hz": 0}}, r"camera\.rate_hz must be > 0"),
+    ({"estimator": {"method": "magic"}}, r"estimator\.method: unknown method 'magic'"),
+    ({"control": {"x": {"kp_per_s": -1}}}, r"control: .*kp_per_s"),
+    ({"mission": {"land_dwell_s": 0}}, r"mission: land_dwell_s must be > 0"),
+    ({"duration_s": math.nan}, "duration_s must be a finite number"),
+    ({"seed": -3}, "seed must be a non-negative integer"),
+])
+def test_scenario_errors_name_the_entry(change: dict[str, object], message: str) -> None:
+    with pytest.raises(ScenarioError, match=message) as info:
+        scenario_from_dict({**_MINIMAL, **change}, "bad.yaml")
+    assert str(info.value).startswith("bad.yaml: ")
+
+
+def test_scenario_files_yaml_and_toml(tmp_path: Path) -> None:
+    toml = tmp_path / "s.toml"
+    toml.write_text('name = "t"\nduration_s = 5\n[[timeline]]\nat_s = 0.5\n'
+                    'command = {type = "goto", x_m = 0, y_m = 0.5, z_m = 2, yaw_deg = 90}\n')
+    scenario = load_scenario(toml)
+    assert scenario.timeline[0].command == GoTo(RelativePose(0.0, 0.5, 2.0, math.pi / 2))
+    assert scenario.duration_s == 5.0
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("name: [unclosed\n")
+    with pytest.raises(ScenarioError, match=r"bad\.yaml: cannot parse"):
+        load_scenario(bad)
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "missing.yaml")
+    with pytest.raises(ScenarioError, match=r"unknown scenario 'nope'.*paper"):
+        load_scenario("nope")
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@pytest.fixture(scope="module")
+def smoke() -> SimResult:
+    return run_scenario(load_scenario("smoke"))
+
+
+def test_smoke_scenario_lands_on_the_platform(smoke: SimResult) -> None:
+    m = smoke.metrics
+    assert m["landed_on_platform"] is True
+    assert m["touchdown_error_m"] < 0.05
+    assert m["touchdown_yaw_error_rad"] < math.radians(3.0)
+    assert m["detection_fraction"] > 0.9
+    assert m["follow_rms_error_m"] is None  # the robot never moved
+    assert m["time_to_land_s"] > 0
+    states = set(smoke.log["state"])
+    assert {"hold", "goto", "land_align", "land_descend", "land_final"} <= states
+    assert smoke.log["state"][-1] == "landed"
+    assert [p.label for p in smoke.phases] == ["auto", "p", "land", "landed"]
+
+
+def test_estimates_arrive_at_the_modelled_rate_late_with_their_capture_time(
+        smoke: SimResult) -> None:
+    frames = smoke.frames
+    est = smoke.scenario.estimator
+    cam = smoke.scenario.camera
+    capture = frames["t_capture_s"]
+    latency = frames["t_delivered_s"] - capture
+    # Busy 1/14 s per frame (processing starts are that far apart), then it takes
+    # the newest 30 fps frame (which waited less than a frame period).
+    start = frames["t_delivered_s"] - est.delay_s
+    assert np.all(np.diff(start) >= 1.0 / est.rate_hz - 1.0 / 240 - 1e-9)
+    assert np.all(np.diff(capture) <= 1.0 / est.rate_hz + 1.0 / cam.rate_hz + 1e-9)
+    rate = (len(start) - 1) / (start[-1] - start[0])
+    assert 13.0 < rate <= est.rate_hz + 1e-9
+    assert np.all(latency >= est.delay_s - 1e-9)
+    assert np.all(latency <= est.delay_s + 1.0 / cam.rate_hz + 1.0 / 240 + 1e-9)
+    # Frames are captured on the camera's clock.
+    assert np.allclose(np.round(capture * cam.rate_hz), capture * cam.rate_hz, atol=1e-6)
+    # The log's estimate is the newest delivered, never one captured in the future.
+    log = smoke.log
+    ok = ~np.isnan(log["est_t_s"])
+    assert np.all(log["est_t_s"][ok] <= log["t_s"][ok] - est.delay_s + 1e-9)
+
+
+def test_same_seed_same_log_other_seed_other_log() -> None:
+    short = dataclasses.replace(load_scenario("smoke"), duration_s=2.0)
+    a, b = run_scenario(short, seed=3), run_scenario(short, seed=3)
+    assert len(a.log) == 2.0 * 20 + 1
+    assert a.log.equals(b.log) and a.frames.equals(b.frames)
+    c = run_scenario(short, seed=4)
+    assert not a.log.equals(c.log)

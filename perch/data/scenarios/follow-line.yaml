@@ -1,0 +1,18 @@
+name: follow-line
+description: |
+  Follow the robot driving 30 m straight at 1 m/s from p_f = (0, 0.5 m, 3 m, 90 deg), then land.
+seed: 0
+duration_s: 150
+robot:
+  segments:
+    - {type: straight, speed_m_s: 1.0, distance_m: 30.0}
+timeline:
+  - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
+  - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}
+  - {label: p_f, delay_s: 0.5, command: {type: goto, x_m: 0.0, y_m: 0.5, z_m: 3.0, yaw_deg: 90}}
+  - {label: robot, when: reached, delay_s: 2.0, action: start_robot}
+  - {label: stop, when: robot_done}
+  - {label: p_a, delay_s: 3.0, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 1.5, yaw_deg: 0}}
+  - {label: land, when: reached, delay_s: 1.0, command: land}
+  - {label: landed, when: landed}
+end: {when: landed, delay_s: 1.0}

@@ -1,0 +1,624 @@
+"""Scenario files: what the simulator flies, validated with errors naming the bad entry.
+
+A scenario is a YAML (``.yaml``/``.yml``) or TOML (``.toml``) file; the
+shipped ones live in ``perch/data/scenarios/`` (:func:`list_scenarios`,
+:func:`load_scenario`). Every key is optional except ``name`` and
+``timeline``; unknown keys are errors. Units are SI; frames: the world ``w``
+is ENU (simulator only), set-points are ``T_p_s`` as a user types them
+(the UAV in the pattern frame: x, y, height z, yaw). Layout (``docs/simulator.md``
+documents every field)::
+
+    name: paper
+    description: text
+    seed: 0                  # default seed (``perch sim --seed`` overrides)
+    duration_s: 240          # the run stops here at the latest
+    robot:
+      config: {...}          # perch.sim.robot.RobotConfig fields
+      x_m: 0, y_m: 0, heading_rad: 0
+      segments: [{type: circle, speed_m_s: 0.5, radius_m: 4, laps: 1}, ...]
+    vehicle:
+      config: {...}          # perch.sim.multirotor.MultirotorConfig fields (attitude noise too)
+      airborne: false        # start hovering at ``height_m`` above the pattern instead
+      height_m: 2.0, offset_x_m: 0, offset_y_m: 0, yaw_rad: 0   # airborne start, in p
+    wind: {...}              # perch.sim.wind.WindConfig fields (gusts as a list)
+    camera: {rate_hz: 30, exposure_s: 0.008, noise_sigma: 2.0, motion_blur: true,
+             ground: solar_farm, ground_seed: null}
+    estimator: {rate_hz: 14, delay_s: 0.07, method: board}
+    control: {...}           # perch.control.ControlConfig fields
+    mission: {...}           # perch.mission.config.MissionConfig fields (landing, loss)
+    reach: {xy_m: 0.1, z_m: 0.1, yaw_deg: 5, dwell_s: 1.0}
+    timeline:
+      - {label: a, at_s: 1.0, command: {type: takeoff, height_m: 3.5}}
+      - {label: b, when: reached, delay_s: 1, command: {type: set_mode, mode: autonomous}}
+      - {command: {type: goto, x_m: 0, y_m: 0, z_m: 1.5, yaw_deg: 0}}
+      - {label: d, when: reached, action: start_robot}
+      - {label: g, when: reached, command: land}
+    end: {when: landed, delay_s: 1}
+
+Timeline entries fire one after the other, each once the previous one has
+fired and its own trigger holds: ``at_s`` (simulation time), or ``when`` one of
+:class:`Condition`, then ``delay_s`` more; with neither, right after the
+previous entry (plus ``delay_s``). An entry sends a ``command`` to the
+high-level controller (as a ground station would), does an ``action`` on the
+world (``start_robot``: the robot begins its segments; without such an entry
+it starts at t = 0), or only marks a phase (its ``label`` is drawn on the
+figure).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from perch.control.config import ControlConfig, ControlConfigError
+from perch.messages import RelativePose
+from perch.mission.commands import (
+    AbortLanding,
+    Command,
+    GoTo,
+    Hold,
+    Land,
+    Mode,
+    SetMode,
+    TakeOff,
+    Teleop,
+)
+from perch.mission.config import MissionConfig, MissionConfigError
+from perch.sim.multirotor import MultirotorConfig, MultirotorConfigError
+from perch.sim.robot import (
+    RobotConfig,
+    RobotConfigError,
+    Segment,
+    SegmentError,
+    segments_from_dicts,
+)
+from perch.sim.wind import WindConfig, WindConfigError
+
+__all__ = [
+    "SHIPPED_DIR",
+    "Action",
+    "CameraSettings",
+    "Condition",
+    "EstimatorSettings",
+    "ReachSettings",
+    "RobotSettings",
+    "Scenario",
+    "ScenarioError",
+    "TimelineEntry",
+    "Trigger",
+    "VehicleSettings",
+    "describe_command",
+    "list_scenarios",
+    "load_scenario",
+    "parse_command",
+    "scenario_from_dict",
+]
+
+#: Package folder of the shipped scenarios (inside ``perch``).
+SHIPPED_DIR = ("data", "scenarios")
+_SUFFIXES = (".yaml", ".yml", ".toml")
+
+
+class ScenarioError(ValueError):
+    """A scenario file or entry is invalid; the message names the file and the entry."""
+
+
+class Condition(enum.Enum):
+    """What a timeline entry can wait for.
+
+    REACHED : the last TakeOff's height (the autopilot's altitude within
+        ``reach.z_m``) or the last GoTo's pose (the *estimated* pose within the
+        ``reach`` tolerances, as a ground station operator would judge it) held
+        for ``reach.dwell_s``.
+    LANDED : the vehicle reports it is landed (after having flown).
+    ROBOT_DONE : the robot has finished its segments and stands still.
+    """
+
+    REACHED = "reached"
+    LANDED = "landed"
+    ROBOT_DONE = "robot_done"
+
+
+class Action(enum.Enum):
+    """What a timeline entry can do to the world (not a flight command)."""
+
+    START_ROBOT = "start_robot"
+
+
+@dataclass(frozen=True)
+class Trigger:
+    """When an entry fires: at ``at_s``, or once ``when`` holds, or right after the
+    previous entry; then ``delay_s`` later (s, >= 0)."""
+
+    at_s: float | None = None
+    when: Condition | None = None
+    delay_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class TimelineEntry:
+    """One step of the timeline; ``index`` is its position in the file."""
+
+    index: int
+    trigger: Trigger
+    command: Command | None = None
+    action: Action | None = None
+    label: str = ""
+
+    def describe(self) -> str:
+        """Short text for logs and figures."""
+        if self.command is not None:
+            what = describe_command(self.command)
+        elif self.action is not None:
+            what = self.action.value
+        else:
+            what = "mark"
+        return f"{self.label}: {what}" if self.label else what
+
+
+@dataclass(frozen=True)
+class RobotSettings:
+    """The ground robot: parameters, initial pose in w and its scripted motion."""
+
+    config: RobotConfig = field(default_factory=RobotConfig)
+    x_m: float = 0.0
+    y_m: float = 0.0
+    heading_rad: float = 0.0
+    segments: tuple[Segment, ...] = ()
+
+
+@dataclass(frozen=True)
+class VehicleSettings:
+    """The multirotor: parameters and its start (landed on the platform by default;
+    ``airborne``: hovering at ``height_m`` above the pattern, offset in p, yaw in p)."""
+
+    config: MultirotorConfig = field(default_factory=MultirotorConfig.default)
+    airborne: bool = False
+    height_m: float = 2.0
+    offset_x_m: float = 0.0
+    offset_y_m: float = 0.0
+    yaw_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class CameraSettings:
+    """The onboard camera as the simulator renders it (the paper's model otherwise).
+
+    rate_hz : frame rate (it must divide the physics rate).
+    exposure_s : exposure time; the image moves during it (motion blur).
+    noise_sigma : additive Gaussian sensor noise, gray levels.
+    motion_blur : blur consumed frames by the vehicle's motion over the exposure.
+    ground : ground texture kind (``solar_farm`` or ``grass``).
+    ground_seed : the texture's seed (None: derived from the run's seed).
+    """
+
+    rate_hz: float = 30.0
+    exposure_s: float = 0.008
+    noise_sigma: float = 2.0
+    motion_blur: bool = True
+    ground: str = "solar_farm"
+    ground_seed: int | None = None
+
+
+@dataclass(frozen=True)
+class EstimatorSettings:
+    """The companion computer's estimator, modelled.
+
+    rate_hz : the most frames it can process per second (the paper: 14 Hz on a
+        Jetson Xavier NX); it is busy ``1 / rate_hz`` per frame and then takes
+        the newest camera frame.
+    delay_s : from the start of processing a frame to its estimate reaching the
+        controller (~70 ms at 14 Hz).
+    method : fusion method of :class:`perch.vision.EstimatorConfig`.
+    """
+
+    rate_hz: float = 14.0
+    delay_s: float = 0.07
+    method: str = "board"
+
+
+@dataclass(frozen=True)
+class ReachSettings:
+    """Tolerances of :attr:`Condition.REACHED` (estimated pose vs set-point)."""
+
+    xy_m: float = 0.1
+    z_m: float = 0.1
+    yaw_rad: float = math.radians(5.0)
+    dwell_s: float = 1.0
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario (see the module docstring for the file layout)."""
+
+    name: str
+    timeline: tuple[TimelineEntry, ...]
+    description: str = ""
+    seed: int = 0
+    duration_s: float = 300.0
+    robot: RobotSettings = field(default_factory=RobotSettings)
+    vehicle: VehicleSettings = field(default_factory=VehicleSettings)
+    wind: WindConfig = field(default_factory=WindConfig)
+    camera: CameraSettings = field(default_factory=CameraSettings)
+    estimator: EstimatorSettings = field(default_factory=EstimatorSettings)
+    control: ControlConfig = field(default_factory=ControlConfig)
+    mission: MissionConfig = field(default_factory=MissionConfig)
+    reach: ReachSettings = field(default_factory=ReachSettings)
+    end: Trigger | None = None
+    source: str = "<dict>"
+
+    @property
+    def starts_robot_on_timeline(self) -> bool:
+        return any(e.action is Action.START_ROBOT for e in self.timeline)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _keys(where: str, data: Any, allowed: Sequence[str], required: Sequence[str] = ()
+          ) -> Mapping[str, Any]:
+    if not isinstance(data, Mapping):
+        raise ScenarioError(f"{where}: expected a mapping, got {data!r}")
+    unknown = sorted(set(data) - set(allowed))
+    if unknown:
+        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+    missing = [k for k in required if k not in data]
+    if missing:
+        raise ScenarioError(f"{where}: missing {missing}")
+    return data
+
+
+def _number(where: str, value: Any, *, minimum: float | None = None, strict: bool = False
+            ) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ScenarioError(f"{where} must be a finite number, got {value!r}")
+    if minimum is not None and (value < minimum or (strict and value <= minimum)):
+        raise ScenarioError(f"{where} must be {'>' if strict else '>='} {minimum}, got {value!r}")
+    return float(value)
+
+
+def _bool(where: str, value: Any) -> bool:
+    if not isinstance(value, bool):
+        raise ScenarioError(f"{where} must be true or false, got {value!r}")
+    return value
+
+
+def _angle(where: str, data: Mapping[str, Any], base: str, default: float | None = 0.0
+           ) -> float:
+    """``<base>_rad`` or ``<base>_deg`` (not both) as radians."""
+    rad, deg = f"{base}_rad", f"{base}_deg"
+    if rad in data and deg in data:
+        raise ScenarioError(f"{where}: give {rad} or {deg}, not both")
+    if rad in data:
+        return _number(f"{where}.{rad}", data[rad])
+    if deg in data:
+        return math.radians(_number(f"{where}.{deg}", data[deg]))
+    if default is None:
+        raise ScenarioError(f"{where}: missing {rad} (or {deg})")
+    return default
+
+
+# --------------------------------------------------------------------------- commands
+
+_COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
+    "takeoff": ("height_m",),
+    "set_mode": ("mode",),
+    "goto": ("x_m", "y_m", "z_m", "yaw_rad", "yaw_deg"),
+    "land": (),
+    "hold": (),
+    "abort_landing": (),
+    "teleop": ("vx_m_s", "vy_m_s", "vz_m_s", "wz_rad_s"),
+}
+
+
+def parse_command(where: str, data: Any) -> Command:
+    """A high-level controller command from ``"land"`` or ``{type: goto, x_m: ...}``.
+
+    Types: ``takeoff`` (height_m), ``set_mode`` (mode: autonomous | teleoperated),
+    ``goto`` (x_m, y_m, z_m, yaw_rad or yaw_deg; pattern frame, z = height),
+    ``land``, ``hold``, ``abort_landing``, ``teleop`` (vx_m_s, vy_m_s, vz_m_s,
+    wz_rad_s; stabilized frame FLU). Only the form is checked here; the
+    controller validates against its limits when the command is sent.
+    """
+    if isinstance(data, str):
+        data = {"type": data}
+    if not isinstance(data, Mapping) or "type" not in data:
+        raise ScenarioError(f"{where}: expected a command name or a mapping with 'type' "
+                            f"({', '.join(_COMMAND_FIELDS)}), got {data!r}")
+    kind = data["type"]
+    if kind not in _COMMAND_FIELDS:
+        raise ScenarioError(f"{where}.type: unknown command {kind!r}; "
+                            f"known: {', '.join(_COMMAND_FIELDS)}")
+    where = f"{where} ({kind})"
+    _keys(where, data, ("type", *_COMMAND_FIELDS[kind]))
+    if kind == "takeoff":
+        _keys(where, data, ("type", "height_m"), ("height_m",))
+        return TakeOff(_number(f"{where}.height_m", data["height_m"], minimum=0.0, strict=True))
+    if kind == "set_mode":
+        _keys(where, data, ("type", "mode"), ("mode",))
+        try:
+            return SetMode(Mode(data["mode"]))
+        except ValueError:
+            raise ScenarioError(f"{where}.mode: unknown mode {data['mode']!r}; known: "
+                                f"{', '.join(m.value for m in Mode)}") from None
+    if kind == "goto":
+        _keys(where, data, _COMMAND_FIELDS["goto"] + ("type",), ("x_m", "y_m", "z_m"))
+        return GoTo(RelativePose(
+            x_m=_number(f"{where}.x_m", data["x_m"]),
+            y_m=_number(f"{where}.y_m", data["y_m"]),
+            z_m=_number(f"{where}.z_m", data["z_m"]),
+            yaw_rad=_angle(where, data, "yaw"),
+        ))
+    if kind == "teleop":
+        _keys(where, data, ("type", *_COMMAND_FIELDS["teleop"]), _COMMAND_FIELDS["teleop"])
+        return Teleop(*(_number(f"{where}.{k}", data[k]) for k in _COMMAND_FIELDS["teleop"]))
+    if kind == "land":
+        return Land()
+    if kind == "hold":
+        return Hold()
+    return AbortLanding()
+
+
+def describe_command(command: Command) -> str:
+    """Short human text of a command (for logs and the figure)."""
+    if isinstance(command, TakeOff):
+        return f"take off to {command.height_m:g} m"
+    if isinstance(command, SetMode):
+        return f"mode {command.mode.value}"
+    if isinstance(command, GoTo):
+        s = command.setpoint
+        return (f"go to ({s.x_m:g}, {s.y_m:g}, {s.z_m:g} m, "
+                f"{math.degrees(s.yaw_rad):g} deg)")
+    if isinstance(command, Teleop):
+        return (f"teleop ({command.vx_m_s:g}, {command.vy_m_s:g}, {command.vz_m_s:g}, "
+                f"{command.wz_rad_s:g})")
+    return {Land: "land", Hold: "hold", AbortLanding: "abort landing"}[type(command)]
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _trigger(where: str, data: Mapping[str, Any]) -> Trigger:
+    at_s = data.get("at_s")
+    when = data.get("when")
+    if at_s is not None and when is not None:
+        raise ScenarioError(f"{where}: give at_s or when, not both")
+    condition = None
+    if when is not None:
+        try:
+            condition = Condition(when)
+        except ValueError:
+            raise ScenarioError(f"{where}.when: unknown condition {when!r}; known: "
+                                f"{', '.join(c.value for c in Condition)}") from None
+    return Trigger(
+        at_s=None if at_s is None else _number(f"{where}.at_s", at_s, minimum=0.0),
+        when=condition,
+        delay_s=_number(f"{where}.delay_s", data.get("delay_s", 0.0), minimum=0.0),
+    )
+
+
+def _timeline(data: Any) -> tuple[TimelineEntry, ...]:
+    if not isinstance(data, list) or not data:
+        raise ScenarioError(f"timeline: expected a non-empty list of entries, got {data!r}")
+    entries: list[TimelineEntry] = []
+    for i, item in enumerate(data):
+        where = f"timeline[{i}]"
+        _keys(where, item, ("label", "at_s", "when", "delay_s", "command", "action"))
+        if "command" in item and "action" in item:
+            raise ScenarioError(f"{where}: give a command or an action, not both")
+        command = parse_command(f"{where}.command", item["command"]) if "command" in item \
+            else None
+        action = None
+        if "action" in item:
+            try:
+                action = Action(item["action"])
+            except ValueError:
+                raise ScenarioError(f"{where}.action: unknown action {item['action']!r}; "
+                                    f"known: {', '.join(a.value for a in Action)}") from None
+        label = item.get("label", "")
+        if not isinstance(label, str | int):
+            raise ScenarioError(f"{where}.label must be text, got {label!r}")
+        entries.append(TimelineEntry(index=i, trigger=_trigger(where, item), command=command,
+                                     action=action, label=str(label)))
+    return tuple(entries)
+
+
+def _robot(data: Any) -> RobotSettings:
+    d = _keys("robot", data, ("config", "x_m", "y_m", "heading_rad", "heading_deg", "segments"))
+    try:
+        config = RobotConfig.from_dict(_keys("robot.config", d.get("config", {}),
+                                             [f for f in RobotConfig.__dataclass_fields__]))
+    except (RobotConfigError, TypeError) as exc:
+        raise ScenarioError(f"robot.config: {exc}") from None
+    segments_data = d.get("segments", [])
+    if not isinstance(segments_data, list):
+        raise ScenarioError(f"robot.segments: expected a list, got {segments_data!r}")
+    try:
+        segments = segments_from_dicts(segments_data)
+    except SegmentError as exc:
+        raise ScenarioError(f"robot.segments: {exc}") from None
+    return RobotSettings(config=config, x_m=_number("robot.x_m", d.get("x_m", 0.0)),
+                         y_m=_number("robot.y_m", d.get("y_m", 0.0)),
+                         heading_rad=_angle("robot", d, "heading"), segments=segments)
+
+
+def _vehicle(data: Any) -> VehicleSettings:
+    d = _keys("vehicle", data, ("config", "airborne", "height_m", "offset_x_m", "offset_y_m",
+                                "yaw_rad", "yaw_deg"))
+    overrides = d.get("config", {}) or {}
+    if not isinstance(overrides, Mapping):
+        raise ScenarioError(f"vehicle.config: expected a mapping, got {overrides!r}")
+    try:
+        config = MultirotorConfig.default().replace(**dict(overrides))
+    except (MultirotorConfigError, TypeError) as exc:
+        raise ScenarioError(f"vehicle.config: {exc}") from None
+    return VehicleSettings(
+        config=config, airborne=_bool("vehicle.airborne", d.get("airborne", False)),
+        height_m=_number("vehicle.height_m", d.get("height_m", 2.0), minimum=0.3),
+        offset_x_m=_number("vehicle.offset_x_m", d.get("offset_x_m", 0.0)),
+        offset_y_m=_number("vehicle.offset_y_m", d.get("offset_y_m", 0.0)),
+        yaw_rad=_angle("vehicle", d, "yaw"))
+
+
+def _camera(data: Any) -> CameraSettings:
+    d = _keys("camera", data, ("rate_hz", "exposure_s", "noise_sigma", "motion_blur", "ground",
+                               "ground_seed"))
+    ground = d.get("ground", "solar_farm")
+    if ground not in ("solar_farm", "grass"):
+        raise ScenarioError(f"camera.ground: unknown ground {ground!r}; known: solar_farm, grass")
+    seed = d.get("ground_seed")
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ScenarioError(f"camera.ground_seed must be a non-negative integer, got {seed!r}")
+    return CameraSettings(
+        rate_hz=_number("camera.rate_hz", d.get("rate_hz", 30.0), minimum=0.0, strict=True),
+        exposure_s=_number("camera.exposure_s", d.get("exposure_s", 0.008), minimum=0.0),
+        noise_sigma=_number("camera.noise_sigma", d.get("noise_sigma", 2.0), minimum=0.0),
+        motion_blur=_bool("camera.motion_blur", d.get("motion_blur", True)),
+        ground=ground, ground_seed=seed)
+
+
+def _estimator(data: Any) -> EstimatorSettings:
+    d = _keys("estimator", data, ("rate_hz", "delay_s", "method"))
+    method = d.get("method", "board")
+    if method not in ("board", "paper"):
+        raise ScenarioError(f"estimator.method: unknown method {method!r}; known: board, paper")
+    return EstimatorSettings(
+        rate_hz=_number("estimator.rate_hz", d.get("rate_hz", 14.0), minimum=0.0, strict=True),
+        delay_s=_number("estimator.delay_s", d.get("delay_s", 0.07), minimum=0.0),
+        method=method)
+
+
+def _reach(data: Any) -> ReachSettings:
+    d = _keys("reach", data, ("xy_m", "z_m", "yaw_rad", "yaw_deg", "dwell_s"))
+    return ReachSettings(
+        xy_m=_number("reach.xy_m", d.get("xy_m", 0.1), minimum=0.0, strict=True),
+        z_m=_number("reach.z_m", d.get("z_m", 0.1), minimum=0.0, strict=True),
+        yaw_rad=_angle("reach", d, "yaw", math.radians(5.0)),
+        dwell_s=_number("reach.dwell_s", d.get("dwell_s", 1.0), minimum=0.0))
+
+
+_TOP = ("name", "description", "seed", "duration_s", "robot", "vehicle", "wind", "camera",
+        "estimator", "control", "mission", "reach", "timeline", "end")
+
+
+def scenario_from_dict(data: Any, source: str = "<dict>") -> Scenario:
+    """Validate plain data (as read from a file) into a :class:`Scenario`.
+
+    Raises :class:`ScenarioError` naming ``source`` and the bad entry.
+    """
+    try:
+        return _scenario(data, source)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{source}: {exc}") from None
+
+
+def _scenario(data: Any, source: str) -> Scenario:
+    d = _keys("scenario", data, _TOP, ("name", "timeline"))
+    name = d["name"]
+    if not isinstance(name, str) or not name.strip() or "/" in name:
+        raise ScenarioError(f"name must be a non-empty text without '/', got {name!r}")
+    seed = d.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise ScenarioError(f"seed must be a non-negative integer, got {seed!r}")
+    try:
+        wind = WindConfig.from_dict(_keys("wind", d.get("wind", {}),
+                                          [*WindConfig.__dataclass_fields__]))
+    except (WindConfigError, TypeError) as exc:
+        raise ScenarioError(f"wind: {exc}") from None
+    try:
+        control = ControlConfig.from_dict(d.get("control", {}) or {})
+    except (ControlConfigError, TypeError) as exc:
+        raise ScenarioError(f"control: {exc}") from None
+    try:
+        mission = MissionConfig.from_dict(d.get("mission", {}) or {})
+    except (MissionConfigError, TypeError) as exc:
+        raise ScenarioError(f"mission: {exc}") from None
+    end = None
+    if d.get("end") is not None:
+        end_d = _keys("end", d["end"], ("at_s", "when", "delay_s"))
+        end = _trigger("end", end_d)
+    description = d.get("description", "")
+    if not isinstance(description, str):
+        raise ScenarioError(f"description must be text, got {description!r}")
+    return Scenario(
+        name=name, description=description.strip(), seed=seed,
+        duration_s=_number("duration_s", d.get("duration_s", 300.0), minimum=0.0, strict=True),
+        robot=_robot(d.get("robot", {}) or {}),
+        vehicle=_vehicle(d.get("vehicle", {}) or {}),
+        wind=wind,
+        camera=_camera(d.get("camera", {}) or {}),
+        estimator=_estimator(d.get("estimator", {}) or {}),
+        control=control,
+        mission=mission,
+        reach=_reach(d.get("reach", {}) or {}),
+        timeline=_timeline(d["timeline"]),
+        end=end,
+        source=source,
+    )
+
+
+# --------------------------------------------------------------------------- files
+
+
+def _parse_text(text: str, suffix: str, source: str) -> Any:
+    try:
+        if suffix == ".toml":
+            return tomllib.loads(text)
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{source}: cannot parse: {exc}") from None
+
+
+def _shipped() -> dict[str, Any]:
+    folder = resources.files("perch").joinpath(*SHIPPED_DIR)
+    out: dict[str, Any] = {}
+    for item in folder.iterdir():
+        suffix = Path(item.name).suffix
+        if suffix in _SUFFIXES:
+            out[Path(item.name).stem] = item
+    return out
+
+
+def list_scenarios() -> list[tuple[str, str]]:
+    """The shipped scenarios: ``(name, first line of the description)``, sorted by name."""
+    out = []
+    for name, item in sorted(_shipped().items()):
+        scenario = scenario_from_dict(_parse_text(item.read_text(encoding="utf-8"),
+                                                  Path(item.name).suffix, item.name), item.name)
+        out.append((name, scenario.description.splitlines()[0] if scenario.description else ""))
+    return out
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A shipped scenario by name (``paper``), or a scenario file (``.yaml``, ``.yml``,
+    ``.toml``). Raises :class:`ScenarioError` for an unknown name, an unreadable or
+    unparsable file, or an invalid entry."""
+    text_name = str(name_or_path)
+    path = Path(name_or_path)
+    shipped = _shipped()
+    if path.suffix in _SUFFIXES or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{path}: no such scenario file")
+        if path.suffix not in _SUFFIXES:
+            raise ScenarioError(f"{path}: unknown scenario format {path.suffix!r}; use "
+                                f"{', '.join(_SUFFIXES)}")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise ScenarioError(f"{path}: cannot read: {exc}") from None
+        return scenario_from_dict(_parse_text(text, path.suffix, str(path)), str(path))
+    if text_name in shipped:
+        item = shipped[text_name]
+        return scenario_from_dict(_parse_text(item.read_text(encoding="utf-8"),
+                                              Path(item.name).suffix, item.name),
+                                  f"scenario {text_name!r}")
+    raise ScenarioError(f"unknown scenario {text_name!r}: not a file, and not one of the "
+                        f"shipped scenarios ({', '.join(sorted(shipped))})")
