@@ -776,3 +776,11 @@ def test_unexpected_touchdown_is_reported() -> None:
     out = fly(ctrl, plant, DT).outputs[-1]
     assert out.state == "landed" and out.action is Action.NONE
     assert any("reports it landed" in e for e in out.events)
+
+
+def test_importing_the_package_is_cheap() -> None:
+    import subprocess
+    import sys
+    code = ("import sys, perch.mission as m; assert 'scipy' not in sys.modules; "
+            "assert m.HighLevelController.__name__ == 'HighLevelController'")
+    subprocess.run([sys.executable, "-c", code], check=True)

@@ -7,7 +7,14 @@
 
 States, transitions and the comparison with ArduPilot and PX4 precision landing:
 ``docs/mission.md``.
+
+Importing this package is cheap (no NumPy/SciPy): :class:`HighLevelController`
+and :class:`State` are loaded from :mod:`perch.mission.controller` on first use.
 """
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
 
 from perch.mission.commands import (
     AbortLanding,
@@ -28,8 +35,10 @@ from perch.mission.config import (
     MissionConfigError,
     load_mission_config,
 )
-from perch.mission.controller import HighLevelController, State
 from perch.mission.types import Action, ControllerOutput
+
+if TYPE_CHECKING:
+    from perch.mission.controller import HighLevelController, State
 
 __all__ = [
     "AbortLanding",
@@ -52,3 +61,11 @@ __all__ = [
     "Teleop",
     "load_mission_config",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name in ("HighLevelController", "State"):
+        from perch.mission import controller
+
+        return getattr(controller, name)
+    raise AttributeError(f"module 'perch.mission' has no attribute {name!r}")

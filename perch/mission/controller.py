@@ -327,14 +327,24 @@ class HighLevelController:
         name = type(cmd).__name__
         if isinstance(t_s, bool) or not isinstance(t_s, int | float) or not math.isfinite(t_s):
             return self._refuse(name, f"command time must be finite, got {t_s!r}")
-        handler = {
-            SetMode: self._cmd_set_mode, TakeOff: self._cmd_takeoff, GoTo: self._cmd_goto,
-            Land: self._cmd_land, Hold: self._cmd_hold, AbortLanding: self._cmd_abort,
-            Teleop: self._cmd_teleop,
-        }.get(type(cmd))
-        if handler is None:
-            return self._refuse(name, f"unknown command {cmd!r}")
-        result: CommandResult = handler(cmd, float(t_s))  # type: ignore[operator]
+        t = float(t_s)
+        match cmd:
+            case SetMode():
+                result = self._cmd_set_mode(cmd, t)
+            case TakeOff():
+                result = self._cmd_takeoff(cmd, t)
+            case GoTo():
+                result = self._cmd_goto(cmd, t)
+            case Land():
+                result = self._cmd_land(t)
+            case Hold():
+                result = self._cmd_hold(t)
+            case AbortLanding():
+                result = self._cmd_abort()
+            case Teleop():
+                result = self._cmd_teleop(cmd, t)
+            case _:
+                return self._refuse(name, f"unknown command {cmd!r}")
         if not result.accepted:
             return self._refuse(name, result.reason)
         if not isinstance(cmd, Teleop):  # teleop streams at the gamepad's rate: no log spam
@@ -422,7 +432,7 @@ class HighLevelController:
         self._enter(State.GOTO, f"GoTo {sp.as_dict()}")
         return CommandResult(True)
 
-    def _cmd_land(self, cmd: Land, t_s: float) -> CommandResult:
+    def _cmd_land(self, t_s: float) -> CommandResult:
         reason = self._require_autonomous_airborne()
         if reason is None and self._state in _LANDING | {State.AUTOPILOT_LAND}:
             reason = f"already landing (state {self._state.value})"
@@ -443,7 +453,7 @@ class HighLevelController:
         self._command_generator(self._land_target)
         self._enter(State.LAND_ALIGN, why)
 
-    def _cmd_hold(self, cmd: Hold, t_s: float) -> CommandResult:
+    def _cmd_hold(self, t_s: float) -> CommandResult:
         reason = self._require_autonomous_airborne()
         if reason is None and self._state in (State.LAND_FINAL, State.AUTOPILOT_LAND):
             reason = f"landing is committed (state {self._state.value}); send AbortLanding"
@@ -456,7 +466,7 @@ class HighLevelController:
         lt = self._land_target
         return RelativePose(lt.x_m, lt.y_m, self._cfg.abort_height_m, lt.yaw_rad)
 
-    def _cmd_abort(self, cmd: AbortLanding, t_s: float) -> CommandResult:
+    def _cmd_abort(self) -> CommandResult:
         if self._mode is not Mode.AUTONOMOUS:
             return CommandResult(False, "only in autonomous mode")
         if self._state is State.AUTOPILOT_LAND:
@@ -496,8 +506,7 @@ class HighLevelController:
         limited = Teleop(float(xy[0]), float(xy[1]), float(vz), float(wz))
         self._teleop = limited
         self._teleop_t = t_s
-        if self._deadman_tripped:
-            self._deadman_tripped = False
+        self._deadman_tripped = False
         if limited != Teleop(*(float(v) for v in values.values())):
             return CommandResult(True, f"limited to ({limited.vx_m_s:.2f}, {limited.vy_m_s:.2f}, "
                                        f"{limited.vz_m_s:.2f}, {limited.wz_rad_s:.2f})")
