@@ -1,0 +1,1008 @@
+"""The :class:`~perch.autopilot.base.Autopilot` of a real vehicle, over MAVLink (pymavlink).
+
+:class:`MavlinkAutopilot` talks to ArduPilot Copter (GUIDED) or PX4 (OFFBOARD) over
+serial, UDP or TCP, with the connection strings users know
+(:func:`parse_connection`): ``/dev/ttyACM0:921600``, ``udp:0.0.0.0:14550``
+(listen), ``udpout:192.168.1.10:14550``, ``tcp:127.0.0.1:5760`` (SITL). A
+receive thread keeps the link: heartbeats both ways at 1 Hz, the streams it
+asked for with ``MAV_CMD_SET_MESSAGE_INTERVAL`` (``ATTITUDE``,
+``LOCAL_POSITION_NED``, ``EXTENDED_SYS_STATE``), ``COMMAND_ACK``, ``STATUSTEXT``.
+
+Frames: everything crossing the :class:`~perch.autopilot.base.Autopilot` boundary is
+perch's (``s`` FLU, FLU Euler angles); every conversion is a function of
+:mod:`perch.autopilot.frames`.
+
+Clocks: :meth:`MavlinkAutopilot.time_s` is this computer's ``time.monotonic()``
+(``clock="companion"``, for real flights) or the vehicle's own ``time_boot_ms``
+(``clock="vehicle"``, for SITL run faster than real time with ``--speedup``).
+Each ``ATTITUDE`` sample keeps the autopilot's ``time_boot_ms``; the offset from
+boot time to ours is the smallest ``arrival - time_boot`` seen (the sample with
+the least transport delay), allowed to drift up by 100 ppm (crystal drift) and
+reset when the autopilot reboots. :meth:`MavlinkAutopilot.attitude_at` interpolates
+the history at an image's capture time.
+
+ArduPilot Copter facts this adapter relies on, each checked against ArduPilot's
+documentation or source (the issue observed them on SITL):
+
+1. Velocity set-points are honoured only in GUIDED: ``handle_message_set_position_target_local_ned``
+   returns at once unless ``copter.flightmode->in_guided_mode()``
+   (``ArduCopter/GCS_MAVLink_Copter.cpp``).
+2. Accepted frames are ``LOCAL_NED`` (1), ``LOCAL_OFFSET_NED`` (7), ``BODY_NED`` (8) and
+   ``BODY_OFFSET_NED`` (9); any other (``BODY_FRD``, 12) calls ``mode_guided.init(true)``:
+   stop and hold (same file). ``BODY_NED``/``BODY_OFFSET_NED`` velocities are rotated by
+   the heading only (``rotate_body_frame_to_NE``), z stays down ("Copter Commands in
+   Guided Mode", ardupilot.org/dev/docs/copter-commands-in-guided-mode.html: "Velocity
+   ... relative to the current vehicle heading. Use this to specify the speed forward,
+   right and down").
+3. ``type_mask`` bits set are ignored fields (same page, ``POSITION_TARGET_TYPEMASK``);
+   perch sends 0x05C7: position, acceleration and yaw angle ignored, velocity and yaw rate
+   used (the page's own example ``1479`` = 0x05C7 "rotate clock-wise at 10deg/sec").
+   With the yaw rate ignored as well, ``ModeGuided::set_yaw_state`` falls back to
+   ``auto_yaw.set_mode_to_default()``, i.e. ``WP_YAW_BEHAVIOR`` (parameter
+   documentation: "0:Never change yaw, 1:Face next waypoint, ..."; default 2 in
+   ``ArduCopter/config.h``), and the nose turns to face the direction of travel. So a
+   yaw rate is always sent, zero included.
+4. A velocity set-point is held for ``GUID_TIMEOUT`` (parameter documentation: "Guided
+   mode timeout after which vehicle will stop or return to level if no updates are
+   received from caller", default 3.0 s, range 0.1-5; the Guided-mode page: "they
+   should be re-sent every second (the vehicle will stop after 3 seconds if no command
+   is received)"). perch resends at the control rate and never relies on the timeout:
+   its own safety stops by sending zero.
+5. ``MAV_CMD_NAV_TAKEOFF`` from ``COMMAND_LONG``: param7 is the altitude in metres
+   above home (``handle_MAV_CMD_NAV_TAKEOFF``: ``MAV_FRAME_GLOBAL_RELATIVE_ALT``),
+   refused (``FAILED``) unless armed and landed (``do_user_takeoff``).
+6. Precision landing input: ``LANDING_TARGET`` in ``MAV_FRAME_BODY_FRD`` with
+   ``position_valid = 1``, ``(x, y, z) / distance`` the line of sight in the body frame
+   (``libraries/AC_PrecLand/AC_PrecLand_MAVLink.cpp``; "Precision Landing",
+   ardupilot.org/dev/docs/mavlink-precision-landing.html: send at >= 1 Hz,
+   ``PLND_TYPE = 1``).
+
+PX4 (second autopilot kind, written from PX4's documentation, not yet flown against
+PX4 SITL): OFFBOARD mode with the same ``SET_POSITION_TARGET_LOCAL_NED`` (PX4 supports
+``MAV_FRAME_LOCAL_NED`` and ``MAV_FRAME_BODY_NED``, "Offboard Mode",
+docs.px4.io); set-points must stream at > 2 Hz for more than a second before the mode
+is engaged and all the time in it, so while perch holds an OFFBOARD vehicle the receive
+thread resends a zero set-point whenever the flight code has been silent for
+``px4_keepalive_s``. Take-off is a climb in OFFBOARD; LAND is ``AUTO.LAND``;
+``LANDING_TARGET`` goes in ``MAV_FRAME_LOCAL_NED`` as the target's absolute position
+(``MavlinkReceiver::handle_message_landing_target`` accepts only that frame).
+
+The pilot always wins: when the mode leaves GUIDED (OFFBOARD) while perch holds the
+vehicle and perch did not ask for it, perch stops commanding
+(:meth:`MavlinkAutopilot.send_velocity` does nothing, ``VehicleStatus.guided`` is
+False) and says so with an :class:`AutopilotEvent` of kind ``PILOT_OVERRIDE``; it takes
+the vehicle back only when the flight code asks again (:meth:`~MavlinkAutopilot.take_control`).
+"""
+
+from __future__ import annotations
+
+import bisect
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any
+
+from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.frames import (
+    MAV_FRAME_BODY_FRD,
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_LOCAL_NED,
+    TYPE_MASK_VELOCITY_YAW_RATE,
+    attitude_from_mavlink,
+    body_ned_velocity_from_setpoint,
+    landing_target_body_frd,
+    landing_target_local_ned,
+    stabilized_velocity_from_ned,
+    yaw_rate_flu_from_ned,
+)
+from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
+
+# MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
+# variable when its dialect is loaded; it would switch to 2 itself on the first v2 frame).
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil
+
+if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":
+    os.environ["MAVLINK20"] = "1"
+    mavutil.set_dialect(mavutil.current_dialect)
+
+__all__ = [
+    "ARDUCOPTER_MODES",
+    "AutopilotEvent",
+    "AutopilotKind",
+    "CommandRefused",
+    "ConnectionSpec",
+    "EventKind",
+    "LinkLost",
+    "MavlinkAutopilot",
+    "MavlinkConfig",
+    "UnsupportedVehicle",
+    "mavutil",
+    "parse_connection",
+    "px4_custom_mode",
+    "px4_mode_name",
+]
+
+_log = logging.getLogger(__name__)
+mavlink: Any = mavutil.mavlink
+
+#: ArduCopter flight mode numbers (``custom_mode`` of its HEARTBEAT) and names.
+ARDUCOPTER_MODES: dict[int, str] = dict(mavutil.mode_mapping_acm)
+_ARDU_NUMBER = {name: number for number, name in ARDUCOPTER_MODES.items()}
+#: MAV_TYPEs perch flies: multirotors and helicopters (ArduCopter, PX4 multicopter).
+_MULTIROTOR_TYPES = frozenset({
+    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_TYPE_COAXIAL, mavlink.MAV_TYPE_HELICOPTER,
+    mavlink.MAV_TYPE_HEXAROTOR, mavlink.MAV_TYPE_OCTOROTOR, mavlink.MAV_TYPE_TRICOPTER,
+    mavlink.MAV_TYPE_DODECAROTOR, getattr(mavlink, "MAV_TYPE_DECAROTOR", 35),
+})
+_CLOCK_DRIFT = 1e-4  # s/s the boot-to-local offset may rise (crystal drift, 100 ppm)
+
+
+class AutopilotKind(Enum):
+    """The flight stacks perch supports."""
+
+    ARDUPILOT = "ardupilot"
+    PX4 = "px4"
+
+
+class EventKind(Enum):
+    """What an :class:`AutopilotEvent` reports."""
+
+    CONNECTED = "connected"
+    LINK_LOST = "link_lost"
+    LINK_RESTORED = "link_restored"
+    MODE_CHANGED = "mode_changed"
+    PILOT_OVERRIDE = "pilot_override"
+    CONTROL_TAKEN = "control_taken"
+    COMMAND_REFUSED = "command_refused"
+    STATUSTEXT = "statustext"
+    PROGRESS = "progress"
+
+
+@dataclass(frozen=True)
+class AutopilotEvent:
+    """Something the ground station and the log should show, at ``t_s`` (adapter clock)."""
+
+    t_s: float
+    kind: EventKind
+    message: str
+
+
+class CommandRefused(AutopilotError):
+    """The autopilot answered a command with something other than ``MAV_RESULT_ACCEPTED``.
+
+    command, command_name : the ``MAV_CMD`` (or message id for ``SET_MODE``) and its name.
+    result, result_name : the ``MAV_RESULT`` and its name (``MAV_RESULT_DENIED``, ...).
+    detail : the autopilot's last STATUSTEXT before the answer (often the reason), or "".
+    """
+
+    def __init__(self, command: int, command_name: str, result: int, result_name: str,
+                 detail: str = "") -> None:
+        self.command = command
+        self.command_name = command_name
+        self.result = result
+        self.result_name = result_name
+        self.detail = detail
+        why = f" ({detail})" if detail else ""
+        super().__init__(f"{command_name} refused by the autopilot: {result_name}{why}")
+
+
+class LinkLost(AutopilotError):
+    """No HEARTBEAT from the vehicle for longer than ``link_timeout_s``."""
+
+
+class UnsupportedVehicle(AutopilotError):
+    """The vehicle on the link is not one perch can fly (names what it is)."""
+
+
+@dataclass(frozen=True)
+class ConnectionSpec:
+    """A pymavlink device string and, for serial ports, the baud rate."""
+
+    device: str
+    baud: int | None = None
+
+
+def parse_connection(url: str) -> ConnectionSpec:
+    """Split a user's connection string into pymavlink's device and baud.
+
+    ``/dev/ttyACM0:921600`` or ``COM3:57600`` -> serial at that baud (pymavlink alone
+    would take ``host:port`` for UDP); ``/dev/ttyUSB0`` -> serial at 115200; ``udp:``,
+    ``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:`` strings pass through (``udp:`` listens,
+    as ``udpin:``). Raises :class:`ValueError` naming the string otherwise.
+    """
+    if not isinstance(url, str) or not url.strip():
+        raise ValueError(f"connection string must be non-empty, got {url!r}")
+    url = url.strip()
+    for prefix in ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:"):
+        if url.startswith(prefix):
+            host, sep, port = url[len(prefix):].rpartition(":")
+            if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
+                raise ValueError(f"connection string {url!r}: expected {prefix}HOST:PORT")
+            return ConnectionSpec(device=url)
+    serial_like = url.startswith("/dev/") or url.upper().startswith("COM")
+    if serial_like:
+        device, sep, baud = url.rpartition(":")
+        if sep and device:
+            if not baud.isdigit() or int(baud) <= 0:
+                raise ValueError(f"connection string {url!r}: baud {baud!r} is not a number")
+            return ConnectionSpec(device=device, baud=int(baud))
+        return ConnectionSpec(device=url, baud=115200)
+    raise ValueError(f"connection string {url!r} not understood; use /dev/ttyACM0:921600, "
+                     f"udp:0.0.0.0:14550, udpout:HOST:PORT or tcp:127.0.0.1:5760")
+
+
+def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
+    """PX4's HEARTBEAT ``custom_mode``: main mode in bits 16-23, sub mode in bits 24-31."""
+    return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
+
+
+def px4_mode_name(custom_mode: int) -> str:
+    """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``, ...)."""
+    return str(mavutil.interpret_px4_mode(0, custom_mode))
+
+
+def _result_name(result: int) -> str:
+    entry = mavlink.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"MAV_RESULT {result}"
+
+
+def _command_name(command: int) -> str:
+    if command == mavlink.MAVLINK_MSG_ID_SET_MODE:
+        return "SET_MODE"
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"MAV_CMD {command}"
+
+
+def _enum_name(enum: str, value: int) -> str:
+    entry = mavlink.enums[enum].get(value)
+    return entry.name if entry is not None else f"{enum} {value}"
+
+
+@dataclass(frozen=True)
+class MavlinkConfig:
+    """How :class:`MavlinkAutopilot` uses the link. Times in seconds, rates in Hz.
+
+    autopilot : ``"auto"`` (from the HEARTBEAT), ``"ardupilot"`` or ``"px4"`` (refused
+        if the vehicle reports the other).
+    source_system, source_component : perch's own MAVLink ids (default 255 and
+        ``MAV_COMP_ID_ONBOARD_COMPUTER`` 191).
+    connect_timeout_s : how long to wait for the vehicle's first HEARTBEAT.
+    link_timeout_s : no vehicle HEARTBEAT for this long = link lost.
+    command_timeout_s, command_retries : per try, waiting for COMMAND_ACK; tries.
+    attitude_rate_hz, position_rate_hz, state_rate_hz : requested rates of ATTITUDE,
+        LOCAL_POSITION_NED and EXTENDED_SYS_STATE.
+    heartbeat_rate_hz : rate of perch's own HEARTBEAT.
+    history_s : attitude history kept for :meth:`MavlinkAutopilot.attitude_at`.
+    clock : ``"companion"`` (``time.monotonic()``) or ``"vehicle"`` (``time_boot_ms``).
+    arm_timeout_s : keep retrying to arm (SITL and a real vehicle refuse until GPS and
+        EKF are ready) this long, reporting each refusal as progress.
+    takeoff_timeout_s : the climb must reach the height within this.
+    px4_keepalive_s : PX4 only: resend a zero set-point after this much silence.
+    px4_takeoff_speed_m_s : PX4 only: climb rate of the OFFBOARD take-off.
+    """
+
+    autopilot: str = "auto"
+    source_system: int = 255
+    source_component: int = 191
+    connect_timeout_s: float = 30.0
+    link_timeout_s: float = 3.0
+    command_timeout_s: float = 1.0
+    command_retries: int = 3
+    attitude_rate_hz: float = 50.0
+    position_rate_hz: float = 10.0
+    state_rate_hz: float = 2.0
+    heartbeat_rate_hz: float = 1.0
+    history_s: float = 2.0
+    clock: str = "companion"
+    arm_timeout_s: float = 60.0
+    takeoff_timeout_s: float = 60.0
+    px4_keepalive_s: float = 0.25
+    px4_takeoff_speed_m_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.autopilot not in ("auto", "ardupilot", "px4"):
+            raise ValueError(f"MavlinkConfig.autopilot must be 'auto', 'ardupilot' or 'px4', "
+                             f"got {self.autopilot!r}")
+        if self.clock not in ("companion", "vehicle"):
+            raise ValueError(f"MavlinkConfig.clock must be 'companion' or 'vehicle', "
+                             f"got {self.clock!r}")
+        for name in ("source_system", "source_component"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
+                raise ValueError(f"MavlinkConfig.{name} must be an integer 1..255, "
+                                 f"got {value!r}")
+        if (isinstance(self.command_retries, bool) or not isinstance(self.command_retries, int)
+                or self.command_retries < 1):
+            raise ValueError(f"MavlinkConfig.command_retries must be an integer >= 1, "
+                             f"got {self.command_retries!r}")
+        for name in ("connect_timeout_s", "link_timeout_s", "command_timeout_s",
+                     "attitude_rate_hz", "position_rate_hz", "state_rate_hz",
+                     "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
+                     "px4_keepalive_s", "px4_takeoff_speed_m_s"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not (
+                    math.isfinite(value) and value > 0):
+                raise ValueError(f"MavlinkConfig.{name} must be a finite number > 0, "
+                                 f"got {value!r}")
+
+
+class _ClockSync:
+    """Offset from the autopilot's boot clock to ours: ``local = boot + offset``."""
+
+    def __init__(self) -> None:
+        self.offset_s: float | None = None
+        self._last_boot_s = -math.inf
+        self._last_local_s = 0.0
+
+    def update(self, boot_s: float, local_s: float) -> bool:
+        """Take one sample; returns True if the autopilot rebooted (history invalid)."""
+        rebooted = boot_s < self._last_boot_s - 1.0
+        sample = local_s - boot_s
+        if self.offset_s is None or rebooted:
+            self.offset_s = sample
+        else:
+            drifted = self.offset_s + _CLOCK_DRIFT * max(local_s - self._last_local_s, 0.0)
+            self.offset_s = min(drifted, sample)
+        self._last_boot_s = boot_s
+        self._last_local_s = local_s
+        return rebooted
+
+
+class MavlinkAutopilot:
+    """An ArduPilot Copter (GUIDED) or PX4 (OFFBOARD) vehicle over MAVLink.
+
+    url : connection string (:func:`parse_connection`).
+    config : :class:`MavlinkConfig`.
+    on_event : called with every :class:`AutopilotEvent`, from the receive thread
+        (keep it short); events are also logged and kept for :meth:`events`.
+
+    Opening connects: it waits for the vehicle's HEARTBEAT (:class:`AutopilotError`
+    after ``connect_timeout_s``), refuses a vehicle perch cannot fly
+    (:class:`UnsupportedVehicle`) and requests the streams. Use as a context manager
+    or call :meth:`close`.
+    """
+
+    def __init__(self, url: str, config: MavlinkConfig | None = None,
+                 on_event: Callable[[AutopilotEvent], None] | None = None) -> None:
+        self.config = config if config is not None else MavlinkConfig()
+        self.url = url
+        spec = parse_connection(url)
+        self._on_event = on_event
+        self._lock = threading.RLock()
+        self._send_lock = threading.Lock()
+        self._events: deque[AutopilotEvent] = deque(maxlen=1000)
+        self._stop = threading.Event()
+        self._heartbeat_seen = threading.Event()
+        self._t_start = time.monotonic()
+        # Vehicle identity and state (guarded by _lock).
+        self.kind: AutopilotKind | None = None
+        self.vehicle_type: int | None = None
+        self._target_system = 0
+        self._target_component = 0
+        self._last_hb_local = -math.inf
+        self._link_lost = False
+        self._eof = False
+        self._armed = False
+        self._custom_mode: int | None = None
+        self._mode_name = "UNKNOWN"
+        self._landed_state: int | None = None
+        self._clock = _ClockSync()
+        self._boot_s: list[float] = []
+        self._attitudes: list[Attitude] = []  # t_s = autopilot boot time (s)
+        self._latest_boot_s: float | None = None
+        self._yaw_ned: float | None = None
+        self._yawspeed: float | None = None
+        self._local_ned: tuple[float, float, float, float, float, float] | None = None
+        self._home_down_m: float | None = None
+        self._last_statustext = ""
+        self._first_heartbeat: Any = None
+        # Control: perch holds the vehicle only between take_control() and land()/override.
+        self._want_control = False
+        self._in_control = False
+        self._overridden = False
+        self._px4_stream = False
+        self._last_sp_local = -math.inf
+        self._ack_waiters: dict[int, queue.Queue[int]] = {}
+        self.setpoints_sent = 0
+        self.setpoints_dropped = 0
+        self._conn: Any = mavutil.mavlink_connection(
+            spec.device, baud=spec.baud if spec.baud is not None else 115200,
+            source_system=self.config.source_system,
+            source_component=self.config.source_component, autoreconnect=False)
+        if hasattr(self._conn, "handle_eof"):  # TCP: report the peer's close, do not spin
+            self._conn.handle_eof = self._on_eof
+            self._conn.handle_disconnect = self._on_eof
+        self._thread = threading.Thread(target=self._run, name="perch-mavlink-rx",
+                                        daemon=True)
+        self._thread.start()
+        try:
+            self._connect()
+        except BaseException:
+            self.close()
+            raise
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> MavlinkAutopilot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the receive thread and close the link (the vehicle keeps its mode:
+        use :meth:`release` first to leave it in a chosen one). Idempotent."""
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout=5.0)
+        with self._send_lock:
+            try:
+                self._conn.close()
+            except OSError:
+                pass
+
+    def _connect(self) -> None:
+        timeout = self.config.connect_timeout_s
+        if not self._heartbeat_seen.wait(timeout):
+            raise AutopilotError(f"no HEARTBEAT from an autopilot on {self.url!r} within "
+                                 f"{timeout:g} s (is the vehicle on, the port right, the "
+                                 f"baud or address right?)")
+        with self._lock:
+            hb = self._first_heartbeat
+        vtype, autopilot = int(hb.type), int(hb.autopilot)
+        if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            kind = AutopilotKind.ARDUPILOT
+        elif autopilot == mavlink.MAV_AUTOPILOT_PX4:
+            kind = AutopilotKind.PX4
+        else:
+            raise UnsupportedVehicle(
+                f"autopilot {_enum_name('MAV_AUTOPILOT', autopilot)} is not supported: perch "
+                f"flies ArduPilot Copter and PX4 multicopters")
+        if self.config.autopilot != "auto" and self.config.autopilot != kind.value:
+            raise UnsupportedVehicle(f"configured for {self.config.autopilot} but the vehicle "
+                                     f"reports {_enum_name('MAV_AUTOPILOT', autopilot)}")
+        if vtype not in _MULTIROTOR_TYPES:
+            raise UnsupportedVehicle(
+                f"vehicle type {_enum_name('MAV_TYPE', vtype)} ({vtype}) is not supported: "
+                f"perch flies multirotors (ArduCopter, PX4 multicopter)")
+        with self._lock:
+            self.kind = kind
+            self.vehicle_type = vtype
+        for msg_id, rate_hz, required in (
+                (mavlink.MAVLINK_MSG_ID_ATTITUDE, self.config.attitude_rate_hz, True),
+                (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, self.config.position_rate_hz, True),
+                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, self.config.state_rate_hz, False)):
+            try:
+                self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, 1e6 / rate_hz)
+            except AutopilotError as exc:
+                if required:
+                    raise
+                self._event(EventKind.PROGRESS, f"stream {msg_id} not available: {exc}")
+        self._event(EventKind.CONNECTED,
+                    f"connected to {kind.value} {_enum_name('MAV_TYPE', vtype)} system "
+                    f"{self._target_system} on {self.url} (mode {self._mode_name})")
+
+    # ------------------------------------------------------------------ events
+
+    def _event(self, kind: EventKind, message: str) -> None:
+        event = AutopilotEvent(t_s=self.time_s(), kind=kind, message=message)
+        self._events.append(event)
+        level = logging.WARNING if kind in (EventKind.LINK_LOST, EventKind.PILOT_OVERRIDE,
+                                            EventKind.COMMAND_REFUSED) else logging.INFO
+        _log.log(level, "%s: %s", kind.value, message)
+        if self._on_event is not None:
+            try:
+                self._on_event(event)
+            except Exception:  # a broken callback must not kill the link
+                _log.exception("on_event callback failed")
+
+    def events(self) -> list[AutopilotEvent]:
+        """The events since the last call, oldest first."""
+        out: list[AutopilotEvent] = []
+        while self._events:
+            out.append(self._events.popleft())
+        return out
+
+    # ------------------------------------------------------------------ receive thread
+
+    def _on_eof(self) -> None:
+        self._eof = True
+
+    def _run(self) -> None:
+        period = 1.0 / self.config.heartbeat_rate_hz
+        next_hb = time.monotonic()
+        while not self._stop.is_set():
+            if self._eof:
+                self._stop.wait(0.02)
+            else:
+                try:
+                    self._conn.select(0.02)
+                    for _ in range(500):
+                        msg = self._conn.recv_msg()
+                        if msg is None:
+                            break
+                        self._handle(msg)
+                except (OSError, ValueError) as exc:
+                    if self._stop.is_set():
+                        return
+                    _log.debug("receive failed: %s", exc)
+                    self._stop.wait(0.02)
+            now = time.monotonic()
+            if now >= next_hb:
+                next_hb = max(next_hb + period, now)
+                self._send(self._conn.mav.heartbeat_send, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                           mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+            self._check_link(now)
+            if (self._px4_stream and now - self._last_sp_local > self.config.px4_keepalive_s):
+                self._send_setpoint(VelocitySetpoint.zero(self.time_s()))
+
+    def _send(self, fn: Callable[..., None], *args: Any) -> None:
+        with self._send_lock:
+            try:
+                fn(*args)
+            except OSError as exc:
+                _log.debug("send failed: %s", exc)
+
+    def _check_link(self, now: float) -> None:
+        with self._lock:
+            if self.kind is None or self._link_lost:
+                return
+            silent = now - self._last_hb_local
+            if silent <= self.config.link_timeout_s:
+                return
+            self._link_lost = True
+        self._event(EventKind.LINK_LOST, f"link lost: no HEARTBEAT from system "
+                                         f"{self._target_system} for {silent:.1f} s")
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        src = msg.get_srcSystem()
+        if kind == "HEARTBEAT":
+            if int(msg.autopilot) == mavlink.MAV_AUTOPILOT_INVALID:
+                return  # a ground station, a camera, another companion computer
+            with self._lock:
+                if not self._heartbeat_seen.is_set():
+                    self._target_system = src
+                    self._target_component = msg.get_srcComponent()
+                    self._first_heartbeat = msg
+                    self._heartbeat_seen.set()
+                if src != self._target_system or \
+                        msg.get_srcComponent() != self._target_component:
+                    return
+            self._on_heartbeat(msg)
+            return
+        if src != self._target_system or not self._heartbeat_seen.is_set():
+            return
+        if kind == "ATTITUDE":
+            self._on_attitude(msg)
+        elif kind == "LOCAL_POSITION_NED":
+            with self._lock:
+                self._local_ned = (float(msg.x), float(msg.y), float(msg.z),
+                                   float(msg.vx), float(msg.vy), float(msg.vz))
+        elif kind == "EXTENDED_SYS_STATE":
+            with self._lock:
+                self._landed_state = int(msg.landed_state)
+        elif kind == "COMMAND_ACK":
+            with self._lock:
+                waiter = self._ack_waiters.get(int(msg.command))
+            if waiter is not None:
+                waiter.put(int(msg.result))
+        elif kind == "STATUSTEXT":
+            text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(
+                errors="replace")
+            text = text.rstrip("\x00")
+            with self._lock:
+                self._last_statustext = text
+            self._event(EventKind.STATUSTEXT, text)
+
+    def _on_heartbeat(self, msg: Any) -> None:
+        events: list[tuple[EventKind, str]] = []
+        with self._lock:
+            self._last_hb_local = time.monotonic()
+            if self._link_lost:
+                self._link_lost = False
+                events.append((EventKind.LINK_RESTORED, "link restored"))
+            self._armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            custom = int(msg.custom_mode)
+            if custom != self._custom_mode:
+                old = self._mode_name
+                self._custom_mode = custom
+                self._mode_name = self._name_of(custom)
+                if old != "UNKNOWN":
+                    events.append((EventKind.MODE_CHANGED, f"mode {old} -> {self._mode_name}"))
+            guided = self._is_guided_mode(custom)
+            if self._want_control and guided and not self._in_control:
+                self._in_control = True
+                self._overridden = False
+                events.append((EventKind.CONTROL_TAKEN,
+                               f"perch is commanding the vehicle in {self._mode_name}"))
+            elif self._in_control and not guided:
+                self._in_control = False
+                self._want_control = False
+                self._overridden = True
+                self._px4_stream = False
+                events.append((EventKind.PILOT_OVERRIDE,
+                               f"mode changed to {self._mode_name} by the pilot or the "
+                               f"autopilot: perch stopped commanding"))
+        for kind, text in events:
+            self._event(kind, text)
+
+    def _name_of(self, custom_mode: int) -> str:
+        if self.kind is AutopilotKind.PX4 or (
+                self.kind is None and int(self._first_heartbeat.autopilot)
+                == mavlink.MAV_AUTOPILOT_PX4):
+            return px4_mode_name(custom_mode)
+        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+
+    def _is_guided_mode(self, custom_mode: int) -> bool:
+        if self.kind is AutopilotKind.PX4:
+            return (custom_mode >> 16) & 0xFF == mavutil.PX4_CUSTOM_MAIN_MODE_OFFBOARD
+        return custom_mode == _ARDU_NUMBER["GUIDED"]
+
+    def _on_attitude(self, msg: Any) -> None:
+        boot_s = msg.time_boot_ms * 1e-3
+        local = time.monotonic()
+        with self._lock:
+            if self._clock.update(boot_s, local):
+                self._boot_s.clear()
+                self._attitudes.clear()
+            if self._boot_s and boot_s <= self._boot_s[-1]:
+                return  # duplicate or out of order
+            self._boot_s.append(boot_s)
+            self._attitudes.append(attitude_from_mavlink(boot_s, float(msg.roll),
+                                                         float(msg.pitch)))
+            self._latest_boot_s = boot_s
+            self._yaw_ned = float(msg.yaw)
+            self._yawspeed = float(msg.yawspeed)
+            horizon = boot_s - self.config.history_s
+            if self._boot_s[0] < horizon - 1.0:  # trim in batches
+                k = bisect.bisect_left(self._boot_s, horizon)
+                del self._boot_s[:k]
+                del self._attitudes[:k]
+
+    # ------------------------------------------------------------------ clock and sensing
+
+    def time_s(self) -> float:
+        """Now, on the adapter's clock (see ``MavlinkConfig.clock``)."""
+        if self.config.clock == "vehicle":
+            return self._latest_boot_s if self._latest_boot_s is not None else 0.0
+        return time.monotonic()
+
+    def _boot_from_local(self, t_s: float) -> float | None:
+        if self.config.clock == "vehicle":
+            return t_s
+        offset = self._clock.offset_s
+        return None if offset is None else t_s - offset
+
+    def _local_from_boot(self, boot_s: float) -> float:
+        if self.config.clock == "vehicle":
+            return boot_s
+        return boot_s + (self._clock.offset_s or 0.0)
+
+    def attitude_at(self, t_s: float) -> Attitude | None:
+        """Roll and pitch (FLU) at ``t_s`` (adapter clock), linear between the two
+        ATTITUDE samples around it; None outside the received history."""
+        with self._lock:
+            boot = self._boot_from_local(t_s)
+            times = self._boot_s
+            if boot is None or not times or not math.isfinite(boot):
+                return None
+            if boot < times[0] - 1e-9 or boot > times[-1] + 1e-9:
+                return None
+            i = min(bisect.bisect_left(times, boot), len(times) - 1)
+            b = self._attitudes[i]
+            if i == 0 or abs(times[i] - boot) <= 1e-9:
+                return Attitude(t_s=t_s, roll_rad=b.roll_rad, pitch_rad=b.pitch_rad)
+            a = self._attitudes[i - 1]
+            u = (boot - a.t_s) / (b.t_s - a.t_s)
+            return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
+                            pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))
+
+    def latest_attitude(self) -> Attitude | None:
+        """The newest ATTITUDE sample, its ``t_s`` on the adapter clock."""
+        with self._lock:
+            if not self._attitudes:
+                return None
+            a = self._attitudes[-1]
+            return Attitude(t_s=self._local_from_boot(a.t_s), roll_rad=a.roll_rad,
+                            pitch_rad=a.pitch_rad)
+
+    @property
+    def mode(self) -> str:
+        """The vehicle's flight mode name (``"GUIDED"``, ``"LOITER"``, ``"OFFBOARD"``, ...)."""
+        with self._lock:
+            return self._mode_name
+
+    @property
+    def link_ok(self) -> bool:
+        with self._lock:
+            return not self._link_lost
+
+    @property
+    def in_control(self) -> bool:
+        """True while perch holds the vehicle (its set-points are being sent)."""
+        with self._lock:
+            return self._in_control and not self._link_lost
+
+    @property
+    def overridden(self) -> bool:
+        """True after the pilot (or the autopilot) took the vehicle from perch."""
+        with self._lock:
+            return self._overridden
+
+    def status(self) -> VehicleStatus:
+        """The latest state as streamed; ``guided`` is True only while perch holds the
+        vehicle in GUIDED (OFFBOARD) over a live link."""
+        with self._lock:
+            landed_state = self._landed_state
+            if landed_state is None or landed_state == mavlink.MAV_LANDED_STATE_UNDEFINED:
+                landed = not self._armed
+                in_air = self._armed
+            else:
+                landed = landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+                in_air = not landed
+            velocity_s = None
+            altitude = None
+            if self._local_ned is not None:
+                _, _, d, vn, ve, vd = self._local_ned
+                if self._yaw_ned is not None:
+                    velocity_s = stabilized_velocity_from_ned(vn, ve, vd, self._yaw_ned)
+                altitude = (self._home_down_m if self._home_down_m is not None else 0.0) - d
+            yaw_rate = (None if self._yawspeed is None
+                        else yaw_rate_flu_from_ned(self._yawspeed))
+            return VehicleStatus(
+                t_s=self.time_s(), armed=self._armed, in_air=in_air, landed=landed,
+                guided=self._in_control and not self._link_lost,
+                velocity_s=velocity_s, yaw_rate_rad_s=yaw_rate, altitude_m=altitude,
+                attitude=self.latest_attitude())
+
+    # ------------------------------------------------------------------ commands
+
+    def _command(self, command: int, *params: float) -> None:
+        """COMMAND_LONG and wait for its COMMAND_ACK; :class:`CommandRefused` unless
+        accepted, :class:`AutopilotError` with no answer, :class:`LinkLost` on a dead link."""
+        args = [float(p) for p in params] + [0.0] * (7 - len(params))
+        name = _command_name(command)
+        waiter: queue.Queue[int] = queue.Queue()
+        with self._lock:
+            self._ack_waiters[command] = waiter
+            self._last_statustext = ""
+        try:
+            for attempt in range(self.config.command_retries):
+                self._raise_if_link_lost(name)
+                self._send(self._conn.mav.command_long_send, self._target_system,
+                           self._target_component, command, attempt, *args)
+                deadline = time.monotonic() + self.config.command_timeout_s
+                while (remaining := deadline - time.monotonic()) > 0:
+                    try:
+                        result = waiter.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    if result == mavlink.MAV_RESULT_IN_PROGRESS:
+                        deadline = time.monotonic() + self.config.command_timeout_s
+                        continue
+                    if result == mavlink.MAV_RESULT_ACCEPTED:
+                        return
+                    time.sleep(0.05)  # let the STATUSTEXT that explains it arrive
+                    with self._lock:
+                        detail = self._last_statustext
+                    error = CommandRefused(command, name, result, _result_name(result), detail)
+                    self._event(EventKind.COMMAND_REFUSED, str(error))
+                    raise error
+            raise AutopilotError(f"{name}: no COMMAND_ACK after {self.config.command_retries} "
+                                 f"tries of {self.config.command_timeout_s:g} s")
+        finally:
+            with self._lock:
+                if self._ack_waiters.get(command) is waiter:
+                    del self._ack_waiters[command]
+
+    def _raise_if_link_lost(self, what: str) -> None:
+        with self._lock:
+            lost = self._link_lost
+            silent = time.monotonic() - self._last_hb_local
+        if lost:
+            raise LinkLost(f"{what}: link lost (no HEARTBEAT for {silent:.1f} s)")
+
+    def set_mode(self, name: str) -> None:
+        """Switch the flight mode by name (ArduCopter: ``GUIDED``, ``LOITER``, ``LAND``, ...;
+        PX4: ``OFFBOARD``, ``LOITER``, ``LAND``, ``POSCTL``, ...); waits for the ACK."""
+        name = name.upper()
+        flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.kind is AutopilotKind.PX4:
+            if name not in mavutil.px4_map:
+                raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(mavutil.px4_map)}")
+            _, main, sub = mavutil.px4_map[name]
+            self._command(mavlink.MAV_CMD_DO_SET_MODE, flag, main, sub)
+        else:
+            if name not in _ARDU_NUMBER:
+                raise ValueError(f"unknown ArduCopter mode {name!r}; known: "
+                                 f"{sorted(_ARDU_NUMBER)}")
+            self._command(mavlink.MAV_CMD_DO_SET_MODE, flag, _ARDU_NUMBER[name])
+
+    def _wait(self, what: str, condition: Callable[[], bool], timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            self._raise_if_link_lost(what)
+            if time.monotonic() > deadline:
+                raise AutopilotError(f"{what}: not done within {timeout_s:g} s")
+            time.sleep(0.01)
+
+    def take_control(self) -> None:
+        """Put the vehicle in GUIDED (PX4: OFFBOARD, streaming set-points first) and hold
+        it there; returns when the vehicle's HEARTBEAT shows the mode."""
+        guided = "OFFBOARD" if self.kind is AutopilotKind.PX4 else "GUIDED"
+        with self._lock:
+            self._want_control = True
+        if self.kind is AutopilotKind.PX4:
+            self._px4_stream = True
+            time.sleep(1.1)  # PX4: more than a second of set-points before OFFBOARD
+        try:
+            self.set_mode(guided)
+            self._wait(f"switch to {guided}", lambda: self.in_control,
+                       self.config.command_timeout_s * self.config.command_retries + 2.0)
+        except BaseException:
+            with self._lock:
+                self._want_control = False
+                self._px4_stream = False
+            raise
+
+    def _arm(self) -> None:
+        deadline = time.monotonic() + self.config.arm_timeout_s
+        while True:
+            try:
+                self._command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                return
+            except CommandRefused as exc:
+                not_ready = (mavlink.MAV_RESULT_FAILED, mavlink.MAV_RESULT_TEMPORARILY_REJECTED)
+                if exc.result not in not_ready or time.monotonic() > deadline:
+                    raise
+                why = exc.detail or "not ready"
+                self._event(EventKind.PROGRESS, f"waiting for the vehicle to be ready to arm "
+                                                f"({why}); retrying")
+                time.sleep(1.0)
+
+    def arm_and_takeoff(self, height_m: float) -> None:
+        """Take control (GUIDED/OFFBOARD), arm (retrying while the autopilot says it is not
+        ready, up to ``arm_timeout_s``) and climb to ``height_m`` above the take-off point;
+        returns at the height. Already flying: take control and return."""
+        if isinstance(height_m, bool) or not isinstance(height_m, int | float) or not (
+                math.isfinite(height_m) and height_m > 0):
+            raise AutopilotError(f"take-off height_m must be a finite number > 0, "
+                                 f"got {height_m!r}")
+        if self.status().in_air:
+            self.take_control()
+            return
+        with self._lock:
+            if self._local_ned is not None:
+                self._home_down_m = self._local_ned[2]
+        target = float(height_m) - max(0.1, 0.05 * float(height_m))
+
+        def reached() -> bool:
+            alt = self.status().altitude_m
+            if self.overridden:
+                raise AutopilotError("take-off interrupted: the pilot took over")
+            return alt is not None and alt >= target
+
+        if self.kind is AutopilotKind.PX4:
+            with self._lock:
+                self._px4_stream = True
+            self._arm()
+            self.take_control()
+            climb = VelocitySetpoint(t_s=0.0, vx_m_s=0.0, vy_m_s=0.0,
+                                     vz_m_s=self.config.px4_takeoff_speed_m_s, wz_rad_s=0.0)
+            deadline = time.monotonic() + self.config.takeoff_timeout_s
+            while not reached():
+                if time.monotonic() > deadline:
+                    raise AutopilotError(f"take-off: not at {height_m:g} m within "
+                                         f"{self.config.takeoff_timeout_s:g} s")
+                self.send_velocity(climb)
+                time.sleep(0.05)
+            self.hold()
+            return
+        self.take_control()
+        self._arm()
+        self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, float(height_m))
+        self._wait(f"take-off to {height_m:g} m", reached, self.config.takeoff_timeout_s)
+
+    def _send_setpoint(self, setpoint: VelocitySetpoint) -> None:
+        v = body_ned_velocity_from_setpoint(setpoint)
+        boot_ms = int((time.monotonic() - self._t_start) * 1000.0) & 0xFFFFFFFF
+        self._send(self._conn.mav.set_position_target_local_ned_send, boot_ms,
+                   self._target_system, self._target_component, MAV_FRAME_BODY_NED,
+                   TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s,
+                   v.down_m_s, 0.0, 0.0, 0.0, 0.0, v.yaw_rate_rad_s)
+        self._last_sp_local = time.monotonic()
+
+    def send_velocity(self, setpoint: VelocitySetpoint) -> None:
+        """Send a velocity + yaw-rate set-point in ``s`` (FLU) as
+        ``SET_POSITION_TARGET_LOCAL_NED`` (``BODY_NED``, type_mask 0x05C7).
+
+        Does nothing (counted in ``setpoints_dropped``) while perch does not hold the
+        vehicle: before :meth:`take_control`, after :meth:`land`, after a pilot override.
+        Raises :class:`LinkLost` when the link is down.
+        """
+        if self._link_lost:
+            self._raise_if_link_lost("send_velocity")
+        if not self._in_control:
+            self.setpoints_dropped += 1
+            return
+        self._send_setpoint(setpoint)
+        self.setpoints_sent += 1
+
+    def hold(self) -> None:
+        """Stop and hold: a zero set-point (PX4: streamed until told otherwise)."""
+        self.send_velocity(VelocitySetpoint.zero(self.time_s()))
+
+    def land(self) -> None:
+        """Hand over to the autopilot's own landing (ArduCopter LAND, PX4 AUTO.LAND);
+        perch stops commanding first, so the mode change is not a pilot override."""
+        with self._lock:
+            was = (self._want_control, self._in_control)
+            self._want_control = self._in_control = False
+            self._px4_stream = False
+        try:
+            self.set_mode("LAND")
+        except BaseException:
+            with self._lock:
+                self._want_control, self._in_control = was
+            raise
+
+    def release(self, mode: str | None = None) -> None:
+        """Stop commanding; optionally switch to ``mode`` (e.g. ``"LOITER"``) first."""
+        with self._lock:
+            self._want_control = self._in_control = False
+            self._px4_stream = False
+        if mode is not None:
+            self.set_mode(mode)
+
+    # ------------------------------------------------------------------ precision landing
+
+    def send_landing_target(self, estimate: PoseEstimate) -> None:
+        """Send a ``LANDING_TARGET`` from a pose estimate, for the autopilot's own
+        precision landing (ArduPilot ``PLND_TYPE = 1``; PX4 landing target estimator).
+
+        ArduPilot: ``frame = MAV_FRAME_BODY_FRD``, ``x, y, z`` = the pattern origin in the
+        tilted body frame FRD (m, from the attitude at the image's capture time),
+        ``distance`` = its norm, ``angle_x = atan2(y, z)``, ``angle_y = atan2(-x, z)``
+        (the inverse of ArduPilot's ``(-tan(angle_y), tan(angle_x), 1)``).
+        PX4: ``frame = MAV_FRAME_LOCAL_NED``, ``x, y, z`` = the pattern origin's absolute
+        position in the local frame (the vehicle's LOCAL_POSITION_NED plus the offset).
+        Both: ``time_usec`` = capture time on the autopilot's boot clock (µs),
+        ``position_valid = 1``, ``type = LANDING_TARGET_TYPE_VISION_FIDUCIAL``,
+        ``q`` = identity, sizes 0. Raises :class:`AutopilotError` without the
+        attitude (ArduPilot) or the local position and heading (PX4) it needs.
+        """
+        with self._lock:
+            boot = self._boot_from_local(estimate.t_s)
+            local_ned = self._local_ned
+            yaw_ned = self._yaw_ned
+        attitude = self.attitude_at(estimate.t_s) or self.latest_attitude()
+        time_usec = max(round((boot or 0.0) * 1e6), 0)
+        p = estimate.pattern_in_stabilized
+        if self.kind is AutopilotKind.PX4:
+            if local_ned is None or yaw_ned is None:
+                raise AutopilotError("LANDING_TARGET for PX4 needs LOCAL_POSITION_NED and "
+                                     "ATTITUDE, none received yet")
+            x, y, z = landing_target_local_ned(p, yaw_ned, local_ned[:3])
+            distance = math.sqrt(p.x_m ** 2 + p.y_m ** 2 + p.z_m ** 2)
+            frame, angle_x, angle_y = MAV_FRAME_LOCAL_NED, 0.0, 0.0
+        else:
+            if attitude is None:
+                raise AutopilotError("LANDING_TARGET needs the attitude; no ATTITUDE "
+                                     "received yet")
+            x, y, z, distance = landing_target_body_frd(p, attitude)
+            frame = MAV_FRAME_BODY_FRD
+            angle_x, angle_y = math.atan2(y, z), math.atan2(-x, z)
+        self._send(self._conn.mav.landing_target_send, time_usec, 0, frame, angle_x, angle_y,
+                   distance, 0.0, 0.0, x, y, z, [1.0, 0.0, 0.0, 0.0],
+                   mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)

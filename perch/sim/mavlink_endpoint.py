@@ -1,0 +1,586 @@
+"""A MAVLink endpoint for perch's simulated multirotor that behaves like ArduCopter.
+
+:class:`MavlinkSimEndpoint` puts a :class:`~perch.sim.multirotor.Multirotor` (alone,
+or inside a :class:`~perch.sim.world.World`) behind a real MAVLink link on
+loopback (UDP or TCP, through pymavlink), answering exactly the messages perch's
+:class:`~perch.autopilot.mavlink.MavlinkAutopilot` uses, the way ArduCopter
+does (sources: ``ArduCopter/GCS_MAVLink_Copter.cpp`` and ArduPilot's "Copter
+Commands in Guided Mode"; see ``docs/mavlink.md``):
+
+- ``HEARTBEAT`` at 1 Hz: ``MAV_TYPE_QUADROTOR``, ``MAV_AUTOPILOT_ARDUPILOTMEGA``,
+  ``custom_mode`` = the ArduCopter mode number (GUIDED 4, LOITER 5, LAND 9, ...),
+  ``MAV_MODE_FLAG_SAFETY_ARMED`` when armed.
+- ``COMMAND_LONG``, each answered by ``COMMAND_ACK``: ``COMPONENT_ARM_DISARM``
+  (refused with ``FAILED`` and a ``PreArm:`` STATUSTEXT until
+  ``prearm_ready_after_s`` of vehicle time, as SITL refuses until GPS and EKF are
+  ready), ``NAV_TAKEOFF`` (param7 = metres above home; ``FAILED`` unless armed,
+  landed and in GUIDED), ``DO_SET_MODE`` (custom mode in param2),
+  ``SET_MESSAGE_INTERVAL``, ``REQUEST_MESSAGE``; others ``UNSUPPORTED``.
+  ``SET_MODE`` (message 11) is acknowledged with ``command = 11`` as ArduPilot does.
+- ``SET_POSITION_TARGET_LOCAL_NED``: ignored outside GUIDED; frames
+  ``LOCAL_NED`` (1) and ``LOCAL_OFFSET_NED`` (7) as north-east-down,
+  ``BODY_NED`` (8) and ``BODY_OFFSET_NED`` (9) rotated by the heading at arrival
+  only; any other frame (``BODY_FRD``, 12) makes it stop and hold (ArduCopter's
+  ``mode_guided.init(true)``). The ``type_mask`` is read as ArduCopter reads it:
+  velocity with the position ignored is honoured; yaw rate if given, else a yaw
+  angle if given, else the nose turns towards the direction of travel above
+  1 m/s (``WP_YAW_BEHAVIOR`` default); force set with accelerations, NaN or
+  absurd velocities, or position/acceleration targets (not simulated here: a
+  STATUSTEXT says so) stop and hold.
+- The velocity target is held for ``guid_timeout_s`` of vehicle time
+  (``GUID_TIMEOUT``, default 3 s), then the vehicle stops.
+- ``ATTITUDE`` (the multirotor's reported attitude, stamped with its sample time),
+  ``LOCAL_POSITION_NED`` (relative to where the vehicle started, the EKF origin)
+  and ``EXTENDED_SYS_STATE`` (landed state) at the requested intervals.
+- ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
+
+Modes the pilot's radio could select (:meth:`MavlinkSimEndpoint.pilot_set_mode`)
+and that perch does not command (LOITER, BRAKE, POSHOLD, ALT_HOLD, STABILIZE)
+are simulated as a hover holding position. Not simulated: RTL, AUTO and every
+other mode (refused ``UNSUPPORTED``); leaving LAND for GUIDED in the air (the
+simulated multirotor cannot abort a landing: refused ``FAILED``); ArduCopter's
+auto-disarm of an armed vehicle that never takes off; position and acceleration
+targets.
+
+Driving: :meth:`MavlinkSimEndpoint.step` / :meth:`~MavlinkSimEndpoint.advance` in
+lockstep (the caller owns the clock), or :meth:`~MavlinkSimEndpoint.start` for a
+background thread in real time (optionally sped up). Vehicle time is the
+simulator's time; ``time_boot_ms`` counts from the endpoint's creation.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from perch.autopilot.frames import (
+    MAV_FRAME_BODY_NED,
+    MAV_FRAME_BODY_OFFSET_NED,
+    MAV_FRAME_LOCAL_NED,
+    MAV_FRAME_LOCAL_OFFSET_NED,
+    BodyNedVelocity,
+    ned_from_enu,
+    ned_velocity_from_body_ned,
+    yaw_enu_from_ned,
+    yaw_ned_from_enu,
+)
+from perch.autopilot.mavlink import ARDUCOPTER_MODES, mavutil, parse_connection
+from perch.geometry import wrap_angle
+from perch.messages import VelocitySetpoint
+from perch.sim.multirotor import FlightMode, Multirotor
+from perch.sim.world import World
+
+__all__ = ["EndpointConfig", "MavlinkSimEndpoint"]
+
+_log = logging.getLogger(__name__)
+mavlink: Any = mavutil.mavlink
+
+#: Modes that hover in place in this simulation (a pilot's radio may select them).
+_HOLD_MODES = frozenset({"LOITER", "BRAKE", "POSHOLD", "ALT_HOLD", "STABILIZE"})
+#: Modes ArduCopter lets you arm in (``Mode::allows_arming``), among the simulated ones.
+_ARMABLE = frozenset({"GUIDED", "LOITER", "POSHOLD", "ALT_HOLD", "STABILIZE"})
+#: Messages the endpoint can stream.
+_STREAMABLE = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+}
+#: ``SET_MESSAGE_INTERVAL`` with interval 0 ("default rate"): this rate.
+_DEFAULT_STREAM_HZ = 4.0
+_MASK_POS = 0x007
+_MASK_VEL = 0x038
+_MASK_ACC = 0x1C0
+_MASK_FORCE = 0x200
+_MASK_YAW = 0x400
+_MASK_YAW_RATE = 0x800
+
+
+@dataclass(frozen=True)
+class EndpointConfig:
+    """How the simulated ArduCopter behaves on the link.
+
+    system_id, component_id : the vehicle's MAVLink ids (ArduPilot: 1, 1).
+    guid_timeout_s : ``GUID_TIMEOUT``: a velocity target is held this long (vehicle s);
+        None = the multirotor's ``guided_timeout_s``.
+    prearm_ready_after_s : vehicle time (s) before arming is accepted (SITL waits
+        for GPS and EKF); 0 = at once.
+    look_ahead_min_speed_m_s : horizontal speed above which the nose turns to the
+        direction of travel when no yaw or yaw rate is sent (``YAW_LOOK_AHEAD_MIN_SPEED``).
+    look_ahead_gain_1_s : yaw rate per radian of heading error when turning to it.
+    heartbeat_rate_hz : rate of the vehicle's HEARTBEAT.
+    """
+
+    system_id: int = 1
+    component_id: int = 1
+    guid_timeout_s: float | None = None
+    prearm_ready_after_s: float = 0.0
+    look_ahead_min_speed_m_s: float = 1.0
+    look_ahead_gain_1_s: float = 2.0
+    heartbeat_rate_hz: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("prearm_ready_after_s",):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"EndpointConfig.{name} must be >= 0, got {value!r}")
+        for name in ("look_ahead_min_speed_m_s", "look_ahead_gain_1_s", "heartbeat_rate_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"EndpointConfig.{name} must be > 0, got {value!r}")
+        if self.guid_timeout_s is not None and not (
+                math.isfinite(self.guid_timeout_s) and self.guid_timeout_s > 0):
+            raise ValueError(f"EndpointConfig.guid_timeout_s must be > 0 or None, "
+                             f"got {self.guid_timeout_s!r}")
+
+
+class MavlinkSimEndpoint:
+    """perch's simulated multirotor as an ArduCopter on a MAVLink link.
+
+    sim : a :class:`~perch.sim.world.World` (stepped whole) or a bare
+        :class:`~perch.sim.multirotor.Multirotor` (stepped in still air).
+    url : where to serve, a pymavlink connection string on this side of the link:
+        ``udpin:127.0.0.1:0`` (default; port 0 = a free port) or ``tcpin:127.0.0.1:0``
+        (as SITL's 5760). :attr:`connect_url` is what the other side should use.
+    config : :class:`EndpointConfig`.
+
+    Thread-safe: the public methods may be called from any thread while the
+    background loop runs. Use as a context manager, or call :meth:`close`.
+    """
+
+    def __init__(self, sim: World | Multirotor, url: str = "udpin:127.0.0.1:0",
+                 config: EndpointConfig | None = None) -> None:
+        self.config = config if config is not None else EndpointConfig()
+        self._world = sim if isinstance(sim, World) else None
+        self.vehicle: Multirotor = sim.vehicle if isinstance(sim, World) else sim
+        if not (url.startswith("udpin:") or url.startswith("tcpin:")):
+            raise ValueError(f"MavlinkSimEndpoint serves on 'udpin:HOST:PORT' or "
+                             f"'tcpin:HOST:PORT', got {url!r}")
+        spec = parse_connection(url)
+        self._conn: Any = mavutil.mavlink_connection(
+            spec.device, source_system=self.config.system_id,
+            source_component=self.config.component_id)
+        sock = self._conn.port if url.startswith("udpin:") else self._conn.listen
+        host, port = sock.getsockname()[:2]
+        scheme = "udpout" if url.startswith("udpin:") else "tcp"
+        self.connect_url = f"{scheme}:{host}:{port}"
+        self._lock = threading.RLock()
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._closed = False
+        v = self.vehicle
+        self._t0_s = v.t_s
+        x0, y0, z0 = v.position_w
+        self._origin_w = (x0, y0, z0)
+        self._guid_timeout_s = (self.config.guid_timeout_s if self.config.guid_timeout_s
+                                is not None else v.config.guided_timeout_s)
+        self._mode = "GUIDED" if v.mode is FlightMode.GUIDED else "STABILIZE"
+        self._armed = not v.landed
+        self._was_airborne = not v.landed
+        # Velocity target (NED, m/s) and yaw handling, ArduCopter guided velocity control.
+        self._target_active = False
+        self._target_ned = (0.0, 0.0, 0.0)
+        self._yaw_kind = "hold"          # "rate" | "angle" | "look_ahead" | "hold"
+        self._yaw_rate_ned = 0.0
+        self._yaw_goal_ned = 0.0
+        self._target_t_s = -math.inf
+        self._intervals_s: dict[int, float] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0 / self.config.heartbeat_rate_hz}
+        self._next_due: dict[int, float] = {mavlink.MAVLINK_MSG_ID_HEARTBEAT: v.t_s}
+        self._forced: dict[int, int] = {}
+        self._said: set[str] = set()
+        #: Every LANDING_TARGET received, decoded (pymavlink messages), oldest first.
+        self.landing_targets: list[Any] = []
+        #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
+        self.accepted_targets: list[tuple[float, int, int, tuple[float, float, float]]] = []
+        self.gcs_heartbeats = 0
+
+    # ------------------------------------------------------------------ lifecycle
+
+    def __enter__(self) -> MavlinkSimEndpoint:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop the background loop (if any) and close the link. Idempotent."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+            self._thread = None
+        with self._lock:
+            if not self._closed:
+                self._closed = True
+                self._conn.close()
+
+    def start(self, speedup: float = 1.0) -> None:
+        """Run the simulation in real time (times ``speedup``) on a background thread."""
+        if not (math.isfinite(speedup) and speedup > 0):
+            raise ValueError(f"speedup must be > 0, got {speedup!r}")
+        if self._thread is not None:
+            raise RuntimeError("MavlinkSimEndpoint is already running")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, args=(speedup,),
+                                        name="perch-mavlink-endpoint", daemon=True)
+        self._thread.start()
+
+    def _run(self, speedup: float) -> None:
+        dt = self.vehicle.dt_s
+        wall0 = time.monotonic()
+        sim0 = self.vehicle.t_s
+        max_steps = max(1, round(0.1 / dt))  # never more than 0.1 s of catching up at once
+        while not self._stop.is_set():
+            target = sim0 + (time.monotonic() - wall0) * speedup
+            with self._lock:
+                if self._closed:
+                    return
+                self._poll()
+                n = 0
+                while self.vehicle.t_s + 0.5 * dt <= target and n < max_steps:
+                    self._step_once()
+                    n += 1
+                if n == max_steps:  # fell behind: drop the backlog rather than spiral
+                    wall0 = time.monotonic()
+                    sim0 = self.vehicle.t_s
+            self._stop.wait(min(dt, 0.002))
+
+    # ------------------------------------------------------------------ lockstep
+
+    def step(self, steps: int = 1) -> None:
+        """Handle what has arrived, then advance ``steps`` physics steps (lockstep)."""
+        with self._lock:
+            self._poll()
+            for _ in range(steps):
+                self._step_once()
+
+    def advance(self, duration_s: float) -> None:
+        """Lockstep for ``duration_s`` (rounded to whole physics steps), handling the
+        link before every step."""
+        n = round(duration_s / self.vehicle.dt_s)
+        for _ in range(max(n, 0)):
+            self.step()
+
+    @property
+    def t_s(self) -> float:
+        """Vehicle time (s) since the endpoint was created (``time_boot_ms / 1000``)."""
+        return self.vehicle.t_s - self._t0_s
+
+    # ------------------------------------------------------------------ test / pilot hooks
+
+    @property
+    def mode(self) -> str:
+        """The ArduCopter mode name now (``"GUIDED"``, ``"LAND"``, ...)."""
+        with self._lock:
+            return self._mode
+
+    @property
+    def armed(self) -> bool:
+        with self._lock:
+            return self._armed
+
+    def pilot_set_mode(self, mode: str) -> None:
+        """Change mode as the pilot's radio would (no command, no ACK)."""
+        with self._lock:
+            result = self._set_mode(mode.upper())
+            if result != mavlink.MAV_RESULT_ACCEPTED:
+                raise ValueError(f"mode {mode!r} is not simulated")
+            self._statustext(mavlink.MAV_SEVERITY_INFO, f"Mode changed to {self._mode} by RC")
+
+    def refuse(self, command: int, result: int) -> None:
+        """Answer every future ``command`` (a ``MAV_CMD``) with ``result`` (a
+        ``MAV_RESULT``) and do nothing; ``result = MAV_RESULT_ACCEPTED`` lifts it."""
+        with self._lock:
+            if result == mavlink.MAV_RESULT_ACCEPTED:
+                self._forced.pop(command, None)
+            else:
+                self._forced[command] = result
+
+    # ------------------------------------------------------------------ link
+
+    def _poll(self) -> None:
+        """Handle every message waiting on the link (never blocks)."""
+        if self._closed:
+            return
+        for _ in range(1000):
+            try:
+                msg = self._conn.recv_msg()
+            except OSError:
+                return
+            if msg is None:
+                return
+            self._handle(msg)
+
+    def _send(self, fn: Callable[..., None], *args: Any) -> None:
+        try:
+            fn(*args)
+        except OSError as exc:  # the other side went away: it will notice the silence
+            _log.debug("endpoint send failed: %s", exc)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._send(self._conn.mav.statustext_send, severity, text.encode()[:50])
+
+    def _say_once(self, text: str) -> None:
+        if text not in self._said:
+            self._said.add(text)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, text)
+
+    def _ack(self, command: int, result: int) -> None:
+        self._send(self._conn.mav.command_ack_send, command, result)
+
+    def _handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            return
+        if kind == "HEARTBEAT":
+            self.gcs_heartbeats += 1
+            return
+        target = getattr(msg, "target_system", None)
+        if target not in (None, 0, self.config.system_id):
+            return
+        if kind == "COMMAND_LONG":
+            self._ack(msg.command, self._command(msg))
+        elif kind == "SET_MODE":
+            if not (msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, mavlink.MAV_RESULT_DENIED)
+                return
+            name = ARDUCOPTER_MODES.get(int(msg.custom_mode), f"MODE{int(msg.custom_mode)}")
+            self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, self._set_mode(name))
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._position_target(msg)
+        elif kind == "LANDING_TARGET":
+            self.landing_targets.append(msg)
+
+    def _command(self, msg: Any) -> int:
+        cmd = int(msg.command)
+        if cmd in self._forced:
+            return self._forced[cmd]
+        v = self.vehicle
+        if cmd == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            if msg.param1 > 0.5:
+                if self._armed:
+                    return mavlink.MAV_RESULT_ACCEPTED
+                if self.t_s < self.config.prearm_ready_after_s:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                     "PreArm: EKF/GPS not ready (simulated)")
+                    return mavlink.MAV_RESULT_FAILED
+                if self._mode not in _ARMABLE:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
+                    return mavlink.MAV_RESULT_FAILED
+                self._armed = True
+                return mavlink.MAV_RESULT_ACCEPTED
+            if v.landed or int(msg.param2) == 21196:
+                self._armed = False
+                return mavlink.MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_FAILED
+        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
+            height = float(msg.param7)
+            if (not self._armed or not v.landed or self._mode != "GUIDED"
+                    or not (math.isfinite(height) and height > 0)):
+                return mavlink.MAV_RESULT_FAILED
+            v.takeoff(height)
+            self._target_active = False
+            self._was_airborne = True
+            return mavlink.MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_DO_SET_MODE:
+            if not (int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
+                return mavlink.MAV_RESULT_DENIED
+            custom = int(msg.param2)
+            return self._set_mode(ARDUCOPTER_MODES.get(custom, f"MODE{custom}"))
+        if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id, interval_us = int(msg.param1), float(msg.param2)
+            if msg_id not in _STREAMABLE:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+            if interval_us < 0:
+                self._intervals_s.pop(msg_id, None)
+                self._next_due.pop(msg_id, None)
+            else:
+                period = 1.0 / _DEFAULT_STREAM_HZ if interval_us == 0 else interval_us * 1e-6
+                self._intervals_s[msg_id] = period
+                self._next_due[msg_id] = v.t_s
+            return mavlink.MAV_RESULT_ACCEPTED
+        if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = int(msg.param1)
+            if msg_id not in _STREAMABLE:
+                return mavlink.MAV_RESULT_UNSUPPORTED
+            self._emit(msg_id)
+            return mavlink.MAV_RESULT_ACCEPTED
+        return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _set_mode(self, name: str) -> int:
+        v = self.vehicle
+        if name == "GUIDED":
+            if v.mode is FlightMode.LAND:
+                self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 "perch sim: cannot leave LAND in the air")
+                return mavlink.MAV_RESULT_FAILED
+            self._mode = "GUIDED"
+            self._hold()
+            return mavlink.MAV_RESULT_ACCEPTED
+        if name == "LAND":
+            self._mode = "LAND"
+            self._target_active = False
+            if not v.landed:
+                v.land()
+            return mavlink.MAV_RESULT_ACCEPTED
+        if name in _HOLD_MODES:
+            if v.mode is FlightMode.LAND:
+                return mavlink.MAV_RESULT_FAILED
+            self._mode = name
+            self._hold()
+            return mavlink.MAV_RESULT_ACCEPTED
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, f"perch sim: {name} not simulated")
+        return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _hold(self) -> None:
+        """Stop and hold where it is (zero velocity, keep heading), if flying."""
+        self._target_ned = (0.0, 0.0, 0.0)
+        self._yaw_kind = "hold"
+        self._yaw_rate_ned = 0.0
+        self._target_t_s = self.vehicle.t_s
+        self._target_active = self.vehicle.mode is FlightMode.GUIDED
+
+    def _position_target(self, msg: Any) -> None:
+        if self._mode != "GUIDED":
+            return  # ArduCopter: "exit if vehicle is not in Guided mode"
+        frame = int(msg.coordinate_frame)
+        if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_OFFSET_NED, MAV_FRAME_BODY_NED,
+                         MAV_FRAME_BODY_OFFSET_NED):
+            self._hold()  # ArduCopter: "input is not valid so stop"
+            return
+        mask = int(msg.type_mask)
+        pos_ignore = mask & _MASK_POS == _MASK_POS
+        vel_ignore = mask & _MASK_VEL == _MASK_VEL
+        acc_ignore = mask & _MASK_ACC == _MASK_ACC
+        if mask & _MASK_FORCE and not acc_ignore:
+            self._hold()
+            return
+        if not pos_ignore or vel_ignore:
+            self._say_once("perch sim: only velocity targets are simulated")
+            self._hold()
+            return
+        if not acc_ignore:
+            self._say_once("perch sim: acceleration ignored")
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        if not all(math.isfinite(c) and abs(c) <= 1000.0 for c in vel):
+            self._hold()
+            return
+        yaw_ned = yaw_ned_from_enu(self.vehicle.yaw_rad)
+        body = frame in (MAV_FRAME_BODY_NED, MAV_FRAME_BODY_OFFSET_NED)
+        if body:
+            vel = ned_velocity_from_body_ned(BodyNedVelocity(*vel, 0.0), yaw_ned)
+        self._target_ned = vel
+        if not mask & _MASK_YAW:
+            self._yaw_kind = "angle"
+            goal = float(msg.yaw)
+            self._yaw_goal_ned = float(wrap_angle(goal + yaw_ned if body else goal))
+        elif not mask & _MASK_YAW_RATE:
+            self._yaw_kind = "rate"
+            self._yaw_rate_ned = float(msg.yaw_rate)
+        else:
+            self._yaw_kind = "look_ahead"
+        self._target_t_s = self.vehicle.t_s
+        self._target_active = True
+        self.accepted_targets.append((self.t_s, frame, mask, vel))
+
+    # ------------------------------------------------------------------ simulation
+
+    def _step_once(self) -> None:
+        v = self.vehicle
+        if self._target_active and v.mode in (FlightMode.GUIDED, FlightMode.TAKEOFF):
+            self._feed()  # a velocity target during a take-off ends it, as in ArduCopter
+        if self._world is not None:
+            self._world.step()
+        else:
+            v.step()
+        if v.landed and self._was_airborne:  # touched down: ArduCopter disarms after landing
+            self._was_airborne = False
+            self._armed = False
+            self._target_active = False
+        elif not v.landed:
+            self._was_airborne = True
+        now = v.t_s
+        for msg_id, due in list(self._next_due.items()):
+            if now + 1e-9 >= due:
+                self._emit(msg_id)
+                period = self._intervals_s[msg_id]
+                self._next_due[msg_id] = max(due + period, now - period)
+
+    def _feed(self) -> None:
+        """Give the multirotor this physics step's velocity set-point in s."""
+        v = self.vehicle
+        yaw_enu = v.yaw_rad
+        if v.t_s - self._target_t_s > self._guid_timeout_s:
+            vn = ve = vd = 0.0
+            wz = 0.0
+        else:
+            vn, ve, vd = self._target_ned
+            wz = self._yaw_rate_enu(vn, ve, yaw_enu)
+        # NED -> w (ENU) -> s (heading only); the multirotor rotates s back by the same yaw.
+        c, s = math.cos(yaw_enu), math.sin(yaw_enu)
+        vx_w, vy_w, vz_w = ve, vn, -vd
+        v.command_velocity(VelocitySetpoint(t_s=v.t_s, vx_m_s=c * vx_w + s * vy_w,
+                                            vy_m_s=-s * vx_w + c * vy_w, vz_m_s=vz_w,
+                                            wz_rad_s=wz))
+
+    def _yaw_rate_enu(self, vn: float, ve: float, yaw_enu: float) -> float:
+        """Yaw rate (rad/s, + counter-clockwise) for the current yaw handling."""
+        if self._yaw_kind == "rate":
+            return -self._yaw_rate_ned
+        if self._yaw_kind == "angle":
+            goal_enu = yaw_enu_from_ned(self._yaw_goal_ned)
+        elif self._yaw_kind == "look_ahead" and math.hypot(vn, ve) > \
+                self.config.look_ahead_min_speed_m_s:
+            goal_enu = math.atan2(vn, ve)
+        else:
+            return 0.0
+        return self.config.look_ahead_gain_1_s * float(wrap_angle(goal_enu - yaw_enu))
+
+    # ------------------------------------------------------------------ telemetry
+
+    def _boot_ms(self, t_s: float) -> int:
+        return round((t_s - self._t0_s) * 1000.0) & 0xFFFFFFFF
+
+    def _emit(self, msg_id: int) -> None:
+        v = self.vehicle
+        mav = self._conn.mav
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            custom = next(k for k, n in ARDUCOPTER_MODES.items() if n == self._mode)
+            base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+                    | mavlink.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED)
+            if self._mode == "GUIDED":
+                base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+            if self._armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            status = mavlink.MAV_STATE_STANDBY if v.landed else mavlink.MAV_STATE_ACTIVE
+            self._send(mav.heartbeat_send, mavlink.MAV_TYPE_QUADROTOR,
+                       mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom, status)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            att = v.reported_attitude()
+            st = v.state
+            # FLU -> aerospace: roll kept, pitch negated; heading and yaw rate clockwise.
+            self._send(mav.attitude_send, self._boot_ms(att.t_s), att.roll_rad,
+                       -att.pitch_rad, yaw_ned_from_enu(st.yaw_rad), st.roll_rate_rad_s,
+                       -st.pitch_rate_rad_s, -st.yaw_rate_rad_s)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            st = v.state
+            x, y, z = st.position_w
+            ox, oy, oz = self._origin_w
+            n, e, d = ned_from_enu(x - ox, y - oy, z - oz)
+            vn, ve, vd = ned_from_enu(*st.velocity_w)
+            self._send(mav.local_position_ned_send, self._boot_ms(v.t_s), n, e, d, vn, ve, vd)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            landed_state = {
+                FlightMode.LANDED: mavlink.MAV_LANDED_STATE_ON_GROUND,
+                FlightMode.TAKEOFF: mavlink.MAV_LANDED_STATE_TAKEOFF,
+                FlightMode.GUIDED: mavlink.MAV_LANDED_STATE_IN_AIR,
+                FlightMode.LAND: mavlink.MAV_LANDED_STATE_LANDING,
+            }[v.mode]
+            self._send(mav.extended_sys_state_send, mavlink.MAV_VTOL_STATE_UNDEFINED,
+                       landed_state)
