@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import json
 import math
 from pathlib import Path
 
@@ -11,11 +13,13 @@ import pytest
 
 from perch.autopilot.base import Autopilot, AutopilotError
 from perch.autopilot.sim import SimAutopilot, interpolate_attitude
+from perch.cli import main as cli_main
 from perch.messages import Attitude, RelativePose, VelocitySetpoint
 from perch.mission.commands import GoTo
 from perch.sim.multirotor import FlightMode, MultirotorConfig
+from perch.sim.outputs import CameraVideo, annotate_frame, write_outputs
 from perch.sim.robot import Robot, RobotConfig
-from perch.sim.runner import SimResult, run_scenario
+from perch.sim.runner import LOG_COLUMNS, FrameRecord, SimResult, run_scenario
 from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario, scenario_from_dict
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
@@ -252,3 +256,72 @@ def test_same_seed_same_log_other_seed_other_log() -> None:
     assert a.log.equals(b.log) and a.frames.equals(b.frames)
     c = run_scenario(short, seed=4)
     assert not a.log.equals(c.log)
+
+
+# --------------------------------------------------------------------------- outputs and CLI
+
+METRIC_KEYS = ("scenario", "seed", "landed_on_platform", "touchdown_error_m",
+               "touchdown_yaw_error_rad", "follow_rms_error_m", "follow_max_error_m",
+               "detection_fraction", "longest_loss_s", "time_to_land_s", "sim_time_s",
+               "wall_time_s", "realtime_factor")
+
+
+def test_outputs_hold_the_metrics_the_log_and_the_figure(smoke: SimResult,
+                                                         tmp_path: Path) -> None:
+    files = write_outputs(smoke, tmp_path)
+    for name in ("metrics.json", "log.csv", "frames.csv", "events.jsonl", "figure.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert set(files) == {"metrics", "log", "frames", "events", "figure"}
+    metrics = json.loads((tmp_path / "metrics.json").read_text())
+    for key in METRIC_KEYS:
+        assert key in metrics
+    assert metrics["scenario"] == "smoke" and metrics["landed_on_platform"] is True
+    assert metrics["follow_rms_error_m"] is None
+    with (tmp_path / "log.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == LOG_COLUMNS
+    assert len(rows) == len(smoke.log)
+    assert rows[-1]["state"] == "landed"
+    assert float(rows[10]["true_z_m"]) == pytest.approx(smoke.log["true_z_m"][10], abs=1e-8)
+    assert rows[0]["est_x_m"] == ""  # no estimate yet: an empty cell
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    assert any(e["source"] == "timeline" and "land" in e["text"] for e in events)
+
+
+def test_camera_video_draws_the_detections(tmp_path: Path) -> None:
+    frames: list[FrameRecord] = []
+    short = dataclasses.replace(load_scenario("smoke"), duration_s=1.0)
+    run_scenario(short, on_frame=frames.append)
+    assert len(frames) >= 12
+    record = frames[-1]
+    assert record.result is not None and record.result.estimate is not None
+    image = annotate_frame(record, scale=1.0)
+    assert image.shape == (*record.image.shape, 3)
+    # Green marker outlines are drawn where the markers were found.
+    corners = record.result.detections.markers[0].corners_px
+    x, y = (round(v) for v in corners[0])
+    patch = image[y - 1:y + 2, x - 1:x + 2].reshape(-1, 3)
+    assert np.any((patch[:, 1] > 200) & (patch[:, 0] < 80) & (patch[:, 2] < 80))
+    video = CameraVideo(tmp_path / "camera.mp4", every=2)
+    for r in frames:
+        video(r)
+    path = video.close()
+    assert path is not None and path.stat().st_size > 1000
+    assert video.frames_written == math.ceil(len(frames) / 2)
+
+
+def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["sim", "--list"]) == 0
+    listed = capsys.readouterr().out
+    for name in SHIPPED:
+        assert name in listed
+    assert cli_main(["sim", "--scenario", "nope"]) == 2
+    assert "unknown scenario 'nope'" in capsys.readouterr().err
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "smoke", "--seed", "1", "--out", str(out),
+                     "--no-video", "--quiet"]) == 0
+    printed = capsys.readouterr().out
+    assert "landed on platform : yes" in printed and "touchdown error" in printed
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["seed"] == 1 and metrics["landed_on_platform"] is True
+    assert not (out / "camera.mp4").exists()

@@ -336,6 +336,8 @@ class _Loop:
         # Timeline.
         self.next_entry = 0
         self.armed_at: float | None = None  # when the current entry's trigger first held
+        self.retry_at: float | None = None  # when to resend the current entry's command
+        self.refusals = 0  # how often the current entry's command was refused
         self.last_fired_t = 0.0
         self.phase = ""
         self.target: Command | None = None
@@ -503,23 +505,36 @@ class _Loop:
         entries = self.scenario.timeline
         while self.next_entry < len(entries):
             entry = entries[self.next_entry]
-            fire, self.armed_at = self.trigger_holds(entry.trigger, t, status, self.armed_at)
-            if not fire:
+            if self.retry_at is not None:
+                if t < self.retry_at - _EPS_S:
+                    return
+                self.retry_at = None
+            else:
+                fire, self.armed_at = self.trigger_holds(entry.trigger, t, status,
+                                                         self.armed_at)
+                if not fire:
+                    return
+            if not self.fire(entry, t):
+                self.retry_at = t + entry.retry_s
                 return
-            self.fire(entry, t)
             self.next_entry += 1
             self.armed_at = None
 
-    def fire(self, entry: TimelineEntry, t: float) -> None:
-        self.last_fired_t = t
-        if entry.label:
-            self.phase = entry.label
-        self.phases.append(Phase(t, entry.label, entry.describe()))
+    def fire(self, entry: TimelineEntry, t: float) -> bool:
+        """Carry out ``entry``; False if its command was refused and is to be retried."""
         if entry.command is not None:
             result = self.controller.command(entry.command, t)
             verdict = "accepted" if result.accepted else "refused"
             reason = f" ({result.reason})" if result.reason else ""
-            self.event("timeline", f"{entry.describe()}: {verdict}{reason}")
+            retry = not result.accepted and entry.retry_s > 0
+            if result.accepted or self.refusals == 0:
+                again = f"; resent every {entry.retry_s:g} s until accepted" if retry else ""
+                tries = f" after {self.refusals + 1} tries" if self.refusals else ""
+                self.event("timeline", f"{entry.describe()}: {verdict}{tries}{reason}{again}")
+            if retry:
+                self.refusals += 1
+                return False
+            self.refusals = 0
             if result.accepted:
                 self.last_command = entry.command
                 if isinstance(entry.command, TakeOff | GoTo):
@@ -537,6 +552,11 @@ class _Loop:
             self.event("timeline", entry.describe())
         else:
             self.event("timeline", entry.describe())
+        self.last_fired_t = t
+        if entry.label:
+            self.phase = entry.label
+        self.phases.append(Phase(t, entry.label, entry.describe()))
+        return True
 
     def start_robot(self, t: float) -> None:
         if self._robot_started:

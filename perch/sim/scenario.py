@@ -38,7 +38,8 @@ documents every field)::
 Timeline entries fire one after the other, each once the previous one has
 fired and its own trigger holds: ``at_s`` (simulation time), or ``when`` one of
 :class:`Condition`, then ``delay_s`` more; with neither, right after the
-previous entry (plus ``delay_s``). An entry sends a ``command`` to the
+previous entry (plus ``delay_s``). A command the controller refuses is sent
+again every ``retry_s`` (default 1 s; 0: never) until accepted. An entry sends a ``command`` to the
 high-level controller (as a ground station would), does an ``action`` on the
 world (``start_robot``: the robot begins its segments; without such an entry
 it starts at t = 0), or only marks a phase (its ``label`` is drawn on the
@@ -145,13 +146,19 @@ class Trigger:
 
 @dataclass(frozen=True)
 class TimelineEntry:
-    """One step of the timeline; ``index`` is its position in the file."""
+    """One step of the timeline; ``index`` is its position in the file.
+
+    retry_s : a refused command is sent again every ``retry_s`` seconds until it is
+        accepted (the timeline waits), as an operator would; 0: never (the
+        timeline moves on).
+    """
 
     index: int
     trigger: Trigger
     command: Command | None = None
     action: Action | None = None
     label: str = ""
+    retry_s: float = 1.0
 
     def describe(self) -> str:
         """Short text for logs and figures."""
@@ -411,7 +418,7 @@ def _timeline(data: Any) -> tuple[TimelineEntry, ...]:
     entries: list[TimelineEntry] = []
     for i, item in enumerate(data):
         where = f"timeline[{i}]"
-        _keys(where, item, ("label", "at_s", "when", "delay_s", "command", "action"))
+        _keys(where, item, ("label", "at_s", "when", "delay_s", "command", "action", "retry_s"))
         if "command" in item and "action" in item:
             raise ScenarioError(f"{where}: give a command or an action, not both")
         command = parse_command(f"{where}.command", item["command"]) if "command" in item \
@@ -426,8 +433,10 @@ def _timeline(data: Any) -> tuple[TimelineEntry, ...]:
         label = item.get("label", "")
         if not isinstance(label, str | int):
             raise ScenarioError(f"{where}.label must be text, got {label!r}")
-        entries.append(TimelineEntry(index=i, trigger=_trigger(where, item), command=command,
-                                     action=action, label=str(label)))
+        entries.append(TimelineEntry(
+            index=i, trigger=_trigger(where, item), command=command, action=action,
+            label=str(label),
+            retry_s=_number(f"{where}.retry_s", item.get("retry_s", 1.0), minimum=0.0)))
     return tuple(entries)
 
 

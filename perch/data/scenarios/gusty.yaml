@@ -15,6 +15,12 @@ wind:
     - {start_s: 30, duration_s: 3.0, peak_m_s: 3.0, direction_deg: 60}
     - {start_s: 55, duration_s: 4.0, peak_m_s: 4.0, direction_deg: 0}
     - {start_s: 80, duration_s: 3.0, peak_m_s: 3.5, direction_deg: 120}
+# Horizontal PI gains above Table 2's (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz):
+# with those the UAV lags ~0.9 m behind the robot when it starts, RMS 0.25 m over the
+# circle, and loses the pattern for 2.4 s when it stops (docs/simulator.md, "Tuning").
+control:
+  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
+  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
 timeline:
   - {label: a, at_s: 1.0, command: {type: takeoff, height_m: 3.5}}
   - {label: b, when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}

@@ -1,0 +1,103 @@
+"""``perch sim``: fly a scenario in the closed-loop simulator and write its outputs.
+
+``perch sim`` flies the paper's experiment (section 5.3); ``--list`` names the
+shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
+``runs/<scenario>-<seed>/`` unless ``--out`` says otherwise (files:
+``docs/simulator.md``). Exit status: 0 when the run completed (whatever its
+metrics), 2 for a bad scenario or option.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "sim", help="fly a scenario in the closed-loop simulator (the paper's by default)",
+        description="Fly a scenario in perch's closed-loop simulator: the real estimator, "
+                    "set-point generator and high-level controller fly a simulated "
+                    "multirotor over a simulated ground robot from rendered camera images.")
+    p.add_argument("--scenario", default="paper", metavar="NAME|FILE",
+                   help="a shipped scenario name (see --list) or a .yaml/.toml file "
+                        "(default: paper)")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="random seed (default: the scenario's)")
+    p.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: runs/<scenario>-<seed>)")
+    p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
+    p.add_argument("--no-video", action="store_true", help="do not write the camera video")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def _summary(metrics: dict[str, Any]) -> str:
+    def fmt(key: str, unit: str = "", scale: float = 1.0, digits: int = 3) -> str:
+        value = metrics.get(key)
+        if value is None:
+            return "n/a"
+        if isinstance(value, bool):
+            return "yes" if value else "no"
+        return f"{value * scale:.{digits}f}{unit}"
+
+    lines = [
+        f"scenario {metrics['scenario']} (seed {metrics['seed']})",
+        f"  landed on platform : {fmt('landed_on_platform')}",
+        f"  touchdown error    : {fmt('touchdown_error_m', ' m')}   "
+        f"yaw error {fmt('touchdown_yaw_error_rad', ' deg', 57.29577951308232, 2)}",
+        f"  follow error       : RMS {fmt('follow_rms_error_m', ' m')}   "
+        f"max {fmt('follow_max_error_m', ' m')}",
+        f"  detection          : {fmt('detection_fraction', ' %', 100.0, 1)} of frames   "
+        f"longest loss {fmt('longest_loss_s', ' s', 1.0, 2)}",
+        f"  time to land       : {fmt('time_to_land_s', ' s', 1.0, 1)}",
+        f"  simulated          : {fmt('sim_time_s', ' s', 1.0, 1)} in "
+        f"{fmt('wall_time_s', ' s', 1.0, 1)} ({fmt('realtime_factor', 'x real time', 1.0, 1)})",
+    ]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        for name, description in list_scenarios():
+            print(f"{name:16s} {description}")
+        return 0
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as exc:
+        print(f"perch sim: {exc}", file=sys.stderr)
+        return 2
+    if args.seed is not None and args.seed < 0:
+        print(f"perch sim: --seed must be >= 0, got {args.seed}", file=sys.stderr)
+        return 2
+    # Imported here: the runner pulls in OpenCV, SciPy and the controller.
+    from perch.sim.outputs import CameraVideo, write_outputs
+    from perch.sim.runner import run_scenario
+
+    seed = scenario.seed if args.seed is None else args.seed
+    out_dir: Path = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{seed}"
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        print(f"perch sim: cannot create {out_dir}: {exc}", file=sys.stderr)
+        return 2
+    video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
+    try:
+        result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video)
+    except ValueError as exc:  # e.g. a rate that does not divide the physics rate
+        print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)
+        return 2
+    finally:
+        video_path = video.close() if video is not None else None
+    files = write_outputs(result, out_dir, video_path)
+    for event in result.events:
+        if event.source != "timeline":
+            continue
+        print(f"  {event.t_s:7.2f} s  {event.text}")
+    print(_summary(result.metrics))
+    print(f"outputs in {out_dir}/: {', '.join(sorted(p.name for p in files.values()))}")
+    return 0

@@ -1,0 +1,244 @@
+"""The output folder of a simulated run (``docs/simulator.md`` documents every file).
+
+- ``metrics.json``: :attr:`SimResult.metrics` (SI units, ``null`` where a metric
+  does not apply).
+- ``log.csv``: one row per control step, the columns of
+  :data:`perch.sim.runner.LOG_COLUMNS` (truth, estimates, set-points, modes).
+- ``frames.csv``: one row per frame the estimator consumed
+  (:data:`perch.sim.runner.FRAME_COLUMNS`).
+- ``events.jsonl``: one JSON object per event (``t_s``, ``source``, ``text``).
+- ``figure.png``: like the paper's figure 12: speed set-points above; estimated
+  (dots) and true (lines) relative pose ``T_p_s`` below; phases marked.
+- ``camera.mp4`` (or ``camera.gif`` if no MP4 encoder is available): the
+  onboard camera view with the detected markers and the pattern axes drawn
+  (like figure 13), subsampled and half size, written while the run goes
+  (:class:`CameraVideo`).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from perch.geometry import (
+    invert_transform,
+    rotation_s_b,
+    transform_from,
+    transform_from_relative_pose,
+)
+from perch.sim.runner import FrameRecord, SimResult, Table
+
+__all__ = ["CameraVideo", "annotate_frame", "plot_figure", "write_outputs", "write_table"]
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _format(value: Any) -> str:
+    if isinstance(value, str):
+        return value
+    v = float(value)
+    if math.isnan(v):
+        return ""
+    return repr(round(v, 9)) if v != int(v) or abs(v) > 1e15 else str(int(v))
+
+
+def write_table(table: Table, path: Path) -> None:
+    """Write ``table`` as CSV with a header row; NaN (no value) is an empty cell."""
+    with path.open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(table.names)
+        columns = [table[name] for name in table.names]
+        for i in range(len(table)):
+            writer.writerow([_format(c[i]) for c in columns])
+
+
+# --------------------------------------------------------------------------- video
+
+
+def annotate_frame(record: FrameRecord, scale: float = 0.5) -> NDArray[np.uint8]:
+    """The camera image in colour with the detected markers (green outlines and ids)
+    and the estimated pattern axes (x red, y green, z blue; 0.15 m) drawn, and a
+    caption (time, controller state, true height); resized by ``scale``."""
+    image = cv2.cvtColor(record.image, cv2.COLOR_GRAY2BGR)
+    result = record.result
+    if result is not None and result.detections.markers:
+        corners = [m.corners_px.reshape(1, 4, 2).astype(np.float32)
+                   for m in result.detections.markers]
+        ids = np.array([[m.marker_id] for m in result.detections.markers], dtype=np.int32)
+        cv2.aruco.drawDetectedMarkers(image, corners, ids, borderColor=(0, 255, 0))
+    if result is not None and result.estimate is not None and record.attitude is not None:
+        cam = record.camera
+        T_s_c = transform_from(rotation_s_b(record.attitude), [0.0, 0.0, 0.0]) @ cam.T_b_c
+        T_c_p = invert_transform(T_s_c) @ transform_from_relative_pose(
+            result.estimate.pattern_in_stabilized)
+        axes_p = np.array([[0.0, 0.0, 0.0], [0.15, 0.0, 0.0], [0.0, 0.15, 0.0], [0.0, 0.0, 0.15]])
+        axes_c = axes_p @ T_c_p[:3, :3].T + T_c_p[:3, 3]
+        if np.all(axes_c[:, 2] > 0.05):
+            px = cam.project(axes_c)
+            origin = (round(px[0, 0]), round(px[0, 1]))
+            for k, color in ((1, (0, 0, 255)), (2, (0, 255, 0)), (3, (255, 0, 0))):
+                cv2.line(image, origin, (round(px[k, 0]), round(px[k, 1])), color, 2,
+                         cv2.LINE_AA)
+    if scale != 1.0:
+        image = cv2.resize(image, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    seen = "pattern" if result is not None and result.estimate is not None else "no pattern"
+    caption = f"t {record.t_capture_s:6.2f} s  {record.state}  h {record.truth.z_m:4.2f} m  {seen}"
+    cv2.putText(image, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (0, 0, 0), 3,
+                cv2.LINE_AA)
+    cv2.putText(image, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, (255, 255, 255), 1,
+                cv2.LINE_AA)
+    return np.asarray(image, dtype=np.uint8)
+
+
+class CameraVideo:
+    """Writes every ``every``-th consumed frame, annotated, to ``path`` while the run goes.
+
+    Use as the runner's ``on_frame`` callback and :meth:`close` it at the end.
+    ``path`` ending in ``.mp4`` uses OpenCV's ``mp4v`` encoder; if it cannot be
+    opened, frames go to an animated GIF (Pillow) next to it instead.
+    fps : playback rate (the defaults, every 4th frame of the 14 Hz estimator played at
+        10 fps, run about 3x faster than real time and keep a 100 s flight near 4 MB).
+    """
+
+    def __init__(self, path: Path, every: int = 4, scale: float = 0.5, fps: float = 10.0,
+                 max_gif_frames: int = 400) -> None:
+        if every < 1:
+            raise ValueError(f"every must be >= 1, got {every!r}")
+        self.path = Path(path)
+        self.every = every
+        self.scale = scale
+        self.fps = fps
+        self._n = 0
+        self._writer: cv2.VideoWriter | None = None
+        self._gif: list[NDArray[np.uint8]] = []
+        self._max_gif = max_gif_frames
+        self._failed = False
+        self.frames_written = 0
+
+    def __call__(self, record: FrameRecord) -> None:
+        self._n += 1
+        if (self._n - 1) % self.every:
+            return
+        image = annotate_frame(record, self.scale)
+        if self._writer is None and not self._failed:
+            h, w = image.shape[:2]
+            fourcc = cv2.VideoWriter.fourcc(*"mp4v")
+            writer = cv2.VideoWriter(str(self.path), fourcc, self.fps, (w, h))
+            if writer.isOpened():
+                self._writer = writer
+            else:
+                self._failed = True
+                self.path = self.path.with_suffix(".gif")
+        if self._writer is not None:
+            self._writer.write(image)
+        elif len(self._gif) < self._max_gif:
+            self._gif.append(image[:, :, ::-1].copy())
+        self.frames_written += 1
+
+    def close(self) -> Path | None:
+        """Finish the file; returns its path (None if no frame was written)."""
+        if self._writer is not None:
+            self._writer.release()
+            self._writer = None
+            return self.path
+        if self._gif:
+            from PIL import Image
+
+            frames = [Image.fromarray(f) for f in self._gif]
+            frames[0].save(self.path, save_all=True, append_images=frames[1:],
+                           duration=round(1000 / self.fps), loop=0)
+            self._gif = []
+            return self.path
+        return None
+
+
+# --------------------------------------------------------------------------- figure
+
+
+def plot_figure(result: SimResult, path: Path) -> None:
+    """The paper's figure 12 for this run: speed set-points (top) and the estimated
+    (dots) and true (lines) relative pose ``T_p_s`` with the set-point (dashed,
+    bottom), the timeline's phases marked by vertical lines and their labels."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log, frames = result.log, result.frames
+    t = log["t_s"]
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(12.5, 7.5), sharex=True,
+                                      constrained_layout=True)
+    names = (("sp_vx_m_s", "$v_x$ (m/s)"), ("sp_vy_m_s", "$v_y$ (m/s)"),
+             ("sp_vz_m_s", "$v_z$ (m/s)"), ("sp_wz_rad_s", r"$\omega_z$ (rad/s)"))
+    colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    for (name, label), color in zip(names, colors, strict=True):
+        top.plot(t, log[name], color=color, lw=1.2, label=label)
+    top.set_ylabel("speed set-point (s frame)")
+    top.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    top.grid(alpha=0.3)
+    axes = (("x", "x (m)"), ("y", "y (m)"), ("z", "z (m)"), ("yaw", "yaw (rad)"))
+    detected = frames["detected"] > 0.5 if len(frames) else np.zeros(0, bool)
+    for (axis, label), color in zip(axes, colors, strict=True):
+        suffix = "rad" if axis == "yaw" else "m"
+        bottom.plot(t, log[f"true_{axis}_{suffix}"], color=color, lw=1.2, label=f"{label} true")
+        bottom.plot(t, log[f"cmd_{axis}_{suffix}"], color=color, lw=0.8, ls="--", alpha=0.7,
+                    label=f"{label} set-point")
+        if np.any(detected):
+            bottom.plot(frames["t_capture_s"][detected], frames[f"est_{axis}_{suffix}"][detected],
+                        ".", color=color, ms=2.0, alpha=0.6, label=f"{label} estimated")
+    bottom.set_ylabel("UAV in the pattern frame $^p p_s$")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    bottom.grid(alpha=0.3)
+    for phase in result.phases:
+        if not phase.label:
+            continue
+        for ax in (top, bottom):
+            ax.axvline(phase.t_s, color="0.4", lw=0.8, ls=":")
+        top.annotate(f"({phase.label})", (phase.t_s, 1.0), xycoords=("data", "axes fraction"),
+                     xytext=(2, -12), textcoords="offset points", fontsize=9)
+    m = result.metrics
+    top.set_title(f"perch sim: {result.scenario.name}, seed {result.seed}  "
+                  f"(touchdown error {_fmt(m.get('touchdown_error_m'), 'm')}, "
+                  f"follow RMS {_fmt(m.get('follow_rms_error_m'), 'm')})", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _fmt(value: Any, unit: str) -> str:
+    return "n/a" if value is None else f"{value:.3f} {unit}"
+
+
+# --------------------------------------------------------------------------- folder
+
+
+def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None) -> dict[str, Path]:
+    """Write ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and
+    ``figure.png`` into ``out_dir`` (created); ``video`` is the camera video already
+    written by :class:`CameraVideo`, listed if given. Returns the files by name."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files: dict[str, Path] = {}
+    files["metrics"] = out_dir / "metrics.json"
+    files["metrics"].write_text(json.dumps(result.metrics, indent=2) + "\n", encoding="utf-8")
+    files["log"] = out_dir / "log.csv"
+    write_table(result.log, files["log"])
+    files["frames"] = out_dir / "frames.csv"
+    write_table(result.frames, files["frames"])
+    files["events"] = out_dir / "events.jsonl"
+    with files["events"].open("w", encoding="utf-8") as f:
+        for e in result.events:
+            f.write(json.dumps({"t_s": round(e.t_s, 6), "source": e.source, "text": e.text})
+                    + "\n")
+    files["figure"] = out_dir / "figure.png"
+    plot_figure(result, files["figure"])
+    if video is not None:
+        files["video"] = video
+    return files
