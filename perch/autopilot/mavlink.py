@@ -124,10 +124,13 @@ __all__ = [
     "MavlinkAutopilot",
     "MavlinkConfig",
     "UnsupportedVehicle",
+    "landing_target_message",
     "mavutil",
     "parse_connection",
     "px4_custom_mode",
     "px4_mode_name",
+    "set_mode_params",
+    "velocity_target_message",
 ]
 
 _log = logging.getLogger(__name__)
@@ -332,6 +335,68 @@ class MavlinkConfig:
                     math.isfinite(value) and value > 0):
                 raise ValueError(f"MavlinkConfig.{name} must be a finite number > 0, "
                                  f"got {value!r}")
+
+
+def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float]:
+    """``MAV_CMD_DO_SET_MODE`` params 1-3 selecting the mode ``name``.
+
+    param1 = ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; ArduCopter: param2 = its mode number
+    (``GUIDED`` 4, ``LOITER`` 5, ``LAND`` 9, ...); PX4: param2 = main mode, param3 = sub
+    mode (``OFFBOARD`` = 6/0, ``LAND`` = AUTO 4 / 6). Unknown names: :class:`ValueError`.
+    """
+    name = name.upper()
+    flag = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    if kind is AutopilotKind.PX4:
+        if name not in mavutil.px4_map:
+            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(mavutil.px4_map)}")
+        _, main, sub = mavutil.px4_map[name]
+        return (flag, float(main), float(sub))
+    if name not in _ARDU_NUMBER:
+        raise ValueError(f"unknown ArduCopter mode {name!r}; known: {sorted(_ARDU_NUMBER)}")
+    return (flag, float(_ARDU_NUMBER[name]), 0.0)
+
+
+def velocity_target_message(mav: Any, setpoint: VelocitySetpoint, time_boot_ms: int,
+                            target_system: int, target_component: int) -> Any:
+    """The ``SET_POSITION_TARGET_LOCAL_NED`` perch sends for ``setpoint`` (``s``, FLU).
+
+    ``coordinate_frame = MAV_FRAME_BODY_NED`` (8), ``type_mask = 0x05C7`` (velocity and
+    yaw rate used), ``vx, vy, vz`` = forward, right, down (m/s), ``yaw_rate`` clockwise
+    (rad/s), position, acceleration and yaw zero. ``mav`` is a pymavlink ``MAVLink``.
+    """
+    v = body_ned_velocity_from_setpoint(setpoint)
+    return mav.set_position_target_local_ned_encode(
+        time_boot_ms, target_system, target_component, MAV_FRAME_BODY_NED,
+        TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s, v.down_m_s,
+        0.0, 0.0, 0.0, 0.0, v.yaw_rate_rad_s)
+
+
+def landing_target_message(mav: Any, kind: AutopilotKind, estimate: PoseEstimate,
+                           time_usec: int, attitude: Attitude | None, yaw_ned_rad: float | None,
+                           vehicle_ned_m: tuple[float, float, float] | None) -> Any:
+    """The ``LANDING_TARGET`` for ``estimate`` (see :meth:`MavlinkAutopilot.send_landing_target`).
+
+    ArduPilot needs ``attitude`` (roll/pitch at the capture time); PX4 needs the heading
+    ``yaw_ned_rad`` and the vehicle's local position ``vehicle_ned_m``; a missing one
+    raises :class:`AutopilotError`.
+    """
+    p = estimate.pattern_in_stabilized
+    if kind is AutopilotKind.PX4:
+        if vehicle_ned_m is None or yaw_ned_rad is None:
+            raise AutopilotError("LANDING_TARGET for PX4 needs LOCAL_POSITION_NED and "
+                                 "ATTITUDE, none received yet")
+        x, y, z = landing_target_local_ned(p, yaw_ned_rad, vehicle_ned_m)
+        distance = math.sqrt(p.x_m ** 2 + p.y_m ** 2 + p.z_m ** 2)
+        frame, angle_x, angle_y = MAV_FRAME_LOCAL_NED, 0.0, 0.0
+    else:
+        if attitude is None:
+            raise AutopilotError("LANDING_TARGET needs the attitude; no ATTITUDE received yet")
+        x, y, z, distance = landing_target_body_frd(p, attitude)
+        frame = MAV_FRAME_BODY_FRD
+        angle_x, angle_y = math.atan2(y, z), math.atan2(-x, z)
+    return mav.landing_target_encode(
+        time_usec, 0, frame, angle_x, angle_y, distance, 0.0, 0.0, x, y, z,
+        [1.0, 0.0, 0.0, 0.0], mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
 
 
 class _ClockSync:
@@ -816,18 +881,8 @@ class MavlinkAutopilot:
     def set_mode(self, name: str) -> None:
         """Switch the flight mode by name (ArduCopter: ``GUIDED``, ``LOITER``, ``LAND``, ...;
         PX4: ``OFFBOARD``, ``LOITER``, ``LAND``, ``POSCTL``, ...); waits for the ACK."""
-        name = name.upper()
-        flag = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if self.kind is AutopilotKind.PX4:
-            if name not in mavutil.px4_map:
-                raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(mavutil.px4_map)}")
-            _, main, sub = mavutil.px4_map[name]
-            self._command(mavlink.MAV_CMD_DO_SET_MODE, flag, main, sub)
-        else:
-            if name not in _ARDU_NUMBER:
-                raise ValueError(f"unknown ArduCopter mode {name!r}; known: "
-                                 f"{sorted(_ARDU_NUMBER)}")
-            self._command(mavlink.MAV_CMD_DO_SET_MODE, flag, _ARDU_NUMBER[name])
+        kind = self.kind if self.kind is not None else AutopilotKind.ARDUPILOT
+        self._command(mavlink.MAV_CMD_DO_SET_MODE, *set_mode_params(kind, name))
 
     def _wait(self, what: str, condition: Callable[[], bool], timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -915,12 +970,10 @@ class MavlinkAutopilot:
         self._wait(f"take-off to {height_m:g} m", reached, self.config.takeoff_timeout_s)
 
     def _send_setpoint(self, setpoint: VelocitySetpoint) -> None:
-        v = body_ned_velocity_from_setpoint(setpoint)
         boot_ms = int((time.monotonic() - self._t_start) * 1000.0) & 0xFFFFFFFF
-        self._send(self._conn.mav.set_position_target_local_ned_send, boot_ms,
-                   self._target_system, self._target_component, MAV_FRAME_BODY_NED,
-                   TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s,
-                   v.down_m_s, 0.0, 0.0, 0.0, 0.0, v.yaw_rate_rad_s)
+        msg = velocity_target_message(self._conn.mav, setpoint, boot_ms, self._target_system,
+                                      self._target_component)
+        self._send(self._conn.mav.send, msg)
         self._last_sp_local = time.monotonic()
 
     def send_velocity(self, setpoint: VelocitySetpoint) -> None:
@@ -988,21 +1041,7 @@ class MavlinkAutopilot:
             yaw_ned = self._yaw_ned
         attitude = self.attitude_at(estimate.t_s) or self.latest_attitude()
         time_usec = max(round((boot or 0.0) * 1e6), 0)
-        p = estimate.pattern_in_stabilized
-        if self.kind is AutopilotKind.PX4:
-            if local_ned is None or yaw_ned is None:
-                raise AutopilotError("LANDING_TARGET for PX4 needs LOCAL_POSITION_NED and "
-                                     "ATTITUDE, none received yet")
-            x, y, z = landing_target_local_ned(p, yaw_ned, local_ned[:3])
-            distance = math.sqrt(p.x_m ** 2 + p.y_m ** 2 + p.z_m ** 2)
-            frame, angle_x, angle_y = MAV_FRAME_LOCAL_NED, 0.0, 0.0
-        else:
-            if attitude is None:
-                raise AutopilotError("LANDING_TARGET needs the attitude; no ATTITUDE "
-                                     "received yet")
-            x, y, z, distance = landing_target_body_frd(p, attitude)
-            frame = MAV_FRAME_BODY_FRD
-            angle_x, angle_y = math.atan2(y, z), math.atan2(-x, z)
-        self._send(self._conn.mav.landing_target_send, time_usec, 0, frame, angle_x, angle_y,
-                   distance, 0.0, 0.0, x, y, z, [1.0, 0.0, 0.0, 0.0],
-                   mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
+        kind = self.kind if self.kind is not None else AutopilotKind.ARDUPILOT
+        msg = landing_target_message(self._conn.mav, kind, estimate, time_usec, attitude,
+                                     yaw_ned, None if local_ned is None else local_ned[:3])
+        self._send(self._conn.mav.send, msg)

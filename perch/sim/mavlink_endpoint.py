@@ -114,6 +114,7 @@ class EndpointConfig:
         direction of travel when no yaw or yaw rate is sent (``YAW_LOOK_AHEAD_MIN_SPEED``).
     look_ahead_gain_1_s : yaw rate per radian of heading error when turning to it.
     heartbeat_rate_hz : rate of the vehicle's HEARTBEAT.
+    mav_type : the ``MAV_TYPE`` the HEARTBEAT reports (to test refusals of other vehicles).
     """
 
     system_id: int = 1
@@ -123,6 +124,7 @@ class EndpointConfig:
     look_ahead_min_speed_m_s: float = 1.0
     look_ahead_gain_1_s: float = 2.0
     heartbeat_rate_hz: float = 1.0
+    mav_type: int = 2  # MAV_TYPE_QUADROTOR
 
     def __post_init__(self) -> None:
         for name in ("prearm_ready_after_s",):
@@ -559,7 +561,7 @@ class MavlinkSimEndpoint:
             if self._armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
             status = mavlink.MAV_STATE_STANDBY if v.landed else mavlink.MAV_STATE_ACTIVE
-            self._send(mav.heartbeat_send, mavlink.MAV_TYPE_QUADROTOR,
+            self._send(mav.heartbeat_send, self.config.mav_type,
                        mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, base, custom, status)
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             att = v.reported_attitude()
