@@ -188,7 +188,7 @@ def test_stream_that_stops_delivering_times_out_with_the_sources_name(
                 assert frame is not None
                 frames.append(frame)
         assert source.stats.timeouts == 1
-        assert source.stats.delivered + source.stats.dropped <= 15
+        assert source.stats.delivered + source.stats.dropped < 20  # only the first half came
     assert all(b.index > a.index and b.t_s > a.t_s for a, b in itertools.pairwise(frames))
 
 

@@ -481,7 +481,13 @@ class FlightLogWriter:
         self._write_json(TOPICS["mode"], output.t_s, _controller_dict(output))
 
     def write_truth(self, t_s: float, values: Mapping[str, Any]) -> None:
-        """Simulator truth (JSON-serializable, finite numbers)."""
+        """Simulator truth (JSON-serializable, finite numbers) at ``t_s``.
+
+        ``perch replay`` compares with ``values["uav_in_pattern"]`` (or
+        ``values["pattern_in_stabilized"]``) as ``{x, y, z, yaw}``
+        (``RelativePose.as_dict``) from the record whose ``t_s`` is a frame's
+        capture time.
+        """
         self._write_json(TOPICS["truth"], t_s, {"t_s": t_s, "values": dict(values)})
 
     def write_event(self, t_s: float, text: str) -> None:
