@@ -72,7 +72,7 @@ from perch.autopilot.frames import (
 from perch.autopilot.mavlink import ARDUCOPTER_MODES, mavutil, parse_connection
 from perch.geometry import wrap_angle
 from perch.messages import VelocitySetpoint
-from perch.sim.multirotor import FlightMode, Multirotor
+from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
 from perch.sim.world import World
 
 __all__ = ["EndpointConfig", "MavlinkSimEndpoint"]
@@ -267,6 +267,16 @@ class MavlinkSimEndpoint:
         n = round(duration_s / self.vehicle.dt_s)
         for _ in range(max(n, 0)):
             self.step()
+
+    def poll(self) -> None:
+        """Handle what has arrived on the link, without stepping (lockstep callers)."""
+        with self._lock:
+            self._poll()
+
+    def state(self) -> MultirotorState:
+        """The vehicle's ground truth now (consistent: taken between physics steps)."""
+        with self._lock:
+            return self.vehicle.state
 
     @property
     def t_s(self) -> float:
