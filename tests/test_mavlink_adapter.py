@@ -356,3 +356,13 @@ def test_endpoint_honours_velocity_only_in_guided() -> None:
             mavlink.MAV_RESULT_UNSUPPORTED  # RTL is not simulated
         assert client.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5) == \
             mavlink.MAV_RESULT_FAILED  # already flying
+
+
+def test_close_stops_every_thread_and_socket() -> None:
+    import threading
+    with linked() as (ep, ap):
+        assert ap.link_ok
+    assert wait_for(lambda: not any(t.name.startswith("perch-mavlink")
+                                    for t in threading.enumerate()), 5.0)
+    ap.close()  # idempotent
+    ep.close()
