@@ -18,7 +18,7 @@ from perch.messages import Attitude, RelativePose, VelocitySetpoint
 from perch.mission.commands import GoTo
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.outputs import CameraVideo, annotate_frame, write_outputs
-from perch.sim.robot import Robot, RobotConfig
+from perch.sim.robot import Robot, RobotConfig, segments_from_dicts
 from perch.sim.runner import LOG_COLUMNS, FrameRecord, SimResult, run_scenario
 from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario, scenario_from_dict
 from perch.sim.wind import Wind, WindConfig
@@ -325,3 +325,21 @@ def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["seed"] == 1 and metrics["landed_on_platform"] is True
     assert not (out / "camera.mp4").exists()
+
+
+def test_logged_truth_is_the_world_ground_truth() -> None:
+    from perch.sim.runner import _uav_in_pattern
+
+    cfg = MultirotorConfig.default()
+    robot = Robot(RobotConfig(), cfg.dt_s, segments_from_dicts(
+        [{"type": "circle", "speed_m_s": 1.0, "radius_m": 3.0, "laps": 1}]), heading_rad=2.0)
+    world = World(cfg, robot, Wind(WindConfig(), cfg.dt_s, np.random.default_rng(0)),
+                  np.random.default_rng(1))
+    world.vehicle.takeoff(2.0)
+    for n in range(1200):
+        world.step()
+        if n % 100 == 0:
+            a, b = world.uav_in_pattern(), _uav_in_pattern(world)
+            assert (a.x_m, a.y_m, a.z_m) == pytest.approx((b.x_m, b.y_m, b.z_m), abs=1e-12)
+            assert math.remainder(a.yaw_rad - b.yaw_rad, 2 * math.pi) == pytest.approx(0.0,
+                                                                                      abs=1e-12)

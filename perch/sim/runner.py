@@ -193,6 +193,7 @@ class SimResult:
     wall_time_s: float
     sim_time_s: float
     landing_yaw_rad: float | None = None
+    #: ``timing_s``: wall-clock seconds by part (setup, render, estimator, controller, other).
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -230,6 +231,18 @@ def _make_controller(scenario: Scenario) -> HighLevelController:
 
 
 # --------------------------------------------------------------------------- the loop
+
+
+def _uav_in_pattern(world: World) -> RelativePose:
+    """True ``T_p_s`` from the world poses (both level: a planar transform), as
+    :meth:`World.uav_in_pattern` but with plain floats (it runs every step)."""
+    ox, oy, oz = world.robot.pattern_origin_w()
+    yaw_p = world.robot.heading_rad - 0.5 * math.pi
+    x, y, z = world.vehicle.position_w
+    c, s = math.cos(yaw_p), math.sin(yaw_p)
+    dx, dy = x - ox, y - oy
+    return RelativePose(c * dx + s * dy, -s * dx + c * dy, z - oz,
+                        float(wrap_angle(world.vehicle.yaw_rad - yaw_p)))
 
 
 def _R_w_b(yaw_rad: float, pitch_rad: float, roll_rad: float) -> NDArray[np.float64]:
@@ -360,6 +373,8 @@ class _Loop:
         self.window_end: float | None = None
         self._autopilot_error = ""
         self.setup_time_s = 0.0
+        #: Wall-clock seconds spent rendering, estimating and in the controller.
+        self.timing = {"render": 0.0, "estimator": 0.0, "controller": 0.0}
 
     # -- events ------------------------------------------------------------------------------------
 
@@ -375,8 +390,10 @@ class _Loop:
         start = max(t, self.est_free_t)
         self.est_free_t = start + self.busy_s
         deliver = start + self.scenario.estimator.delay_s
-        truth = self.world.uav_in_pattern()
+        truth = _uav_in_pattern(self.world)
+        t0 = time.perf_counter()
         image, blur = self.render_frame()
+        self.timing["render"] += time.perf_counter() - t0
         self.jobs.append((deliver, t, image, truth, blur))
 
     def render_frame(self) -> tuple[NDArray[np.uint8], float]:
@@ -431,7 +448,9 @@ class _Loop:
             attitude = self.autopilot.attitude_at(t_capture)
             result: FrameResult | None = None
             if attitude is not None:
+                t0 = time.perf_counter()
                 result = self.estimator.process(image, attitude, t_capture)
+                self.timing["estimator"] += time.perf_counter() - t0
             est = result.estimate if result is not None else None
             if est is not None:
                 self.mailbox = est
@@ -583,7 +602,9 @@ class _Loop:
         self.update_reached(t, status)
         self.run_timeline(t, status)
         estimate, self.mailbox = self.mailbox, None
+        t0 = time.perf_counter()
         out: ControllerOutput = self.controller.step(t, estimate, status)
+        self.timing["controller"] += time.perf_counter() - t0
         self.state, self.mode = out.state, out.mode.value
         for text in out.events:
             self.event("controller", text)
@@ -611,7 +632,7 @@ class _Loop:
         world = self.world
         vehicle = world.vehicle
         s = vehicle.state
-        truth = world.uav_in_pattern()
+        truth = _uav_in_pattern(world)
         if not self.window_open and self.window_start is None and status.in_air \
                 and truth.z_m >= _DETECTION_WINDOW_HEIGHT_M:
             self.window_open = True
@@ -782,6 +803,10 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
     if not ended and scenario.end is not None:
         loop.event("world", f"the scenario's end condition did not hold by duration_s = "
                             f"{scenario.duration_s:g} s")
+    timing = dict(loop.timing)
+    timing["setup"] = loop.setup_time_s
+    timing["other"] = wall - sum(timing.values())  # physics, sensors, records, bookkeeping
     return SimResult(scenario=scenario, seed=seed, log=log, frames=frames,
                      events=tuple(loop.events), phases=tuple(loop.phases), metrics=metrics,
-                     wall_time_s=wall, sim_time_s=sim_time_s, landing_yaw_rad=loop.landing_yaw)
+                     wall_time_s=wall, sim_time_s=sim_time_s, landing_yaw_rad=loop.landing_yaw,
+                     extra={"timing_s": timing})
