@@ -1,6 +1,6 @@
 name: follow-circle
 description: |
-  Follow the robot around one 4 m circle at 1 m/s from p_f = (0, 0.5 m, 3 m, 90 deg), then land.
+  Follow the robot around one 4 m circle at 1 m/s from (0, 0, 3 m, 90 deg) above it, then land.
 seed: 0
 duration_s: 150
 robot:
@@ -12,10 +12,12 @@ robot:
 control:
   x: {kp_per_s: 1.0, ki_per_s2: 0.5}
   y: {kp_per_s: 1.0, ki_per_s2: 0.5}
+# Followed from straight above the pattern: from the paper's p_f (0.5 m ahead of the
+# pattern) the pattern leaves the view when the robot stops from 1 m/s (docs/simulator.md).
 timeline:
   - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
   - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}
-  - {label: p_f, delay_s: 0.5, command: {type: goto, x_m: 0.0, y_m: 0.5, z_m: 3.0, yaw_deg: 90}}
+  - {label: follow, delay_s: 0.5, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 3.0, yaw_deg: 90}}
   - {label: robot, when: reached, delay_s: 2.0, action: start_robot}
   - {label: stop, when: robot_done}
   - {label: p_a, delay_s: 3.0, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 1.5, yaw_deg: 0}}
