@@ -172,7 +172,8 @@ def test_closed_loop_reaches_commanded_relative_pose(pattern_yaw_w):
 # ---- integral action against a moving target --------------------------------------
 
 def _follow_error(ki_scale: float) -> np.ndarray:
-    cfg = ControlConfig()
+    # The PI alone (no target-motion feed-forward, tests/test_target_feedforward.py).
+    cfg = ControlConfig(target_feedforward=False)
     cfg = replace(cfg, **{a: replace(getattr(cfg, a), ki_per_s2=getattr(cfg, a).ki_per_s2
                                      * ki_scale) for a in ("x", "y", "z", "yaw")})
     gen = SetpointGenerator(cfg)
@@ -221,7 +222,7 @@ def test_idle_and_no_estimate_are_reported_not_extrapolated():
 
 
 def test_integrators_kept_on_new_setpoint_and_zeroed_on_reset():
-    gen = SetpointGenerator()
+    gen = SetpointGenerator(ControlConfig(target_feedforward=False))  # the integral learns
     world = static_world(P_F)
     world.pattern_v_p = np.array([0.0, 0.3, 0.0])
     run(gen, world, P_F, 20.0)

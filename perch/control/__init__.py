@@ -4,6 +4,7 @@
 - :mod:`perch.control.trajectory`: synchronized symmetric trapezoids in the pattern frame.
 - :mod:`perch.control.pi`: :class:`DiscretePI`, explicit ``dt_s``, anti-windup, saturation.
 - :mod:`perch.control.latency`: bring an estimate from its capture time up to now.
+- :mod:`perch.control.target`: the pattern's own motion, estimated; the feed-forward it gives.
 - :mod:`perch.control.generator`: :class:`SetpointGenerator`, the object a mission uses.
 
 Frames, signs, errata and policies: ``docs/control.md``.
@@ -15,12 +16,14 @@ from perch.control.config import (
     AxisConfig,
     ControlConfig,
     ControlConfigError,
+    TargetConfig,
     ki_per_s2_from_per_sample,
     load_control_config,
 )
 from perch.control.generator import GeneratorOutput, GeneratorStatus, SetpointGenerator
 from perch.control.latency import VelocityHistory, propagate
 from perch.control.pi import DiscretePI, PIStep
+from perch.control.target import TargetEstimator, TargetMotion, TargetUpdate, carried_velocity_s
 from perch.control.trajectory import (
     Trajectory,
     TrajectoryArrays,
@@ -41,10 +44,15 @@ __all__ = [
     "GeneratorStatus",
     "PIStep",
     "SetpointGenerator",
+    "TargetConfig",
+    "TargetEstimator",
+    "TargetMotion",
+    "TargetUpdate",
     "Trajectory",
     "TrajectoryArrays",
     "TrajectorySample",
     "VelocityHistory",
+    "carried_velocity_s",
     "ki_per_s2_from_per_sample",
     "load_control_config",
     "plan",

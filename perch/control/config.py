@@ -6,8 +6,10 @@ may override any subset of it::
 
     dt_s: 0.05
     latency_compensation: true
+    target_feedforward: true
     x: {max_speed: 1.0, kp_per_s: 0.5}
     yaw: {max_accel: 0.3}
+    target: {accel_noise_m_s2: 0.3, max_speed_m_s: 1.5}
 
 Unknown keys, NaN, non-positive limits and negative gains are refused with a
 :class:`ControlConfigError` naming the field and the value.
@@ -40,6 +42,7 @@ __all__ = [
     "AxisConfig",
     "ControlConfig",
     "ControlConfigError",
+    "TargetConfig",
     "ki_per_s2_from_per_sample",
     "load_control_config",
 ]
@@ -110,6 +113,89 @@ class AxisConfig:
                 f"({self.max_speed!r}), or the planned profile itself would be clipped")
 
 
+def _check_numbers(owner: str, obj: object) -> None:
+    """Every field of the dataclass ``obj`` is a finite number (not a bool)."""
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        name = f"{owner}.{f.name}"
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ControlConfigError(f"{name} must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ControlConfigError(f"{name} must be finite, got {value!r}")
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """The target-motion estimator (:mod:`perch.control.target`) and its feed-forward limits.
+
+    The estimator is a Kalman filter on the pattern's pose in the UAV's odometry
+    frame with a constant body velocity and yaw rate model
+    (``docs/control.md``, "Target-motion feed-forward").
+
+    - ``position_noise_m``: 1-sigma noise of one estimate's horizontal position
+      (pattern in ``s``, plus the odometry error over one interval), m, > 0.
+    - ``yaw_noise_rad``: 1-sigma noise of one estimate's yaw, rad, > 0.
+    - ``accel_noise_m_s2``: the robot's acceleration, white noise of spectral
+      density ``accel_noise_m_s2**2`` (m^2/s^3; its velocity random-walks by this
+      many m/s per square-root second), > 0. Larger: faster, noisier velocity.
+    - ``yaw_accel_noise_rad_s2``: the same for the yaw rate, rad/s^2 per sqrt(Hz), > 0.
+    - ``initial_speed_std_m_s``, ``initial_yaw_rate_std_rad_s``: 1-sigma of the
+      velocity (rest) and yaw rate (none) the filter starts from, > 0.
+    - ``gate_chi2``: an estimate whose squared Mahalanobis distance to the
+      prediction (3 degrees of freedom: x, y, yaw) exceeds this is an outlier and
+      is not used, > 0 (16.27: a 0.1 % false-rejection rate).
+    - ``max_rejections``: after this many consecutive outliers the filter
+      restarts from the newest estimate (the target did what the model cannot), >= 1.
+    - ``max_gap_s``: estimates further apart than this (capture times, s) are a
+      loss: the filter restarts from the newer one, > 0.
+    - ``ready_speed_std_m_s``, ``ready_yaw_rate_std_rad_s``: feed-forward is
+      applied only once the velocity's and yaw rate's 1-sigma are below these, > 0.
+    - ``max_speed_m_s``: the horizontal feed-forward (m/s, norm) is clipped to this, > 0.
+    - ``max_yaw_rate_rad_s``: the yaw-rate feed-forward (rad/s) is clipped to this, > 0.
+    - ``lead_s``: time constant (s, >= 0) of the vehicle's velocity response to
+      a set-point; the feed-forward leads the turning velocity by it so the
+      vehicle does not fall to the inside of the robot's turn (0: no lead).
+      Default 0.5 s: ArduPilot's guided velocity shaping (``PSC_JERK_XY`` /
+      ``WPNAV_ACCEL`` defaults, as perch's simulated multirotor).
+    - ``integral_band_m``, ``integral_band_rad``: while the feed-forward is
+      applied, the integrators of x, y (m) and yaw (rad) accumulate the error
+      clipped to +-this, > 0: the feed-forward carries the robot's motion, the
+      integral only small biases, and a catch-up transient (the robot starting
+      off) cannot wind it up into an overshoot.
+    """
+
+    position_noise_m: float = 0.03
+    yaw_noise_rad: float = 0.03
+    accel_noise_m_s2: float = 0.3
+    yaw_accel_noise_rad_s2: float = 0.05
+    initial_speed_std_m_s: float = 1.0
+    initial_yaw_rate_std_rad_s: float = 0.5
+    gate_chi2: float = 16.27
+    max_rejections: int = 5
+    max_gap_s: float = 0.5
+    ready_speed_std_m_s: float = 0.4
+    ready_yaw_rate_std_rad_s: float = 0.2
+    max_speed_m_s: float = 2.0
+    max_yaw_rate_rad_s: float = 1.0
+    lead_s: float = 0.5
+    integral_band_m: float = 0.1
+    integral_band_rad: float = 0.05
+
+    def __post_init__(self) -> None:
+        _check_numbers("target", self)
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name == "max_rejections":
+                if not isinstance(value, int) or value < 1:
+                    raise ControlConfigError(
+                        f"target.max_rejections must be an integer >= 1, got {value!r}")
+            elif f.name == "lead_s":
+                if value < 0.0:
+                    raise ControlConfigError(f"target.lead_s must be >= 0, got {value!r}")
+            elif value <= 0.0:
+                raise ControlConfigError(f"target.{f.name} must be > 0, got {value!r}")
+
+
 def _table2(v: float, a: float, kp: float, ki_per_sample: float, sat: float) -> AxisConfig:
     return AxisConfig(max_speed=v, max_accel=a, kp_per_s=kp,
                       ki_per_s2=ki_per_s2_from_per_sample(ki_per_sample, PAPER_LOOP_RATE_HZ),
@@ -141,6 +227,11 @@ class ControlConfig:
       the update time with the vehicle's velocity history (``docs/control.md``).
     - ``estimate_timeout_s``: an estimate older than this (update time minus
       capture time) counts as lost; no set-point is produced (> 0).
+    - ``target_feedforward``: add the pattern's own estimated motion (velocity of
+      the point of ``p`` under the UAV, yaw rate) to the speed set-point, so the
+      integral need not learn it (``docs/control.md``).
+    - ``target``: the target-motion estimator and the feed-forward's limits
+      (:class:`TargetConfig`).
     - Saturation speeds in ``AxisConfig`` must let the UAV keep up with the
       target; the defaults (2 m/s horizontal) cover a Jackal's top speed.
     """
@@ -152,6 +243,8 @@ class ControlConfig:
     dt_s: float = 0.05
     latency_compensation: bool = True
     estimate_timeout_s: float = 0.5
+    target_feedforward: bool = True
+    target: TargetConfig = field(default_factory=TargetConfig)
 
     def __post_init__(self) -> None:
         for axis in AXES:
@@ -164,9 +257,12 @@ class ControlConfig:
             if isinstance(value, bool) or not isinstance(value, int | float) \
                     or not math.isfinite(value) or value <= 0.0:
                 raise ControlConfigError(f"{name} must be a finite number > 0, got {value!r}")
-        if not isinstance(self.latency_compensation, bool):
-            raise ControlConfigError(
-                f"latency_compensation must be true or false, got {self.latency_compensation!r}")
+        for name in ("latency_compensation", "target_feedforward"):
+            if not isinstance(getattr(self, name), bool):
+                raise ControlConfigError(
+                    f"{name} must be true or false, got {getattr(self, name)!r}")
+        if not isinstance(self.target, TargetConfig):
+            raise ControlConfigError(f"target must be a TargetConfig, got {self.target!r}")
         if self.estimate_timeout_s < self.dt_s:
             raise ControlConfigError(
                 f"estimate_timeout_s ({self.estimate_timeout_s!r}) must be >= dt_s "
@@ -208,18 +304,20 @@ class ControlConfig:
                 f"unknown control config key(s) {unknown}; known: {sorted(top)}")
         kwargs: dict[str, Any] = {}
         for key, value in data.items():
-            if key in AXES:
+            if key in AXES or key == "target":
+                kind = AxisConfig if key in AXES else TargetConfig
                 if not isinstance(value, Mapping):
-                    raise ControlConfigError(f"{key} must be a mapping of axis fields, "
+                    raise ControlConfigError(f"{key} must be a mapping of "
+                                             f"{'axis' if key in AXES else 'target'} fields, "
                                              f"got {value!r}")
-                axis_fields = {f.name for f in fields(AxisConfig)}
-                bad = sorted(set(value) - axis_fields)
+                known = {f.name for f in fields(kind)}
+                bad = sorted(set(value) - known)
                 if bad:
                     raise ControlConfigError(
                         f"unknown key(s) {[f'{key}.{b}' for b in bad]}; "
-                        f"known: {sorted(axis_fields)}")
+                        f"known: {sorted(known)}")
                 merged = {**asdict(getattr(default, key)), **value}
-                kwargs[key] = AxisConfig(**merged)
+                kwargs[key] = kind(**merged)
             else:
                 kwargs[key] = value
         return cls(**kwargs)

@@ -19,16 +19,28 @@ desired one, the error is ``e_p = p_d - p_hat`` (yaw: ``wrap(yaw_d - yaw_hat)``)
 rotated into ``s`` by the estimated yaw: ``e_s = R_z(-yaw_hat) e_p``. A positive
 error along an ``s`` axis thus gives a positive speed set-point along it (the
 DESIGN.md erratum on eq. 6: the paper's ``p_d - T_s_p`` has the opposite sign).
-The set-point is ``v_s = R_z(-yaw_hat) v_d + kp e_s + ki c_s``, saturated per
-axis. The accumulated error ``c`` is kept in pattern axes (rotated into ``s``
-with the yaw of each update), so a disturbance fixed to the pattern (the ground
-robot driving forward) stays compensated while the UAV turns relative to it.
+The set-point is ``v_s = R_z(-yaw_hat) v_d + v_t + kp e_s + ki c_s``, saturated
+per axis. ``v_t`` is the target-motion feed-forward (``target_feedforward``,
+:mod:`perch.control.target`): the velocity in ``s`` of the point of the moving
+pattern under the UAV (the robot's velocity plus its yaw rate times the
+offset) and the robot's yaw rate, once its estimate is ready; zero otherwise.
+It applies during trajectories too: they are planned relative to the pattern,
+so ``v_d`` is a velocity relative to it and ``v_t`` carries the UAV along. The
+accumulated error ``c`` is kept in pattern axes (rotated into ``s`` with the
+yaw of each update), so a disturbance fixed to the pattern (the ground robot
+driving forward, when there is no feed-forward) stays compensated while the
+UAV turns relative to it.
 
 Integrator policy: ``c`` is kept across new set-points (the disturbance it
 learned, e.g. the robot's speed, outlives a set-point, and zeroing it would
 make the set-point jump); it is frozen while no estimate is fresh (nothing to
 integrate); it is zeroed only by :meth:`SetpointGenerator.reset`, which the
-high-level controller calls on a mode change.
+high-level controller calls on a mode change. With feed-forward the integral
+learns only what the feed-forward misses; when the feed-forward starts, the
+integral gives up (per axis, towards zero) what it now explains, and when it
+stops (the target estimate restarted after a loss or a run of outliers) the
+integral takes it over, so ``v_t + ki c`` stays continuous and neither counts
+the robot's motion twice.
 
 Markers lost: if the newest estimate is older than ``estimate_timeout_s`` (or
 there is none), :meth:`SetpointGenerator.update` returns ``status ==
@@ -60,6 +72,7 @@ from numpy.typing import NDArray
 from perch.control.config import ControlConfig
 from perch.control.latency import VelocityHistory, constant_motion, propagate
 from perch.control.pi import DiscretePI
+from perch.control.target import TargetEstimator, TargetMotion, carried_velocity_s
 from perch.control.trajectory import Trajectory, plan
 from perch.geometry import wrap_angle
 from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
@@ -93,6 +106,11 @@ class GeneratorOutput:
     - ``estimate_age_s``: ``t_s`` minus the capture time of the estimate used
       (``math.inf`` if none).
     - ``saturated``: per axis (x, y, z, yaw), whether the set-point was clipped.
+    - ``target_motion``: the pattern's own motion as estimated now (None before
+      any estimate); see :mod:`perch.control.target`.
+    - ``feedforward_s``: the target-motion feed-forward included in
+      ``setpoint`` (same frame and fields; zero while not applied), or None
+      when no set-point was produced.
     """
 
     t_s: float
@@ -103,6 +121,8 @@ class GeneratorOutput:
     error_s: RelativePose | None
     estimate_age_s: float
     saturated: tuple[bool, bool, bool, bool] = (False, False, False, False)
+    target_motion: TargetMotion | None = None
+    feedforward_s: VelocitySetpoint | None = None
 
 
 def _rot2(yaw_rad: float, xy: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -138,9 +158,10 @@ class SetpointGenerator:
         self._pi = DiscretePI(kp=cfg.axis_array("kp_per_s"), ki=cfg.axis_array("ki_per_s2"),
                               dt_s=cfg.dt_s, output_limit=cfg.axis_array("max_setpoint"),
                               integral_limit=cfg.axis_array("max_integral"))
-        horizon = cfg.estimate_timeout_s + 2.0 * cfg.dt_s
+        horizon = max(cfg.estimate_timeout_s, cfg.target.max_gap_s) + 2.0 * cfg.dt_s
         self._reported = VelocityHistory(horizon)
         self._sent = VelocityHistory(horizon)
+        self._target_estimator = TargetEstimator(cfg.target)
         self.reset()
 
     # -- configuration and state -------------------------------------------------
@@ -164,8 +185,14 @@ class SetpointGenerator:
         """Accumulated error ``c`` in pattern axes (x, y, z m*s; yaw rad*s), shape (4,)."""
         return self._pi_integral_p()
 
+    @property
+    def target_motion(self) -> TargetMotion | None:
+        """The pattern's own motion as estimated so far (None before any estimate)."""
+        return self._target_estimator.motion()
+
     def reset(self) -> None:
-        """Forget the set-point, the trajectory, the integrators and the velocity history.
+        """Forget the set-point, the trajectory, the integrators, the velocity history
+        and the target-motion estimate.
 
         Call on a mode change (e.g. teleoperated -> autonomous). The config stays.
         """
@@ -179,6 +206,8 @@ class SetpointGenerator:
         self._pi.reset()
         self._reported.clear()
         self._sent.clear()
+        self._target_estimator.reset()
+        self._ff_p: NDArray[np.float64] | None = None  # feed-forward applied last, p axes
 
     def _pi_integral_p(self) -> NDArray[np.float64]:
         c_s = self._pi.integral
@@ -226,25 +255,32 @@ class SetpointGenerator:
                                  f"time {t_s!r}: clocks disagree")
             if self._estimate is None or estimate.t_s > self._estimate.t_s:
                 self._estimate = estimate
+                self._observe_target(estimate)
 
         age = math.inf if self._estimate is None else max(t_s - self._estimate.t_s, 0.0)
+        motion = self._target_estimator.motion()
         if self._target is None:
             self._last_sent = None
-            return GeneratorOutput(t_s, GeneratorStatus.IDLE, None, None, None, None, age)
+            return GeneratorOutput(t_s, GeneratorStatus.IDLE, None, None, None, None, age,
+                                   target_motion=motion)
         if self._estimate is None or age > self._config.estimate_timeout_s:
             self._last_sent = None
             self._needs_plan = True  # replan from wherever the UAV is when markers return
-            return GeneratorOutput(t_s, GeneratorStatus.NO_ESTIMATE, None, None, None, None, age)
+            return GeneratorOutput(t_s, GeneratorStatus.NO_ESTIMATE, None, None, None, None, age,
+                                   target_motion=motion)
 
-        p_hat = self._current_pose(t_s, self._estimate)
+        usable = self._usable_motion(t_s, motion)
+        p_hat = self._current_pose(t_s, self._estimate, usable)
         yaw_hat = p_hat.yaw_rad
         # Keep the accumulated error fixed in pattern axes while s turns in p.
         if self._last_yaw is not None:
             self._pi.integral = _p_to_s(yaw_hat, _s_to_p(self._last_yaw, self._pi.integral))
         self._last_yaw = yaw_hat
+        ff_s = np.zeros(4) if usable is None else self._feedforward_s(usable, p_hat)
+        self._hand_over(yaw_hat, ff_s if usable is not None else None)
 
         if self._needs_plan:
-            self._plan(t_s, p_hat)
+            self._plan(t_s, p_hat, ff_s)
         assert self._trajectory is not None
         desired = self._trajectory.sample(t_s)
         d = desired.pose
@@ -252,7 +288,13 @@ class SetpointGenerator:
                         float(wrap_angle(d.yaw_rad - yaw_hat))])
         v_d_p = np.array([desired.vx_m_s, desired.vy_m_s, desired.vz_m_s, desired.wz_rad_s])
         e_s = _p_to_s(yaw_hat, e_p)
-        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p))
+        integrand = None
+        if usable is not None:  # the integral is left with small biases: bound its input
+            band = self._config.target
+            limit = np.array([band.integral_band_m, band.integral_band_m, math.inf,
+                              band.integral_band_rad])
+            integrand = np.clip(e_s, -limit, limit)
+        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand)
         v = step.output
         setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))
         self._sent.add(setpoint)
@@ -263,47 +305,109 @@ class SetpointGenerator:
         return GeneratorOutput(
             t_s, status, setpoint, d, p_hat,
             RelativePose(float(e_s[0]), float(e_s[1]), float(e_s[2]), float(e_s[3])),
-            age, (sat[0], sat[1], sat[2], sat[3]),
+            age, (sat[0], sat[1], sat[2], sat[3]), motion,
+            VelocitySetpoint(t_s, float(ff_s[0]), float(ff_s[1]), float(ff_s[2]),
+                             float(ff_s[3])),
         )
 
     # -- internals -----------------------------------------------------------------
-    def _current_pose(self, t_s: float, estimate: PoseEstimate) -> RelativePose:
+    def _history(self) -> VelocityHistory:
+        """The UAV's own motion: reported velocities if any were fed, else the set-points."""
+        return self._reported if len(self._reported) else self._sent
+
+    def _observe_target(self, estimate: PoseEstimate) -> None:
+        """Feed a new estimate, with the UAV's motion since the previous one, to the filter."""
+        t_prev = self._target_estimator.last_t_s
+        own = None
+        if t_prev is not None and t_prev < estimate.t_s:
+            own = self._history().motion(t_prev, estimate.t_s)
+        self._target_estimator.update(estimate.t_s, estimate.pattern_in_stabilized, own)
+
+    def _usable_motion(self, t_s: float, motion: TargetMotion | None) -> TargetMotion | None:
+        """``motion`` if feed-forward is on and it is ready and fresh, else None."""
+        cfg = self._config
+        if not cfg.target_feedforward or motion is None or not motion.ready:
+            return None
+        if t_s - motion.t_s > cfg.target.max_gap_s:
+            return None
+        return motion
+
+    def _feedforward_s(self, motion: TargetMotion, uav_in_pattern: RelativePose,
+                       lead: bool = True) -> NDArray[np.float64]:
+        """Velocity (s, shape (4,)) that keeps the UAV fixed to the pattern, within limits;
+        with ``lead`` the set-point's lead for the vehicle's lag (``target.lead_s``)."""
+        t = self._config.target
+        return carried_velocity_s(motion, uav_in_pattern, t.max_speed_m_s, t.max_yaw_rate_rad_s,
+                                  t.lead_s if lead else 0.0)
+
+    def _hand_over(self, yaw_hat: float, ff_s: NDArray[np.float64] | None) -> None:
+        """Keep feed-forward plus integral continuous when the feed-forward starts or stops.
+
+        Starting (``ff_s`` given, none applied at the last set-point): per axis,
+        the integral term gives up what the feed-forward now explains, i.e. moves
+        towards zero by at most ``|ff|`` if it has ff's sign, so the two do not
+        count the robot's motion twice. Stopping (``ff_s`` None after one was
+        applied: the filter restarted or went stale): the integral term takes
+        over the last feed-forward (clamped by ``max_integral``), so the UAV keeps
+        moving with the robot until the filter is ready again.
+        """
+        ki = self._config.axis_array("ki_per_s2")
+        i_term = self._pi.i_term
+        if ff_s is not None and self._ff_p is None:
+            take = np.sign(i_term) * np.minimum(np.abs(i_term), np.abs(ff_s))
+            take = np.where(np.sign(i_term) == np.sign(ff_s), take, 0.0)
+            target = i_term - take
+        elif ff_s is None and self._ff_p is not None:
+            target = i_term + _p_to_s(yaw_hat, self._ff_p)
+        else:
+            target = None
+        if target is not None:
+            c = self._pi.integral
+            self._pi.integral = np.where(ki > 0, target / np.where(ki > 0, ki, 1.0), c)
+        self._ff_p = None if ff_s is None else _s_to_p(yaw_hat, ff_s)
+
+    def _current_pose(self, t_s: float, estimate: PoseEstimate,
+                      motion: TargetMotion | None = None) -> RelativePose:
         """Estimated ``T_p_s`` at ``t_s``: compensated for latency if enabled.
 
         Relative motion since capture = the UAV's own motion (reported velocities,
         else the set-points sent) less the motion the pattern would have carried
-        it through, taken to be the PI's integral term held as a velocity in
-        ``s`` (in steady following the integral is exactly the velocity that keeps
-        the UAV fixed to the pattern; on a still pattern it is ~0). Without that
-        a moving pattern would bias the estimate by its speed times the latency.
+        it through: the target-motion estimate ``motion`` if usable (the carried
+        velocity of the UAV's point of ``p`` at capture), else the PI's integral
+        term held as a velocity in ``s`` (in steady following without
+        feed-forward the integral is exactly the velocity that keeps the UAV
+        fixed to the pattern; on a still pattern it is ~0). Without either a
+        moving pattern would bias the estimate by its speed times the latency.
         """
         if not self._config.latency_compensation:
             return estimate.uav_in_pattern
-        history = self._reported if len(self._reported) else self._sent
         t_from = min(estimate.t_s, t_s)
-        carried = constant_motion(VelocitySetpoint(t_from, *map(float, self._pi.i_term)),
-                                  t_s - t_from)
-        return propagate(estimate.uav_in_pattern, history.motion(t_from, t_s), carried)
+        v = (self._pi.i_term if motion is None
+             else self._feedforward_s(motion, estimate.uav_in_pattern, lead=False))
+        carried = constant_motion(VelocitySetpoint(t_from, *map(float, v)), t_s - t_from)
+        return propagate(estimate.uav_in_pattern, self._history().motion(t_from, t_s), carried)
 
-    def _initial_velocity_s(self, t_s: float) -> NDArray[np.float64]:
+    def _initial_velocity_s(self, t_s: float, ff_s: NDArray[np.float64]) -> NDArray[np.float64]:
         """Feed-forward to start a plan with, in ``s``: keeps the set-point continuous.
 
         The set-point sent at the previous update, if any, else the newest fresh
-        reported velocity, else rest; minus the integral term, which carries on.
+        reported velocity, else rest; minus the integral term and the
+        target-motion feed-forward ``ff_s``, which carry on: what is left is the
+        UAV's velocity relative to the pattern.
         """
         source = self._last_sent
         if source is None:
             latest = self._reported.latest()
             if latest is not None and t_s - latest.t_s <= self._config.estimate_timeout_s:
                 source = latest
-        if source is None:
-            return np.zeros(4)
+        if source is None:  # at rest: relative to the pattern, against its motion
+            return -ff_s
         v = np.array([source.vx_m_s, source.vy_m_s, source.vz_m_s, source.wz_rad_s])
-        return v - self._pi.i_term
+        return v - self._pi.i_term - ff_s
 
-    def _plan(self, t_s: float, p_hat: RelativePose) -> None:
+    def _plan(self, t_s: float, p_hat: RelativePose, ff_s: NDArray[np.float64]) -> None:
         assert self._target is not None
-        v0_p = _s_to_p(p_hat.yaw_rad, self._initial_velocity_s(t_s))
+        v0_p = _s_to_p(p_hat.yaw_rad, self._initial_velocity_s(t_s, ff_s))
         self._trajectory = plan(p_hat, self._target, self._config.max_speed,
                                 self._config.max_accel, t0_s=t_s, initial_velocity=v0_p)
         self._needs_plan = False

@@ -107,15 +107,22 @@ class DiscretePI:
             c_max = np.where(self._ki > 0, self._i_limit / self._ki, np.inf)
         return np.clip(c, -c_max, c_max)
 
-    def step(self, error: ArrayLike, feedforward: ArrayLike = 0.0) -> PIStep:
-        """Advance one ``dt_s``: ``error`` (desired - measured), ``feedforward``, shape (n,)."""
+    def step(self, error: ArrayLike, feedforward: ArrayLike = 0.0,
+             integrand: ArrayLike | None = None) -> PIStep:
+        """Advance one ``dt_s``: ``error`` (desired - measured), ``feedforward``, shape (n,).
+
+        ``integrand``: what ``c`` accumulates instead of ``error`` (shape (n,),
+        e.g. the error clipped to a band so a large transient cannot wind it up);
+        default ``error``.
+        """
         e = np.asarray(error, dtype=float).reshape(self.size)
         ff = np.broadcast_to(np.asarray(feedforward, dtype=float), (self.size,))
-        if not (np.all(np.isfinite(e)) and np.all(np.isfinite(ff))):
-            raise ValueError(f"error and feedforward must be finite, got {e.tolist()}, "
-                             f"{ff.tolist()}")
+        g = e if integrand is None else np.asarray(integrand, dtype=float).reshape(self.size)
+        if not (np.all(np.isfinite(e)) and np.all(np.isfinite(ff)) and np.all(np.isfinite(g))):
+            raise ValueError(f"error, feedforward and integrand must be finite, got "
+                             f"{e.tolist()}, {ff.tolist()}, {g.tolist()}")
         p_term = self._kp * e
-        c_new = self._clamp(self._c + e * self._dt_s)
+        c_new = self._clamp(self._c + g * self._dt_s)
         u = ff + p_term + self._ki * c_new
         winding = (np.abs(u) > self._limit) & (np.sign(e) == np.sign(u))
         self._c = np.where(winding, self._c, c_new)
