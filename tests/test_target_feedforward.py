@@ -12,6 +12,7 @@ import pytest
 from perch.control import (
     ControlConfig,
     ControlConfigError,
+    DiscretePI,
     GeneratorStatus,
     SetpointGenerator,
     TargetConfig,
@@ -353,6 +354,16 @@ def test_carried_velocity_includes_the_offset_on_a_turning_robot():
     assert math.hypot(clipped[0], clipped[1]) == pytest.approx(0.5)
     assert clipped[1] / clipped[0] == pytest.approx(0.125)
     assert clipped[3] == pytest.approx(0.1)
+
+
+def test_pi_integrates_the_given_integrand_and_outputs_on_the_error():
+    pi = DiscretePI(kp=[0.4, 0.4], ki=[0.14, 0.14], dt_s=0.05, output_limit=2.0)
+    e = np.array([0.5, -0.05])
+    step = pi.step(e, integrand=np.clip(e, -0.1, 0.1))
+    assert pi.integral == pytest.approx([0.1 * 0.05, -0.05 * 0.05])
+    assert step.p_term == pytest.approx(0.4 * e)
+    with pytest.raises(ValueError, match="integrand"):
+        pi.step(e, integrand=[math.nan, 0.0])
 
 
 # ---- configuration ---------------------------------------------------------------------------
