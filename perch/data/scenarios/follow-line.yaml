@@ -6,9 +6,9 @@ duration_s: 150
 robot:
   segments:
     - {type: straight, speed_m_s: 1.0, distance_m: 30.0}
-# Horizontal PI gains above Table 2's (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz):
-# with those the UAV lags ~0.9 m behind the robot when it starts, RMS 0.25 m over the
-# circle, and loses the pattern for 2.4 s when it stops (docs/simulator.md, "Tuning").
+# Stiffer horizontal PI than Table 2 (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz):
+# with the target feed-forward Table 2 follows the 1 m/s robot at 0.18 to 0.20 m RMS, these
+# gains at 0.12 to 0.13 m, and hold better in the wind (docs/simulator.md, "Tuning").
 control:
   x: {kp_per_s: 1.0, ki_per_s2: 0.5}
   y: {kp_per_s: 1.0, ki_per_s2: 0.5}

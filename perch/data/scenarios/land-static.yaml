@@ -3,12 +3,6 @@ description: |
   Take off from the still robot to 3 m, approach p_a = (0, 0, 1.5 m, 0) and land.
 seed: 0
 duration_s: 90
-# Horizontal PI gains above Table 2's (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz):
-# with those the UAV lags ~0.9 m behind the robot when it starts, RMS 0.25 m over the
-# circle, and loses the pattern for 2.4 s when it stops (docs/simulator.md, "Tuning").
-control:
-  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
-  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
 timeline:
   - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
   - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}

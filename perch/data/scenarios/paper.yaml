@@ -12,12 +12,7 @@ robot:
   segments:
     - {type: circle, speed_m_s: 0.5, radius_m: 4.0, laps: 1}
 estimator: {rate_hz: 14, delay_s: 0.07, method: board}
-# Horizontal PI gains above Table 2's (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz):
-# with those the UAV lags ~0.9 m behind the robot when it starts, RMS 0.25 m over the
-# circle, and loses the pattern for 2.4 s when it stops (docs/simulator.md, "Tuning").
-control:
-  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
-  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
+# Control: the paper's Table 2 (perch's defaults) plus perch's target-motion feed-forward.
 timeline:
   - {label: a, at_s: 1.0, command: {type: takeoff, height_m: 3.5}}
   - {label: b, when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}

@@ -1,0 +1,28 @@
+name: real-land
+description: |
+  The paper's real-world landing (section 5.4, figure 17) in the simulator, with a 2 m/s breeze.
+  Hovering 2 m over the stopped robot, off-centre, approach p = (0, 0, 0.5 m, pi) and land.
+seed: 0
+duration_s: 60
+vehicle:
+  airborne: true
+  height_m: 2.0
+  offset_x_m: 0.45
+  offset_y_m: -0.35
+  yaw_deg: 20
+wind:
+  speed_m_s: 2.0
+  direction_deg: 45
+  turbulence_std_m_s: 0.3
+  turbulence_time_s: 2.0
+estimator: {rate_hz: 14, delay_s: 0.07, method: board}
+# Horizontal PI gains of the other shipped scenarios (docs/simulator.md, "Tuning").
+control:
+  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
+  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
+timeline:
+  - {label: auto, at_s: 0.5, command: {type: set_mode, mode: autonomous}}
+  - {label: a, delay_s: 1.0, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 0.5, yaw_deg: 180}}
+  - {label: b, when: reached, delay_s: 1.0, command: land}
+  - {label: landed, when: landed}
+end: {when: landed, delay_s: 1.0}
