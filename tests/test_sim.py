@@ -328,7 +328,7 @@ def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 
 def test_logged_truth_is_the_world_ground_truth() -> None:
-    from perch.sim.runner import _uav_in_pattern
+    from perch.sim.runner import _T_w_b, _T_w_p, _uav_in_pattern
 
     cfg = MultirotorConfig.default()
     robot = Robot(RobotConfig(), cfg.dt_s, segments_from_dicts(
@@ -337,8 +337,14 @@ def test_logged_truth_is_the_world_ground_truth() -> None:
                   np.random.default_rng(1))
     world.vehicle.takeoff(2.0)
     for n in range(1200):
+        if n % 24 == 0:
+            world.vehicle.command_velocity(VelocitySetpoint(world.t_s, 1.5, -0.5, 0.2, 0.4))
         world.step()
         if n % 100 == 0:
+            s = world.vehicle.state
+            assert np.allclose(_T_w_b(s.yaw_rad, s.pitch_rad, s.roll_rad, s.position_w),
+                               world.vehicle.T_w_b(), atol=1e-12)
+            assert np.allclose(_T_w_p(world.robot), world.robot.T_w_p(), atol=1e-12)
             a, b = world.uav_in_pattern(), _uav_in_pattern(world)
             assert (a.x_m, a.y_m, a.z_m) == pytest.approx((b.x_m, b.y_m, b.z_m), abs=1e-12)
             assert math.remainder(a.yaw_rad - b.yaw_rad, 2 * math.pi) == pytest.approx(0.0,

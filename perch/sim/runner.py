@@ -39,12 +39,11 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.autopilot.base import AutopilotError, VehicleStatus
 from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
-from perch.geometry import invert_transform, transform_from, wrap_angle
+from perch.geometry import invert_transform, wrap_angle
 from perch.messages import Attitude, PoseEstimate, RelativePose
 from perch.mission.commands import Command, GoTo, Land, TakeOff
 from perch.mission.controller import HighLevelController
@@ -245,8 +244,26 @@ def _uav_in_pattern(world: World) -> RelativePose:
                         float(wrap_angle(world.vehicle.yaw_rad - yaw_p)))
 
 
-def _R_w_b(yaw_rad: float, pitch_rad: float, roll_rad: float) -> NDArray[np.float64]:
-    return np.asarray(Rotation.from_euler("ZYX", [yaw_rad, pitch_rad, roll_rad]).as_matrix())
+def _T_w_b(yaw_rad: float, pitch_rad: float, roll_rad: float,
+           position_w: tuple[float, float, float] | NDArray[np.float64]) -> NDArray[np.float64]:
+    """Body pose in w: ``Rz(yaw) Ry(pitch) Rx(roll)`` (``Attitude`` convention), 4x4,
+    with plain floats (as :meth:`Multirotor.T_w_b`, which builds it through SciPy)."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, position_w[0]],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, position_w[1]],
+        [-sp, cp * sr, cp * cr, position_w[2]],
+        [0.0, 0.0, 0.0, 1.0]])
+
+
+def _T_w_p(robot: Robot) -> NDArray[np.float64]:
+    """Pattern pose in w (as :meth:`Robot.T_w_p`), with plain floats."""
+    yaw = robot.heading_rad - 0.5 * math.pi
+    c, s = math.cos(yaw), math.sin(yaw)
+    x, y, z = robot.pattern_origin_w()
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
 
 
 def _project_w(camera: CameraModel, T_w_c: NDArray[np.float64],
@@ -398,9 +415,9 @@ class _Loop:
 
     def render_frame(self) -> tuple[NDArray[np.uint8], float]:
         cam = self.scenario.camera
-        vehicle = self.world.vehicle
-        T_w_b = vehicle.T_w_b()
-        T_w_p = self.world.robot.T_w_p()
+        st = self.world.vehicle.state
+        T_w_b = _T_w_b(st.yaw_rad, st.pitch_rad, st.roll_rad, st.position_w)
+        T_w_p = _T_w_p(self.world.robot)
         if self.renderer is None:
             return np.zeros((self.camera.height_px, self.camera.width_px), np.uint8), 0.0
         blur = (0.0, 0.0)
@@ -418,10 +435,9 @@ class _Loop:
         angular rates and the robot's velocity."""
         s = self.world.vehicle.state
         e = exposure_s
-        T_w_b_then = transform_from(
-            _R_w_b(s.yaw_rad - s.yaw_rate_rad_s * e, s.pitch_rad - s.pitch_rate_rad_s * e,
-                   s.roll_rad - s.roll_rate_rad_s * e),
-            np.asarray(s.position_w) - e * np.asarray(s.velocity_w))
+        T_w_b_then = _T_w_b(s.yaw_rad - s.yaw_rate_rad_s * e, s.pitch_rad - s.pitch_rate_rad_s * e,
+                            s.roll_rad - s.roll_rate_rad_s * e,
+                            np.asarray(s.position_w) - e * np.asarray(s.velocity_w))
         T_b_c = self.camera.T_b_c
         T_w_c, T_w_c_then = T_w_b @ T_b_c, T_w_b_then @ T_b_c
         point = T_w_p[:3, 3]
