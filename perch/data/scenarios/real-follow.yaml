@@ -27,10 +27,7 @@ wind:
   turbulence_std_m_s: 0.3
   turbulence_time_s: 2.0
 estimator: {rate_hz: 14, delay_s: 0.07, method: board}
-# Horizontal PI gains of the other shipped scenarios (docs/simulator.md, "Tuning").
-control:
-  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
-  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
+# Control: the paper's Table 2 (perch's defaults) plus perch's target-motion feed-forward.
 timeline:
   - {label: auto, at_s: 0.5, command: {type: set_mode, mode: autonomous}}
   - {label: a, delay_s: 1.0, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 2.0, yaw_deg: 0}}

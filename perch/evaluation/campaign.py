@@ -1,0 +1,653 @@
+"""Monte Carlo campaigns: many randomized runs of one scenario, in parallel, with a report.
+
+A campaign takes a base scenario (shipped name or file), draws ``trials``
+randomized variants of it (:func:`randomize_scenario`: wind and gusts, sensor
+noise, estimator rate and delay, start offset, robot speed and path, ground
+texture), flies each in the closed-loop simulator
+(:func:`perch.sim.runner.run_scenario`) on a pool of worker processes and
+aggregates the metrics (:func:`aggregate`) into a report folder
+(:func:`write_report`): ``report.json``, ``trials.csv``, ``touchdown_error.png``,
+``summary.md`` and one scenario file per trial under ``scenarios/``.
+
+Every trial has its own seed, derived from the campaign seed and the trial's
+index (:func:`trial_seed`). The seed draws the trial's randomization *and*
+seeds the run, and the randomized scenario is written to
+``scenarios/seed-<seed>.yaml`` with that seed as its default, so a trial is
+replayed with ``perch sim --scenario DIR/scenarios/seed-<seed>.yaml --seed <seed>``.
+
+Randomization works on the scenario's plain data (the dict a scenario file
+holds), validated by :func:`perch.sim.scenario.scenario_from_dict`; the
+simulator itself is not touched. Lighting (exposure gain and offset) is not a
+scenario field of the simulator's camera, so it is not randomized; the ground
+texture (solar farm or grass) is.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import math
+import os
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from perch.sim.scenario import SHIPPED_DIR, Scenario, ScenarioError, scenario_from_dict
+
+__all__ = [
+    "CampaignConfig",
+    "CampaignError",
+    "Randomization",
+    "TrialOutcome",
+    "TrialSpec",
+    "aggregate",
+    "load_scenario_data",
+    "make_trials",
+    "randomize_scenario",
+    "run_campaign",
+    "run_trial",
+    "trial_seed",
+    "wilson_interval",
+    "write_report",
+]
+
+_SUFFIXES = (".yaml", ".yml", ".toml")
+
+
+class CampaignError(ValueError):
+    """An invalid campaign setting; the message names the field and the value."""
+
+
+# --------------------------------------------------------------------------- settings
+
+
+def _check_range(name: str, value: tuple[float, float], minimum: float = 0.0) -> None:
+    if (len(value) != 2 or not all(isinstance(v, int | float) and math.isfinite(v)
+                                   for v in value)
+            or value[0] > value[1] or value[0] < minimum):
+        raise CampaignError(f"Randomization.{name} must be (low, high) with {minimum} <= low "
+                            f"<= high, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """What each trial draws, uniformly within each ``(low, high)`` range.
+
+    wind_speed_m_s : mean wind speed (m/s), direction uniform over 360 deg.
+    turbulence_fraction : turbulence standard deviation as a fraction of the
+        mean wind speed (turbulence intensity).
+    gusts : number of discrete ``1 - cos`` gusts (inclusive integer range).
+    gust_peak_m_s, gust_duration_s : each gust's peak (m/s) and length (s);
+        its direction is uniform and its start uniform in ``(1, gust_window_s)``.
+    gust_window_s : gusts start within this many seconds of the trial's start
+        (clipped to the scenario's ``duration_s``).
+    camera_noise_sigma : image sensor noise, gray levels.
+    attitude_noise_std_deg : white noise on the reported roll and pitch, deg.
+    estimator_rate_hz, estimator_delay_s : the modelled companion computer.
+    start_offset_m : horizontal start offset from the pattern origin (m), in a
+        uniform direction; only for scenarios that start airborne.
+    start_yaw_deg : start yaw in the pattern frame, +- this many degrees
+        around the scenario's; airborne starts only.
+    robot_speed_m_s, robot_duration_s, robot_radius_m : a scenario whose robot
+        moves gets one random segment instead of its own: a straight line, an
+        arc or a circle (radius in this range, either direction) at a speed in
+        this range for this long. A stopped robot stays stopped.
+    grounds : ground textures to pick from.
+    method : estimator fusion method for every trial (None: the scenario's).
+    """
+
+    wind_speed_m_s: tuple[float, float] = (0.0, 5.0)
+    turbulence_fraction: tuple[float, float] = (0.05, 0.2)
+    gusts: tuple[int, int] = (1, 3)
+    gust_peak_m_s: tuple[float, float] = (1.0, 3.0)
+    gust_duration_s: tuple[float, float] = (2.0, 4.0)
+    gust_window_s: float = 25.0
+    camera_noise_sigma: tuple[float, float] = (1.0, 4.0)
+    attitude_noise_std_deg: tuple[float, float] = (0.05, 0.3)
+    estimator_rate_hz: tuple[float, float] = (10.0, 20.0)
+    estimator_delay_s: tuple[float, float] = (0.04, 0.12)
+    start_offset_m: tuple[float, float] = (0.0, 0.6)
+    start_yaw_deg: float = 45.0
+    robot_speed_m_s: tuple[float, float] = (0.3, 1.0)
+    robot_duration_s: tuple[float, float] = (20.0, 40.0)
+    robot_radius_m: tuple[float, float] = (3.0, 8.0)
+    grounds: tuple[str, ...] = ("solar_farm", "grass")
+    method: str | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("wind_speed_m_s", "turbulence_fraction", "gust_peak_m_s",
+                     "camera_noise_sigma", "attitude_noise_std_deg", "estimator_delay_s",
+                     "start_offset_m"):
+            _check_range(name, getattr(self, name))
+        for name in ("gust_duration_s", "estimator_rate_hz", "robot_speed_m_s",
+                     "robot_duration_s", "robot_radius_m"):
+            _check_range(name, getattr(self, name), minimum=1e-6)
+        if (len(self.gusts) != 2 or not all(isinstance(v, int) for v in self.gusts)
+                or not 0 <= self.gusts[0] <= self.gusts[1]):
+            raise CampaignError(f"Randomization.gusts must be (low, high) integers with "
+                                f"0 <= low <= high, got {self.gusts!r}")
+        if not (math.isfinite(self.gust_window_s) and self.gust_window_s > 1.0):
+            raise CampaignError(f"Randomization.gust_window_s must be > 1 s, "
+                                f"got {self.gust_window_s!r}")
+        if not (math.isfinite(self.start_yaw_deg) and self.start_yaw_deg >= 0):
+            raise CampaignError(f"Randomization.start_yaw_deg must be >= 0, "
+                                f"got {self.start_yaw_deg!r}")
+        if not self.grounds or any(g not in ("solar_farm", "grass") for g in self.grounds):
+            raise CampaignError(f"Randomization.grounds must be a non-empty subset of "
+                                f"('solar_farm', 'grass'), got {self.grounds!r}")
+        if self.method not in (None, "board", "paper"):
+            raise CampaignError(f"Randomization.method must be None, 'board' or 'paper', "
+                                f"got {self.method!r}")
+
+
+@dataclass(frozen=True)
+class CampaignConfig:
+    """A campaign: ``trials`` randomized runs of ``scenario`` (name or file).
+
+    seed : campaign seed; trial ``i`` runs with :func:`trial_seed` ``(seed, i)``.
+    max_error_m : a trial succeeds when it lands on the platform with a
+        horizontal touchdown error below this (m).
+    workers : worker processes (default: all cores).
+    worst : how many of the worst trials the report lists.
+    """
+
+    scenario: str = "real-land"
+    trials: int = 200
+    seed: int = 0
+    max_error_m: float = 0.10
+    workers: int | None = None
+    worst: int = 10
+    randomization: Randomization = field(default_factory=Randomization)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
+            raise CampaignError(f"CampaignConfig.trials must be an integer >= 1, "
+                                f"got {self.trials!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise CampaignError(f"CampaignConfig.seed must be an integer >= 0, got {self.seed!r}")
+        if not (math.isfinite(self.max_error_m) and self.max_error_m > 0):
+            raise CampaignError(f"CampaignConfig.max_error_m must be > 0, "
+                                f"got {self.max_error_m!r}")
+        if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
+            raise CampaignError(f"CampaignConfig.workers must be an integer >= 1, "
+                                f"got {self.workers!r}")
+        if not isinstance(self.worst, int) or self.worst < 0:
+            raise CampaignError(f"CampaignConfig.worst must be an integer >= 0, "
+                                f"got {self.worst!r}")
+
+
+# --------------------------------------------------------------------------- randomization
+
+
+def trial_seed(campaign_seed: int, index: int) -> int:
+    """The seed of trial ``index`` (0-based) of a campaign: distinct, reproducible,
+    in ``[0, 2**31)`` (from ``numpy.random.SeedSequence([campaign_seed, index])``)."""
+    state = np.random.SeedSequence([int(campaign_seed), int(index)]).generate_state(1)
+    return int(state[0] % (2**31))
+
+
+def load_scenario_data(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
+    """The plain data of a scenario (shipped name or file) and where it came from.
+
+    Raises :class:`perch.sim.scenario.ScenarioError` for an unknown name, an
+    unreadable file or an invalid scenario (validated once here).
+    """
+    import tomllib
+
+    path = Path(name_or_path)
+    if path.suffix in _SUFFIXES or path.exists():
+        if not path.is_file():
+            raise ScenarioError(f"{path}: no such scenario file")
+        text, suffix, source = path.read_text(encoding="utf-8"), path.suffix, str(path)
+    else:
+        folder = resources.files("perch").joinpath(*SHIPPED_DIR)
+        items = {Path(i.name).stem: i for i in folder.iterdir()
+                 if Path(i.name).suffix in _SUFFIXES}
+        item = items.get(str(name_or_path))
+        if item is None:
+            raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file, and not "
+                                f"one of the shipped scenarios ({', '.join(sorted(items))})")
+        text, suffix, source = (item.read_text(encoding="utf-8"), Path(item.name).suffix,
+                                f"scenario {str(name_or_path)!r}")
+    try:
+        data = tomllib.loads(text) if suffix == ".toml" else yaml.safe_load(text)
+    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
+        raise ScenarioError(f"{source}: cannot parse: {exc}") from None
+    scenario_from_dict(data, source)  # validate the base before randomizing it
+    return dict(data), source
+
+
+def _u(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
+    return float(rng.uniform(bounds[0], bounds[1])) if bounds[1] > bounds[0] else float(bounds[0])
+
+
+def _robot_moves(robot: Mapping[str, Any]) -> bool:
+    return any(s.get("type") not in ("stop",) for s in robot.get("segments", []) or [])
+
+
+def randomize_scenario(base: Mapping[str, Any], seed: int, r: Randomization
+                       ) -> dict[str, Any]:
+    """A randomized copy of the scenario data ``base`` for the trial of ``seed``.
+
+    Pure: the same base, seed and ranges give the same data. The result's
+    ``name`` is ``<base name>-<seed>`` and its ``seed`` is ``seed``. Draw order
+    is fixed (wind, gusts, sensors, estimator, start, robot, ground) so that
+    changing one range does not reshuffle the others' draws more than needed.
+    """
+    rng = np.random.default_rng(seed)
+    d: dict[str, Any] = copy.deepcopy(dict(base))
+    d["name"] = f"{base['name']}-{seed}"
+    d["seed"] = int(seed)
+    duration_s = float(d.get("duration_s", 300.0))
+    # Wind and gusts.
+    speed = _u(rng, r.wind_speed_m_s)
+    wind: dict[str, Any] = {
+        "speed_m_s": round(speed, 4),
+        "direction_deg": round(float(rng.uniform(0.0, 360.0)), 2),
+        "turbulence_std_m_s": round(speed * _u(rng, r.turbulence_fraction), 4),
+        "turbulence_time_s": 2.0,
+    }
+    n_gusts = int(rng.integers(r.gusts[0], r.gusts[1] + 1))
+    window = max(min(r.gust_window_s, duration_s), 1.0 + 1e-3)
+    wind["gusts"] = [{
+        "start_s": round(float(rng.uniform(1.0, window)), 3),
+        "duration_s": round(_u(rng, r.gust_duration_s), 3),
+        "peak_m_s": round(_u(rng, r.gust_peak_m_s), 3),
+        "direction_deg": round(float(rng.uniform(0.0, 360.0)), 2),
+    } for _ in range(n_gusts)]
+    d["wind"] = wind
+    # Sensors.
+    camera = dict(d.get("camera", {}) or {})
+    camera["noise_sigma"] = round(_u(rng, r.camera_noise_sigma), 3)
+    vehicle = copy.deepcopy(dict(d.get("vehicle", {}) or {}))
+    vconfig = dict(vehicle.get("config", {}) or {})
+    vconfig["attitude_noise_std_deg"] = round(_u(rng, r.attitude_noise_std_deg), 4)
+    vehicle["config"] = vconfig
+    # Estimator.
+    estimator = dict(d.get("estimator", {}) or {})
+    estimator["rate_hz"] = round(_u(rng, r.estimator_rate_hz), 3)
+    estimator["delay_s"] = round(_u(rng, r.estimator_delay_s), 4)
+    if r.method is not None:
+        estimator["method"] = r.method
+    d["estimator"] = estimator
+    # Start offset (airborne starts only; a take-off starts on the platform).
+    offset = _u(rng, r.start_offset_m)
+    bearing = float(rng.uniform(-math.pi, math.pi))
+    yaw_jitter = float(rng.uniform(-r.start_yaw_deg, r.start_yaw_deg))
+    if vehicle.get("airborne", False):
+        vehicle["offset_x_m"] = round(offset * math.cos(bearing), 4)
+        vehicle["offset_y_m"] = round(offset * math.sin(bearing), 4)
+        base_yaw = (math.degrees(float(vehicle.pop("yaw_rad"))) if "yaw_rad" in vehicle
+                    else float(vehicle.pop("yaw_deg", 0.0)))
+        vehicle["yaw_deg"] = round(base_yaw + yaw_jitter, 3)
+    d["vehicle"] = vehicle
+    # Robot motion (a moving robot gets a random path; a stopped one stays stopped).
+    kind = str(rng.choice(["straight", "arc", "circle"]))
+    robot_speed = _u(rng, r.robot_speed_m_s)
+    robot_time = _u(rng, r.robot_duration_s)
+    radius = _u(rng, r.robot_radius_m) * (1.0 if rng.random() < 0.5 else -1.0)
+    robot = copy.deepcopy(dict(d.get("robot", {}) or {}))
+    if _robot_moves(robot):
+        segment: dict[str, Any] = {"type": kind, "speed_m_s": round(robot_speed, 4),
+                                   "duration_s": round(robot_time, 3)}
+        if kind != "straight":
+            segment["radius_m"] = round(radius, 4)
+        robot["segments"] = [segment]
+        d["robot"] = robot
+    # Ground texture (the lighting proxy the scenario supports).
+    camera["ground"] = str(rng.choice(list(r.grounds)))
+    d["camera"] = camera
+    return d
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: its index, seed and randomized scenario data (picklable)."""
+
+    index: int
+    seed: int
+    data: dict[str, Any]
+
+
+def make_trials(base: Mapping[str, Any], config: CampaignConfig) -> list[TrialSpec]:
+    """The campaign's trials, each validated (raises ScenarioError naming the trial)."""
+    specs = []
+    for i in range(config.trials):
+        seed = trial_seed(config.seed, i)
+        data = randomize_scenario(base, seed, config.randomization)
+        scenario_from_dict(data, f"trial {i} (seed {seed})")
+        specs.append(TrialSpec(i, seed, data))
+    return specs
+
+
+# --------------------------------------------------------------------------- running
+
+
+@dataclass(frozen=True)
+class TrialOutcome:
+    """What one trial gave: its metrics (``docs/simulator.md``; None: did not apply)
+    and, if the run raised, the error text (then ``metrics`` is empty)."""
+
+    index: int
+    seed: int
+    metrics: dict[str, Any]
+    error: str | None = None
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+
+def _parameters(data: Mapping[str, Any]) -> dict[str, Any]:
+    """The drawn values of a trial, flat, for ``trials.csv``."""
+    wind = data.get("wind", {}) or {}
+    vehicle = data.get("vehicle", {}) or {}
+    est = data.get("estimator", {}) or {}
+    cam = data.get("camera", {}) or {}
+    segments = (data.get("robot", {}) or {}).get("segments", []) or []
+    gusts = wind.get("gusts", []) or []
+    return {
+        "wind_speed_m_s": wind.get("speed_m_s"),
+        "wind_direction_deg": wind.get("direction_deg"),
+        "turbulence_std_m_s": wind.get("turbulence_std_m_s"),
+        "gusts": len(gusts),
+        "gust_peak_max_m_s": max((g["peak_m_s"] for g in gusts), default=0.0),
+        "camera_noise_sigma": cam.get("noise_sigma"),
+        "ground": cam.get("ground"),
+        "attitude_noise_std_deg": (vehicle.get("config", {}) or {}).get("attitude_noise_std_deg"),
+        "estimator_rate_hz": est.get("rate_hz"),
+        "estimator_delay_s": est.get("delay_s"),
+        "method": est.get("method", "board"),
+        "start_offset_x_m": vehicle.get("offset_x_m"),
+        "start_offset_y_m": vehicle.get("offset_y_m"),
+        "robot_path": " ".join(str(s.get("type")) for s in segments) or "stopped",
+        "robot_speed_m_s": max((abs(float(s.get("speed_m_s", 0.0))) for s in segments),
+                               default=0.0),
+    }
+
+
+def _init_worker() -> None:
+    """Worker start: one OpenCV thread per process (the pool is the parallelism)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
+def run_trial(spec: TrialSpec) -> TrialOutcome:
+    """Fly one trial (no rendering of outputs); never raises for a failed run."""
+    from perch.sim.runner import run_scenario
+
+    params = _parameters(spec.data)
+    try:
+        scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
+        result = run_scenario(scenario, spec.seed)
+    except Exception as exc:  # a crash is a failed trial, reported with its seed
+        return TrialOutcome(spec.index, spec.seed, {}, f"{type(exc).__name__}: {exc}", params)
+    return TrialOutcome(spec.index, spec.seed, dict(result.metrics), None, params)
+
+
+def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
+              runner: Callable[[TrialSpec], TrialOutcome]) -> list[TrialOutcome]:
+    from tqdm import tqdm
+
+    outcomes: list[TrialOutcome] = []
+    with tqdm(total=len(specs), unit="trial", disable=not progress, dynamic_ncols=True,
+              desc="campaign") as bar:
+        if workers == 1:
+            _init_worker()
+            for spec in specs:
+                outcomes.append(runner(spec))
+                bar.update(1)
+        else:
+            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
+                futures = [pool.submit(runner, spec) for spec in specs]
+                for future in as_completed(futures):
+                    outcomes.append(future.result())
+                    bar.update(1)
+    return sorted(outcomes, key=lambda o: o.index)
+
+
+def _run_ray(specs: Sequence[TrialSpec], progress: bool) -> list[TrialOutcome]:
+    """The same trials on a Ray cluster (``pip install perch[ray]``; ``RAY_ADDRESS``
+    names an existing cluster, otherwise Ray starts a local one)."""
+    try:
+        import ray
+    except ImportError:
+        raise CampaignError("backend 'ray' needs Ray: pip install 'perch[ray]'") from None
+    from tqdm import tqdm
+
+    ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
+    remote = ray.remote(num_cpus=1)(run_trial)
+    pending = [remote.remote(spec) for spec in specs]
+    outcomes: list[TrialOutcome] = []
+    with tqdm(total=len(specs), unit="trial", disable=not progress, desc="campaign") as bar:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            outcomes.extend(ray.get(done))
+            bar.update(len(done))
+    return sorted(outcomes, key=lambda o: o.index)
+
+
+def run_campaign(config: CampaignConfig, *, progress: bool = False, backend: str = "process",
+                 base: Mapping[str, Any] | None = None) -> tuple[list[TrialSpec],
+                                                                 list[TrialOutcome]]:
+    """Draw and fly the campaign's trials; returns (specs, outcomes) in trial order.
+
+    backend : ``process`` (a ``ProcessPoolExecutor`` of ``config.workers``
+        processes, all cores by default) or ``ray``.
+    base : the scenario data (default: loaded from ``config.scenario``).
+    """
+    data = dict(base) if base is not None else load_scenario_data(config.scenario)[0]
+    specs = make_trials(data, config)
+    if backend == "ray":
+        return specs, _run_ray(specs, progress)
+    if backend != "process":
+        raise CampaignError(f"backend must be 'process' or 'ray', got {backend!r}")
+    workers = config.workers or os.cpu_count() or 1
+    return specs, _run_pool(specs, min(workers, len(specs)), progress, run_trial)
+
+
+# --------------------------------------------------------------------------- aggregation
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = 0.95
+                    ) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion (SciPy's ``binomtest``)."""
+    from scipy.stats import binomtest
+
+    if trials < 1 or not 0 <= successes <= trials:
+        raise ValueError(f"need 0 <= successes <= trials and trials >= 1, "
+                         f"got {successes} of {trials}")
+    ci = binomtest(successes, trials).proportion_ci(confidence_level=confidence,
+                                                    method="wilson")
+    return (float(ci.low), float(ci.high))
+
+
+def _stats(values: Iterable[float | None]) -> dict[str, float | int | None]:
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if not len(v):
+        return {"p50": None, "p95": None, "max": None, "n": 0}
+    return {"p50": float(np.percentile(v, 50)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max()), "n": len(v)}
+
+
+def failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
+    """Why a trial failed (None: it succeeded)."""
+    m = outcome.metrics
+    if outcome.error is not None:
+        return f"error: {outcome.error}"
+    if not m.get("landed"):
+        return "did not land within the scenario's duration"
+    if not m.get("landed_on_platform"):
+        return f"landed off the platform ({m.get('touchdown_error_m', float('nan')):.3f} m)"
+    error = m.get("touchdown_error_m")
+    if error is None or error >= max_error_m:
+        return f"touchdown error {error:.3f} m >= {max_error_m:g} m"
+    return None
+
+
+def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst: int = 10
+              ) -> dict[str, Any]:
+    """The campaign's statistics from its trials (the keys of ``report.json``).
+
+    Success: landed on the platform with touchdown error < ``max_error_m``.
+    Percentiles are over the trials where the metric exists (``n``). ``worst``
+    lists the failures first (by index), then the successes with the largest
+    touchdown errors, at most ``worst`` entries, each ``{"seed", "index",
+    "reason", "touchdown_error_m"}``.
+    """
+    if not outcomes:
+        raise ValueError("no trials to aggregate")
+    reasons = [failure_reason(o, max_error_m) for o in outcomes]
+    successes = sum(r is None for r in reasons)
+    n = len(outcomes)
+    td = [o.metrics.get("touchdown_error_m") for o in outcomes]
+
+    def key(i: int) -> tuple[int, float]:
+        e = td[i]
+        return (0 if reasons[i] is not None else 1, -(e if e is not None else math.inf))
+
+    order = sorted(range(n), key=key)[:worst]
+    worst_list = []
+    for i in order:
+        o = outcomes[i]
+        e = td[i]
+        worst_list.append({
+            "seed": o.seed, "index": o.index,
+            "reason": reasons[i] if reasons[i] is not None
+            else f"success, touchdown error {e:.3f} m",
+            "touchdown_error_m": e,
+        })
+    low, high = wilson_interval(successes, n)
+    return {
+        "trials": n,
+        "successes": successes,
+        "success_rate": successes / n,
+        "success_rate_ci95": [low, high],
+        "success_criterion": f"landed on the platform, touchdown error < {max_error_m:g} m",
+        "landed_on_platform": sum(bool(o.metrics.get("landed_on_platform")) for o in outcomes),
+        "errors": sum(o.error is not None for o in outcomes),
+        "touchdown_error_m": _stats(td),
+        "touchdown_yaw_error_rad": _stats(o.metrics.get("touchdown_yaw_error_rad")
+                                          for o in outcomes),
+        "follow_rms_error_m": _stats(o.metrics.get("follow_rms_error_m") for o in outcomes),
+        "follow_max_error_m": _stats(o.metrics.get("follow_max_error_m") for o in outcomes),
+        "time_to_land_s": _stats(o.metrics.get("time_to_land_s") for o in outcomes),
+        "longest_loss_s": _stats(o.metrics.get("longest_loss_s") for o in outcomes),
+        "detection_fraction": _stats(o.metrics.get("detection_fraction") for o in outcomes),
+        "realtime_factor": _stats(o.metrics.get("realtime_factor") for o in outcomes),
+        "worst": worst_list,
+    }
+
+
+# --------------------------------------------------------------------------- report
+
+
+def _histogram(outcomes: Sequence[TrialOutcome], max_error_m: float, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    values = np.array([o.metrics["touchdown_error_m"] for o in outcomes
+                       if o.metrics.get("touchdown_error_m") is not None], dtype=float)
+    fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
+    if len(values):
+        top = max(float(values.max()), max_error_m) * 1.05
+        edges_cm = [float(b) for b in np.linspace(0.0, top * 100, 41)]
+        ax.hist(values * 100, bins=edges_cm, color="tab:blue")
+    ax.axvline(max_error_m * 100, color="tab:red", ls="--",
+               label=f"success limit {max_error_m * 100:g} cm")
+    ax.set_xlabel("touchdown error (cm, horizontal, from the pattern centre)")
+    ax.set_ylabel("trials")
+    ax.set_title(f"{len(values)} landings of {len(outcomes)} trials")
+    ax.legend()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _fmt(value: Any, scale: float = 1.0, unit: str = "", digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
+
+
+def _summary_md(report: Mapping[str, Any], outdir: Path) -> str:
+    td, tl = report["touchdown_error_m"], report["time_to_land_s"]
+    fr, fm = report["follow_rms_error_m"], report["follow_max_error_m"]
+    low, high = report["success_rate_ci95"]
+    lines = [
+        f"# Campaign: {report['scenario']}, {report['trials']} trials (seed {report['seed']})",
+        "",
+        f"Success ({report['success_criterion']}): **{report['successes']} / "
+        f"{report['trials']} = {100 * report['success_rate']:.1f} %** "
+        f"(95 % Wilson interval {100 * low:.1f} to {100 * high:.1f} %); "
+        f"{report['landed_on_platform']} landed on the platform.",
+        "",
+        "| metric | p50 | p95 | max | trials |",
+        "|---|---|---|---|---|",
+        f"| touchdown error (cm) | {_fmt(td['p50'], 100, '', 1)} | {_fmt(td['p95'], 100, '', 1)} "
+        f"| {_fmt(td['max'], 100, '', 1)} | {td['n']} |",
+        f"| time to land (s) | {_fmt(tl['p50'], 1, '', 1)} | {_fmt(tl['p95'], 1, '', 1)} "
+        f"| {_fmt(tl['max'], 1, '', 1)} | {tl['n']} |",
+        f"| follow RMS error (m) | {_fmt(fr['p50'])} | {_fmt(fr['p95'])} | {_fmt(fr['max'])} "
+        f"| {fr['n']} |",
+        f"| follow max error (m) | {_fmt(fm['p50'])} | {_fmt(fm['p95'])} | {_fmt(fm['max'])} "
+        f"| {fm['n']} |",
+        "",
+        "Worst trials (replay: `perch sim --scenario "
+        f"{outdir}/scenarios/seed-SEED.yaml --seed SEED`):",
+        "",
+    ]
+    lines += [f"- seed {w['seed']} (trial {w['index']}): {w['reason']}" for w in report["worst"]]
+    lines += ["", "![touchdown error](touchdown_error.png)", ""]
+    return "\n".join(lines)
+
+
+def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec],
+                 outcomes: Sequence[TrialOutcome], *, wall_time_s: float | None = None,
+                 workers: int | None = None) -> dict[str, Any]:
+    """Write the report folder and return ``report.json``'s content.
+
+    Files: ``report.json`` (:func:`aggregate` plus the settings), ``trials.csv``
+    (one row per trial: seed, drawn parameters, metrics), ``touchdown_error.png``,
+    ``summary.md`` and ``scenarios/seed-<seed>.yaml`` for every trial.
+    """
+    outdir.mkdir(parents=True, exist_ok=True)
+    report = aggregate(outcomes, config.max_error_m, config.worst)
+    report = {
+        "scenario": config.scenario,
+        "seed": config.seed,
+        **report,
+        "workers": workers,
+        "wall_time_s": wall_time_s,
+        "randomization": asdict(config.randomization),
+        "replay": f"perch sim --scenario {outdir}/scenarios/seed-SEED.yaml --seed SEED",
+    }
+    (outdir / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
+    scen_dir = outdir / "scenarios"
+    scen_dir.mkdir(exist_ok=True)
+    for spec in specs:
+        (scen_dir / f"seed-{spec.seed}.yaml").write_text(
+            yaml.safe_dump(spec.data, sort_keys=False), encoding="utf-8")
+    metric_keys = ("landed", "landed_on_platform", "touchdown_error_m",
+                   "touchdown_yaw_error_rad", "follow_rms_error_m", "follow_max_error_m",
+                   "detection_fraction", "longest_loss_s", "time_to_land_s", "sim_time_s",
+                   "wall_time_s")
+    param_keys = list(outcomes[0].parameters) if outcomes else []
+    with (outdir / "trials.csv").open("w", newline="", encoding="utf-8") as f:
+        writer = csv.writer(f)
+        writer.writerow(["index", "seed", "success", *param_keys, *metric_keys, "error"])
+        for o in outcomes:
+            ok = failure_reason(o, config.max_error_m) is None
+            writer.writerow([o.index, o.seed, int(ok),
+                             *("" if o.parameters.get(k) is None else o.parameters[k]
+                               for k in param_keys),
+                             *("" if o.metrics.get(k) is None else o.metrics[k]
+                               for k in metric_keys),
+                             o.error or ""])
+    _histogram(outcomes, config.max_error_m, outdir / "touchdown_error.png")
+    (outdir / "summary.md").write_text(_summary_md(report, outdir), encoding="utf-8")
+    return report
