@@ -24,17 +24,16 @@ set-point per pose estimate), so they behave the same at any ``dt_s``.
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
+
+from perch.configfile import read_config_mapping
 
 __all__ = [
     "AXES",
@@ -330,22 +329,7 @@ def load_control_config(path: str | Path) -> ControlConfig:
     unknown extension or key, or an impossible value; ``OSError`` if unreadable.
     """
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    suffix = p.suffix.lower()
-    try:
-        if suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(text)
-        elif suffix == ".toml":
-            data = tomllib.loads(text)
-        elif suffix == ".json":
-            data = json.loads(text)
-        else:
-            raise ControlConfigError(
-                f"{p}: unknown config format {suffix!r}; use .yaml, .yml, .toml or .json")
-    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise ControlConfigError(f"{p}: cannot parse: {exc}") from exc
-    if data is None:
-        data = {}
+    data = read_config_mapping(p, ControlConfigError)
     try:
         return ControlConfig.from_dict(data)
     except ControlConfigError as exc:

@@ -18,15 +18,13 @@ parameters and to PX4's precision-land phases.
 from __future__ import annotations
 
 import enum
-import json
 import math
-import tomllib
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
+from perch.configfile import read_config_mapping
 
 __all__ = [
     "Failsafe",
@@ -272,22 +270,7 @@ def load_mission_config(path: str | Path) -> MissionConfig:
     unknown extension or key, or an impossible value; ``OSError`` if unreadable.
     """
     p = Path(path)
-    text = p.read_text(encoding="utf-8")
-    suffix = p.suffix.lower()
-    try:
-        if suffix in (".yaml", ".yml"):
-            data = yaml.safe_load(text)
-        elif suffix == ".toml":
-            data = tomllib.loads(text)
-        elif suffix == ".json":
-            data = json.loads(text)
-        else:
-            raise MissionConfigError(
-                f"{p}: unknown config format {suffix!r}; use .yaml, .yml, .toml or .json")
-    except (yaml.YAMLError, tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise MissionConfigError(f"{p}: cannot parse: {exc}") from exc
-    if data is None:
-        data = {}
+    data = read_config_mapping(p, MissionConfigError)
     try:
         return MissionConfig.from_dict(data)
     except MissionConfigError as exc:
