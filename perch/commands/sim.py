@@ -3,8 +3,9 @@
 ``perch sim`` flies the paper's experiment (section 5.3); ``--list`` names the
 shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
 ``runs/<scenario>-<seed>/`` unless ``--out`` says otherwise (files:
-``docs/simulator.md``). Exit status: 0 when the run completed (whatever its
-metrics), 2 for a bad scenario or option.
+``docs/simulator.md``); ``--ground-station`` flies it in real time from the web
+ground station instead (``docs/groundstation.md``). Exit status: 0 when the run
+completed (whatever its metrics), 2 for a bad scenario or option.
 """
 
 from __future__ import annotations
@@ -33,6 +34,15 @@ def register(subparsers: Any) -> None:
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument("--no-video", action="store_true", help="do not write the camera video")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    gs = p.add_argument_group("ground station (docs/groundstation.md)")
+    gs.add_argument("--ground-station", action="store_true",
+                    help="fly in real time, directed from the web ground station, until Ctrl-C "
+                         "(no output folder); --scenario empty: an empty world")
+    gs.add_argument("--host", default="127.0.0.1",
+                    help="address the ground station listens on (default: 127.0.0.1)")
+    gs.add_argument("--port", type=int, default=8765, help="its port (default: 8765)")
+    gs.add_argument("--speedup", type=float, default=1.0, metavar="X",
+                    help="simulated seconds per wall second (default: 1, real time)")
     p.set_defaults(func=run)
 
 
@@ -74,6 +84,14 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         print(f"perch sim: --seed must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
+    if args.ground_station:
+        if not (args.speedup > 0 and args.speedup < float("inf")):
+            print(f"perch sim: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
+            return 2
+        from perch.sim.live import serve_live
+
+        return serve_live(scenario, args.seed, host=args.host, port=args.port,
+                          speedup=args.speedup)
     # Imported here: the runner pulls in OpenCV, SciPy and the controller.
     from perch.sim.outputs import CameraVideo, write_outputs
     from perch.sim.runner import run_scenario

@@ -1,0 +1,282 @@
+"""The closed-loop simulator in real time, directed from the web ground station.
+
+:class:`LiveSimulation` flies a scenario with the runner's own lockstep loop
+(:mod:`perch.sim.runner`: the same physics, camera, modelled estimator and
+high-level controller), paced to the wall clock (``speedup`` times faster if
+asked), and publishes to a :class:`~perch.groundstation.session.ControllerSession`:
+
+- every frame the estimator consumed, annotated as in the run's video (markers,
+  pattern axes, caption: :func:`perch.sim.outputs.annotate_frame`);
+- every control step's output, the newest estimate and every event (timeline,
+  controller, autopilot, world).
+
+Commands come from the ground station (``session.submit``) in addition to the
+scenario's timeline (``timeline=False`` ignores the timeline; the ``empty``
+scenario has none: the UAV stands on the still robot). They are applied between
+control steps at the time of the last step, under the session's lock, which
+every control step also holds: the controller is never used by two threads at
+once. Unlike :func:`~perch.sim.runner.run_scenario`, a live run does not stop
+at the scenario's end trigger or duration unless ``stop_at_end`` is set, and
+keeps only the newest records (it can run for hours).
+
+:func:`serve_live` is ``perch sim --ground-station``: the simulation in this
+thread, the web server in another, until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+from collections.abc import Callable
+from typing import Any, TextIO
+
+from perch.camera import CameraModel
+from perch.groundstation.session import DEFAULT_DEADMAN_S, ControllerSession
+from perch.mission.commands import Command, GoTo, Land, TakeOff
+from perch.mission.types import ControllerOutput
+from perch.pattern import PAPER_PATTERN, Pattern
+from perch.sim.outputs import annotate_frame
+from perch.sim.runner import FrameRecord, _Loop
+from perch.sim.scenario import Scenario
+
+__all__ = ["LiveSimulation", "serve_live"]
+
+#: Records kept by a live run (rows of the runner's log, frames, events), the newest.
+_KEEP_ROWS = 2000
+#: Running behind the wall clock by more than this (s) restarts the pacing (no catch-up rush).
+_MAX_LAG_S = 0.5
+
+
+class _LiveLoop(_Loop):
+    """The runner's loop, stepped under a session's lock and publishing to it."""
+
+    session: ControllerSession | None = None
+    follow_timeline = True
+    _out: ControllerOutput | None = None
+
+    # -- publishing --------------------------------------------------------------------------------
+    def event(self, source: str, text: str) -> None:
+        super().event(source, text)
+        if self.session is not None:
+            self.session.add_event(self.world.t_s, source, text)
+        if len(self.events) > 2 * _KEEP_ROWS:
+            del self.events[:_KEEP_ROWS]
+
+    def apply(self, out: ControllerOutput) -> None:
+        self._out = out
+        super().apply(out)
+
+    def record(self, *args: Any) -> None:
+        super().record(*args)
+        for rows in (self.rows, self.frame_rows, self.phases):
+            if len(rows) > 2 * _KEEP_ROWS:
+                del rows[:_KEEP_ROWS]
+
+    def control(self, t: float) -> None:
+        session = self.session
+        if session is None:
+            super().control(t)
+            return
+        with session.lock:
+            session.set_time(t)
+            session.check_deadman()
+            super().control(t)
+            if self._out is not None:
+                session.record_step(self._out, self.newest, events=False)
+
+    def run_timeline(self, t: float, status: Any) -> None:
+        if self.follow_timeline:
+            super().run_timeline(t, status)
+
+    def ground_command(self, command: Command, t: float) -> None:
+        """Bookkeeping of an accepted ground station command (as the timeline's ``fire``)."""
+        self.last_command = command
+        if isinstance(command, TakeOff | GoTo):
+            self.target = command
+            self.reached_since = None
+        if isinstance(command, GoTo):
+            self.landing_yaw = command.setpoint.yaw_rad
+        if isinstance(command, Land):
+            self.land_command_t = t
+
+
+class LiveSimulation:
+    """``scenario`` flown in real time; :attr:`session` is what the ground station serves.
+
+    seed : default the scenario's.
+    speedup : simulated seconds per wall second (> 0; ``math.inf``: as fast as it goes).
+    timeline : follow the scenario's timeline (False: only the ground station commands).
+    stop_at_end : stop at the scenario's end trigger or ``duration_s`` (default: run
+        until :meth:`stop`).
+    frame_scale : size of the published camera image relative to the camera's.
+    deadman_s : the ground station's dead-man time (wall clock, s).
+    render : False publishes no camera images and gives no estimates (tests of the plumbing).
+    """
+
+    def __init__(self, scenario: Scenario, seed: int | None = None, *, speedup: float = 1.0,
+                 timeline: bool = True, stop_at_end: bool = False, frame_scale: float = 0.75,
+                 deadman_s: float = DEFAULT_DEADMAN_S, camera: CameraModel | None = None,
+                 pattern: Pattern = PAPER_PATTERN, render: bool = True,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+        if not (isinstance(speedup, int | float) and speedup > 0 and not math.isnan(speedup)):
+            raise ValueError(f"speedup must be > 0 (inf: unpaced), got {speedup!r}")
+        if not (isinstance(frame_scale, int | float) and 0.1 <= frame_scale <= 1.0):
+            raise ValueError(f"frame_scale must be in [0.1, 1], got {frame_scale!r}")
+        seed = scenario.seed if seed is None else int(seed)
+        if seed < 0:
+            raise ValueError(f"seed must be >= 0, got {seed!r}")
+        self.scenario = scenario
+        self.seed = seed
+        self.speedup = float(speedup)
+        self.stop_at_end = stop_at_end
+        self.frame_scale = float(frame_scale)
+        self._clock = wall_clock
+        camera = camera if camera is not None else CameraModel.paper_default()
+        loop = _LiveLoop(scenario, seed, pattern, camera, render, self._on_frame)
+        loop.follow_timeline = timeline
+        self._loop = loop
+        self.session = ControllerSession(
+            loop.controller, deadman_s=deadman_s, on_accepted=loop.ground_command,
+            wall_clock=wall_clock,
+            info={"flight": "simulator", "scenario": scenario.name, "seed": seed,
+                  "speedup": self.speedup, "timeline": timeline})
+        loop.session = self.session
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._stepped = False
+        self._n = 0  # physics steps so far
+        #: Times the run fell more than 0.5 s behind the wall clock (the machine is too slow).
+        self.lag_restarts = 0
+
+    @property
+    def t_s(self) -> float:
+        """Simulated time of the last control step (s)."""
+        return self.session.t_s
+
+    def _on_frame(self, record: FrameRecord) -> None:
+        self.session.publish_frame(annotate_frame(record, self.frame_scale))
+
+    # -- running ----------------------------------------------------------------------------------
+    def run(self, max_time_s: float | None = None) -> float:
+        """Fly until :meth:`stop` (or ``max_time_s`` simulated, or the scenario's end if
+        ``stop_at_end``), paced to the wall clock; returns the simulated time reached.
+        A later call goes on from there."""
+        loop = self._loop
+        world, ap = loop.world, loop.autopilot
+        n_end = round(self.scenario.duration_s * loop.physics_hz) if self.stop_at_end else None
+        if not self._stepped:  # t = 0: the controller's first step (once: run() resumes)
+            loop.control(world.t_s)
+            self._stepped = True
+        wall0, sim0 = self._clock(), world.t_s
+        while not self._stop.is_set():
+            self._n += 1
+            n = self._n
+            world.step()
+            ap.poll()
+            t = world.t_s
+            if n % loop.camera_steps == 0:
+                loop.capture(t)
+            if loop.jobs:
+                loop.deliver(t)
+            if n % loop.control_steps:
+                continue
+            loop.control(t)
+            if self.stop_at_end and (loop.finished(t, ap.status())
+                                     or (n_end is not None and n >= n_end)):
+                break
+            if max_time_s is not None and t >= max_time_s - 1e-9:
+                break
+            if math.isinf(self.speedup):
+                continue
+            ahead_s = (t - sim0) / self.speedup - (self._clock() - wall0)
+            if ahead_s > 0:
+                self._stop.wait(ahead_s)
+            elif ahead_s < -_MAX_LAG_S:
+                self.lag_restarts += 1
+                if self.lag_restarts == 1:
+                    loop.event("world", f"the simulation runs behind the wall clock by more "
+                                        f"than {_MAX_LAG_S} s (speedup {self.speedup:g}): "
+                                        f"pacing restarted")
+                wall0, sim0 = self._clock(), t
+        return world.t_s
+
+    def start(self, max_time_s: float | None = None) -> LiveSimulation:
+        """Run in a daemon thread (:meth:`stop` ends it; :attr:`error` tells if it failed)."""
+        if self._thread is not None:
+            raise RuntimeError("this live simulation was already started")
+
+        def target() -> None:
+            try:
+                self.run(max_time_s)
+            except BaseException as exc:  # reported by stop() and error
+                self._error = exc
+                self.session.add_event(self.session.t_s, "world",
+                                       f"the simulation stopped: {exc!r}")
+
+        self._thread = threading.Thread(target=target, name="perch-live-sim", daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def error(self) -> BaseException | None:
+        """What ended the background run, if it failed."""
+        return self._error
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the run (and wait for the background thread)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> LiveSimulation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def serve_live(scenario: Scenario, seed: int | None = None, *, host: str = "127.0.0.1",
+               port: int = 8765, speedup: float = 1.0, out: TextIO = sys.stdout,
+               err: TextIO = sys.stderr) -> int:
+    """``perch sim --ground-station``: fly ``scenario`` in real time and serve the ground
+    station on ``host:port`` until Ctrl-C. Prints the page's address with the token once.
+    Returns the exit status (2: the port cannot be opened)."""
+    from perch.groundstation.server import (
+        LOCAL_HOSTS,
+        BackgroundServer,
+        create_app,
+        generate_token,
+    )
+
+    sim = LiveSimulation(scenario, seed, speedup=speedup)
+    token = generate_token()
+    local = host in LOCAL_HOSTS
+    app = create_app(sim.session, token, allowed_hosts=LOCAL_HOSTS if local else None)
+    try:
+        server = BackgroundServer(app, host, port)
+    except OSError as exc:
+        print(f"perch sim: cannot listen on {host}:{port}: {exc}", file=err)
+        return 2
+    if not local:
+        print(f"perch sim: WARNING: the ground station listens on {host}, not on localhost: "
+              f"anyone who can reach it sees the flight, and the token is all that stands "
+              f"between them and the controls", file=err)
+    server.start()
+    print(f"ground station: {server.url}#token={token}", file=out)
+    print(f"command token (printed once): {token}", file=out)
+    print(f"flying {scenario.name!r} (seed {sim.seed}) at {speedup:g}x real time; "
+          f"Ctrl-C stops", file=out, flush=True)
+    try:
+        sim.run()
+    except KeyboardInterrupt:
+        print("perch sim: stopped", file=err)
+    finally:
+        server.stop()
+    return 0
