@@ -41,6 +41,9 @@ R_B_C_DOWNWARD: NDArray[np.float64] = np.array(
 
 def wrap_angle(angle_rad: ArrayLike) -> NDArray[np.float64] | float:
     """Wrap an angle (or array of angles) to (-pi, pi]."""
+    if isinstance(angle_rad, float | int) and math.isfinite(angle_rad):  # scalar fast path
+        r = math.remainder(float(angle_rad), 2.0 * math.pi)  # in [-pi, pi]
+        return math.pi if r <= -math.pi else r
     a = np.asarray(angle_rad, dtype=float)
     wrapped = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
     # np.mod rounds to 2 pi for a just above pi (e.g. nextafter(pi, 4)); keep (-pi, pi].
