@@ -32,7 +32,7 @@ function setToken(value) {
   }
   openControl();
 }
-(function initToken() {
+function initToken() {
   const m = location.hash.match(/token=([^&]+)/);
   if (m) {
     setToken(decodeURIComponent(m[1]));
@@ -41,7 +41,7 @@ function setToken(value) {
     setToken(sessionStorage.getItem("perch-token") || "");
   }
   $("token").value = token;
-})();
+}
 $("token-form").addEventListener("submit", (e) => { e.preventDefault(); setToken($("token").value); });
 
 // ---------------------------------------------------------------- commands
@@ -319,6 +319,7 @@ function drawLoop() {
   spPlot.draw();
   requestAnimationFrame(drawLoop);
 }
+initToken();
 openTelemetry();
 openCamera();
 requestAnimationFrame(drawLoop);
