@@ -20,6 +20,9 @@ companion computer and the high-level controller:
   :class:`~perch.autopilot.base.VehicleStatus`; its action goes to the
   :class:`~perch.autopilot.sim.SimAutopilot`. The scenario's timeline sends it
   commands, as a ground station would. Nothing of the world frame reaches it.
+  The pairing of frames with the attitude, the controller step and the
+  application of its action are :class:`perch.flight.loop.FlightLoop`'s, the
+  very code ``perch fly`` runs on a real vehicle.
 
 The same scenario and seed give the same run, bit for bit (every random thing
 draws from generators spawned from the seed). :func:`run_scenario` returns a
@@ -40,11 +43,12 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import VehicleStatus
 from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
+from perch.flight.loop import FlightEvent, FlightLoop
 from perch.geometry import invert_transform, wrap_angle
-from perch.messages import Attitude, PoseEstimate, RelativePose
+from perch.messages import Attitude, PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.commands import Command, GoTo, Land, TakeOff
 from perch.mission.controller import HighLevelController
 from perch.mission.types import Action as ControllerAction
@@ -353,6 +357,9 @@ class _Loop:
         self.estimator = PoseEstimator(camera, pattern,
                                        EstimatorConfig(method=sc.estimator.method))  # type: ignore[arg-type]
         self.controller = _make_controller(sc)
+        #: The onboard control step, shared with ``perch fly`` (perch.flight.loop).
+        self.flight = FlightLoop(self.controller, self.autopilot, self.estimator,
+                                 on_event=self._flight_event)
         control_dt = sc.control.dt_s
         self.control_steps = self.world.steps_per(1.0 / control_dt, "control rate")
         self.camera_steps = self.world.steps_per(sc.camera.rate_hz, "camera.rate_hz")
@@ -388,7 +395,8 @@ class _Loop:
             _DETECTION_WINDOW_HEIGHT_M
         self.window_start: float | None = 0.0 if self.window_open else None
         self.window_end: float | None = None
-        self._autopilot_error = ""
+        self.applied: tuple[ControllerAction, VelocitySetpoint | None, str | None] = (
+            ControllerAction.NONE, None, None)
         self.setup_time_s = 0.0
         #: Wall-clock seconds spent rendering, estimating and in the controller.
         self.timing = {"render": 0.0, "estimator": 0.0, "controller": 0.0}
@@ -461,13 +469,10 @@ class _Loop:
         """Run the estimator on every frame whose estimate is due by ``t``."""
         while self.jobs and self.jobs[0][0] <= t + _EPS_S:
             deliver_t, t_capture, image, truth, blur = self.jobs.popleft()
-            attitude = self.autopilot.attitude_at(t_capture)
-            result: FrameResult | None = None
-            if attitude is not None:
-                t0 = time.perf_counter()
-                result = self.estimator.process(image, attitude, t_capture)
-                self.timing["estimator"] += time.perf_counter() - t0
-            est = result.estimate if result is not None else None
+            t0 = time.perf_counter()
+            frame = self.flight.process_frame(image, t_capture)
+            self.timing["estimator"] += time.perf_counter() - t0
+            attitude, result, est = frame.attitude, frame.result, frame.estimate
             if est is not None:
                 self.mailbox = est
                 self.newest = est
@@ -611,38 +616,26 @@ class _Loop:
 
     # -- control -----------------------------------------------------------------------------------
 
+    def _flight_event(self, event: FlightEvent) -> None:
+        self.event(event.source, event.text)
+
     def control(self, t: float) -> None:
-        status = self.autopilot.status()
+        status = self.flight.status()
         if status.in_air:
             self.flown = True
         self.update_reached(t, status)
         self.run_timeline(t, status)
         estimate, self.mailbox = self.mailbox, None
         t0 = time.perf_counter()
-        out: ControllerOutput = self.controller.step(t, estimate, status)
+        out: ControllerOutput = self.flight.decide(t, estimate, status)
         self.timing["controller"] += time.perf_counter() - t0
         self.state, self.mode = out.state, out.mode.value
-        for text in out.events:
-            self.event("controller", text)
         self.apply(out)
         self.record(t, out, status)
 
     def apply(self, out: ControllerOutput) -> None:
-        ap = self.autopilot
-        try:
-            if out.action is ControllerAction.SEND_VELOCITY and out.setpoint is not None:
-                ap.send_velocity(out.setpoint)
-            elif out.action is ControllerAction.TAKEOFF and out.takeoff_height_m is not None:
-                ap.arm_and_takeoff(out.takeoff_height_m)
-            elif out.action is ControllerAction.LAND:
-                ap.land()
-            elif out.action is ControllerAction.HOLD:
-                ap.hold()
-            self._autopilot_error = ""
-        except AutopilotError as exc:
-            if str(exc) != self._autopilot_error:  # once per distinct refusal
-                self.event("autopilot", str(exc))
-            self._autopilot_error = str(exc)
+        """Carry out the controller's action (:meth:`FlightLoop.apply`; refusals are events)."""
+        self.applied = self.flight.apply(out)
 
     def record(self, t: float, out: ControllerOutput, status: VehicleStatus) -> None:
         world = self.world
