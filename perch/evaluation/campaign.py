@@ -496,9 +496,9 @@ def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst
 
     Success: landed on the platform with touchdown error < ``max_error_m``.
     Percentiles are over the trials where the metric exists (``n``). ``worst``
-    lists the failures first (by index), then the successes with the largest
-    touchdown errors, at most ``worst`` entries, each ``{"seed", "index",
-    "reason", "touchdown_error_m"}``.
+    lists the failures first (those that did not land, then by touchdown error,
+    largest first), then the successes with the largest touchdown errors, at
+    most ``worst`` entries, each ``{"seed", "index", "reason", "touchdown_error_m"}``.
     """
     if not outcomes:
         raise ValueError("no trials to aggregate")
