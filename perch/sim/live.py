@@ -26,6 +26,7 @@ thread, the web server in another, until Ctrl-C.
 from __future__ import annotations
 
 import math
+import signal
 import sys
 import threading
 import time
@@ -269,6 +270,9 @@ def serve_live(scenario: Scenario, seed: int | None = None, *, host: str = "127.
               f"anyone who can reach it sees the flight, and the token is all that stands "
               f"between them and the controls", file=err)
     server.start()
+    restore = None
+    if threading.current_thread() is threading.main_thread():  # stop cleanly on SIGTERM too
+        restore = signal.signal(signal.SIGTERM, lambda *_: sim.stop())
     print(f"ground station: {server.url}#token={token}", file=out)
     print(f"command token (printed once): {token}", file=out)
     print(f"flying {scenario.name!r} (seed {sim.seed}) at {speedup:g}x real time; "
@@ -276,7 +280,10 @@ def serve_live(scenario: Scenario, seed: int | None = None, *, host: str = "127.
     try:
         sim.run()
     except KeyboardInterrupt:
-        print("perch sim: stopped", file=err)
+        pass
     finally:
         server.stop()
+        if restore is not None:
+            signal.signal(signal.SIGTERM, restore)
+    print(f"perch sim: stopped at {sim.t_s:.1f} s simulated", file=err)
     return 0
