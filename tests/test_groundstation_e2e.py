@@ -161,5 +161,16 @@ def test_keyboard_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
             page.keyboard.up("w")
             wait_for(lambda: vx() == 0.0, "releasing W did not zero the speed")
             expect(page.locator("#teleop-state")).to_have_text("idle")
+
+            # In autonomous mode the keys do nothing, and the page says why (once).
+            page.click("#mode-autonomous")
+            expect(page.locator("#state")).to_have_text("hold")
+            page.locator("h1").click()
+            page.keyboard.down("w")
+            expect(page.locator("#error-text")).to_contain_text(
+                "teleop: only in teleoperated mode while flying (mode autonomous")
+            expect(page.locator("#teleop-state")).to_have_text("idle")
+            page.keyboard.up("w")
+            assert not any("refused Teleop" in e.text for e in sim.session.telemetry().events)
         finally:
             browser.close()

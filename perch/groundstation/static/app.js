@@ -169,17 +169,29 @@ function teleopInput() {
            wz_rad_s: v[3] * s * YAW_RATE_PER_SPEED };
 }
 let teleopActive = false;
+let teleopWarned = false;
+let flying = { mode: "", state: "" };  // from the telemetry
 setInterval(() => {
   const cmd = teleopInput();
-  const moving = cmd.vx_m_s || cmd.vy_m_s || cmd.vz_m_s || cmd.wz_rad_s;
+  let moving = Boolean(cmd.vx_m_s || cmd.vy_m_s || cmd.vz_m_s || cmd.wz_rad_s);
   const pill = $("teleop-state");
-  if (moving || teleopActive) {
+  const allowed = flying.mode === "teleoperated" && flying.state === "teleop";
+  if (moving && !allowed) {
+    // The controller would refuse every message: say it once instead of 15 times a second.
+    if (!teleopWarned) {
+      showError(`teleop: only in teleoperated mode while flying (mode ${flying.mode}, ` +
+                `state ${flying.state})`);
+      teleopWarned = true;
+    }
+    moving = false;
+  } else if (!moving) { teleopWarned = false; }
+  if (moving || (teleopActive && allowed)) {
     if (!token) { if (moving) { showError("missing token: teleoperation needs it"); } }
     else if (controlReady && control && control.readyState === WebSocket.OPEN) {
       control.send(JSON.stringify(cmd));
     }
   }
-  teleopActive = Boolean(moving);   // one zero set-point after release, then silence
+  teleopActive = moving;   // one zero set-point after release, then silence
   pill.textContent = moving ? "sending" : "idle";
   pill.className = "pill" + (moving ? " live" : "");
 }, TELEOP_PERIOD_MS);
@@ -254,6 +266,7 @@ const fmt = (v, d = 2) => (v === null || v === undefined ? "–" : Number(v).toF
 let lastEventSeq = 0;
 function showTelemetry(m) {
   $("t").textContent = fmt(m.t_s, 2) + " s";
+  flying = { mode: m.mode, state: m.state };
   $("mode").textContent = m.mode;
   $("state").textContent = m.state;
   $("action").textContent = m.action;
