@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import json
 import math
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
+from perch.cli import main as cli_main
 from perch.flight import FlightEvent, FlightLoop
+from perch.logs import TOPICS, FlightLogReader
 from perch.messages import PoseEstimate, VelocitySetpoint
 from perch.mission import Action, ControllerOutput, HighLevelController, Mode, SetMode, TakeOff
 from perch.pattern import PAPER_PATTERN
@@ -213,3 +217,46 @@ def test_set_mode_through_the_controller_then_hold_sends_zero() -> None:
     step = loop.step(world.t_s)
     assert step.output.state == "hold" and step.applied is Action.HOLD
     assert step.sent == VelocitySetpoint.zero(world.t_s)
+
+
+# ------------------------------------------------------------------- flight log of perch sim
+
+
+def test_perch_sim_writes_a_flight_log_that_perch_replay_reruns(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "smoke", "--out", str(out), "--no-video",
+                     "--quiet"]) == 0
+    assert "log.mcap" in capsys.readouterr().out
+    metrics = json.loads((out / "metrics.json").read_text())
+    log_path = out / "log.mcap"
+    with FlightLogReader(log_path) as log:
+        assert log.clock == "sim" and log.camera is not None and log.pattern is not None
+        assert log.info["scenario"] == "smoke"
+        frames = list(log.values(TOPICS["image"]))
+        outputs = list(log.values(TOPICS["mode"]))
+        setpoints = list(log.values(TOPICS["setpoint"]))
+        events = [e.text for e in log.values(TOPICS["events"])]
+        truth = list(log.values(TOPICS["truth"]))
+    assert len(frames) == metrics["estimator_frames"] > 50
+    assert len(truth) == len(frames) and "uav_in_pattern" in truth[0].values
+    assert outputs[-1].state == "landed" and len(setpoints) > 20
+    assert any(e.startswith("timeline: ") and "land: accepted" in e for e in events)
+    assert cli_main(["replay", str(log_path), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["frames"] == len(frames)
+    assert report["recorded_detected"] == report["replayed_detected"] > 50
+    # The recorded attitude is the one each frame was paired with: only JPEG differs.
+    assert report["replayed_vs_recorded"]["rms_position_m"] < 0.002
+    assert report["replayed_vs_truth"]["pairs"] == report["replayed_detected"]
+    assert report["replayed_vs_truth"]["rms_position_m"] < 0.03
+
+
+def test_perch_sim_no_log(tmp_path: Path) -> None:
+    scenario = tmp_path / "short.yaml"
+    scenario.write_text("name: short\nduration_s: 0.5\nvehicle: {airborne: true, height_m: 1}\n"
+                        "timeline: [{at_s: 0.1, command: hold}]\n")
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", str(scenario), "--out", str(out), "--no-video",
+                     "--quiet", "--no-log"]) == 0
+    assert (out / "metrics.json").exists() and not (out / "log.mcap").exists()

@@ -33,6 +33,8 @@ def register(subparsers: Any) -> None:
                    help="output folder (default: runs/<scenario>-<seed>)")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument("--no-video", action="store_true", help="do not write the camera video")
+    p.add_argument("--no-log", action="store_true",
+                   help="do not write the MCAP flight log (log.mcap)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     gs = p.add_argument_group("ground station (docs/groundstation.md)")
     gs.add_argument("--ground-station", action="store_true",
@@ -93,7 +95,10 @@ def run(args: argparse.Namespace) -> int:
         return serve_live(scenario, args.seed, host=args.host, port=args.port,
                           speedup=args.speedup)
     # Imported here: the runner pulls in OpenCV, SciPy and the controller.
-    from perch.sim.outputs import CameraVideo, write_outputs
+    from perch.camera import CameraModel
+    from perch.logs import FlightLogError
+    from perch.pattern import PAPER_PATTERN
+    from perch.sim.outputs import CameraVideo, open_flight_log, write_outputs
     from perch.sim.runner import run_scenario
 
     seed = scenario.seed if args.seed is None else args.seed
@@ -103,15 +108,29 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         print(f"perch sim: cannot create {out_dir}: {exc}", file=sys.stderr)
         return 2
+    camera = CameraModel.paper_default()
+    log_path = None if args.no_log else out_dir / "log.mcap"
+    try:
+        recorder = None if log_path is None else open_flight_log(
+            log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)})
+    except FlightLogError as exc:
+        print(f"perch sim: {exc}", file=sys.stderr)
+        return 2
     video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
     try:
-        result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video)
+        result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video,
+                              camera=camera, recorder=recorder)
     except ValueError as exc:  # e.g. a rate that does not divide the physics rate
         print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)
         return 2
     finally:
         video_path = video.close() if video is not None else None
-    files = write_outputs(result, out_dir, video_path)
+        if recorder is not None:
+            recorder.close()
+    if recorder is not None and recorder.failed:
+        print(f"perch sim: warning: the flight log is incomplete: {recorder.failed}",
+              file=sys.stderr)
+    files = write_outputs(result, out_dir, video_path, log_path)
     for event in result.events:
         if event.source != "timeline":
             continue

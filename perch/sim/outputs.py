@@ -9,6 +9,10 @@
 - ``events.jsonl``: one JSON object per event (``t_s``, ``source``, ``text``).
 - ``figure.png``: like the paper's figure 12: speed set-points above; estimated
   (dots) and true (lines) relative pose ``T_p_s`` below; phases marked.
+- ``log.mcap``: the flight log (:mod:`perch.logs`, written while the run goes by
+  :func:`open_flight_log`): the frames the estimator consumed with their attitude,
+  estimates and ``/sim/truth``, controller outputs, set-points and events; open it in
+  Foxglove, rerun the estimator on it with ``perch replay``.
 - ``camera.mp4`` (or ``camera.gif`` if no MP4 encoder is available): the
   onboard camera view with the detected markers and the pattern axes drawn
   (like figure 13), subsampled and half size, written while the run goes
@@ -27,15 +31,20 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.camera import CameraModel
+from perch.flight.record import FlightRecorder
 from perch.geometry import (
     invert_transform,
     rotation_s_b,
     transform_from,
     transform_from_relative_pose,
 )
+from perch.logs import FlightLogWriter
+from perch.pattern import Pattern
 from perch.sim.runner import FrameRecord, SimResult, Table
 
-__all__ = ["CameraVideo", "annotate_frame", "plot_figure", "write_outputs", "write_table"]
+__all__ = ["CameraVideo", "annotate_frame", "open_flight_log", "plot_figure", "write_outputs",
+           "write_table"]
 
 
 # --------------------------------------------------------------------------- tables
@@ -220,10 +229,24 @@ def _fmt(value: Any, unit: str) -> str:
 # --------------------------------------------------------------------------- folder
 
 
-def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None) -> dict[str, Path]:
+def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
+                    metadata: dict[str, str] | None = None,
+                    jpeg_quality: int = 80) -> FlightRecorder:
+    """A recorder for the runner's ``recorder``, writing the MCAP flight log ``path``
+    (simulator clock; camera and pattern in its metadata, for ``perch replay``).
+    ``jpeg_quality`` 80 keeps the sensor-noisy frames near 45 kB (about 0.65 MB per
+    simulated second at 14 Hz) and changes replayed estimates by about a millimetre.
+    Raises :class:`perch.logs.FlightLogError` if the file cannot be created."""
+    return FlightRecorder(FlightLogWriter(path, camera=camera, pattern=pattern, clock="sim",
+                                          jpeg_quality=jpeg_quality, metadata=metadata))
+
+
+def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
+                  flight_log: Path | None = None) -> dict[str, Path]:
     """Write ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and
     ``figure.png`` into ``out_dir`` (created); ``video`` is the camera video already
-    written by :class:`CameraVideo`, listed if given. Returns the files by name."""
+    written by :class:`CameraVideo` and ``flight_log`` the MCAP log written during the
+    run (:func:`open_flight_log`), listed if given. Returns the files by name."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     files["metrics"] = out_dir / "metrics.json"
@@ -241,4 +264,6 @@ def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None) -
     plot_figure(result, files["figure"])
     if video is not None:
         files["video"] = video
+    if flight_log is not None:
+        files["flight_log"] = flight_log
     return files

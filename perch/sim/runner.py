@@ -47,6 +47,7 @@ from perch.autopilot.base import VehicleStatus
 from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
 from perch.flight.loop import FlightEvent, FlightLoop
+from perch.flight.record import FlightRecorder
 from perch.geometry import invert_transform, wrap_angle
 from perch.messages import Attitude, PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.commands import Command, GoTo, Land, TakeOff
@@ -317,8 +318,10 @@ class _Loop:
 
     def __init__(self, scenario: Scenario, seed: int, pattern: Pattern,
                  camera: CameraModel, render: bool,
-                 on_frame: Callable[[FrameRecord], None] | None) -> None:
+                 on_frame: Callable[[FrameRecord], None] | None,
+                 recorder: FlightRecorder | None = None) -> None:
         self.scenario = scenario
+        self.recorder = recorder
         self.seed = seed
         self.camera = camera
         self.render = render
@@ -405,6 +408,8 @@ class _Loop:
 
     def event(self, source: str, text: str) -> None:
         self.events.append(SimEvent(self.world.t_s, source, text))
+        if self.recorder is not None:
+            self.recorder.event(self.world.t_s, source, text)
 
     # -- camera and estimator ------------------------------------------------------------------
 
@@ -488,6 +493,9 @@ class _Loop:
                 truth.x_m, truth.y_m, truth.z_m, truth.yaw_rad,
                 None if est is None else est.reprojection_error_px, blur,
                 float(attitude is None), float(in_window)))
+            if self.recorder is not None:
+                self.recorder.frame(t_capture, image, attitude, est,
+                                    {"uav_in_pattern": truth.as_dict()})
             if self.on_frame is not None:
                 self.on_frame(FrameRecord(t_capture, deliver_t, image, result, attitude, truth,
                                           self.state, self.camera))
@@ -632,6 +640,8 @@ class _Loop:
         self.state, self.mode = out.state, out.mode.value
         self.apply(out)
         self.record(t, out, status)
+        if self.recorder is not None:
+            self.recorder.step(out, self.applied[1], status)
 
     def apply(self, out: ControllerOutput) -> None:
         """Carry out the controller's action (:meth:`FlightLoop.apply`; refusals are events)."""
@@ -785,6 +795,7 @@ def compute_metrics(loop: _Loop, sim_time_s: float, wall_time_s: float,
 
 def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool = False,
                  on_frame: Callable[[FrameRecord], None] | None = None,
+                 recorder: FlightRecorder | None = None,
                  camera: CameraModel | None = None, pattern: Pattern = PAPER_PATTERN,
                  render: bool = True) -> SimResult:
     """Fly ``scenario`` in closed loop and return the labelled result.
@@ -792,6 +803,9 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
     seed : seeds every random input (default: the scenario's ``seed``).
     progress : show a tqdm progress bar (simulated seconds) on stderr.
     on_frame : called with every frame the estimator consumed (for the video).
+    recorder : records the run to an MCAP flight log (frames the estimator consumed with
+        their attitude, estimates and truth; controller outputs, set-points, events);
+        the caller closes it.
     camera : the camera model (default: the paper's, looking down).
     render : False renders black frames (no estimates): physics and control only.
     """
@@ -800,7 +814,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
         raise ValueError(f"seed must be >= 0, got {seed!r}")
     camera = camera if camera is not None else CameraModel.paper_default()
     wall0 = time.perf_counter()
-    loop = _Loop(scenario, seed, pattern, camera, render, on_frame)
+    loop = _Loop(scenario, seed, pattern, camera, render, on_frame, recorder)
     loop.setup_time_s = time.perf_counter() - wall0
     sim_time_s, ended = loop.run(progress)
     wall = time.perf_counter() - wall0
