@@ -35,6 +35,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-video", action="store_true", help="do not write the camera video")
     p.add_argument("--no-log", action="store_true",
                    help="do not write the MCAP flight log (log.mcap)")
+    p.add_argument("--autopilot", choices=("sim", "mavlink"), default="sim",
+                   help="sim: the simulator's own adapter (default, deterministic); mavlink: "
+                        "the simulated multirotor behind an ArduCopter-like MAVLink endpoint, "
+                        "flown by perch's MAVLink adapter over UDP on loopback "
+                        "(docs/mavlink.md)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     gs = p.add_argument_group("ground station (docs/groundstation.md)")
     gs.add_argument("--ground-station", action="store_true",
@@ -86,6 +91,10 @@ def run(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         print(f"perch sim: --seed must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
+    if args.ground_station and args.autopilot != "sim":
+        print("perch sim: --ground-station flies with the simulator's own adapter; "
+              "--autopilot mavlink is for batch runs", file=sys.stderr)
+        return 2
     if args.ground_station:
         if not (args.speedup > 0 and args.speedup < float("inf")):
             print(f"perch sim: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
@@ -95,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         return serve_live(scenario, args.seed, host=args.host, port=args.port,
                           speedup=args.speedup)
     # Imported here: the runner pulls in OpenCV, SciPy and the controller.
+    from perch.autopilot.base import AutopilotError
     from perch.camera import CameraModel
     from perch.logs import FlightLogError
     from perch.pattern import PAPER_PATTERN
@@ -119,9 +129,9 @@ def run(args: argparse.Namespace) -> int:
     video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
     try:
         result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video,
-                              camera=camera, recorder=recorder)
-    except ValueError as exc:  # e.g. a rate that does not divide the physics rate
-        print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)
+                              camera=camera, recorder=recorder, autopilot=args.autopilot)
+    except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
+        print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
         return 2
     finally:
         video_path = video.close() if video is not None else None

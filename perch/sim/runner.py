@@ -37,13 +37,13 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import VehicleStatus
+from perch.autopilot.base import Autopilot, VehicleStatus
 from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
 from perch.flight.loop import FlightEvent, FlightLoop
@@ -70,7 +70,11 @@ from perch.sim.wind import Wind
 from perch.sim.world import World
 from perch.vision import EstimatorConfig, FrameResult, PoseEstimator
 
+if TYPE_CHECKING:
+    from perch.flight.loopback import MavlinkLoopback
+
 __all__ = [
+    "AUTOPILOTS",
     "LOG_COLUMNS",
     "FrameRecord",
     "SimEvent",
@@ -201,6 +205,9 @@ class SimResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
+#: What flies the scenario's vehicle: the simulator's adapter, or MAVLink on loopback.
+AUTOPILOTS = ("sim", "mavlink")
+
 #: Columns of :attr:`SimResult.log` (one row per control step), in order.
 LOG_COLUMNS: tuple[str, ...] = (
     "t_s", "phase", "mode", "state", "action", "flight_mode",
@@ -319,7 +326,9 @@ class _Loop:
     def __init__(self, scenario: Scenario, seed: int, pattern: Pattern,
                  camera: CameraModel, render: bool,
                  on_frame: Callable[[FrameRecord], None] | None,
-                 recorder: FlightRecorder | None = None) -> None:
+                 recorder: FlightRecorder | None = None, autopilot: str = "sim") -> None:
+        if autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot must be one of {AUTOPILOTS}, got {autopilot!r}")
         self.scenario = scenario
         self.recorder = recorder
         self.seed = seed
@@ -349,7 +358,17 @@ class _Loop:
         self.world = World(vcfg, robot, wind, np.random.default_rng(vehicle_ss),
                            vehicle_position_w=position_w, vehicle_yaw_rad=yaw_w,
                            airborne=sc.vehicle.airborne)
+        #: The simulator's own adapter (what the flight loop commands with ``autopilot="sim"``).
         self.autopilot = SimAutopilot(self.world)
+        #: ``autopilot="mavlink"``: the world behind a MAVLink endpoint, perch's MAVLink
+        #: adapter connected to it on loopback, stepped in lockstep (perch.flight.loopback).
+        self.link: MavlinkLoopback | None = None
+        flight_autopilot: Autopilot = self.autopilot
+        if autopilot == "mavlink":
+            from perch.flight.loopback import MavlinkLoopback
+
+            self.link = MavlinkLoopback(self.world)
+            flight_autopilot = self.link.autopilot
         self.image_rng = np.random.default_rng(image_ss)
         self.noise = (_NoiseBank(sc.camera.noise_sigma, camera.height_px, camera.width_px,
                                  self.image_rng) if sc.camera.noise_sigma > 0 else None)
@@ -361,7 +380,8 @@ class _Loop:
                                        EstimatorConfig(method=sc.estimator.method))  # type: ignore[arg-type]
         self.controller = _make_controller(sc)
         #: The onboard control step, shared with ``perch fly`` (perch.flight.loop).
-        self.flight = FlightLoop(self.controller, self.autopilot, self.estimator,
+        self.flight = FlightLoop(self.controller, flight_autopilot, self.estimator,
+                                 background_commands=self.link is not None,
                                  on_event=self._flight_event)
         control_dt = sc.control.dt_s
         self.control_steps = self.world.steps_per(1.0 / control_dt, "control rate")
@@ -522,7 +542,7 @@ class _Loop:
         elif isinstance(target, TakeOff):
             ok = (status.in_air and status.altitude_m is not None
                   and abs(status.altitude_m - target.height_m) <= reach.z_m
-                  and self.autopilot.flight_mode is FlightMode.GUIDED)
+                  and self.world.vehicle.mode is FlightMode.GUIDED)
         elif isinstance(target, GoTo) and self.newest is not None \
                 and t - self.newest.t_s <= 0.5:
             u, sp = self.newest.uav_in_pattern, target.setpoint
@@ -684,29 +704,47 @@ class _Loop:
 
     # -- run ---------------------------------------------------------------------------------------
 
+    def advance(self) -> None:
+        """One physics step of the world (and the link, over MAVLink)."""
+        if self.link is not None:
+            self.link.step()
+        else:
+            self.world.step()
+            self.autopilot.poll()
+
+    def sync(self) -> None:
+        """Over MAVLink: wait until the adapter has the telemetry streamed up to now."""
+        if self.link is not None:
+            self.link.sync()
+
     def run(self, progress: bool) -> tuple[float, bool]:
         """Run to the end; returns (sim time, ended by the scenario's end trigger)."""
         from tqdm import tqdm
 
-        world, ap = self.world, self.autopilot
+        world, link = self.world, self.link
         n_max = round(self.scenario.duration_s * self.physics_hz)
         bar = tqdm(total=round(self.scenario.duration_s), unit="sim s", disable=not progress,
                    leave=False, desc=self.scenario.name, dynamic_ncols=True)
         shown = 0
         ended = False
-        self.control(world.t_s)  # t = 0: first step of the controller
         try:
-            for n in range(1, n_max + 1):
-                world.step()
-                ap.poll()
+            if link is not None and self.scenario.vehicle.airborne:
+                link.take_control()  # the vehicle flies in GUIDED: perch takes it over
+            n0 = round(world.t_s * self.physics_hz)  # > 0 after connecting over MAVLink
+            self.sync()
+            self.control(world.t_s)  # first step of the controller
+            for n in range(n0 + 1, n_max + 1):
+                self.advance()
                 t = world.t_s
                 if n % self.camera_steps == 0:
                     self.capture(t)
-                if self.jobs:
+                if self.jobs and self.jobs[0][0] <= t + _EPS_S:
+                    self.sync()
                     self.deliver(t)
                 if n % self.control_steps == 0:
+                    self.sync()
                     self.control(t)
-                    if self.finished(t, ap.status()):
+                    if self.finished(t, self.flight.status()):
                         ended = True
                         break
                 if progress and int(t) > shown:
@@ -714,6 +752,8 @@ class _Loop:
                     shown = int(t)
         finally:
             bar.close()
+            if link is not None:
+                link.close()
         if self.window_open:
             self.window_end = world.t_s
         return world.t_s, ended
@@ -797,7 +837,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
                  on_frame: Callable[[FrameRecord], None] | None = None,
                  recorder: FlightRecorder | None = None,
                  camera: CameraModel | None = None, pattern: Pattern = PAPER_PATTERN,
-                 render: bool = True) -> SimResult:
+                 render: bool = True, autopilot: str = "sim") -> SimResult:
     """Fly ``scenario`` in closed loop and return the labelled result.
 
     seed : seeds every random input (default: the scenario's ``seed``).
@@ -808,13 +848,17 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
         the caller closes it.
     camera : the camera model (default: the paper's, looking down).
     render : False renders black frames (no estimates): physics and control only.
+    autopilot : ``"sim"`` (the simulator's adapter, deterministic) or ``"mavlink"``: the
+        vehicle behind a MAVLink endpoint that behaves like ArduCopter, perch's MAVLink
+        adapter talking to it over UDP on loopback, in lockstep
+        (:class:`perch.flight.loopback.MavlinkLoopback`; same outcome, not bit for bit).
     """
     seed = scenario.seed if seed is None else int(seed)
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed!r}")
     camera = camera if camera is not None else CameraModel.paper_default()
     wall0 = time.perf_counter()
-    loop = _Loop(scenario, seed, pattern, camera, render, on_frame, recorder)
+    loop = _Loop(scenario, seed, pattern, camera, render, on_frame, recorder, autopilot)
     loop.setup_time_s = time.perf_counter() - wall0
     sim_time_s, ended = loop.run(progress)
     wall = time.perf_counter() - wall0
