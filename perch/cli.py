@@ -16,7 +16,8 @@ from collections.abc import Sequence
 from perch import __version__
 
 #: Subcommand modules under perch.commands, in the order ``perch --help`` lists them.
-COMMANDS = ("sim", "pattern", "estimate", "profile", "replay", "campaign", "experiment", "bench")
+COMMANDS = ("sim", "fly", "pattern", "estimate", "profile", "replay", "campaign", "experiment",
+            "bench")
 
 
 def build_parser() -> argparse.ArgumentParser:

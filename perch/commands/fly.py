@@ -1,0 +1,308 @@
+"""``perch fly``: the onboard loop on a real vehicle (``docs/flying.md``).
+
+``perch fly --connect URL --camera SOURCE`` connects to the autopilot over MAVLink,
+opens the camera, and runs :class:`perch.flight.onboard.OnboardLoop` (camera ->
+estimator with the attitude at each frame's capture time -> high-level
+controller -> autopilot) at the controller's rate, recording an MCAP flight log
+and serving the web ground station, until Ctrl-C or SIGTERM; then it stops
+commanding and leaves the vehicle holding (or in LOITER, or landing:
+``--on-exit``), and closes the log.
+
+It refuses to start (exit status 2, nothing commanded) when a file cannot be
+read, the camera cannot be opened or delivers no frame, the calibration's image
+size differs from the camera's frames, or no autopilot answers (no HEARTBEAT
+within ``--connect-timeout``) or it is not a vehicle perch flies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from perch.autopilot.base import AutopilotError
+
+__all__ = ["FlyError", "register", "run"]
+
+
+class FlyError(ValueError):
+    """``perch fly`` cannot start; the message says what is missing or wrong."""
+
+
+def register(subparsers: Any) -> None:
+    p = subparsers.add_parser(
+        "fly", help="fly a real vehicle: camera, estimator, controller, MAVLink autopilot",
+        description="Run perch's onboard loop on a real vehicle (docs/flying.md): camera "
+                    "frames with the autopilot's attitude at their capture time -> pose "
+                    "estimator -> high-level controller -> velocity set-points over MAVLink "
+                    "(ArduCopter GUIDED, PX4 OFFBOARD). Ctrl-C or SIGTERM stops commanding "
+                    "and leaves the vehicle safe.")
+    p.add_argument("--connect", required=True, metavar="URL",
+                   help="MAVLink connection: /dev/ttyACM0:921600, udp:0.0.0.0:14550, "
+                        "tcp:127.0.0.1:5760, ...")
+    p.add_argument("--camera", required=True, metavar="SOURCE",
+                   help="camera: a device index or path (/dev/video0), a video file, an "
+                        "RTSP URL, a GStreamer pipeline, or a folder of images")
+    p.add_argument("--calibration", type=Path, metavar="FILE",
+                   help="camera calibration (OpenCV/ROS YAML; default: the paper's camera, "
+                        "848x480, only if the frames have that size)")
+    p.add_argument("--pattern", type=Path, metavar="FILE",
+                   help="marker pattern file (default: the paper's Table 1)")
+    p.add_argument("--mission", type=Path, metavar="FILE",
+                   help="high-level controller thresholds (perch.mission.MissionConfig)")
+    p.add_argument("--control", type=Path, metavar="FILE",
+                   help="set-point generator gains and limits (perch.control.ControlConfig)")
+    p.add_argument("--commands", type=Path, metavar="FILE",
+                   help="commands to send at given times after the start "
+                        "(- {at_s: 1, command: {type: takeoff, height_m: 1.5}})")
+    p.add_argument("--log", type=Path, metavar="FILE",
+                   help="flight log (default: flights/perch-<date>-<time>.mcap)")
+    p.add_argument("--no-log", action="store_true", help="record no flight log")
+    p.add_argument("--on-exit", choices=("hold", "loiter", "land"), default="hold",
+                   help="what the vehicle does when perch stops: hold (zero set-point in "
+                        "GUIDED, default), loiter (switch to LOITER) or land")
+    p.add_argument("--take-control", action="store_true",
+                   help="if the vehicle is already flying, switch it to GUIDED (OFFBOARD) "
+                        "and command it at once")
+    p.add_argument("--max-time", type=float, metavar="S",
+                   help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+                   help="wait this long for the autopilot's HEARTBEAT (default 10 s)")
+    p.add_argument("--camera-rate", type=float, metavar="HZ",
+                   help="frame rate to request from a device, or of a folder without "
+                        "timestamps (default: the source's, 30 Hz for a folder)")
+    p.add_argument("--ground-station", action=argparse.BooleanOptionalAction, default=True,
+                   help="serve the web ground station (default: on, localhost)")
+    p.add_argument("--gs-host", default="127.0.0.1",
+                   help="address the ground station listens on (default 127.0.0.1)")
+    p.add_argument("--gs-port", type=int, default=8765, help="its port (default 8765)")
+    p.set_defaults(func=run)
+
+
+def _load(args: argparse.Namespace) -> dict[str, Any]:
+    """Every file, checked, before anything is opened."""
+    from perch.camera import CameraError, CameraModel, load_camera
+    from perch.control.config import ControlConfig, ControlConfigError, load_control_config
+    from perch.flight.onboard import CommandsFileError, load_commands
+    from perch.mission.config import MissionConfig, MissionConfigError, load_mission_config
+    from perch.pattern import PAPER_PATTERN, PatternError, load_pattern
+
+    out: dict[str, Any] = {}
+    try:
+        out["camera"] = (load_camera(args.calibration) if args.calibration
+                         else CameraModel.paper_default())
+        out["pattern"] = load_pattern(args.pattern) if args.pattern else PAPER_PATTERN
+        out["mission"] = load_mission_config(args.mission) if args.mission else MissionConfig()
+        out["control"] = load_control_config(args.control) if args.control else ControlConfig()
+        out["commands"] = load_commands(args.commands) if args.commands else ()
+    except (CameraError, PatternError, MissionConfigError, ControlConfigError,
+            CommandsFileError) as exc:
+        raise FlyError(str(exc)) from None
+    except OSError as exc:
+        raise FlyError(f"{exc.filename}: {exc.strerror}") from None
+    for name, value in (("--max-time", args.max_time), ("--connect-timeout",
+                                                         args.connect_timeout),
+                        ("--camera-rate", args.camera_rate)):
+        if value is not None and not (value > 0 and value < float("inf")):
+            raise FlyError(f"{name} must be a number > 0, got {value}")
+    return out
+
+
+def _open_camera(args: argparse.Namespace, camera: Any) -> tuple[Any, Any]:
+    """The opened source and its first frame, of the calibration's size."""
+    from perch.sources import SourceError, open_source
+
+    rate = args.camera_rate
+    if rate is None and Path(args.camera).is_dir():
+        rate = 30.0
+    spec: str | int = int(args.camera) if args.camera.isdigit() else args.camera
+    try:
+        source = open_source(spec, rate_hz=rate)
+        source.open()
+    except (SourceError, ValueError) as exc:
+        raise FlyError(f"camera {args.camera!r}: {exc}") from None
+    try:
+        frame = None
+        last: SourceError | None = None
+        deadline = time.monotonic() + 5.0
+        while frame is None and time.monotonic() < deadline:
+            try:
+                frame = source.read(timeout_s=1.0)
+            except SourceError as exc:
+                last = exc
+                continue
+            if frame is None:
+                raise FlyError(f"camera {args.camera!r}: delivered no frame (empty stream)")
+        if frame is None:
+            raise FlyError(f"camera {args.camera!r}: no frame within 5 s ({last})")
+        size = (camera.width_px, camera.height_px)
+        if frame.size != size:
+            which = f"{args.calibration}" if args.calibration else "the default (paper) camera"
+            raise FlyError(f"the camera delivers {frame.size[0]}x{frame.size[1]} frames but "
+                           f"the calibration ({which}) is for {size[0]}x{size[1]}: calibrate "
+                           f"this camera at this resolution (docs/flying.md)")
+    except BaseException:
+        source.close()
+        raise
+    return source, frame
+
+
+def _connect(args: argparse.Namespace) -> Any:
+    from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig
+
+    try:
+        config = MavlinkConfig(connect_timeout_s=args.connect_timeout)
+        return MavlinkAutopilot(args.connect, config)
+    except ValueError as exc:
+        raise FlyError(f"--connect {args.connect!r}: {exc}") from None
+    except AutopilotError as exc:
+        raise FlyError(str(exc)) from None
+
+
+def _serve(args: argparse.Namespace, session: Any) -> Any:
+    """The ground station's server, started, or None (after saying why)."""
+    try:
+        from perch.groundstation.server import (
+            LOCAL_HOSTS,
+            BackgroundServer,
+            create_app,
+            generate_token,
+        )
+    except ImportError as exc:  # pragma: no cover - the ground station is part of perch
+        print(f"perch fly: no ground station ({exc})", file=sys.stderr)
+        return None
+    token = generate_token()
+    local = args.gs_host in LOCAL_HOSTS
+    app = create_app(session, token, allowed_hosts=LOCAL_HOSTS if local else None)
+    try:
+        server = BackgroundServer(app, args.gs_host, args.gs_port)
+    except OSError as exc:
+        raise FlyError(f"the ground station cannot listen on {args.gs_host}:{args.gs_port}: "
+                       f"{exc} (--gs-port, or --no-ground-station)") from None
+    if not local:
+        print(f"perch fly: WARNING: the ground station listens on {args.gs_host}, not on "
+              f"localhost: the token is all that guards the controls", file=sys.stderr)
+    server.start()
+    print(f"ground station: {server.url}#token={token}")
+    print(f"command token (printed once): {token}", flush=True)
+    return server
+
+
+def run(args: argparse.Namespace) -> int:
+    from perch.flight.onboard import OnboardConfig, OnboardLoop
+    from perch.mission.controller import HighLevelController
+    from perch.vision import PoseEstimator
+
+    stack: list[Any] = []  # closed in reverse order
+    try:
+        loaded = _load(args)
+        camera = loaded["camera"]
+        source, first = _open_camera(args, camera)
+        stack.append(source)
+        autopilot = _connect(args)
+        stack.append(autopilot)
+        print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
+              f"{autopilot.kind.value if autopilot.kind else '?'} on {args.connect} "
+              f"(mode {autopilot.mode})", flush=True)
+        controller = HighLevelController(loaded["mission"], control=loaded["control"])
+        session: Any = None
+        if args.ground_station:
+            from perch.groundstation.session import ControllerSession
+
+            session = ControllerSession(controller, info={
+                "flight": "real", "vehicle": args.connect, "camera": source.name})
+            server = _serve(args, session)
+            if server is not None:
+                stack.append(server)
+        recorder = None
+        if not args.no_log:
+            recorder = _open_log(args, camera, loaded["pattern"])
+        if args.take_control and autopilot.status().in_air:
+            try:
+                autopilot.take_control()
+            except AutopilotError as exc:
+                raise FlyError(f"--take-control: {exc}") from None
+    except FlyError as exc:
+        print(f"perch fly: {exc}", file=sys.stderr)
+        for item in reversed(stack):
+            _close(item)
+        return 2
+    config = OnboardConfig(
+        control_dt_s=loaded["control"].dt_s,
+        frames_on_autopilot_clock=source.clock == "monotonic", max_time_s=args.max_time,
+        on_exit=args.on_exit)
+    loop = OnboardLoop(source, autopilot, PoseEstimator(camera, loaded["pattern"]),
+                       session if session is not None else controller, config,
+                       recorder=recorder, commands=loaded["commands"], session=session,
+                       first_frame=first, say=lambda text: print(text, flush=True))
+    stop = threading.Event()
+    previous = _install_signals(stop)
+    try:
+        print(f"flying; Ctrl-C stops (the vehicle then does: {args.on_exit})", flush=True)
+        why = loop.run(stop)
+    finally:
+        _restore_signals(previous)
+        for item in reversed(stack):
+            _close(item)
+    print(f"perch fly: {why}; {loop.steps} control steps, {loop.frames_processed} frames, "
+          f"{loop.estimates} estimates" + (f"; log {recorder.writer.path}" if recorder else ""))
+    if recorder is not None and recorder.failed:
+        print(f"perch fly: warning: the flight log is incomplete: {recorder.failed}",
+              file=sys.stderr)
+    return 0
+
+
+def _open_log(args: argparse.Namespace, camera: Any, pattern: Any) -> Any:
+    from perch.flight.record import FlightRecorder
+    from perch.logs import FlightLogError, FlightLogWriter
+
+    path: Path = args.log if args.log is not None else (
+        Path("flights") / time.strftime("perch-%Y%m%d-%H%M%S.mcap"))
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        writer = FlightLogWriter(path, camera=camera, pattern=pattern, clock="monotonic",
+                                 metadata={"connect": args.connect,
+                                           "camera_source": args.camera})
+    except (FlightLogError, OSError) as exc:
+        raise FlyError(f"flight log: {exc}") from None
+    return FlightRecorder(writer)
+
+
+def _close(item: Any) -> None:
+    for name in ("stop", "close"):
+        fn = getattr(item, name, None)
+        if fn is not None:
+            try:
+                fn()
+            except Exception as exc:  # closing must not hide the flight's outcome
+                print(f"perch fly: closing {type(item).__name__}: {exc}", file=sys.stderr)
+            return
+
+
+def _install_signals(stop: threading.Event) -> dict[int, Any]:
+    """SIGTERM and the first Ctrl-C set ``stop`` (the loop then ends safely); a second
+    Ctrl-C raises KeyboardInterrupt as usual. Only in the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        if stop.is_set() and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        print(f"perch fly: {signal.Signals(signum).name}: stopping", file=sys.stderr,
+              flush=True)
+        stop.set()
+
+    previous: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, handler)
+    return previous
+
+
+def _restore_signals(previous: dict[int, Any]) -> None:
+    for sig, handler in previous.items():
+        signal.signal(sig, handler)

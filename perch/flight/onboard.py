@@ -1,0 +1,436 @@
+"""The onboard loop of a real flight: camera -> estimator -> flight loop -> autopilot.
+
+:class:`OnboardLoop` is what ``perch fly`` runs (``docs/flying.md``):
+
+- a **camera thread** reads the source, stamps each frame on the autopilot
+  adapter's clock (a live source's ``time.monotonic()`` capture time is
+  already on it; a recorded one, a folder or a video file, is played at its own
+  rate and stamped when it is read), waits briefly for the attitude at the
+  capture time to arrive, and runs the estimator through
+  :meth:`perch.flight.loop.FlightLoop.process_frame`. A camera that stops
+  delivering, a corrupt or a stale frame is said (once per outage, per kind)
+  and skipped; the controller then sees no fresh estimate and does what its
+  target-loss rules say.
+- the **control loop** (the calling thread) steps the
+  :class:`~perch.flight.loop.FlightLoop` at the controller's rate with the
+  newest estimate, sends the scheduled commands (``--commands``) when due,
+  records everything (:class:`~perch.flight.record.FlightRecorder`) and feeds
+  the ground station's session.
+
+It ends when ``stop`` is set (Ctrl-C, SIGTERM), after ``max_time_s``, or when the
+camera fails for good, and always leaves the vehicle safe
+(:meth:`OnboardLoop.shutdown`): it stops commanding and holds (zero set-point,
+then the adapter is released), switches to LOITER, or lands, as ``on_exit`` says.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import queue
+import threading
+import time
+import tomllib
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from perch.autopilot.base import Autopilot, AutopilotError
+from perch.flight.loop import ControllerLike, FlightEvent, FlightLoop, FrameEstimate
+from perch.flight.record import FlightRecorder
+from perch.messages import PoseEstimate
+from perch.mission.commands import Command, CommandResult
+from perch.sources.base import (
+    CorruptFrameError,
+    Frame,
+    FrameSource,
+    SourceError,
+    SourceTimeout,
+    StaleFrameError,
+)
+from perch.vision import PoseEstimator
+
+__all__ = ["ON_EXIT", "CommandsFileError", "OnboardConfig", "OnboardLoop", "ScheduledCommand",
+           "annotate", "load_commands"]
+
+#: What the vehicle is left doing when the loop ends.
+ON_EXIT = ("hold", "loiter", "land")
+
+
+class CommandsFileError(ValueError):
+    """A commands file cannot be read; the message names the file and the entry."""
+
+
+@dataclass(frozen=True)
+class ScheduledCommand:
+    """A command sent ``at_s`` seconds after the control loop starts."""
+
+    at_s: float
+    command: Command
+
+
+def load_commands(path: str | Path) -> tuple[ScheduledCommand, ...]:
+    """Scheduled commands from a YAML, TOML (``commands = [...]``) or JSON file::
+
+        - {at_s: 0.5, command: {type: takeoff, height_m: 1.5}}
+        - {at_s: 6, command: {type: set_mode, mode: autonomous}}
+        - {at_s: 7, command: {type: goto, x_m: 0, y_m: 0, z_m: 1.2, yaw_deg: 0}}
+        - {at_s: 15, command: land}
+
+    Commands have the scenario timeline's (and the ground station's) form
+    (:func:`perch.sim.scenario.parse_command`); times must not decrease.
+    """
+    from perch.sim.scenario import ScenarioError, parse_command
+
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CommandsFileError(f"{p}: cannot read: {exc.strerror}") from None
+    try:
+        if p.suffix.lower() == ".json":
+            data: Any = json.loads(text)
+        elif p.suffix.lower() == ".toml":
+            data = tomllib.loads(text).get("commands")
+        else:
+            data = yaml.safe_load(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+        raise CommandsFileError(f"{p}: cannot parse: {exc}") from None
+    if not isinstance(data, list):
+        raise CommandsFileError(f"{p}: expected a list of {{at_s, command}} entries")
+    out: list[ScheduledCommand] = []
+    for i, entry in enumerate(data):
+        where = f"{p}: entry {i}"
+        if not isinstance(entry, dict) or set(entry) != {"at_s", "command"}:
+            raise CommandsFileError(f"{where}: expected {{at_s: seconds, command: ...}}, "
+                                    f"got {entry!r}")
+        at = entry["at_s"]
+        if isinstance(at, bool) or not isinstance(at, int | float) or not (
+                math.isfinite(at) and at >= 0):
+            raise CommandsFileError(f"{where}: at_s must be a number >= 0, got {at!r}")
+        if out and at < out[-1].at_s:
+            raise CommandsFileError(f"{where}: at_s {at} is before the previous entry's "
+                                    f"{out[-1].at_s}")
+        try:
+            command = parse_command(f"{where}.command", entry["command"])
+        except ScenarioError as exc:
+            raise CommandsFileError(str(exc)) from None
+        out.append(ScheduledCommand(float(at), command))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class OnboardConfig:
+    """How :class:`OnboardLoop` runs. Times in seconds (wall clock unless said).
+
+    control_dt_s : control period (the controller's ``dt_s``).
+    frames_on_autopilot_clock : the source's capture times are on the adapter's clock
+        (a live source, ``time.monotonic()``, with ``MavlinkConfig.clock="companion"``);
+        False: frames are stamped when read and a recorded source is played at its rate.
+    attitude_wait_s : how long a frame waits for the attitude at its capture time.
+    frame_timeout_s : a live source silent this long is reported as stopped.
+    max_time_s : end the flight after this long (None: until stopped).
+    on_exit : ``hold``, ``loiter`` or ``land`` (:data:`ON_EXIT`).
+    publish_rate_hz : annotated camera images to the ground station at most this often.
+    """
+
+    control_dt_s: float
+    frames_on_autopilot_clock: bool = True
+    attitude_wait_s: float = 0.2
+    frame_timeout_s: float = 1.0
+    max_time_s: float | None = None
+    on_exit: str = "hold"
+    publish_rate_hz: float = 10.0
+
+    def __post_init__(self) -> None:
+        for name in ("control_dt_s", "attitude_wait_s", "frame_timeout_s", "publish_rate_hz"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"OnboardConfig.{name} must be > 0, got {value!r}")
+        if self.max_time_s is not None and not (math.isfinite(self.max_time_s)
+                                                and self.max_time_s > 0):
+            raise ValueError(f"OnboardConfig.max_time_s must be > 0, got {self.max_time_s!r}")
+        if self.on_exit not in ON_EXIT:
+            raise ValueError(f"OnboardConfig.on_exit must be one of {ON_EXIT}, "
+                             f"got {self.on_exit!r}")
+
+
+def annotate(image: NDArray[np.uint8], frame: FrameEstimate, state: str,
+             scale: float = 0.75) -> NDArray[np.uint8]:
+    """The camera image in colour with the detected markers and a caption (time, state,
+    estimated height), resized by ``scale``, for the ground station."""
+    bgr = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
+    result = frame.result
+    if result is not None and result.detections.markers:
+        corners = [m.corners_px.reshape(1, 4, 2).astype(np.float32)
+                   for m in result.detections.markers]
+        ids = np.array([[m.marker_id] for m in result.detections.markers], dtype=np.int32)
+        cv2.aruco.drawDetectedMarkers(bgr, corners, ids, borderColor=(0, 255, 0))
+    if scale != 1.0:
+        bgr = cv2.resize(bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    est = frame.estimate
+    seen = f"h {est.uav_in_pattern.z_m:4.2f} m" if est is not None else "no pattern"
+    caption = f"t {frame.t_capture_s:8.2f} s  {state}  {seen}"
+    for color, width in (((0, 0, 0), 3), ((255, 255, 255), 1)):
+        cv2.putText(bgr, caption, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.42, color, width,
+                    cv2.LINE_AA)
+    return np.asarray(bgr, dtype=np.uint8)
+
+
+class OnboardLoop:
+    """One flight (see the module docstring).
+
+    source : the camera (opened; its first frame may be handed in as ``first_frame``).
+    autopilot : the vehicle (connected).
+    estimator : the pose estimator for the source's camera.
+    controller : the high-level controller, or a ground station session wrapping it (its
+        ``step`` is called; commands go through ``submit`` when it has one).
+    recorder : the flight log (closed by :meth:`run`), or None.
+    commands : sent when due (seconds after the start).
+    session : the ground station's session (frames and events are published to it).
+    say : where human-readable progress goes (default: print).
+    """
+
+    def __init__(self, source: FrameSource, autopilot: Autopilot, estimator: PoseEstimator,
+                 controller: ControllerLike, config: OnboardConfig, *,
+                 recorder: FlightRecorder | None = None,
+                 commands: Sequence[ScheduledCommand] = (), session: Any = None,
+                 first_frame: Frame | None = None,
+                 say: Callable[[str], None] = print) -> None:
+        self.source = source
+        self.autopilot = autopilot
+        self.controller = controller
+        self.config = config
+        self.recorder = recorder
+        self.commands = list(commands)
+        self.session = session
+        self.say = say
+        self._first_frame = first_frame
+        self._events: queue.SimpleQueue[FlightEvent] = queue.SimpleQueue()
+        self._frames: queue.Queue[tuple[NDArray[np.uint8], FrameEstimate]] = queue.Queue(8)
+        self.flight = FlightLoop(controller, autopilot, estimator, background_commands=True,
+                                 on_event=self._events.put)
+        self._camera_done = threading.Event()
+        self._stop_camera = threading.Event()
+        self._t0_wall = 0.0
+        self._t_last = -math.inf
+        self.frames_processed = 0
+        self.estimates = 0
+        self.steps = 0
+        self.ended_because = ""
+
+    # ------------------------------------------------------------------ events
+
+    def _event(self, source: str, text: str, t_s: float | None = None) -> None:
+        self._events.put(FlightEvent(self.autopilot.time_s() if t_s is None else t_s,
+                                     source, text))
+
+    def _drain_events(self) -> None:
+        while True:
+            try:
+                e = self._events.get_nowait()
+            except queue.Empty:
+                return
+            self.say(f"{time.monotonic() - self._t0_wall:8.2f} s  {e.source}: {e.text}")
+            if self.recorder is not None:
+                self.recorder.event(e.t_s, e.source, e.text)
+            # The session already has the controller's events (its step records them).
+            if self.session is not None and e.source != "controller":
+                self.session.add_event(e.t_s, e.source, e.text)
+
+    # ------------------------------------------------------------------ camera thread
+
+    def _camera(self) -> None:
+        cfg = self.config
+        said: set[str] = set()
+        play0: tuple[float, float] | None = None  # (source t of the first frame, wall then)
+        pending = self._first_frame
+        frame: Frame | None
+        try:
+            while not self._stop_camera.is_set():
+                if pending is not None:
+                    frame, pending = pending, None
+                else:
+                    try:
+                        frame = self.source.read(timeout_s=cfg.frame_timeout_s)
+                    except SourceTimeout as exc:
+                        if "timeout" not in said:
+                            said.add("timeout")
+                            self._event("camera", f"{exc}: the camera stopped delivering")
+                        continue
+                    except (CorruptFrameError, StaleFrameError) as exc:
+                        kind = type(exc).__name__
+                        if kind not in said:
+                            said.add(kind)
+                            self._event("camera", f"{exc} (said once)")
+                        continue
+                    except SourceError as exc:
+                        self._event("camera", f"the camera failed: {exc}")
+                        return
+                if frame is None:
+                    self._event("camera", f"{self.source.name}: end of the stream")
+                    return
+                if "timeout" in said:
+                    said.discard("timeout")
+                    self._event("camera", "the camera delivers again")
+                if cfg.frames_on_autopilot_clock:
+                    t_capture = frame.t_s
+                else:
+                    now = time.monotonic()
+                    if play0 is None:
+                        play0 = (frame.t_s, now)
+                    due = play0[1] + (frame.t_s - play0[0])
+                    if due > now and self._stop_camera.wait(due - now):
+                        return
+                    t_capture = self.autopilot.time_s()
+                self._wait_for_attitude(t_capture)
+                try:
+                    result = self.flight.process_frame(frame.image, t_capture)
+                except ValueError as exc:  # an image the estimator cannot take
+                    self._event("camera", f"frame {frame.index} not used: {exc}")
+                    continue
+                self.frames_processed += 1
+                while True:
+                    try:
+                        self._frames.put_nowait((frame.image, result))
+                        break
+                    except queue.Full:  # the control loop is behind: drop the oldest
+                        try:
+                            self._frames.get_nowait()
+                        except queue.Empty:
+                            pass
+        finally:
+            self._camera_done.set()
+
+    def _wait_for_attitude(self, t_s: float) -> None:
+        """Until the attitude at ``t_s`` has arrived (or ``attitude_wait_s`` passed)."""
+        deadline = time.monotonic() + self.config.attitude_wait_s
+        while self.autopilot.attitude_at(t_s) is None and time.monotonic() < deadline:
+            if self._stop_camera.wait(0.005):
+                return
+
+    # ------------------------------------------------------------------ control loop
+
+    def _take_frames(self, newest: PoseEstimate | None, state: str,
+                     published: float) -> tuple[PoseEstimate | None, float]:
+        while True:
+            try:
+                image, fe = self._frames.get_nowait()
+            except queue.Empty:
+                return newest, published
+            est = fe.estimate
+            if est is not None:
+                newest = est
+                self.estimates += 1
+            if self.recorder is not None:
+                self.recorder.frame(fe.t_capture_s, image, fe.attitude, est)
+            now = time.monotonic()
+            if self.session is not None and now - published >= 1.0 / self.config.publish_rate_hz:
+                published = now
+                self.session.publish_frame(annotate(image, fe, state))
+
+    def _send_commands(self, elapsed_s: float, t_s: float) -> None:
+        while self.commands and self.commands[0].at_s <= elapsed_s:
+            command = self.commands.pop(0).command
+            result: CommandResult
+            if self.session is not None:
+                result = self.session.submit(command)  # says so on the page and in events
+            else:
+                result = self.controller.command(command, t_s)  # type: ignore[attr-defined]
+            verdict = "accepted" if result.accepted else "refused"
+            reason = f" ({result.reason})" if result.reason else ""
+            self._event("commands", f"{type(command).__name__}: {verdict}{reason}", t_s)
+
+    def _now(self) -> float:
+        """The adapter's clock, strictly increasing from step to step."""
+        t = self.autopilot.time_s()
+        if t <= self._t_last:
+            t = self._t_last + 1e-6
+        self._t_last = t
+        return t
+
+    def _wait_until(self, t_s: float, stop: threading.Event) -> None:
+        """Until the adapter's clock reaches ``t_s`` (it is the vehicle's own for SITL run
+        faster than real time), ``stop``, or twice the control period of wall time without
+        the clock moving (a dead link: step anyway, the flight loop reports it)."""
+        wall_limit = time.monotonic() + max(2.0 * self.config.control_dt_s, 0.5)
+        while self.autopilot.time_s() < t_s and time.monotonic() < wall_limit:
+            if stop.wait(0.001):
+                return
+
+    def run(self, stop: threading.Event) -> str:
+        """Fly until ``stop``, ``max_time_s`` or a camera failure; leave the vehicle safe,
+        close the log. Returns why it ended. The loop is paced, and the commands and
+        ``max_time_s`` are timed, on the autopilot adapter's clock."""
+        cfg = self.config
+        self._t0_wall = time.monotonic()
+        camera = threading.Thread(target=self._camera, name="perch-camera", daemon=True)
+        camera.start()
+        newest: PoseEstimate | None = None
+        mailbox: PoseEstimate | None = None
+        published = -math.inf
+        t_start = self.autopilot.time_s()
+        next_t = t_start
+        state = "?"
+        why = ""
+        try:
+            while True:
+                if stop.is_set():
+                    why = "stopped"
+                    break
+                elapsed = self.autopilot.time_s() - t_start
+                if cfg.max_time_s is not None and elapsed >= cfg.max_time_s:
+                    why = f"--max-time {cfg.max_time_s:g} s reached"
+                    break
+                if self._camera_done.is_set() and self._frames.empty():
+                    why = "the camera ended"
+                    break
+                self._wait_until(next_t, stop)
+                if stop.is_set():
+                    continue
+                t = self._now()
+                next_t = max(next_t + cfg.control_dt_s, t)
+                before = newest
+                newest, published = self._take_frames(newest, state, published)
+                if newest is not before:
+                    mailbox = newest
+                self._send_commands(t - t_start, t)
+                step = self.flight.step(t, mailbox)
+                mailbox = None
+                state = step.output.state
+                self.steps += 1
+                if self.recorder is not None:
+                    self.recorder.step(step.output, step.sent, step.status)
+                self._drain_events()
+        finally:
+            self.ended_because = why or "interrupted"
+            self._stop_camera.set()
+            self.shutdown()
+            camera.join(2.0)
+            self._drain_events()
+            if self.recorder is not None:
+                self.recorder.close()
+        return self.ended_because
+
+    def shutdown(self) -> str:
+        """Stop commanding and leave the vehicle as ``on_exit`` says (see the module doc)."""
+        on_exit = self.config.on_exit
+        t = self._now()
+        done = self.flight.shutdown(t, land=on_exit == "land")
+        release = getattr(self.autopilot, "release", None)
+        if release is not None and on_exit != "land":
+            try:
+                release("LOITER" if on_exit == "loiter" and done == "hold" else None)
+                if on_exit == "loiter" and done == "hold":
+                    done = "LOITER"
+            except (AutopilotError, ValueError) as exc:
+                self._event("autopilot", f"shutdown: LOITER refused ({exc}); the vehicle "
+                                         f"holds in GUIDED")
+        self._event("flight", f"ended ({self.ended_because}); vehicle left: {done}", t)
+        return done
