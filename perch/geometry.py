@@ -13,7 +13,6 @@ import math
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.messages import Attitude, RelativePose
 
@@ -95,10 +94,15 @@ def invert_transform(T: ArrayLike) -> NDArray[np.float64]:
 
 
 def rotation_s_b(attitude: Attitude) -> NDArray[np.float64]:
-    """``R_s_b``: body (FLU) to stabilized frame from roll and pitch (see :class:`Attitude`)."""
-    return np.asarray(
-        Rotation.from_euler("ZYX", [0.0, attitude.pitch_rad, attitude.roll_rad]).as_matrix()
-    )
+    """``R_s_b``: body (FLU) to stabilized frame from roll and pitch (see :class:`Attitude`).
+
+    ``Ry(pitch) @ Rx(roll)``, the same as SciPy's
+    ``Rotation.from_euler("ZYX", [0, pitch, roll])``, written out because it is
+    computed for every camera frame and attitude sample.
+    """
+    cr, sr = math.cos(attitude.roll_rad), math.sin(attitude.roll_rad)
+    cp, sp = math.cos(attitude.pitch_rad), math.sin(attitude.pitch_rad)
+    return np.array([[cp, sp * sr, sp * cr], [0.0, cr, -sr], [-sp, cp * sr, cp * cr]])
 
 
 def yaw_from_rotation(R: ArrayLike) -> float:

@@ -106,18 +106,26 @@ def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 
                                    y_m=0.1 * math.cos(0.9 * t), yaw_rad=0.6 * t,
                                    roll_rad=0.06 * math.sin(3 * t),
                                    pitch_rad=0.05 * math.cos(2.5 * t), noise_sigma=2.0, seed=k))
+    # Interleaved: each frame goes through perch, then the baseline, so that a
+    # change of machine load during the run affects both alike (the machine
+    # is shared; the ratio is the figure that counts).
     ours_fps, base_fps = [], []
     found_ours = found_base = 0
     for _ in range(repeats):
         estimator = PoseEstimator(views.camera, views.pattern)
-        t0 = time.perf_counter()
-        found_ours = sum(estimator.process(f.image, f.attitude).estimate is not None
-                         for f in frames)
-        ours_fps.append(n_frames / (time.perf_counter() - t0))
         baseline = PlainBaseline(views.camera, views.pattern)
-        t0 = time.perf_counter()
-        found_base = sum(baseline.process(f.image) > 0 for f in frames)
-        base_fps.append(n_frames / (time.perf_counter() - t0))
+        t_ours = t_base = 0.0
+        found_ours = found_base = 0
+        for f in frames:
+            t0 = time.perf_counter()
+            found_ours += estimator.process(f.image, f.attitude).estimate is not None
+            t1 = time.perf_counter()
+            found_base += baseline.process(f.image) > 0
+            t2 = time.perf_counter()
+            t_ours += t1 - t0
+            t_base += t2 - t1
+        ours_fps.append(n_frames / t_ours)
+        base_fps.append(n_frames / t_base)
     return Throughput(n_frames, repeats, statistics.median(ours_fps),
                       statistics.median(base_fps),
                       tuple(o / b for o, b in zip(ours_fps, base_fps, strict=True)),
@@ -127,7 +135,7 @@ def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 
 def format_throughput(r: Throughput) -> str:
     return "\n".join([
         f"## Throughput: {r.frames} frames at 30 fps, descending 3.0 -> 1.5 m and turning, "
-        f"one thread, median of {r.repeats}",
+        f"one thread, each frame through both in turn, median of {r.repeats}",
         "| estimator | frames/s | ms/frame | frames with a pose |",
         "|---|---|---|---|",
         f"| plain OpenCV baseline | {r.baseline_fps:.0f} | {1000 / r.baseline_fps:.1f} | "

@@ -277,30 +277,29 @@ class MarkerDetector:
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
         window = gray[y0:y1, x0:x1]
-        sides = []
-        for c in prediction.marker_corners_px.values():
-            inside = np.all((c >= 0) & (c < [w, h]))
-            if inside:
-                sides.append(float(np.linalg.norm(c - np.roll(c, -1, axis=0), axis=1).mean()))
-        if not sides:
+        predicted = np.array(list(prediction.marker_corners_px.values()))  # (n, 4, 2)
+        inside = np.all((predicted >= 0) & (predicted < (w, h)), axis=(1, 2))
+        if not inside.any():
             return None
-        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * min(sides))
+        corners_in = predicted[inside]
+        sides = np.linalg.norm(corners_in - np.roll(corners_in, -1, axis=1), axis=2).mean(axis=1)
+        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * float(sides.min()))
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
         # markers open), the second 10 px wider, instead of the three passes.
-        cell_px = min(sides) / (self.pattern.marker_bits + 2)
+        cell_px = float(sides.min()) / (self.pattern.marker_bits + 2)
 
         def threshold_window(scale: float) -> int:
-            size = int(np.clip(1.5 * cell_px * scale, 3, 23))
+            size = min(max(int(1.5 * cell_px * scale), 3), 23)
             return size if size % 2 else size + 1
 
-        if max(sides) < cfg.upsample_below_px and cfg.upsample_factor > 1:
+        if sides.max() < cfg.upsample_below_px and cfg.upsample_factor > 1:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
             corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
-        elif min(sides) > cfg.downscale_above_px:
+        elif sides.min() > cfg.downscale_above_px:
             small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
             corners, ids = self._run(small, min_perimeter * 0.5, threshold_window(0.5))
             corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
