@@ -16,11 +16,18 @@
 A flight must not stop because its log failed (a full disk): the first
 :class:`~perch.logs.FlightLogError` is kept in :attr:`FlightRecorder.failed`
 and later writes are skipped.
+
+By default the writes (JPEG encoding above all, about 2 ms a frame) happen on
+one background thread, in the order they were asked for, so that the flight
+loop does not wait for them; the queue is bounded (a full queue makes the
+caller wait rather than lose records). :meth:`FlightRecorder.close` drains it.
 """
 
 from __future__ import annotations
 
 import logging
+import queue
+import threading
 from collections.abc import Mapping
 from typing import Any
 
@@ -44,15 +51,23 @@ class FlightRecorder:
     computer's monotonic clock).
     """
 
-    def __init__(self, writer: FlightLogWriter) -> None:
+    def __init__(self, writer: FlightLogWriter, *, background: bool = True,
+                 max_queue: int = 512) -> None:
         self.writer = writer
         #: The first write error (then nothing more is written), or None.
         self.failed: str | None = None
         self._last_attitude_t = -1.0
         self.frames = 0
         self.steps = 0
+        self._queue: queue.Queue[tuple[Any, tuple[Any, ...]] | None] | None = None
+        self._thread: threading.Thread | None = None
+        if background:
+            self._queue = queue.Queue(maxsize=max_queue)
+            self._thread = threading.Thread(target=self._drain, name="perch-flight-log",
+                                            daemon=True)
+            self._thread.start()
 
-    def _guard(self, fn: Any, *args: Any) -> None:
+    def _write(self, fn: Any, args: tuple[Any, ...]) -> None:
         if self.failed is not None:
             return
         try:
@@ -61,10 +76,28 @@ class FlightRecorder:
             self.failed = str(exc)
             _log.error("flight log: %s; no more is recorded", exc)
 
+    def _drain(self) -> None:
+        assert self._queue is not None
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            self._write(*item)
+
+    def _guard(self, fn: Any, *args: Any) -> None:
+        if self.failed is not None:
+            return
+        if self._queue is None:
+            self._write(fn, args)
+        else:
+            self._queue.put((fn, args))
+
     def frame(self, t_capture_s: float, image: NDArray[np.uint8], attitude: Attitude | None,
               estimate: PoseEstimate | None, truth: Mapping[str, Any] | None = None) -> None:
         """A frame the estimator consumed, its paired attitude, its estimate, the truth."""
-        self._guard(self.writer.write_frame, t_capture_s, image)
+        # A copy: the caller may reuse its buffer before the background write.
+        self._guard(self.writer.write_frame, t_capture_s,
+                    image.copy() if self._queue is not None else image)
         if attitude is not None:
             self._guard(self.writer.write_attitude, Attitude(t_capture_s, attitude.roll_rad,
                                                              attitude.pitch_rad))
@@ -94,7 +127,12 @@ class FlightRecorder:
         self._guard(self.writer.write_event, max(t_s, 0.0), f"{source}: {text}")
 
     def close(self) -> None:
-        """Close the log (writes its index; idempotent)."""
+        """Write what is queued, then close the log (writes its index; idempotent)."""
+        if self._thread is not None and self._queue is not None:
+            self._queue.put(None)
+            self._thread.join()
+            self._thread = None
+            self._queue = None
         try:
             self.writer.close()
         except (FlightLogError, OSError) as exc:
