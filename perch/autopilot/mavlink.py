@@ -97,9 +97,11 @@ from perch.autopilot.frames import (
     TYPE_MASK_VELOCITY_YAW_RATE,
     attitude_from_mavlink,
     body_ned_velocity_from_setpoint,
+    enu_from_ned,
     landing_target_body_frd,
     landing_target_local_ned,
     stabilized_velocity_from_ned,
+    yaw_enu_from_ned,
     yaw_rate_flu_from_ned,
 )
 from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
@@ -121,6 +123,7 @@ __all__ = [
     "ConnectionSpec",
     "EventKind",
     "LinkLost",
+    "LocalPose",
     "MavlinkAutopilot",
     "MavlinkConfig",
     "UnsupportedVehicle",
@@ -195,6 +198,29 @@ class CommandRefused(AutopilotError):
         self.detail = detail
         why = f" ({detail})" if detail else ""
         super().__init__(f"{command_name} refused by the autopilot: {result_name}{why}")
+
+
+@dataclass(frozen=True)
+class LocalPose:
+    """The vehicle's own estimate of where it is (``LOCAL_POSITION_NED`` + ``ATTITUDE``
+    heading), in ENU relative to its EKF origin (normally home, where it armed).
+
+    t_s : the position sample's time (``time_boot_ms``) on the adapter clock (s).
+    x_e_m, y_n_m, z_u_m : east, north, up of the EKF origin (m).
+    vx_e_m_s, vy_n_m_s, vz_u_m_s : velocity east, north, up (m/s).
+    yaw_enu_rad : heading, counter-clockwise from east (rad), from the newest ATTITUDE.
+    yaw_rate_rad_s : about up, + counter-clockwise (rad/s), from the newest ATTITUDE.
+    """
+
+    t_s: float
+    x_e_m: float
+    y_n_m: float
+    z_u_m: float
+    vx_e_m_s: float
+    vy_n_m_s: float
+    vz_u_m_s: float
+    yaw_enu_rad: float
+    yaw_rate_rad_s: float
 
 
 class LinkLost(AutopilotError):
@@ -466,6 +492,8 @@ class MavlinkAutopilot:
         self._yaw_ned: float | None = None
         self._yawspeed: float | None = None
         self._local_ned: tuple[float, float, float, float, float, float] | None = None
+        self._local_boot_s: float | None = None
+        self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._home_down_m: float | None = None
         self._last_statustext = ""
         self._first_heartbeat: Any = None
@@ -654,6 +682,12 @@ class MavlinkAutopilot:
             with self._lock:
                 self._local_ned = (float(msg.x), float(msg.y), float(msg.z),
                                    float(msg.vx), float(msg.vy), float(msg.vz))
+                self._local_boot_s = msg.time_boot_ms * 1e-3
+        elif kind == "SYS_STATUS":
+            with self._lock:
+                self._sys_status = (int(msg.onboard_control_sensors_present),
+                                    int(msg.onboard_control_sensors_enabled),
+                                    int(msg.onboard_control_sensors_health))
         elif kind == "EXTENDED_SYS_STATE":
             with self._lock:
                 self._landed_state = int(msg.landed_state)
@@ -781,6 +815,45 @@ class MavlinkAutopilot:
             a = self._attitudes[-1]
             return Attitude(t_s=self._local_from_boot(a.t_s), roll_rad=a.roll_rad,
                             pitch_rad=a.pitch_rad)
+
+    def local_pose(self) -> LocalPose | None:
+        """The newest ``LOCAL_POSITION_NED`` with the newest ``ATTITUDE`` heading, in ENU
+        (:func:`~perch.autopilot.frames.enu_from_ned`,
+        :func:`~perch.autopilot.frames.yaw_enu_from_ned`); None before both arrived.
+        It is the autopilot's estimate (EKF), not the truth."""
+        with self._lock:
+            if self._local_ned is None or self._local_boot_s is None or self._yaw_ned is None:
+                return None
+            n, e, d, vn, ve, vd = self._local_ned
+            x, y, z = enu_from_ned(n, e, d)
+            vx, vy, vz = enu_from_ned(vn, ve, vd)
+            return LocalPose(t_s=self._local_from_boot(self._local_boot_s), x_e_m=x, y_n_m=y,
+                             z_u_m=z, vx_e_m_s=vx, vy_n_m_s=vy, vz_u_m_s=vz,
+                             yaw_enu_rad=yaw_enu_from_ned(self._yaw_ned),
+                             yaw_rate_rad_s=yaw_rate_flu_from_ned(self._yawspeed or 0.0))
+
+    @property
+    def prearm_ok(self) -> bool | None:
+        """Whether the autopilot says it can arm, as ground stations read it: ``SYS_STATUS``
+        ``onboard_control_sensors_health & MAV_SYS_STATUS_PREARM_CHECK`` (ArduPilot's
+        ``GCS::update_sensor_status_flags``: always present, enabled when any arming check
+        is, healthy when armed or the pre-arm checks pass; MAVSDK reads ``armable`` the
+        same way). True also when the bit is not enabled (no checks); None before any
+        ``SYS_STATUS`` arrived (request it with :meth:`set_message_interval`)."""
+        bit = int(mavlink.MAV_SYS_STATUS_PREARM_CHECK)
+        with self._lock:
+            if self._sys_status is None:
+                return None
+            _, enabled, health = self._sys_status
+        return bool(health & bit) or not enabled & bit
+
+    def set_message_interval(self, msg_id: int, rate_hz: float) -> None:
+        """Ask for the message ``msg_id`` (a ``MAVLINK_MSG_ID_*``) at ``rate_hz``
+        (``MAV_CMD_SET_MESSAGE_INTERVAL``); :class:`CommandRefused` if the autopilot
+        cannot stream it."""
+        if not (math.isfinite(rate_hz) and rate_hz > 0):
+            raise ValueError(f"rate_hz must be a finite number > 0, got {rate_hz!r}")
+        self._command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, int(msg_id), 1e6 / rate_hz)
 
     @property
     def mode(self) -> str:

@@ -4,7 +4,9 @@
 shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
 ``runs/<scenario>-<seed>/`` unless ``--out`` says otherwise (files:
 ``docs/simulator.md``); ``--ground-station`` flies it in real time from the web
-ground station instead (``docs/groundstation.md``). Exit status: 0 when the run
+ground station instead (``docs/groundstation.md``); ``--vehicle external --connect URL``
+lets an external MAVLink vehicle (ArduPilot SITL) fly it while perch simulates the robot
+and the camera (``docs/mavlink.md``, :mod:`perch.flight.external`). Exit status: 0 when the run
 completed (whatever its metrics), 2 for a bad scenario or option.
 """
 
@@ -40,6 +42,12 @@ def register(subparsers: Any) -> None:
                         "the simulated multirotor behind an ArduCopter-like MAVLink endpoint, "
                         "flown by perch's MAVLink adapter over UDP on loopback "
                         "(docs/mavlink.md)")
+    p.add_argument("--vehicle", choices=("sim", "external"), default="sim",
+                   help="sim: perch's simulated multirotor (default); external: the vehicle on "
+                        "--connect (ArduPilot SITL) flies, perch simulates the robot and "
+                        "renders the camera from its reported pose (docs/mavlink.md)")
+    p.add_argument("--connect", default=None, metavar="URL",
+                   help="--vehicle external: its MAVLink connection (SITL: tcp:127.0.0.1:5760)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     gs = p.add_argument_group("ground station (docs/groundstation.md)")
     gs.add_argument("--ground-station", action="store_true",
@@ -78,6 +86,21 @@ def _summary(metrics: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _vehicle_refusal(args: argparse.Namespace) -> str:
+    """Why ``--vehicle``/``--connect`` cannot go with the other options ("" if they can)."""
+    if args.vehicle != "external":
+        return "--connect is for --vehicle external" if args.connect is not None else ""
+    if not args.connect:
+        return "--vehicle external needs --connect URL (ArduPilot SITL: tcp:127.0.0.1:5760)"
+    if args.ground_station:
+        return "--vehicle external runs a scenario in batch; --ground-station flies perch's " \
+               "own simulated vehicle"
+    if args.autopilot != "sim":
+        return "--vehicle external is always flown over MAVLink; --autopilot is for perch's " \
+               "own simulated vehicle"
+    return ""
+
+
 def run(args: argparse.Namespace) -> int:
     if args.list:
         for name, description in list_scenarios():
@@ -94,6 +117,10 @@ def run(args: argparse.Namespace) -> int:
     if args.ground_station and args.autopilot != "sim":
         print("perch sim: --ground-station flies with the simulator's own adapter; "
               "--autopilot mavlink is for batch runs", file=sys.stderr)
+        return 2
+    refusal = _vehicle_refusal(args)
+    if refusal:
+        print(f"perch sim: {refusal}", file=sys.stderr)
         return 2
     if args.ground_station:
         if not (args.speedup > 0 and args.speedup < float("inf")):
@@ -128,8 +155,16 @@ def run(args: argparse.Namespace) -> int:
         return 2
     video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
     try:
-        result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video,
-                              camera=camera, recorder=recorder, autopilot=args.autopilot)
+        if args.vehicle == "external":
+            from perch.flight.external import run_external
+
+            result = run_external(scenario, args.connect, seed, progress=not args.quiet,
+                                  on_frame=video, camera=camera, recorder=recorder,
+                                  on_progress=lambda text: print(f"perch sim: {text}",
+                                                                 file=sys.stderr, flush=True))
+        else:
+            result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video,
+                                  camera=camera, recorder=recorder, autopilot=args.autopilot)
     except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
         print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
         return 2

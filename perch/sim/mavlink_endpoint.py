@@ -30,8 +30,13 @@ Commands in Guided Mode"; see ``docs/mavlink.md``):
 - The velocity target is held for ``guid_timeout_s`` of vehicle time
   (``GUID_TIMEOUT``, default 3 s), then the vehicle stops.
 - ``ATTITUDE`` (the multirotor's reported attitude, stamped with its sample time),
-  ``LOCAL_POSITION_NED`` (relative to where the vehicle started, the EKF origin)
-  and ``EXTENDED_SYS_STATE`` (landed state) at the requested intervals.
+  ``LOCAL_POSITION_NED`` (relative to where the vehicle started, the EKF origin),
+  ``EXTENDED_SYS_STATE`` (landed state) and ``SYS_STATUS`` at the requested
+  intervals. ``SYS_STATUS`` carries the pre-arm bit as ArduPilot's
+  ``GCS::update_sensor_status_flags`` does: ``MAV_SYS_STATUS_PREARM_CHECK``
+  present and enabled, healthy once armed or past ``prearm_ready_after_s`` (the
+  other sensor bits are not simulated: AHRS, gyro, accelerometer, barometer and
+  GPS are reported present, enabled and healthy).
 - ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
 
 Modes the pilot's radio could select (:meth:`MavlinkSimEndpoint.pilot_set_mode`)
@@ -90,7 +95,12 @@ _STREAMABLE = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE: "ATTITUDE",
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
 }
+#: SYS_STATUS sensors reported present, enabled and healthy (not simulated further).
+_SENSORS = (mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 #: ``SET_MESSAGE_INTERVAL`` with interval 0 ("default rate"): this rate.
 _DEFAULT_STREAM_HZ = 4.0
 _MASK_POS = 0x007
@@ -596,3 +606,10 @@ class MavlinkSimEndpoint:
             }[v.mode]
             self._send(mav.extended_sys_state_send, mavlink.MAV_VTOL_STATE_UNDEFINED,
                        landed_state)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            ready = self._armed or self.t_s >= self.config.prearm_ready_after_s
+            present = enabled = _SENSORS | prearm
+            health = _SENSORS | (prearm if ready else 0)
+            self._send(mav.sys_status_send, present, enabled, health, 0, 12600, -1, -1,
+                       0, 0, 0, 0, 0, 0)

@@ -426,10 +426,19 @@ class _Loop:
 
     # -- events ------------------------------------------------------------------------------------
 
+    def now_s(self) -> float:
+        """The loop's time now (the world's; perch.flight.external: the vehicle's)."""
+        return self.world.t_s
+
+    def climbed(self) -> bool:
+        """The take-off climb is over (what REACHED needs besides the height)."""
+        return self.world.vehicle.mode is FlightMode.GUIDED
+
     def event(self, source: str, text: str) -> None:
-        self.events.append(SimEvent(self.world.t_s, source, text))
+        t = self.now_s()
+        self.events.append(SimEvent(t, source, text))
         if self.recorder is not None:
-            self.recorder.event(self.world.t_s, source, text)
+            self.recorder.event(t, source, text)
 
     # -- camera and estimator ------------------------------------------------------------------
 
@@ -530,7 +539,7 @@ class _Loop:
             return (self._robot_started and robot.done and abs(robot.speed_m_s) < 1e-3
                     and abs(robot.yaw_rate_rad_s) < 1e-3)
         return self.reached_since is not None and \
-            self.world.t_s - self.reached_since >= self.scenario.reach.dwell_s - _EPS_S
+            self.now_s() - self.reached_since >= self.scenario.reach.dwell_s - _EPS_S
 
     def update_reached(self, t: float, status: VehicleStatus) -> None:
         """Track whether the last TakeOff / GoTo target holds (what REACHED waits for)."""
@@ -542,7 +551,7 @@ class _Loop:
         elif isinstance(target, TakeOff):
             ok = (status.in_air and status.altitude_m is not None
                   and abs(status.altitude_m - target.height_m) <= reach.z_m
-                  and self.world.vehicle.mode is FlightMode.GUIDED)
+                  and self.climbed())
         elif isinstance(target, GoTo) and self.newest is not None \
                 and t - self.newest.t_s <= 0.5:
             u, sp = self.newest.uav_in_pattern, target.setpoint
