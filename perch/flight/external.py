@@ -101,12 +101,11 @@ from perch.sim.runner import (
     FrameRecord,
     SimResult,
     Table,
-    _ground_under,
     _Loop,
-    _project_w,
     _T_w_b,
     _T_w_p,
     compute_metrics,
+    image_motion_px,
 )
 from perch.sim.scenario import Scenario, Trigger
 
@@ -457,24 +456,8 @@ class _ExternalLoop(_Loop):
         """Image motion (px) over the exposure of the pattern centre (or the ground under
         the camera), from the reported poses at ``t - exposure`` and ``t``."""
         T_w_b_then, _ = self._T_w_b_at(t - exposure_s)
-        T_b_c = self.camera.T_b_c
-        T_w_c, T_w_c_then = T_w_b @ T_b_c, T_w_b_then @ T_b_c
-        point = T_w_p[:3, 3]
-        now = _project_w(self.camera, T_w_c, point)
-        robot = self.world.robot
-        if now is not None and 0 <= now[0] < self.camera.width_px \
-                and 0 <= now[1] < self.camera.height_px:
-            vx, vy = robot.point_velocity_w(float(point[0]), float(point[1]))
-            point_then = point - exposure_s * np.array([vx, vy, 0.0])
-        else:
-            point = _ground_under(T_w_c)
-            now = _project_w(self.camera, T_w_c, point)
-            point_then = point
-        then = _project_w(self.camera, T_w_c_then, point_then)
-        if now is None or then is None:
-            return (0.0, 0.0)
-        d = now - then
-        return (float(d[0]), float(d[1]))
+        return image_motion_px(self.camera, self.world.robot, T_w_b, T_w_b_then, T_w_p,
+                               exposure_s)
 
     # -- records ---------------------------------------------------------------------------------
 

@@ -295,6 +295,33 @@ def _ground_under(T_w_c: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.asarray(origin + min(distance, 50.0) * axis)
 
 
+def image_motion_px(camera: CameraModel, robot: Robot, T_w_b: NDArray[np.float64],
+                    T_w_b_then: NDArray[np.float64], T_w_p: NDArray[np.float64],
+                    exposure_s: float) -> tuple[float, float]:
+    """Image motion (px) over an exposure, for the motion blur.
+
+    The motion of the pattern centre (moving with the robot) between the body
+    poses ``T_w_b_then`` (exposure start) and ``T_w_b`` (its end); of the ground
+    under the camera when the pattern is out of view. (0, 0) if not projectable.
+    """
+    T_b_c = camera.T_b_c
+    T_w_c, T_w_c_then = T_w_b @ T_b_c, T_w_b_then @ T_b_c
+    point = T_w_p[:3, 3]
+    now = _project_w(camera, T_w_c, point)
+    if now is not None and 0 <= now[0] < camera.width_px and 0 <= now[1] < camera.height_px:
+        vx, vy = robot.point_velocity_w(float(point[0]), float(point[1]))
+        point_then = point - exposure_s * np.array([vx, vy, 0.0])
+    else:
+        point = _ground_under(T_w_c)
+        now = _project_w(camera, T_w_c, point)
+        point_then = point
+    then = _project_w(camera, T_w_c_then, point_then)
+    if now is None or then is None:
+        return (0.0, 0.0)
+    d = now - then
+    return (float(d[0]), float(d[1]))
+
+
 class _NoiseBank:
     """Additive Gaussian sensor noise, fast: a few pre-drawn noise fields a little larger
     than the image, of which each frame takes one at a random shift (one OpenCV add per
@@ -472,32 +499,14 @@ class _Loop:
 
     def blur_px(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                 exposure_s: float) -> tuple[float, float]:
-        """Image motion (px) of the pattern centre (or of the ground under the camera when
-        the pattern is out of view) over the exposure, from the vehicle's velocity and
-        angular rates and the robot's velocity."""
+        """Image motion (px) over the exposure (:func:`image_motion_px`), the pose at the
+        exposure's start extrapolated from the vehicle's velocity and angular rates."""
         s = self.world.vehicle.state
         e = exposure_s
         T_w_b_then = _T_w_b(s.yaw_rad - s.yaw_rate_rad_s * e, s.pitch_rad - s.pitch_rate_rad_s * e,
                             s.roll_rad - s.roll_rate_rad_s * e,
                             np.asarray(s.position_w) - e * np.asarray(s.velocity_w))
-        T_b_c = self.camera.T_b_c
-        T_w_c, T_w_c_then = T_w_b @ T_b_c, T_w_b_then @ T_b_c
-        point = T_w_p[:3, 3]
-        now = _project_w(self.camera, T_w_c, point)
-        robot = self.world.robot
-        if now is not None and 0 <= now[0] < self.camera.width_px \
-                and 0 <= now[1] < self.camera.height_px:
-            vx, vy = robot.point_velocity_w(float(point[0]), float(point[1]))
-            point_then = point - e * np.array([vx, vy, 0.0])
-        else:
-            point = _ground_under(T_w_c)
-            now = _project_w(self.camera, T_w_c, point)
-            point_then = point
-        then = _project_w(self.camera, T_w_c_then, point_then)
-        if now is None or then is None:
-            return (0.0, 0.0)
-        d = now - then
-        return (float(d[0]), float(d[1]))
+        return image_motion_px(self.camera, self.world.robot, T_w_b, T_w_b_then, T_w_p, e)
 
     def deliver(self, t: float) -> None:
         """Run the estimator on every frame whose estimate is due by ``t``."""
