@@ -103,7 +103,6 @@ from perch.sim.runner import (
     Table,
     _Loop,
     _T_w_b,
-    _T_w_p,
     compute_metrics,
     image_motion_px,
 )
@@ -423,36 +422,13 @@ class _ExternalLoop(_Loop):
 
     # -- camera ----------------------------------------------------------------------------------
 
-    def capture(self, t: float) -> None:
-        """As the runner's: the frame consumed (and rendered) only if the estimator takes it;
-        rendered from the reported pose at ``t``."""
-        if self.est_free_t >= t + self.frame_period_s - _EPS_S:
-            return
-        start = max(t, self.est_free_t)
-        self.est_free_t = start + self.busy_s
-        deliver = start + self.scenario.estimator.delay_s
+    def camera_pose(self, t: float) -> tuple[NDArray[np.float64], RelativePose]:
+        """Frames are rendered from the reported pose at ``t`` (and scored against it)."""
         T_w_b, pose = self._T_w_b_at(t)
-        truth = _in_pattern(self.world.robot, pose)
-        t0 = time.perf_counter()
-        image, blur = self._render(t, T_w_b)
-        self.timing["render"] += time.perf_counter() - t0
-        self.jobs.append((deliver, t, image, truth, blur))
+        return T_w_b, _in_pattern(self.world.robot, pose)
 
-    def _render(self, t: float, T_w_b: NDArray[np.float64]) -> tuple[NDArray[np.uint8], float]:
-        cam = self.scenario.camera
-        if self.renderer is None:
-            return np.zeros((self.camera.height_px, self.camera.width_px), np.uint8), 0.0
-        T_w_p = _T_w_p(self.world.robot)
-        blur = (0.0, 0.0)
-        if cam.motion_blur and cam.exposure_s > 0:
-            blur = self._blur(t, T_w_b, T_w_p, cam.exposure_s)
-        image = self.renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur)
-        if self.noise is not None:
-            image = self.noise.add(image, self.image_rng)
-        return image, math.hypot(*blur)
-
-    def _blur(self, t: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
-              exposure_s: float) -> tuple[float, float]:
+    def blur_px(self, t: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
+                exposure_s: float) -> tuple[float, float]:
         """Image motion (px) over the exposure of the pattern centre (or the ground under
         the camera), from the reported poses at ``t - exposure`` and ``t``."""
         T_w_b_then, _ = self._T_w_b_at(t - exposure_s)

@@ -476,31 +476,40 @@ class _Loop:
         start = max(t, self.est_free_t)
         self.est_free_t = start + self.busy_s
         deliver = start + self.scenario.estimator.delay_s
-        truth = _uav_in_pattern(self.world)
+        T_w_b, truth = self.camera_pose(t)
         t0 = time.perf_counter()
-        image, blur = self.render_frame()
+        image, blur = self.render_frame(t, T_w_b)
         self.timing["render"] += time.perf_counter() - t0
         self.jobs.append((deliver, t, image, truth, blur))
 
-    def render_frame(self) -> tuple[NDArray[np.uint8], float]:
-        cam = self.scenario.camera
+    def camera_pose(self, t: float) -> tuple[NDArray[np.float64], RelativePose]:
+        """``T_w_b`` to render the frame at ``t`` from, and the UAV in ``p`` then (the truth
+        the frame is scored against): the simulated vehicle's state now."""
         st = self.world.vehicle.state
-        T_w_b = _T_w_b(st.yaw_rad, st.pitch_rad, st.roll_rad, st.position_w)
-        T_w_p = _T_w_p(self.world.robot)
+        return (_T_w_b(st.yaw_rad, st.pitch_rad, st.roll_rad, st.position_w),
+                _uav_in_pattern(self.world))
+
+    def render_frame(self, t: float,
+                     T_w_b: NDArray[np.float64]) -> tuple[NDArray[np.uint8], float]:
+        """The camera image from ``T_w_b`` at ``t`` (blurred, noisy as the scenario says)
+        and its image motion (px); black without a renderer."""
+        cam = self.scenario.camera
         if self.renderer is None:
             return np.zeros((self.camera.height_px, self.camera.width_px), np.uint8), 0.0
+        T_w_p = _T_w_p(self.world.robot)
         blur = (0.0, 0.0)
         if cam.motion_blur and cam.exposure_s > 0:
-            blur = self.blur_px(T_w_b, T_w_p, cam.exposure_s)
+            blur = self.blur_px(t, T_w_b, T_w_p, cam.exposure_s)
         image = self.renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur)
         if self.noise is not None:
             image = self.noise.add(image, self.image_rng)
         return image, math.hypot(*blur)
 
-    def blur_px(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
+    def blur_px(self, t: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                 exposure_s: float) -> tuple[float, float]:
-        """Image motion (px) over the exposure (:func:`image_motion_px`), the pose at the
-        exposure's start extrapolated from the vehicle's velocity and angular rates."""
+        """Image motion (px) over the exposure ending at ``t`` (:func:`image_motion_px`), the
+        pose at the exposure's start extrapolated from the vehicle's velocity and angular
+        rates."""
         s = self.world.vehicle.state
         e = exposure_s
         T_w_b_then = _T_w_b(s.yaw_rad - s.yaw_rate_rad_s * e, s.pitch_rad - s.pitch_rate_rad_s * e,
