@@ -86,16 +86,11 @@ from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
 from perch.geometry import wrap_angle
 from perch.messages import RelativePose
-from perch.mission.commands import GoTo
-from perch.mission.types import Action as ControllerAction
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.robot import Robot
 from perch.sim.runner import (
-    _DETECTION_WINDOW_HEIGHT_M,
     _EPS_S,
-    _MOVING_M_S,
-    _MOVING_RAD_S,
     FRAME_COLUMNS,
     LOG_COLUMNS,
     FrameRecord,
@@ -450,35 +445,12 @@ class _ExternalLoop(_Loop):
             self.event("world", f"touchdown at {truth.x_m:+.3f}, {truth.y_m:+.3f} m from the "
                                 f"pattern origin (the autopilot's estimate), "
                                 f"{'on' if self.touchdown[3] else 'off'} the platform")
-        if not self.window_open and self.window_start is None and status.in_air \
-                and truth.z_m >= _DETECTION_WINDOW_HEIGHT_M:
-            self.window_open = True
-            self.window_start = t
-        sp = out.setpoint if out.action is ControllerAction.SEND_VELOCITY else None
-        goto = self.last_command.setpoint if isinstance(self.last_command, GoTo) else None
-        est = self.newest
-        u = est.uav_in_pattern if est is not None else None
-        moving = abs(robot.speed_m_s) > _MOVING_M_S or abs(robot.yaw_rate_rad_s) > _MOVING_RAD_S
         att = status.attitude
-        self.rows.append((
-            t, self.phase, out.mode.value, out.state, out.action.value, self.ap.mode,
-            None if sp is None else sp.vx_m_s, None if sp is None else sp.vy_m_s,
-            None if sp is None else sp.vz_m_s, None if sp is None else sp.wz_rad_s,
-            None if goto is None else goto.x_m, None if goto is None else goto.y_m,
-            None if goto is None else goto.z_m, None if goto is None else goto.yaw_rad,
-            truth.x_m, truth.y_m, truth.z_m, truth.yaw_rad,
-            None if est is None else est.t_s,
-            None if u is None else u.x_m, None if u is None else u.y_m,
-            None if u is None else u.z_m, None if u is None else u.yaw_rad,
-            None if est is None else t - est.t_s,
-            pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s, pose.vz_m_s,
-            None if att is None else att.roll_rad, None if att is None else att.pitch_rad,
-            status.altitude_m,
-            robot.state.x_m, robot.state.y_m, robot.heading_rad, robot.speed_m_s,
-            robot.yaw_rate_rad_s, None, None, None,
-            float(moving and goto is not None and status.in_air
-                  and self.land_command_t is None),
-        ))
+        self.append_row(t, out, status, truth, self.ap.mode,
+                        (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s,
+                         pose.vz_m_s, None if att is None else att.roll_rad,
+                         None if att is None else att.pitch_rad),
+                        (None, None, None))
 
     # -- run -------------------------------------------------------------------------------------
 

@@ -324,9 +324,15 @@ def image_motion_px(camera: CameraModel, robot: Robot, T_w_b: NDArray[np.float64
 
 class _NoiseBank:
     """Additive Gaussian sensor noise, fast: a few pre-drawn noise fields a little larger
-    than the image, of which each frame takes one at a random shift (one OpenCV add per
-    frame instead of drawing 400 000 normals). Fields and shifts come from ``rng``, so
-    runs stay deterministic; frames are independent as far as a detector can tell.
+    than the image, of which each frame takes one at a random shift (two saturating
+    8-bit OpenCV operations per frame instead of drawing 400 000 normals). Fields and
+    shifts come from ``rng``, so runs stay deterministic; frames are independent as far
+    as a detector can tell.
+
+    The noise is kept rounded to whole gray levels and split into its positive and
+    negative parts (at most one of them is non-zero at a pixel), so that
+    ``image + positive - negative`` with OpenCV's saturation is exactly the rounded,
+    saturated ``image + noise``.
 
     sigma : standard deviation, gray levels; the result saturates at 0 and 255.
     """
@@ -335,15 +341,18 @@ class _NoiseBank:
                  rng: np.random.Generator, fields: int = 4, margin_px: int = 64) -> None:
         self.shape = (height_px, width_px)
         self.margin = margin_px
-        self.fields = (rng.standard_normal((fields, height_px + margin_px, width_px + margin_px),
-                                           dtype=np.float32) * np.float32(sigma))
+        noise = np.rint(rng.standard_normal((fields, height_px + margin_px,
+                                             width_px + margin_px)) * sigma)
+        noise = np.clip(noise, -255, 255)
+        self.positive = np.maximum(noise, 0).astype(np.uint8)
+        self.negative = np.maximum(-noise, 0).astype(np.uint8)
 
     def add(self, image: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
-        k, dy, dx = (int(v) for v in rng.integers(0, (len(self.fields), self.margin,
+        k, dy, dx = (int(v) for v in rng.integers(0, (len(self.positive), self.margin,
                                                       self.margin)))
         h, w = self.shape
-        noise = self.fields[k, dy:dy + h, dx:dx + w]
-        return np.asarray(cv2.addWeighted(image, 1.0, noise, 1.0, 0.0, dtype=cv2.CV_8U),
+        brighter = cv2.add(image, self.positive[k, dy:dy + h, dx:dx + w])
+        return np.asarray(cv2.subtract(brighter, self.negative[k, dy:dy + h, dx:dx + w]),
                           dtype=np.uint8)
 
 
@@ -695,23 +704,30 @@ class _Loop:
         self.applied = self.flight.apply(out)
 
     def record(self, t: float, out: ControllerOutput, status: VehicleStatus) -> None:
-        world = self.world
-        vehicle = world.vehicle
-        s = vehicle.state
-        truth = _uav_in_pattern(world)
+        s = self.world.vehicle.state
+        self.append_row(t, out, status, _uav_in_pattern(self.world), s.mode.value,
+                        (*s.position_w, s.yaw_rad, *s.velocity_w, s.roll_rad, s.pitch_rad),
+                        self.world.wind.velocity_w)
+
+    def append_row(self, t: float, out: ControllerOutput, status: VehicleStatus,
+                   truth: RelativePose, vehicle_mode: str, vehicle: tuple[float | None, ...],
+                   wind_w: tuple[float | None, ...]) -> None:
+        """One :data:`LOG_COLUMNS` row for the control step at ``t`` (and the detection
+        window opened on reaching its height): ``truth`` the UAV in ``p``, ``vehicle``
+        the ``uav_*`` columns (x, y, z, yaw, vx, vy, vz, roll, pitch in ``w``), ``wind_w``
+        the ``wind_*`` ones."""
         if not self.window_open and self.window_start is None and status.in_air \
                 and truth.z_m >= _DETECTION_WINDOW_HEIGHT_M:
             self.window_open = True
             self.window_start = t
-        robot = world.robot
+        robot = self.world.robot
         sp = out.setpoint if out.action is ControllerAction.SEND_VELOCITY else None
         goto = self.last_command.setpoint if isinstance(self.last_command, GoTo) else None
         est = self.newest
         u = est.uav_in_pattern if est is not None else None
         moving = abs(robot.speed_m_s) > _MOVING_M_S or abs(robot.yaw_rate_rad_s) > _MOVING_RAD_S
-        wind = world.wind.velocity_w
         self.rows.append((
-            t, self.phase, out.mode.value, out.state, out.action.value, s.mode.value,
+            t, self.phase, out.mode.value, out.state, out.action.value, vehicle_mode,
             None if sp is None else sp.vx_m_s, None if sp is None else sp.vy_m_s,
             None if sp is None else sp.vz_m_s, None if sp is None else sp.wz_rad_s,
             None if goto is None else goto.x_m, None if goto is None else goto.y_m,
@@ -721,10 +737,10 @@ class _Loop:
             None if u is None else u.x_m, None if u is None else u.y_m,
             None if u is None else u.z_m, None if u is None else u.yaw_rad,
             None if est is None else t - est.t_s,
-            *s.position_w, s.yaw_rad, *s.velocity_w, s.roll_rad, s.pitch_rad,
+            *vehicle,
             status.altitude_m,
             robot.state.x_m, robot.state.y_m, robot.heading_rad, robot.speed_m_s,
-            robot.yaw_rate_rad_s, *wind,
+            robot.yaw_rate_rad_s, *wind_w,
             float(moving and goto is not None and status.in_air
                   and self.land_command_t is None),
         ))
