@@ -148,8 +148,3 @@ class MavlinkLoopback:
     def take_control(self) -> None:
         """Put the (flying) vehicle in GUIDED under perch's control, stepping meanwhile."""
         self.while_stepping(self.autopilot.take_control)
-
-    @property
-    def vehicle_time_s(self) -> float:
-        """The endpoint's vehicle time (s), the world's."""
-        return self.endpoint.t_s

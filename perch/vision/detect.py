@@ -113,12 +113,6 @@ class MarkerDetection:
         """Area of the corner quadrilateral, square pixels."""
         return float(cv2.contourArea(self.corners_px.astype(np.float32)))
 
-    @property
-    def side_px(self) -> float:
-        """Mean side length, pixels."""
-        d = self.corners_px - np.roll(self.corners_px, -1, axis=0)
-        return float(np.linalg.norm(d, axis=1).mean())
-
 
 @dataclass(frozen=True)
 class Detections:
