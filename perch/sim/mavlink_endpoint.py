@@ -73,6 +73,7 @@ from perch.autopilot.frames import (
     ned_velocity_from_body_ned,
     yaw_enu_from_ned,
     yaw_ned_from_enu,
+    yaw_rate_ned_from_flu,
 )
 from perch.autopilot.mavlink import ARDUCOPTER_MODES, mavutil, parse_connection
 from perch.geometry import wrap_angle
@@ -589,7 +590,7 @@ class MavlinkSimEndpoint:
             # FLU -> aerospace: roll kept, pitch negated; heading and yaw rate clockwise.
             self._send(mav.attitude_send, self._boot_ms(att.t_s), att.roll_rad,
                        -att.pitch_rad, yaw_ned_from_enu(st.yaw_rad), st.roll_rate_rad_s,
-                       -st.pitch_rate_rad_s, -st.yaw_rate_rad_s)
+                       -st.pitch_rate_rad_s, yaw_rate_ned_from_flu(st.yaw_rate_rad_s))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             st = v.state
             x, y, z = st.position_w
