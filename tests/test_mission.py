@@ -69,6 +69,7 @@ class Plant:
     detector_hz: float = 14.0
     latency_s: float = 0.08
     attitude_ok: bool = True
+    drift_w: np.ndarray = field(default_factory=lambda: np.zeros(2))  # a gust's push, m/s
     _next_capture: float = 0.0
     _queue: list[PoseEstimate] = field(default_factory=list)
 
@@ -89,7 +90,9 @@ class Plant:
                 and abs(p.y_m) <= h * math.tan(HALF_FOV_Y))
 
     def status(self) -> VehicleStatus:
-        v = self.v_s
+        c, s = math.cos(self.uav_w[3]), math.sin(self.uav_w[3])
+        d = self.drift_w if not self.landed else np.zeros(2)
+        v = self.v_s + np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], 0.0, 0.0])
         return VehicleStatus(
             t_s=self.t_s, armed=not self.landed, in_air=not self.landed, landed=self.landed,
             guided=self.ap_mode != "land",
@@ -124,7 +127,9 @@ class Plant:
         for _ in range(n):
             c, s = math.cos(self.uav_w[3]), math.sin(self.uav_w[3])
             v = self.v_s
-            self.uav_w += h * np.array([c * v[0] - s * v[1], s * v[0] + c * v[1], v[2], v[3]])
+            d = self.drift_w if self.ap_mode != "ground" else np.zeros(2)
+            self.uav_w += h * np.array([c * v[0] - s * v[1] + d[0], s * v[0] + c * v[1] + d[1],
+                                        v[2], v[3]])
             c, s = math.cos(self.pattern_w[3]), math.sin(self.pattern_w[3])
             r = self.robot_v_p
             self.pattern_w += h * np.array([c * r[0] - s * r[1], s * r[0] + c * r[1], 0.0, r[2]])
@@ -228,6 +233,9 @@ def test_default_config_is_valid_and_round_trips() -> None:
     ({"search_height_m": 5.0}, "search_height_m"),
     ({"descent_xy_max_m": 0.05}, "descent_xy_max_m"),
     ({"land_x_m": 11.0}, "land_x_m"),
+    ({"land_gain_schedule": "yes"}, "land_gain_schedule"),
+    ({"land_kp_xy_per_s": 0.0}, "land_kp_xy_per_s"),
+    ({"final_xy_max_m": float("inf")}, "final_xy_max_m"),
     ({"no_such_threshold": 1.0}, "no_such_threshold"),
 ])
 def test_config_refuses_impossible_values_naming_the_field(data: dict[str, object],
@@ -599,6 +607,71 @@ def test_final_phase_timeout_without_touchdown_fails_the_attempt() -> None:
     assert any("final_timeout_s" in e for e in log.events)
     k = log.first("land_final")
     assert log.outputs[-1].t_s - log.outputs[k].t_s > MissionConfig().final_timeout_s
+
+
+def _final(config: MissionConfig | None = None) -> tuple[HighLevelController, Plant, Log]:
+    ctrl, plant, log = _descending(config)
+    log = fly(ctrl, plant, 15.0, until="land_final", log=log)
+    assert ctrl.state == "land_final"
+    return ctrl, plant, log
+
+
+def test_landing_flies_stiffer_horizontal_gains_and_goto_flies_table_2() -> None:
+    table2 = HighLevelController().gains
+    ctrl, plant = airborne(at=P_A)
+    assert ctrl.gains == table2  # goto: the generator's defaults (Table 2)
+    assert math.isclose(table2[0][0], 0.4) and math.isclose(table2[1][0], 0.14)
+    fly(ctrl, plant, 0.2, {0.0: Land()})
+    cfg = MissionConfig()
+    kp, ki = ctrl.gains
+    assert kp[:2] == (cfg.land_kp_xy_per_s,) * 2 and ki[:2] == (cfg.land_ki_xy_per_s2,) * 2
+    assert kp[2:] == table2[0][2:] and ki[2:] == table2[1][2:]  # z and yaw untouched
+    fly(ctrl, plant, 0.2, {0.0: GoTo(P_A)})  # landing cancelled: back to Table 2
+    assert ctrl.state == "goto" and ctrl.gains == table2
+    off, off_plant = airborne(MissionConfig(land_gain_schedule=False), at=P_A)
+    fly(off, off_plant, 0.2, {0.0: Land()})
+    assert off.gains == table2
+
+
+def _gust(ctrl: HighLevelController, plant: Plant, drift_w: tuple[float, float],
+          duration_s: float, log: Log | None = None) -> Log:
+    """Push the UAV over ground (the autopilot measures it) for ``duration_s``."""
+    plant.drift_w = np.array(drift_w, dtype=float)
+    log = fly(ctrl, plant, duration_s, until="landed", log=log)
+    plant.drift_w = np.zeros(2)
+    return log
+
+
+def test_final_phase_keeps_centring_on_the_estimates() -> None:
+    ctrl, plant, log = _final()
+    log = _gust(ctrl, plant, (0.0, 0.15), 0.2)  # 3 cm off, seen by the estimates
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+    final = [o.setpoint for o in log.outputs if o.state == "land_final"]
+    assert any(sp is not None and sp.vy_m_s < -0.01 for sp in final)  # steering back
+    assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.02
+
+
+def test_final_phase_holds_height_while_off_centre_then_lands_centred() -> None:
+    ctrl, plant, _ = _final()
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)  # a late gust: 12 cm off
+    assert ctrl.state == "land_final"
+    assert any(o.setpoint is not None and o.setpoint.vz_m_s == 0.0 for o in log.outputs)
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"  # full speed again once under half of final_xy_max_m
+    touch = log.truth[-1]
+    assert math.hypot(touch.x_m, touch.y_m) < MissionConfig().final_xy_max_m / 2 + 0.01
+
+
+def test_blind_final_phase_steers_to_the_predicted_landing_point() -> None:
+    ctrl, plant, _ = _final()
+    plant.occluded = True  # nothing seen from here on
+    log = _gust(ctrl, plant, (0.0, 0.3), 0.2)  # 6 cm off, measured by the autopilot only
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+    blind = [o.setpoint for o in log.outputs if o.state == "land_final"]
+    assert any(sp is not None and sp.vy_m_s < -0.03 and sp.wz_rad_s == 0.0 for sp in blind)
+    assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.03  # from 6 cm
 
 
 def test_user_abort_climbs_and_holds_above() -> None:

@@ -67,7 +67,7 @@ from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from perch.control.config import ControlConfig
 from perch.control.latency import VelocityHistory, constant_motion, propagate
@@ -192,7 +192,7 @@ class SetpointGenerator:
 
     def reset(self) -> None:
         """Forget the set-point, the trajectory, the integrators, the velocity history
-        and the target-motion estimate.
+        and the target-motion estimate, and restore the config's gains.
 
         Call on a mode change (e.g. teleoperated -> autonomous). The config stays.
         """
@@ -204,10 +204,35 @@ class SetpointGenerator:
         self._last_yaw: float | None = None
         self._last_sent: VelocitySetpoint | None = None  # None unless sent at the last update
         self._pi.reset()
+        self._pi.set_gains(self._config.axis_array("kp_per_s"),
+                           self._config.axis_array("ki_per_s2"))
         self._reported.clear()
         self._sent.clear()
         self._target_estimator.reset()
         self._ff_p: NDArray[np.float64] | None = None  # feed-forward applied last, p axes
+
+    @property
+    def gains(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The PI gains in use, ``(kp_per_s, ki_per_s2)``, each shape (4,), order
+        :data:`~perch.control.config.AXES`: the config's unless :meth:`set_gains` changed them."""
+        return self._pi.kp, self._pi.ki
+
+    def set_gains(self, kp_per_s: ArrayLike | None = None,
+                  ki_per_s2: ArrayLike | None = None) -> None:
+        """Override the PI gains (shape (4,), order x, y, z, yaw; >= 0); None: the config's.
+
+        A gain schedule for phases that need a stiffer loop than the set-point's
+        defaults (the high-level controller's landing, ``docs/mission.md``). The
+        integral *term* is kept across the change (:meth:`DiscretePI.set_gains`),
+        so what it learned does not jump. ``set_gains()`` restores the config's
+        gains; so does :meth:`reset`. Raises ``ValueError`` on a negative or
+        non-finite gain.
+        """
+        cfg = self._config
+        kp = cfg.axis_array("kp_per_s") if kp_per_s is None else kp_per_s
+        ki = cfg.axis_array("ki_per_s2") if ki_per_s2 is None else ki_per_s2
+        self._pi.set_gains(np.asarray(kp, dtype=float).reshape(4),
+                           np.asarray(ki, dtype=float).reshape(4))
 
     def _pi_integral_p(self) -> NDArray[np.float64]:
         c_s = self._pi.integral
@@ -351,7 +376,7 @@ class SetpointGenerator:
         over the last feed-forward (clamped by ``max_integral``), so the UAV keeps
         moving with the robot until the filter is ready again.
         """
-        ki = self._config.axis_array("ki_per_s2")
+        ki = self._pi.ki
         i_term = self._pi.i_term
         if ff_s is not None and self._ff_p is None:
             take = np.sign(i_term) * np.minimum(np.abs(i_term), np.abs(ff_s))

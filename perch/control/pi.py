@@ -94,6 +94,32 @@ class DiscretePI:
         self._c = self._clamp(c)
 
     @property
+    def kp(self) -> NDArray[np.float64]:
+        """Proportional gains, shape (n,), 1/s; a copy."""
+        return self._kp.copy()
+
+    @property
+    def ki(self) -> NDArray[np.float64]:
+        """Integral gains, shape (n,), 1/s^2; a copy."""
+        return self._ki.copy()
+
+    def set_gains(self, kp: ArrayLike, ki: ArrayLike) -> None:
+        """Change the gains (shape (n,) or scalar, >= 0) keeping the integral *term*.
+
+        Per axis with both the old and the new ``ki`` > 0, ``c`` is rescaled so
+        that ``ki * c`` is unchanged: the output does not jump by what the
+        integral learned (it still jumps by the change of ``kp`` times the error).
+        An axis whose new ``ki`` is 0 keeps ``c`` (unused until ``ki`` returns).
+        """
+        kp_new = _vector("kp", kp, self.size, 0.0)
+        ki_new = _vector("ki", ki, self.size, 0.0)
+        term = self._ki * self._c
+        scale_ok = (self._ki > 0) & (ki_new > 0)
+        c = np.where(scale_ok, term / np.where(scale_ok, ki_new, 1.0), self._c)
+        self._kp, self._ki = kp_new, ki_new
+        self._c = self._clamp(c)
+
+    @property
     def i_term(self) -> NDArray[np.float64]:
         """The present integral contribution ``ki * c``, shape (n,)."""
         return self._ki * self._c

@@ -98,7 +98,8 @@ class MissionConfig:
       the 14 Hz detector, well above its 70-100 ms latency.
     - ``marker_min_height_m`` (0.35): lowest height at which the markers are
       reliably seen (paper: 0.23 m at best; with margin for the Table 1 pattern
-      and camera). Below it the landing is a committed blind final phase.
+      and camera). Below it the landing is a committed final phase (still
+      centring on the pose while it is seen).
     - ``marker_max_height_m`` (4.0): highest height markers are seen at (section
       5.2); a GoTo above it is refused, and the search never climbs past it.
 
@@ -116,9 +117,30 @@ class MissionConfig:
     - ``abort_xy_error_m`` (0.4): a horizontal error past this during the descent
       fails the attempt (the robot accelerated away, a gust).
     - ``descent_lost_s`` (0.5): the pattern unseen for longer than this during the
-      centred descent fails the attempt (until then the UAV coasts, height held).
-    - ``final_descent_speed_m_s`` (0.3): blind descent speed below
-      ``marker_min_height_m``; ~1.2 s from 0.35 m, a firm but safe touchdown.
+      centred descent fails the attempt (until then the UAV holds its height and
+      steers to the predicted landing point, see ``blind_max_speed_m_s``).
+    - ``final_descent_speed_m_s`` (0.5, ArduPilot's ``LAND_SPEED``): committed
+      descent speed below ``marker_min_height_m``; ~0.5 s from 0.4 m to the
+      touchdown, so a gust has little time to push the UAV off (0.3 m/s: more
+      landings off-centre, ``docs/evaluation.md``).
+    - ``final_xy_max_m`` (0.08), ``final_lookahead_s`` (0.5): in the final
+      phase the descent speed is ``final_descent_speed_m_s`` while the
+      horizontal error ``final_lookahead_s`` ahead (the offset to the landing
+      point, estimated or predicted while unseen, moved on by the UAV's velocity
+      relative to the robot) is under half of ``final_xy_max_m``; it falls
+      linearly to zero (height held, still centring) at ``final_xy_max_m``: a
+      gust at the last moment delays the touchdown instead of moving it off-centre.
+    - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
+      descent or the final phase, the UAV steers (at most this fast on top of the
+      robot's velocity) towards where the landing point is predicted from the
+      last estimate and its own measured motion.
+    - ``land_gain_schedule`` (true), ``land_kp_xy_per_s`` (1.0),
+      ``land_ki_xy_per_s2`` (0.5): while landing (``land_align``,
+      ``land_descend``, ``land_final``, ``land_abort``, and a target loss during
+      them) the generator's horizontal (x, y) PI gains are raised to at least
+      these; Table 2's (kp 0.4 /s, ki 0.14 /s^2) remain the gains of every other
+      state. Table 2's loop is too slow to hold the UAV within a few
+      centimetres in gusty wind (``docs/mission.md``, "Landing in wind").
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
       start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``).
     - ``abort_height_m`` (1.5): safe height above the robot an aborted attempt
@@ -166,7 +188,13 @@ class MissionConfig:
     descent_xy_max_m: float = 0.15
     abort_xy_error_m: float = 0.4
     descent_lost_s: float = 0.5
-    final_descent_speed_m_s: float = 0.3
+    final_descent_speed_m_s: float = 0.5
+    final_xy_max_m: float = 0.08
+    final_lookahead_s: float = 0.5
+    blind_max_speed_m_s: float = 0.5
+    land_gain_schedule: bool = True
+    land_kp_xy_per_s: float = 1.0
+    land_ki_xy_per_s2: float = 0.5
     final_timeout_s: float = 3.0
     abort_height_m: float = 1.5
     land_retries: int = 2
@@ -188,6 +216,10 @@ class MissionConfig:
                 _coerce_enum(self, f.name, LandStrictness, value)
             elif f.name == "failsafe":
                 _coerce_enum(self, f.name, Failsafe, value)
+            elif f.name == "land_gain_schedule":
+                if not isinstance(value, bool):
+                    raise MissionConfigError(
+                        f"land_gain_schedule must be true or false, got {value!r}")
             elif f.name == "land_retries":
                 if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                     raise MissionConfigError(

@@ -67,12 +67,19 @@ What each state sends:
   error exceeds its threshold or the estimate goes stale.
 - ``land_descend``: the generator's speeds down to ``marker_min_height_m`` over
   the landing point; the descent pauses (height held) while the horizontal
-  error exceeds ``descent_xy_max_m``; with the pattern briefly lost the last
-  horizontal speeds are kept, height held.
-- ``land_final``: committed and blind: the last horizontal speeds (the robot's
-  motion) and ``-final_descent_speed_m_s`` until touchdown. perch descends
-  itself rather than handing over to the autopilot's LAND, which would stop
-  following the robot horizontally.
+  error exceeds ``descent_xy_max_m``; with the pattern briefly lost the height
+  is held and the UAV steers to the landing point predicted from the last
+  estimate and its own measured motion.
+- ``land_final``: committed: ``-final_descent_speed_m_s`` down until touchdown,
+  slowed to a hold while the horizontal error ``final_lookahead_s`` ahead
+  approaches ``final_xy_max_m``; horizontally the generator keeps centring
+  (x, y, yaw) while the pattern is seen, then the prediction steers. perch
+  descends itself rather than handing over to the autopilot's LAND, which
+  would stop following the robot horizontally.
+- Landing gain schedule (``land_gain_schedule``): in the landing states (and a
+  loss during them) the generator's x, y PI gains are raised to
+  ``land_kp_xy_per_s``, ``land_ki_xy_per_s2``; every other state flies
+  ``ControlConfig``'s (Table 2).
 - ``land_abort``: the generator's speeds up to ``abort_height_m`` over the landing point.
 - ``autopilot_land``: a single ``Action.LAND``, then nothing.
 - ``lost_coast``: the last generator speeds, height held.
@@ -163,7 +170,8 @@ _LOST = frozenset({State.LOST_COAST, State.LOST_SEARCH})
 class _Prediction:
     """Where the robot is believed to be while it is not seen (stabilized frame, now).
 
-    ``r_s``: pattern origin relative to the UAV, (x, y) m. ``v_s``: the robot's
+    ``r_s``: a point of the pattern (its origin while searching, the landing point
+    while descending blind) relative to the UAV, (x, y) m. ``v_s``: the robot's
     velocity over ground, (x, y) m/s, in the current ``s`` axes. ``height_m``:
     the UAV's height above the pattern.
     """
@@ -180,6 +188,12 @@ class _Prediction:
         rot = np.array([[c, -s], [s, c]])
         self.r_s = rot @ self.r_s
         self.v_s = rot @ self.v_s
+
+
+def _final_speed_fraction(xy_error_m: float, xy_max_m: float) -> float:
+    """Share of the final descent speed flown at a horizontal error: all of it up to
+    half of ``xy_max_m``, falling linearly to none (height held) at ``xy_max_m``."""
+    return min(max(2.0 - 2.0 * xy_error_m / xy_max_m, 0.0), 1.0)
 
 
 def _norm_capped(v: np.ndarray, limit: float) -> np.ndarray:
@@ -201,6 +215,7 @@ class HighLevelController:
         self._cfg = config if config is not None else MissionConfig()
         self._ccfg = control if control is not None else ControlConfig()
         self._gen = SetpointGenerator(self._ccfg)
+        self._landing_gains = False  # the generator flies the landing's gain schedule
         self._mode = Mode.TELEOPERATED
         self._state = State.ON_GROUND
         self._events: list[str] = []
@@ -233,7 +248,9 @@ class HighLevelController:
         self._paused = False
         self._descent_lost_since: float | None = None
         self._final_t0 = 0.0
-        self._final_v = np.zeros(3)  # vx, vy, wz kept through the final phase
+        self._blind: _Prediction | None = None  # the landing point while unseen, descending
+        self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
+        self._carried_s = np.zeros(2)  # the robot's motion the generator last fed forward
         self._autopilot_land_sent = False
         # target loss
         self._resume = State.GOTO
@@ -255,6 +272,13 @@ class HighLevelController:
     @property
     def config(self) -> MissionConfig:
         return self._cfg
+
+    @property
+    def gains(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """The generator's PI gains as of the last step, ``(kp_per_s, ki_per_s2)`` per
+        axis (x, y, z, yaw): ``ControlConfig``'s, or the landing's gain schedule."""
+        kp, ki = self._gen.gains
+        return tuple(float(v) for v in kp), tuple(float(v) for v in ki)
 
     @property
     def landing_attempt(self) -> int:
@@ -282,9 +306,34 @@ class HighLevelController:
 
     def _reset_generator(self) -> None:
         self._gen.reset()
+        self._landing_gains = False  # reset() restored the config's gains
         self._target = None
         self._last_gen_sp = None
         self._last_report_t = None
+
+    def _landing_gains_wanted(self) -> bool:
+        """Whether this state flies the landing's horizontal gains (``land_gain_schedule``)."""
+        if not self._cfg.land_gain_schedule:
+            return False
+        state = self._resume if self._state in _LOST else self._state
+        return state in _LANDING or state is State.LAND_ABORT
+
+    def _schedule_gains(self) -> None:
+        """The generator's PI gains for the state: Table 2's (the config's) except while
+        landing, where x and y are raised to ``land_kp_xy_per_s``/``land_ki_xy_per_s2``."""
+        wanted = self._landing_gains_wanted()
+        if wanted == self._landing_gains:
+            return
+        self._landing_gains = wanted
+        if not wanted:
+            self._gen.set_gains()
+            return
+        cfg, ccfg = self._cfg, self._ccfg
+        kp = ccfg.axis_array("kp_per_s")
+        ki = ccfg.axis_array("ki_per_s2")
+        kp[:2] = np.maximum(kp[:2], cfg.land_kp_xy_per_s)
+        ki[:2] = np.maximum(ki[:2], cfg.land_ki_xy_per_s2)
+        self._gen.set_gains(kp, ki)
 
     def _fresh(self, t_s: float) -> bool:
         return self._est is not None and t_s - self._est.t_s <= self._cfg.estimate_max_age_s
@@ -530,12 +579,23 @@ class HighLevelController:
         self._observe_vehicle(t_s, vehicle)
         self._accept(t_s, estimate, vehicle)
         fresh = self._fresh(t_s)
+        self._schedule_gains()
         g = self._gen.update(t_s, self._est if fresh else None)
         seen = fresh and g.setpoint is not None
         if g.setpoint is not None:
             self._last_gen_sp = g.setpoint
+            ff = g.feedforward_s
+            self._carried_s = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
         if self._prediction is not None and self._state in _LOST:
             self._prediction.advance(dt, self._u_s, self._wz)
+        if seen and g.estimated is not None:
+            self._blind = None
+            self._last_seen = (t_s, g.estimated)
+        elif self._blind is not None:
+            if self._state in (State.LAND_DESCEND, State.LAND_FINAL):
+                self._blind.advance(dt, self._u_s, self._wz)
+            else:
+                self._blind = None
 
         if vehicle.landed and self._state not in _GROUNDED:
             why = ("touchdown" if self._state in (State.LAND_FINAL, State.AUTOPILOT_LAND)
@@ -647,7 +707,7 @@ class HighLevelController:
         if state is State.LAND_DESCEND:
             return self._step_descend(t_s, g, seen)
         if state is State.LAND_FINAL:
-            return self._step_final(t_s)
+            return self._step_final(t_s, g, seen)
         if state is State.LAND_ABORT:
             return self._step_abort(t_s, g, seen)
         if state is State.AUTOPILOT_LAND:
@@ -762,7 +822,7 @@ class HighLevelController:
             if t_s - self._descent_lost_since > cfg.descent_lost_s:
                 return self._fail_attempt(t_s, f"pattern lost for more than "
                                                f"{cfg.descent_lost_s} s during the descent")
-            return Action.SEND_VELOCITY, self._coast_setpoint(t_s)
+            return Action.SEND_VELOCITY, self._blind_setpoint(t_s, 0.0)
         self._descent_lost_since = None
         xy, _, h = self._landing_errors(g)
         lt = self._land_target
@@ -770,13 +830,10 @@ class HighLevelController:
             return self._fail_attempt(t_s, f"horizontal error {xy:.3f} m > abort_xy_error_m "
                                            f"{cfg.abort_xy_error_m} m during the descent")
         if h <= cfg.marker_min_height_m + _FINAL_ENTRY_TOLERANCE_M:
-            assert g.setpoint is not None
-            self._final_v = np.array([g.setpoint.vx_m_s, g.setpoint.vy_m_s, g.setpoint.wz_rad_s])
             self._final_t0 = t_s
-            self._enter(State.LAND_FINAL, f"height {h:.2f} m: below the markers' range, "
-                                          f"committed blind descent at "
+            self._enter(State.LAND_FINAL, f"height {h:.2f} m: committed final descent at "
                                           f"{cfg.final_descent_speed_m_s} m/s")
-            return self._step_final(t_s)
+            return self._step_final(t_s, g, seen)
         if self._paused and xy < cfg.land_xy_error_m:
             self._paused = False
             self._command_generator(RelativePose(lt.x_m, lt.y_m, cfg.marker_min_height_m,
@@ -789,14 +846,56 @@ class HighLevelController:
                         f"{cfg.descent_xy_max_m} m")
         return self._send(g)
 
-    def _step_final(self, t_s: float) -> tuple[Action, VelocitySetpoint | None]:
+    def _step_final(self, t_s: float, g: GeneratorOutput,
+                    seen: bool) -> tuple[Action, VelocitySetpoint | None]:
         cfg = self._cfg
         if t_s - self._final_t0 > cfg.final_timeout_s:
             return self._fail_attempt(t_s, f"no touchdown within final_timeout_s "
                                            f"{cfg.final_timeout_s} s")
-        v = self._final_v
-        return Action.SEND_VELOCITY, VelocitySetpoint(t_s, float(v[0]), float(v[1]),
-                                                      -cfg.final_descent_speed_m_s, float(v[2]))
+        if not seen:
+            sp = self._blind_setpoint(t_s, 0.0)
+            r_s = self._blind.r_s if self._blind is not None else np.zeros(2)
+        else:
+            assert g.setpoint is not None and g.estimated is not None  # keep centring
+            sp = g.setpoint
+            r_s = self._landing_offset_s(g.estimated)
+        # the error ahead: the offset moved by the UAV's velocity relative to the robot
+        ahead = r_s - (self._u_s[:2] - self._carried_s) * cfg.final_lookahead_s
+        xy = float(math.hypot(ahead[0], ahead[1]))
+        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
+        return Action.SEND_VELOCITY, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
+                                                      sp.wz_rad_s)
+
+    def _landing_offset_s(self, uav_in_pattern: RelativePose) -> np.ndarray:
+        """The landing point relative to the UAV at ``uav_in_pattern`` (``T_p_s``), in
+        ``s`` axes: (x, y) m."""
+        lt, e = self._land_target, uav_in_pattern
+        c, s = math.cos(-e.yaw_rad), math.sin(-e.yaw_rad)
+        dx, dy = lt.x_m - e.x_m, lt.y_m - e.y_m
+        return np.array([c * dx - s * dy, s * dx + c * dy])
+
+    def _blind_setpoint(self, t_s: float, vz_m_s: float) -> VelocitySetpoint:
+        """Centring on the landing point while the pattern is unseen during a descent.
+
+        The landing point's offset is predicted from the generator's
+        latency-compensated pose at the last step the pattern was seen, then
+        moved every step by the UAV's own measured velocity against the robot's
+        motion the generator last fed forward (its Kalman filter's estimate;
+        zero for a stopped robot). The horizontal speed is that robot motion
+        plus the landing's proportional gain times the predicted offset, capped
+        at ``blind_max_speed_m_s`` on top of it; no yaw.
+        """
+        if self._blind is None and self._last_seen is not None:
+            t_seen, pose = self._last_seen
+            self._blind = _Prediction(self._landing_offset_s(pose), self._carried_s.copy(),
+                                      pose.z_m)
+            self._blind.advance(max(t_s - t_seen, 0.0), self._u_s, self._wz)
+        pred = self._blind
+        if pred is None:  # pragma: no cover - a landing starts with an estimate
+            return VelocitySetpoint(t_s, 0.0, 0.0, vz_m_s, 0.0)
+        kp = float(self._gen.gains[0][0])
+        v = pred.v_s + _norm_capped(kp * pred.r_s, self._cfg.blind_max_speed_m_s)
+        return VelocitySetpoint(t_s, float(v[0]), float(v[1]), vz_m_s, 0.0)
 
     def _fail_attempt(self, t_s: float, reason: str) -> tuple[Action, VelocitySetpoint | None]:
         """A landing attempt failed: act as ``land_strictness`` says, then step that state."""
@@ -838,20 +937,24 @@ class HighLevelController:
         return self._send(g)
 
     # -- target loss --------------------------------------------------------------------------
+    def _predict_from_estimate(self, t_s: float) -> _Prediction | None:
+        """Where the pattern is now, from the newest estimate moved on by its age."""
+        est = self._est
+        if est is None:
+            return None
+        p = est.pattern_in_stabilized
+        pred = _Prediction(np.array([p.x_m, p.y_m]), self._robot_velocity_s(),
+                           est.uav_in_pattern.z_m)
+        pred.advance(max(t_s - est.t_s, 0.0), self._u_s, self._wz)
+        return pred
+
     def _start_loss(self, t_s: float, resume: State) -> tuple[Action, VelocitySetpoint | None]:
         self._resume = resume
         self._lost_t0 = t_s
-        est = self._est
-        if est is not None:
-            age = max(t_s - est.t_s, 0.0)
-            v_t = self._robot_velocity_s()
-            p = est.pattern_in_stabilized
-            pred = _Prediction(np.array([p.x_m, p.y_m]), v_t, est.uav_in_pattern.z_m)
-            pred.advance(age, self._u_s, self._wz)
-            self._prediction = pred
-            seen_ago = f"last seen {age:.2f} s ago"
+        self._prediction = self._predict_from_estimate(t_s)
+        if self._est is not None:
+            seen_ago = f"last seen {max(t_s - self._est.t_s, 0.0):.2f} s ago"
         else:  # pragma: no cover - GoTo/Land need an estimate
-            self._prediction = None
             seen_ago = "never seen"
         self._enter(State.LOST_COAST, f"pattern lost ({seen_ago}) in {resume.value}: coasting "
                                       f"for {self._cfg.coast_s} s")
