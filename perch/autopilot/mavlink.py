@@ -622,7 +622,10 @@ class MavlinkAutopilot:
                         msg = self._conn.recv_msg()
                         if msg is None:
                             break
-                        self._handle(msg)
+                        try:
+                            self._handle(msg)
+                        except ValueError as exc:  # e.g. a non-finite ATTITUDE: drop it alone
+                            _log.warning("ignored %s: %s", msg.get_type(), exc)
                 except (OSError, ValueError) as exc:
                     if self._stop.is_set():
                         return

@@ -26,6 +26,7 @@ then the adapter is released), switches to LOITER, or lands, as ``on_exit`` says
 from __future__ import annotations
 
 import json
+import logging
 import math
 import queue
 import threading
@@ -55,6 +56,8 @@ from perch.sources.base import (
     StaleFrameError,
 )
 from perch.vision import PoseEstimator
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["ON_EXIT", "CommandsFileError", "OnboardConfig", "OnboardLoop", "ScheduledCommand",
            "annotate", "load_commands"]
@@ -294,6 +297,11 @@ class OnboardLoop:
                     result = self.flight.process_frame(frame.image, t_capture)
                 except ValueError as exc:  # an image the estimator cannot take
                     self._event("camera", f"frame {frame.index} not used: {exc}")
+                    continue
+                except Exception as exc:  # a bug or an OpenCV error: never kill the camera
+                    _log.exception("frame %d: estimator failed", frame.index)
+                    self._event("camera", f"frame {frame.index} not used: estimator error "
+                                          f"{type(exc).__name__}: {exc}")
                     continue
                 self.frames_processed += 1
                 while True:
