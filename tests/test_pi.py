@@ -92,3 +92,16 @@ def test_closed_loop_integral_action_removes_constant_disturbance():
     assert without_i[-1] == pytest.approx(-0.3 / 0.4, abs=1e-3)
     # PI: the error converges to zero.
     assert np.max(np.abs(with_i[-200:])) < 0.01
+
+
+def test_set_gains_keeps_the_integral_term() -> None:
+    pi = DiscretePI(kp=[0.4, 0.4], ki=[0.14, 0.0], dt_s=0.05, output_limit=2.0)
+    for _ in range(20):
+        pi.step([0.5, 0.5])
+    before = pi.i_term
+    pi.set_gains([1.0, 1.0], [0.5, 0.5])
+    assert np.allclose(pi.kp, [1.0, 1.0]) and np.allclose(pi.ki, [0.5, 0.5])
+    assert np.isclose(pi.i_term[0], before[0])  # what it learned does not jump
+    assert np.isclose(pi.integral[1], 0.5)  # ki was 0: the accumulated error is kept
+    with pytest.raises(ValueError, match="kp"):
+        pi.set_gains([-1.0, 0.0], [0.0, 0.0])

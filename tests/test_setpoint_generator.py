@@ -237,6 +237,33 @@ def test_integrators_kept_on_new_setpoint_and_zeroed_on_reset():
     assert gen.update(20.05).status is GeneratorStatus.IDLE
 
 
+def test_gain_override_is_used_kept_continuous_and_restored():
+    cfg = ControlConfig(target_feedforward=False, latency_compensation=False)  # PI alone
+    gen = SetpointGenerator(cfg)
+    world = static_world(P_A)
+    gen.command(P_A)
+    gen.update(0.5, make_estimate(0.5, world.T_w_s(), world.T_w_p()))  # planned: no move
+    world.uav_w[0] += 0.1  # then pushed 0.1 m off
+    t = 1.0
+    v_table2 = gen.update(t, make_estimate(t, world.T_w_s(), world.T_w_p())).setpoint
+    kp = cfg.axis_array("kp_per_s")
+    kp[:2] = 1.0
+    gen.set_gains(kp, cfg.axis_array("ki_per_s2"))
+    assert np.array_equal(gen.gains[0], kp)
+    t += cfg.dt_s
+    v_stiff = gen.update(t, make_estimate(t, world.T_w_s(), world.T_w_p())).setpoint
+    # the set-point is ~kp times the error: 0.04 m/s with Table 2, 0.1 m/s stiffer
+    assert math.hypot(v_table2.vx_m_s, v_table2.vy_m_s) == pytest.approx(0.04, abs=0.01)
+    assert math.hypot(v_stiff.vx_m_s, v_stiff.vy_m_s) == pytest.approx(0.10, abs=0.01)
+    gen.set_gains()
+    assert np.array_equal(gen.gains[0], cfg.axis_array("kp_per_s"))
+    gen.set_gains(kp)
+    gen.reset()  # reset restores the config's gains too
+    assert np.array_equal(gen.gains[0], cfg.axis_array("kp_per_s"))
+    with pytest.raises(ValueError, match="kp"):
+        gen.set_gains(-kp)
+
+
 def test_bad_times_refused():
     gen = SetpointGenerator()
     world = static_world(P_A)

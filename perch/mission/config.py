@@ -126,10 +126,11 @@ class MissionConfig:
     - ``final_xy_max_m`` (0.08), ``final_lookahead_s`` (0.5): in the final
       phase the descent speed is ``final_descent_speed_m_s`` while the
       horizontal error ``final_lookahead_s`` ahead (the offset to the landing
-      point, estimated or predicted while unseen, moved on by the UAV's velocity
-      relative to the robot) is under half of ``final_xy_max_m``; it falls
-      linearly to zero (height held, still centring) at ``final_xy_max_m``: a
-      gust at the last moment delays the touchdown instead of moving it off-centre.
+      point, estimated or predicted while unseen, moved on by the UAV's
+      velocity relative to the robot) is under half of ``final_xy_max_m``; it
+      falls linearly to zero (height held, still centring) at
+      ``final_xy_max_m``: a gust at the last moment delays the touchdown
+      instead of moving it off-centre.
     - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the
@@ -162,7 +163,9 @@ class MissionConfig:
     - ``search_climb_m_s`` (0.4), ``search_height_m`` (3.5): climb at this speed
       up to this height (the view widens with height; below ``marker_max_height_m``).
     - ``robot_velocity_window_s`` (1.0): the robot's velocity is estimated from
-      the estimates of this last window.
+      the estimates of this last window (for the search), and the generator's
+      feed-forward is low-passed with this time constant (for the landing's
+      prediction while unseen and its look-ahead).
     - ``failsafe`` (``hover``): what the UAV does when the search gives up; see
       :class:`Failsafe`.
     """

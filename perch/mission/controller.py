@@ -250,7 +250,7 @@ class HighLevelController:
         self._final_t0 = 0.0
         self._blind: _Prediction | None = None  # the landing point while unseen, descending
         self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
-        self._carried_s = np.zeros(2)  # the robot's motion the generator last fed forward
+        self._carried_s = np.zeros(2)  # the robot's motion the generator feeds forward, low-passed
         self._autopilot_land_sent = False
         # target loss
         self._resume = State.GOTO
@@ -585,7 +585,9 @@ class HighLevelController:
         if g.setpoint is not None:
             self._last_gen_sp = g.setpoint
             ff = g.feedforward_s
-            self._carried_s = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
+            carried = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
+            a = dt / (self._cfg.robot_velocity_window_s + dt)  # low-pass: the filter's
+            self._carried_s += a * (carried - self._carried_s)  # per-sample noise is ~0.1 m/s
         if self._prediction is not None and self._state in _LOST:
             self._prediction.advance(dt, self._u_s, self._wz)
         if seen and g.estimated is not None:
@@ -852,11 +854,11 @@ class HighLevelController:
         if t_s - self._final_t0 > cfg.final_timeout_s:
             return self._fail_attempt(t_s, f"no touchdown within final_timeout_s "
                                            f"{cfg.final_timeout_s} s")
-        if not seen:
+        if not seen:  # steer to the predicted landing point
             sp = self._blind_setpoint(t_s, 0.0)
             r_s = self._blind.r_s if self._blind is not None else np.zeros(2)
-        else:
-            assert g.setpoint is not None and g.estimated is not None  # keep centring
+        else:  # keep centring on the pose
+            assert g.setpoint is not None and g.estimated is not None
             sp = g.setpoint
             r_s = self._landing_offset_s(g.estimated)
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
@@ -880,8 +882,9 @@ class HighLevelController:
         The landing point's offset is predicted from the generator's
         latency-compensated pose at the last step the pattern was seen, then
         moved every step by the UAV's own measured velocity against the robot's
-        motion the generator last fed forward (its Kalman filter's estimate;
-        zero for a stopped robot). The horizontal speed is that robot motion
+        motion the generator feeds forward (its Kalman filter's estimate,
+        low-passed over ``robot_velocity_window_s``; ~0 for a stopped robot).
+        The horizontal speed is that robot motion
         plus the landing's proportional gain times the predicted offset, capped
         at ``blind_max_speed_m_s`` on top of it; no yaw.
         """
