@@ -174,6 +174,7 @@ def test_shipped_scenarios_load_and_are_listed() -> None:
     ({"wind": {"speed_m_s": -1}}, r"wind: WindConfig\.speed_m_s must be >= 0"),
     ({"vehicle": {"config": {"angle_max_deg": 95}}}, r"vehicle\.config: .*angle_max_deg"),
     ({"camera": {"rate_hz": 0}}, r"camera\.rate_hz must be > 0"),
+    ({"camera": {"exposure_gain": 0}}, r"camera\.exposure_gain must be > 0"),
     ({"estimator": {"method": "magic"}}, r"estimator\.method: unknown method 'magic'"),
     ({"control": {"x": {"kp_per_s": -1}}}, r"control: .*kp_per_s"),
     ({"mission": {"land_dwell_s": 0}}, r"mission: land_dwell_s must be > 0"),
@@ -349,3 +350,16 @@ def test_logged_truth_is_the_world_ground_truth() -> None:
             assert (a.x_m, a.y_m, a.z_m) == pytest.approx((b.x_m, b.y_m, b.z_m), abs=1e-12)
             assert math.remainder(a.yaw_rad - b.yaw_rad, 2 * math.pi) == pytest.approx(0.0,
                                                                                       abs=1e-12)
+
+
+def test_lighting_darkens_the_frames_and_the_uav_still_lands() -> None:
+    """camera.exposure_gain/offset reach the renderer (lighting, for campaigns)."""
+    base = load_scenario("smoke")
+    means: dict[str, list[float]] = {"normal": [], "dim": []}
+    dim = dataclasses.replace(base, camera=dataclasses.replace(
+        base.camera, exposure_gain=0.55, exposure_offset=-10.0))
+    for name, scenario in (("normal", base), ("dim", dim)):
+        result = run_scenario(scenario, on_frame=lambda f, n=name: means[n].append(
+            float(f.image.mean())))
+        assert result.metrics["landed_on_platform"] is True
+    assert np.mean(means["dim"]) < 0.7 * np.mean(means["normal"])

@@ -509,7 +509,9 @@ class _Loop:
         blur = (0.0, 0.0)
         if cam.motion_blur and cam.exposure_s > 0:
             blur = self.blur_px(t, T_w_b, T_w_p, cam.exposure_s)
-        image = self.renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur)
+        image = self.renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur,
+                                               exposure_gain=cam.exposure_gain,
+                                               exposure_offset=cam.exposure_offset)
         if self.noise is not None:
             image = self.noise.add(image, self.image_rng)
         return image, math.hypot(*blur)

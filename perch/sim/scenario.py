@@ -205,6 +205,8 @@ class CameraSettings:
     motion_blur : blur consumed frames by the vehicle's motion over the exposure.
     ground : ground texture kind (``solar_farm`` or ``grass``).
     ground_seed : the texture's seed (None: derived from the run's seed).
+    exposure_gain, exposure_offset : lighting: each gray level ``g`` becomes
+        ``g * gain + offset`` (saturating), before the sensor noise.
     """
 
     rate_hz: float = 30.0
@@ -213,6 +215,8 @@ class CameraSettings:
     motion_blur: bool = True
     ground: str = "solar_farm"
     ground_seed: int | None = None
+    exposure_gain: float = 1.0
+    exposure_offset: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -479,7 +483,7 @@ def _vehicle(data: Any) -> VehicleSettings:
 
 def _camera(data: Any) -> CameraSettings:
     d = _keys("camera", data, ("rate_hz", "exposure_s", "noise_sigma", "motion_blur", "ground",
-                               "ground_seed"))
+                               "ground_seed", "exposure_gain", "exposure_offset"))
     ground = d.get("ground", "solar_farm")
     if ground not in ("solar_farm", "grass"):
         raise ScenarioError(f"camera.ground: unknown ground {ground!r}; known: solar_farm, grass")
@@ -491,7 +495,10 @@ def _camera(data: Any) -> CameraSettings:
         exposure_s=_number("camera.exposure_s", d.get("exposure_s", 0.008), minimum=0.0),
         noise_sigma=_number("camera.noise_sigma", d.get("noise_sigma", 2.0), minimum=0.0),
         motion_blur=_bool("camera.motion_blur", d.get("motion_blur", True)),
-        ground=ground, ground_seed=seed)
+        ground=ground, ground_seed=seed,
+        exposure_gain=_number("camera.exposure_gain", d.get("exposure_gain", 1.0), minimum=0.0,
+                              strict=True),
+        exposure_offset=_number("camera.exposure_offset", d.get("exposure_offset", 0.0)))
 
 
 def _estimator(data: Any) -> EstimatorSettings:
