@@ -173,6 +173,8 @@ def test_randomization_is_seeded_valid_and_within_ranges() -> None:
         assert 0.0 <= s.wind.speed_m_s <= 5.0 and 1 <= len(s.wind.gusts) <= 3
         assert 10.0 <= s.estimator.rate_hz <= 20.0
         assert 0.04 <= s.estimator.delay_s <= 0.12
+        assert 0.7 <= s.camera.exposure_gain <= 1.2
+        assert -15.0 <= s.camera.exposure_offset <= 15.0
         assert math.hypot(s.vehicle.offset_x_m, s.vehicle.offset_y_m) <= 0.6 + 1e-3
         assert s.robot.segments == ()  # a stopped robot stays stopped
     assert randomize_scenario(base, seeds[0], r) != randomize_scenario(base, seeds[1], r)

@@ -89,6 +89,8 @@ class Randomization:
     gust_window_s : gusts start within this many seconds of the trial's start
         (clipped to the scenario's ``duration_s``).
     camera_noise_sigma : image sensor noise, gray levels.
+    exposure_gain, exposure_offset : lighting: gray ``g`` becomes ``g * gain + offset``
+        (gray levels), e.g. a dull or a bright day.
     attitude_noise_std_deg : white noise on the reported roll and pitch, deg.
     estimator_rate_hz, estimator_delay_s : the modelled companion computer.
     start_offset_m : horizontal start offset from the pattern origin (m), in a
@@ -110,6 +112,8 @@ class Randomization:
     gust_duration_s: tuple[float, float] = (2.0, 4.0)
     gust_window_s: float = 25.0
     camera_noise_sigma: tuple[float, float] = (1.0, 4.0)
+    exposure_gain: tuple[float, float] = (0.7, 1.2)
+    exposure_offset: tuple[float, float] = (-15.0, 15.0)
     attitude_noise_std_deg: tuple[float, float] = (0.05, 0.3)
     estimator_rate_hz: tuple[float, float] = (10.0, 20.0)
     estimator_delay_s: tuple[float, float] = (0.04, 0.12)
@@ -126,7 +130,11 @@ class Randomization:
                      "camera_noise_sigma", "attitude_noise_std_deg", "estimator_delay_s",
                      "start_offset_m"):
             _check_range(name, getattr(self, name))
-        for name in ("gust_duration_s", "estimator_rate_hz", "robot_speed_m_s",
+        lo_hi = self.exposure_offset
+        if not (len(lo_hi) == 2 and lo_hi[0] <= lo_hi[1] and all(math.isfinite(v) for v in lo_hi)):
+            raise CampaignError(f"Randomization.exposure_offset must be (low, high) finite "
+                                f"numbers, got {self.exposure_offset!r}")
+        for name in ("gust_duration_s", "estimator_rate_hz", "robot_speed_m_s", "exposure_gain",
                      "robot_duration_s", "robot_radius_m"):
             _check_range(name, getattr(self, name), minimum=1e-6)
         if (len(self.gusts) != 2 or not all(isinstance(v, int) for v in self.gusts)
@@ -266,6 +274,8 @@ def randomize_scenario(base: Mapping[str, Any], seed: int, r: Randomization
     # Sensors.
     camera = dict(d.get("camera", {}) or {})
     camera["noise_sigma"] = round(_u(rng, r.camera_noise_sigma), 3)
+    camera["exposure_gain"] = round(_u(rng, r.exposure_gain), 3)
+    camera["exposure_offset"] = round(_u(rng, r.exposure_offset), 2)
     vehicle = copy.deepcopy(dict(d.get("vehicle", {}) or {}))
     vconfig = dict(vehicle.get("config", {}) or {})
     vconfig["attitude_noise_std_deg"] = round(_u(rng, r.attitude_noise_std_deg), 4)
@@ -357,6 +367,8 @@ def _parameters(data: Mapping[str, Any]) -> dict[str, Any]:
         "gusts": len(gusts),
         "gust_peak_max_m_s": max((g["peak_m_s"] for g in gusts), default=0.0),
         "camera_noise_sigma": cam.get("noise_sigma"),
+        "exposure_gain": cam.get("exposure_gain"),
+        "exposure_offset": cam.get("exposure_offset"),
         "ground": cam.get("ground"),
         "attitude_noise_std_deg": (vehicle.get("config", {}) or {}).get("attitude_noise_std_deg"),
         "estimator_rate_hz": est.get("rate_hz"),
