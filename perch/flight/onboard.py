@@ -56,6 +56,7 @@ from perch.sources.base import (
     StaleFrameError,
 )
 from perch.vision import PoseEstimator
+from perch.vision.draw import draw_markers
 
 _log = logging.getLogger(__name__)
 
@@ -170,11 +171,8 @@ def annotate(image: NDArray[np.uint8], frame: FrameEstimate, state: str,
     estimated height), resized by ``scale``, for the ground station."""
     bgr = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     result = frame.result
-    if result is not None and result.detections.markers:
-        corners = [m.corners_px.reshape(1, 4, 2).astype(np.float32)
-                   for m in result.detections.markers]
-        ids = np.array([[m.marker_id] for m in result.detections.markers], dtype=np.int32)
-        cv2.aruco.drawDetectedMarkers(bgr, corners, ids, borderColor=(0, 255, 0))
+    if result is not None:
+        draw_markers(bgr, result.detections)
     if scale != 1.0:
         bgr = cv2.resize(bgr, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     est = frame.estimate

@@ -42,6 +42,7 @@ from perch.geometry import (
 from perch.logs import FlightLogWriter
 from perch.pattern import Pattern
 from perch.sim.runner import FrameRecord, SimResult, Table
+from perch.vision.draw import draw_markers
 
 __all__ = ["CameraVideo", "annotate_frame", "open_flight_log", "plot_figure", "write_outputs",
            "write_table"]
@@ -78,11 +79,8 @@ def annotate_frame(record: FrameRecord, scale: float = 0.5) -> NDArray[np.uint8]
     caption (time, controller state, true height); resized by ``scale``."""
     image = cv2.cvtColor(record.image, cv2.COLOR_GRAY2BGR)
     result = record.result
-    if result is not None and result.detections.markers:
-        corners = [m.corners_px.reshape(1, 4, 2).astype(np.float32)
-                   for m in result.detections.markers]
-        ids = np.array([[m.marker_id] for m in result.detections.markers], dtype=np.int32)
-        cv2.aruco.drawDetectedMarkers(image, corners, ids, borderColor=(0, 255, 0))
+    if result is not None:
+        draw_markers(image, result.detections)
     if result is not None and result.estimate is not None and record.attitude is not None:
         cam = record.camera
         T_s_c = transform_from(rotation_s_b(record.attitude), [0.0, 0.0, 0.0]) @ cam.T_b_c

@@ -138,6 +138,8 @@ class PoseEstimator:
         self.config = config or EstimatorConfig()
         self.detector = MarkerDetector(pattern, self.config.detector)
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
+        self._corners_p_by_id = {m.marker_id: self._corners_p[k]
+                                 for k, m in enumerate(pattern.markers)}
         self._prediction: Prediction | None = None
 
     def reset(self) -> None:
@@ -188,7 +190,7 @@ class PoseEstimator:
         else:
             T_s_p, used, dropped = self._fit_board(used, T_s_c)
             rejected |= dropped
-        points_p = np.vstack([self.pattern.by_id[d.marker_id].corners_p() for d in used])
+        points_p = np.vstack([self._corners_p_by_id[d.marker_id] for d in used])
         pixels = np.vstack([d.corners_px for d in used])
         T_c_p = invert_transform(T_s_c) @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
@@ -261,7 +263,7 @@ class PoseEstimator:
                    ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:
         dropped: set[int] = set()
         while True:
-            points_p = np.vstack([self.pattern.by_id[d.marker_id].corners_p() for d in used])
+            points_p = np.vstack([self._corners_p_by_id[d.marker_id] for d in used])
             pixels = np.vstack([d.corners_px for d in used])
             T_s_p, residuals = fit_level_pattern(points_p, pixels, self.camera, T_s_c)
             if len(used) < 2:
