@@ -7,11 +7,12 @@ gravity-aided joint fit (:mod:`perch.vision.fusion`).
 """
 
 from perch.vision.detect import Detections, DetectorConfig, MarkerDetection, MarkerDetector
-from perch.vision.estimator import EstimatorConfig, FrameResult, PoseEstimator
+from perch.vision.estimator import DuplicateMarker, EstimatorConfig, FrameResult, PoseEstimator
 
 __all__ = [
     "Detections",
     "DetectorConfig",
+    "DuplicateMarker",
     "EstimatorConfig",
     "FrameResult",
     "MarkerDetection",

@@ -116,15 +116,33 @@ class MarkerDetection:
 
 @dataclass(frozen=True)
 class Detections:
-    """The pattern markers found in one image, and the ids that are not in the pattern."""
+    """The pattern markers found in one image, and the ids that are not in the pattern.
+
+    markers : the pattern markers seen once, sorted by id.
+    unknown_ids : ids found that are not in the pattern.
+    strategy : the detection strategy used (``full``, ``roi``, ``roi-up``, ``roi-down``).
+    duplicates : every copy of a pattern id found at two or more places (a
+        second pattern, a reflection, a printed spare), sorted by id; those ids
+        are not in ``markers``: the estimator chooses between the copies
+        (:class:`perch.vision.estimator.PoseEstimator`).
+    """
 
     markers: tuple[MarkerDetection, ...]
     unknown_ids: tuple[int, ...]
     strategy: str
+    duplicates: tuple[MarkerDetection, ...] = ()
 
     @property
     def ids(self) -> tuple[int, ...]:
         return tuple(m.marker_id for m in self.markers)
+
+
+def _same_place(a_px: NDArray[np.float64], b_px: NDArray[np.float64]) -> bool:
+    """True when two corner sets (4, 2) outline one printed marker: their centres
+    are closer than half the smaller one's mean side."""
+    side = min(float(np.linalg.norm(a_px - np.roll(a_px, -1, axis=0), axis=1).mean()),
+               float(np.linalg.norm(b_px - np.roll(b_px, -1, axis=0), axis=1).mean()))
+    return float(np.linalg.norm(a_px.mean(axis=0) - b_px.mean(axis=0))) < 0.5 * side
 
 
 def plain_detector_parameters() -> cv2.aruco.DetectorParameters:
@@ -191,31 +209,38 @@ class MarkerDetector:
     def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
                ) -> Detections:
         known = self.pattern.by_id
-        markers: dict[int, MarkerDetection] = {}
+        copies: dict[int, list[MarkerDetection]] = {}
         unknown: list[int] = []
         for c, i in zip(corners, ids, strict=True):
             if i not in known:
                 unknown.append(i)
-            elif i in markers:
-                # The same id twice: a reflection or a second pattern; keep the larger.
-                if MarkerDetection(i, c).area_px > markers[i].area_px:
-                    markers[i] = MarkerDetection(i, c)
-            else:
-                markers[i] = MarkerDetection(i, c)
-        ordered = tuple(markers[i] for i in sorted(markers))
-        return Detections(ordered, tuple(sorted(unknown)), strategy)
+                continue
+            det = MarkerDetection(i, c)
+            same = [k for k, other in enumerate(copies.setdefault(i, []))
+                    if _same_place(det.corners_px, other.corners_px)]
+            if not same:
+                copies[i].append(det)
+            elif det.area_px > copies[i][same[0]].area_px:
+                # One printed marker found twice over itself: keep the larger outline.
+                copies[i][same[0]] = det
+        ordered = tuple(copies[i][0] for i in sorted(copies) if len(copies[i]) == 1)
+        duplicates = tuple(d for i in sorted(copies) if len(copies[i]) > 1 for d in copies[i])
+        return Detections(ordered, tuple(sorted(unknown)), strategy, duplicates)
 
     def _refined(self, gray: NDArray[np.uint8], detections: Detections) -> Detections:
         if not self.config.refine_edges:
             return detections
-        if not detections.markers:
+        found = detections.markers + detections.duplicates
+        if not found:
             return detections
         cells = self.pattern.marker_bits + 2
         refined = refine_markers_from_edges(
-            gray, np.array([m.corners_px for m in detections.markers]), cells)
+            gray, np.array([m.corners_px for m in found]), cells)
         markers = tuple(MarkerDetection(m.marker_id, c)
-                        for m, c in zip(detections.markers, refined, strict=True))
-        return Detections(markers, detections.unknown_ids, detections.strategy)
+                        for m, c in zip(found, refined, strict=True))
+        n = len(detections.markers)
+        return Detections(markers[:n], detections.unknown_ids, detections.strategy,
+                          markers[n:])
 
     def detect_full(self, gray: NDArray[np.uint8]) -> Detections:
         """Detect in the whole image at full resolution (no tracking)."""

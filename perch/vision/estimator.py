@@ -47,7 +47,7 @@ from perch.vision.detect import (
 from perch.vision.fusion import fit_level_pattern, fuse_paper, reprojection_rms_px
 from perch.vision.marker_pose import MarkerSolution, solve_marker
 
-__all__ = ["METHODS", "EstimatorConfig", "FrameResult", "PoseEstimator"]
+__all__ = ["METHODS", "DuplicateMarker", "EstimatorConfig", "FrameResult", "PoseEstimator"]
 
 METHODS = ("board", "paper")
 
@@ -96,17 +96,52 @@ class EstimatorConfig:
 
 
 @dataclass(frozen=True)
+class DuplicateMarker:
+    """A pattern id found at several places in one frame, and what was done.
+
+    marker_id : the id.
+    copies_px : the centre (u, v) of each copy, pixels.
+    kept_px : the centre of the copy kept, or None when all were dropped.
+    action : what was done, in words (``kept the copy consistent with markers
+        [...]``, or why all copies were dropped).
+    """
+
+    marker_id: int
+    copies_px: tuple[tuple[float, float], ...]
+    kept_px: tuple[float, float] | None
+    action: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"id": self.marker_id, "copies_px": [list(c) for c in self.copies_px],
+                "kept_px": None if self.kept_px is None else list(self.kept_px),
+                "action": self.action}
+
+
+@dataclass(frozen=True)
 class FrameResult:
     """Everything the estimator learned from one frame.
 
     estimate : the fused pose, or None (then ``reason`` says why).
     detections : the markers found (pattern markers and unknown ids).
+    duplicates : the pattern ids found more than once and how each was resolved.
+    unsolved_ids : markers dropped because their per-marker pose (IPPE) had no
+        finite solution in front of the camera; the frame goes on without them.
     """
 
     t_s: float
     estimate: PoseEstimate | None
     detections: Detections
     reason: str | None = None
+    duplicates: tuple[DuplicateMarker, ...] = ()
+    unsolved_ids: tuple[int, ...] = ()
+
+
+@dataclass
+class _Diagnostics:
+    """What one frame's estimation dropped or resolved, gathered for its FrameResult."""
+
+    duplicates: list[DuplicateMarker] = field(default_factory=list)
+    unsolved_ids: set[int] = field(default_factory=set)
 
 
 def _as_gray(image: NDArray[Any]) -> NDArray[np.uint8]:
@@ -160,15 +195,18 @@ class PoseEstimator:
         t = attitude.t_s if t_s is None else float(t_s)
         detections = self.detector.detect(gray, self._prediction)
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
-        estimate, reason = self._estimate(detections, T_s_c, t)
+        diagnostics = _Diagnostics()
+        estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
         self._prediction = self._predict(estimate, T_s_c) if estimate else None
-        return FrameResult(t_s=t, estimate=estimate, detections=detections, reason=reason)
+        return FrameResult(t_s=t, estimate=estimate, detections=detections, reason=reason,
+                           duplicates=tuple(diagnostics.duplicates),
+                           unsolved_ids=tuple(sorted(diagnostics.unsolved_ids)))
 
     # -- fusion -------------------------------------------------------------------------------
 
-    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64], t_s: float
-                  ) -> tuple[PoseEstimate | None, str | None]:
-        if not detections.markers:
+    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64], t_s: float,
+                  diagnostics: _Diagnostics) -> tuple[PoseEstimate | None, str | None]:
+        if not detections.markers and not detections.duplicates:
             if detections.unknown_ids:
                 return None, f"only markers not in the pattern: {list(detections.unknown_ids)}"
             return None, "no pattern marker detected"
@@ -179,10 +217,26 @@ class PoseEstimator:
                                T_s_c)
             if sol is not None:
                 solutions[det.marker_id] = sol
+            else:
+                diagnostics.unsolved_ids.add(det.marker_id)
         rejected = self._reject_outliers(solutions)
-        used = [d for d in detections.markers if d.marker_id in solutions
+        markers = list(detections.markers)
+        if detections.duplicates:
+            chosen = self._resolve_duplicates(detections.duplicates, solutions, rejected, T_s_c,
+                                              diagnostics)
+            for det, sol in chosen:
+                solutions[det.marker_id] = sol
+            markers = sorted(markers + [d for d, _ in chosen], key=lambda d: d.marker_id)
+        used = [d for d in markers if d.marker_id in solutions
                 and d.marker_id not in rejected]
         if not used:
+            if not markers and diagnostics.duplicates:
+                ids = [d.marker_id for d in diagnostics.duplicates]
+                return None, (f"only markers seen at several places {ids}, and no other marker "
+                              f"to tell the genuine copy: all copies dropped")
+            if not solutions:
+                return None, (f"no marker has a finite pose solution: "
+                              f"{sorted(diagnostics.unsolved_ids)}")
             return None, f"all detected markers rejected: {sorted(rejected)}"
         if cfg.method == "paper":
             T_s_p = fuse_paper([solutions[d.marker_id].T_s_p for d in used],
@@ -194,7 +248,7 @@ class PoseEstimator:
         pixels = np.vstack([d.corners_px for d in used])
         T_c_p = invert_transform(T_s_c) @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
-        solved = [d for d in detections.markers if d.marker_id in solutions]
+        solved = [d for d in markers if d.marker_id in solutions]
         quats = Rotation.from_matrix(
             np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved])).as_quat()
         per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], q, d.marker_id in rejected)
@@ -249,15 +303,68 @@ class PoseEstimator:
         else:
             center = np.median(positions, axis=0)
             yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
-        height = abs(float(center[2]))
-        limit_xy = cfg.outlier_distance_min_m + cfg.outlier_xy_fraction * height
-        limit_z = cfg.outlier_distance_min_m + cfg.outlier_z_fraction * height
         for i, p, y in zip(ids, positions, yaws, strict=True):
-            dyaw = abs(math.remainder(y - yaw_c, 2 * math.pi))
-            if (np.linalg.norm(p[:2] - center[:2]) > limit_xy or abs(p[2] - center[2]) > limit_z
-                    or dyaw > math.radians(cfg.outlier_yaw_deg)):
+            if not self._agrees(p, y, center, yaw_c):
                 rejected.add(i)
         return rejected
+
+    def _agrees(self, position_s_m: NDArray[np.float64], yaw_rad: float,
+                center_s_m: NDArray[np.float64], yaw_center_rad: float) -> bool:
+        """True when a marker's own pattern pose is within the outlier limits of a reference."""
+        cfg = self.config
+        height = abs(float(center_s_m[2]))
+        limit_xy = cfg.outlier_distance_min_m + cfg.outlier_xy_fraction * height
+        limit_z = cfg.outlier_distance_min_m + cfg.outlier_z_fraction * height
+        dyaw = abs(math.remainder(yaw_rad - yaw_center_rad, 2 * math.pi))
+        return bool(np.linalg.norm(position_s_m[:2] - center_s_m[:2]) <= limit_xy
+                    and abs(position_s_m[2] - center_s_m[2]) <= limit_z
+                    and dyaw <= math.radians(cfg.outlier_yaw_deg))
+
+    def _resolve_duplicates(self, duplicates: tuple[MarkerDetection, ...],
+                            solutions: dict[int, MarkerSolution], rejected: set[int],
+                            T_s_c: NDArray[np.float64], diagnostics: _Diagnostics
+                            ) -> list[tuple[MarkerDetection, MarkerSolution]]:
+        """Choose, for each id seen at several places, the one copy whose own pattern
+        pose agrees with the markers seen once (not rejected); drop every copy when
+        there is no such marker, or when none or several copies agree."""
+        reference = [i for i in solutions if i not in rejected]
+        if reference:
+            positions = np.array([solutions[i].T_s_p[:3, 3] for i in reference])
+            yaws = np.array([yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in reference])
+            center = np.median(positions, axis=0)
+            yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
+        by_id: dict[int, list[MarkerDetection]] = {}
+        for det in duplicates:
+            by_id.setdefault(det.marker_id, []).append(det)
+        chosen: list[tuple[MarkerDetection, MarkerSolution]] = []
+        for marker_id, copies in sorted(by_id.items()):
+            centres = tuple((round(float(c[0]), 1), round(float(c[1]), 1))
+                            for c in (d.corners_px.mean(axis=0) for d in copies))
+            if not reference:
+                diagnostics.duplicates.append(DuplicateMarker(
+                    marker_id, centres, None,
+                    "dropped all copies: no marker seen once to tell the genuine one"))
+                continue
+            agreeing = []
+            for k, det in enumerate(copies):
+                sol = solve_marker(self.pattern.by_id[marker_id], det.corners_px, self.camera,
+                                   T_s_c)
+                if (sol is not None and sol.tilt_rad <= math.radians(self.config.max_tilt_deg)
+                        and self._agrees(sol.T_s_p[:3, 3], yaw_from_rotation(sol.T_s_p[:3, :3]),
+                                         center, yaw_c)):
+                    agreeing.append((k, det, sol))
+            if len(agreeing) == 1:
+                k, det, sol = agreeing[0]
+                chosen.append((det, sol))
+                action = f"kept the copy that agrees with markers {sorted(reference)}"
+                diagnostics.duplicates.append(DuplicateMarker(marker_id, centres, centres[k],
+                                                              action))
+            else:
+                why = "none agrees" if not agreeing else f"{len(agreeing)} agree"
+                diagnostics.duplicates.append(DuplicateMarker(
+                    marker_id, centres, None,
+                    f"dropped all copies: {why} with markers {sorted(reference)}"))
+        return chosen
 
     def _fit_board(self, used: list[MarkerDetection], T_s_c: NDArray[np.float64]
                    ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:

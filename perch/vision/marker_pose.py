@@ -48,7 +48,9 @@ def solve_marker(marker: Marker, corners_px: NDArray[np.float64], camera: Camera
     """Both IPPE solutions for one marker; keep the one that agrees with gravity.
 
     corners_px : (4, 2) image corners, ArUco order. T_s_c : camera pose in ``s``.
-    Returns None when OpenCV finds no solution.
+    Returns None when OpenCV finds no usable solution: none, none in front of
+    the camera, or none finite (IPPE_SQUARE returns NaN with success for some
+    exactly square, axis-aligned views; such a solution is dropped, not kept).
     """
     ok, rvecs, tvecs, errors = cv2.solvePnPGeneric(
         marker.corners_i(), corners_px.reshape(4, 1, 2), camera.camera_matrix, camera.distortion,
@@ -57,6 +59,8 @@ def solve_marker(marker: Marker, corners_px: NDArray[np.float64], camera: Camera
         return None
     best: tuple[float, int, NDArray[np.float64]] | None = None
     for k, (rvec, tvec) in enumerate(zip(rvecs, tvecs, strict=True)):
+        if not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+            continue
         T_c_i = np.eye(4)
         T_c_i[:3, :3] = cv2.Rodrigues(rvec)[0]
         T_c_i[:3, 3] = tvec.ravel()
