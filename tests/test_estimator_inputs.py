@@ -8,6 +8,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scenes import render_view
 
 from perch.camera import CameraModel
@@ -16,6 +18,7 @@ from perch.messages import Attitude
 from perch.pattern import PAPER_PATTERN
 from perch.vision import PoseEstimator
 from perch.vision.detect import MarkerDetector
+from perch.vision.image import uint8_from_image
 from perch.vision.marker_pose import solve_marker
 
 CAMERA = CameraModel.paper_default()
@@ -149,3 +152,104 @@ def test_a_rendered_frame_with_one_nonfinite_marker_keeps_the_others():
     assert 946 not in result.estimate.marker_ids
     assert set(result.estimate.marker_ids) >= {227}
     assert _position_error_m(view, result.estimate) < 0.02
+
+
+# -- images of any dtype, size and content --------------------------------------------------
+
+SMALL_CAMERA = CameraModel.from_fov(32, 24)
+DTYPES = [np.uint8, np.uint16, np.int8, np.int32, np.float32, np.float64, np.bool_]
+
+
+@st.composite
+def images(draw: st.DrawFn) -> np.ndarray:
+    dtype = draw(st.sampled_from([np.uint8] * len(DTYPES) + DTYPES))  # uint8 half the time
+    size = draw(st.sampled_from([(24, 32), (0, 0), (1, 1), (0, 32), (24, 0), (1, 300),
+                                 (300, 1), (32, 24), (23, 32)]))
+    channels = draw(st.sampled_from([None, 1, 2, 3, 4, 5]))
+    shape = size if channels is None else (*size, channels)
+    if draw(st.integers(0, 9)) == 0:
+        shape = draw(st.sampled_from([(), (5,), (2, 3, 4, 3)]))
+    rng = np.random.default_rng(draw(st.integers(0, 2**16)))
+    if np.issubdtype(dtype, np.floating):
+        image = rng.normal(100.0, 80.0, shape).astype(dtype)
+        specials = draw(st.sampled_from([[], [np.nan], [np.inf, -np.inf], [np.nan, np.inf]]))
+        if image.size and specials:
+            image.flat[rng.integers(0, image.size, len(specials))] = specials
+    elif dtype == np.bool_:
+        image = rng.random(shape) > 0.5
+    else:
+        info = np.iinfo(dtype)
+        image = rng.integers(info.min, int(info.max) + 1, shape, dtype=dtype)
+    return image
+
+
+def _check_result(result) -> None:
+    if result.estimate is None:
+        assert result.reason
+        return
+    for pose in (result.estimate.pattern_in_stabilized, result.estimate.uav_in_pattern):
+        assert all(math.isfinite(v) for v in (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad))
+
+
+@settings(derandomize=True, deadline=None, max_examples=80)
+@given(image=images())
+def test_the_estimator_takes_any_image_or_says_what_is_wrong(image):
+    estimator = PoseEstimator(SMALL_CAMERA)
+    try:
+        result = estimator.process(image, Attitude.level())
+    except ValueError as exc:
+        message = str(exc)
+        assert ("dtype" in message or "shape" in message or "camera model is" in message), message
+        return
+    assert image.dtype == np.uint8 and image.shape[:2] == (24, 32)
+    _check_result(result)
+
+
+@settings(derandomize=True, deadline=None, max_examples=60)
+@given(image=images())
+def test_uint8_from_image_keeps_the_shape_of_any_numeric_image(image):
+    converted = uint8_from_image(image)
+    assert converted.dtype == np.uint8 and converted.shape == image.shape
+    if image.dtype == np.uint8:
+        assert converted is image
+
+
+@pytest.mark.parametrize("shape", [(0, 0, 3), (0, 32, 3), (24, 0, 4), (0, 0, 1), (0, 0)])
+def test_empty_images_are_refused_with_their_shape(shape):
+    """OpenCV's colour conversion raised cv2.error on an empty colour image."""
+    with pytest.raises(ValueError, match=r"got shape|image is 0x|image is 32x0|image is 0x24"):
+        PoseEstimator(SMALL_CAMERA).process(np.zeros(shape, np.uint8), Attitude.level())
+
+
+def test_a_non_finite_capture_time_is_refused():
+    with pytest.raises(ValueError, match="t_s must be finite seconds, got nan"):
+        PoseEstimator(SMALL_CAMERA).process(np.zeros((24, 32), np.uint8), Attitude.level(),
+                                            t_s=math.nan)
+
+
+def test_uint8_from_image_ignores_a_hot_pixel_and_refuses_non_numbers():
+    ramp = np.tile(np.arange(0, 4096, 16, dtype=np.uint16), (8, 1))  # 12-bit ramp
+    ramp[0, 0] = 65535
+    out = uint8_from_image(ramp)
+    assert out[1].min() == 0 and out[1].max() == 255
+    assert np.all(np.diff(out[1].astype(int)) >= 0)  # monotonic
+    assert out[4, 128] == pytest.approx(128, abs=3)  # mid-range stays mid-gray
+    floats = np.array([[np.nan, 0.0, 1.0, np.inf]])
+    assert uint8_from_image(floats).tolist() == [[0, 0, 255, 255]]
+    assert uint8_from_image(np.full((2, 2), 7.0)).tolist() == [[0, 0], [0, 0]]
+    with pytest.raises(ValueError, match="numeric dtype, got complex128"):
+        uint8_from_image(np.zeros((2, 2), complex))
+
+
+def test_a_rendered_frame_in_any_layout_gives_the_same_pose():
+    view = render_view(1.5, yaw_rad=0.2)
+    estimator = PoseEstimator(CAMERA)
+    reference = estimator.process(view.image, view.attitude).estimate
+    assert reference is not None
+    bgr = cv2.cvtColor(view.image, cv2.COLOR_GRAY2BGR)
+    for image in (view.image[:, :, None], bgr, cv2.cvtColor(bgr, cv2.COLOR_BGR2BGRA),
+                  np.asfortranarray(view.image)):
+        estimator.reset()
+        est = estimator.process(image, view.attitude).estimate
+        assert est is not None and est.marker_ids == reference.marker_ids
+        assert est.uav_in_pattern.z_m == pytest.approx(reference.uav_in_pattern.z_m, abs=1e-6)

@@ -3,7 +3,12 @@
 One JSON object per image with ``--json`` (a contract: keys listed in
 ``docs/estimator.md``), a readable table otherwise. ``--roll`` and
 ``--pitch`` are the autopilot's degrees (MAVLink ATTITUDE: roll positive
-right side down, pitch positive nose up).
+right side down, pitch positive nose up), finite and under 90 in magnitude.
+
+Exit status: 0 when every image was estimated (with or without a pose), 1
+when an image could not be read or estimated (with ``--json`` its line has
+an ``error`` field; the message also goes to stderr), 2 for a bad option,
+camera or pattern file.
 """
 
 from __future__ import annotations
@@ -21,6 +26,10 @@ from perch.camera import CameraError, CameraModel, load_camera
 from perch.messages import Attitude
 from perch.pattern import PAPER_PATTERN, PatternError, load_pattern
 from perch.vision import EstimatorConfig, FrameResult, PoseEstimator
+from perch.vision.image import uint8_from_image
+
+#: The largest roll or pitch accepted, degrees (exclusive): the camera looks down.
+MAX_TILT_DEG = 90.0
 
 
 def register(subparsers: Any) -> None:
@@ -51,6 +60,8 @@ def _result_dict(path: str, result: FrameResult) -> dict[str, Any]:
         "detected": est is not None,
         "markers": list(est.marker_ids) if est else list(result.detections.ids),
         "unknown_markers": list(result.detections.unknown_ids),
+        "duplicates": [d.as_dict() for d in result.duplicates],
+        "unsolved_markers": list(result.unsolved_ids),
     }
     if est is None:
         out["reason"] = result.reason
@@ -66,18 +77,46 @@ def _result_dict(path: str, result: FrameResult) -> dict[str, Any]:
     return out
 
 
+def _error_dict(path: str, error: str) -> dict[str, Any]:
+    """The JSON line of an image that could not be read or estimated."""
+    return {"image": path, "detected": False, "markers": [], "unknown_markers": [],
+            "duplicates": [], "unsolved_markers": [], "error": error}
+
+
+def _notes(result: FrameResult) -> str:
+    notes = [f"marker {d.marker_id} seen {len(d.copies_px)} times: {d.action}"
+             for d in result.duplicates]
+    if result.unsolved_ids:
+        notes.append(f"no finite pose for markers {list(result.unsolved_ids)} (dropped)")
+    return "".join(f"\n  note         : {n}" for n in notes)
+
+
 def _table_row(path: str, result: FrameResult) -> str:
     est = result.estimate
     if est is None:
-        return f"{path}: no pose ({result.reason})"
+        return f"{path}: no pose ({result.reason}){_notes(result)}"
     s, u = est.pattern_in_stabilized, est.uav_in_pattern
     return (f"{path}: markers {list(est.marker_ids)}"
-            f"{' rejected ' + str(list(est.rejected_ids)) if est.rejected_ids else ''}\n"
+            f"{' rejected ' + str(list(est.rejected_ids)) if est.rejected_ids else ''}"
+            f"{_notes(result)}\n"
             f"  pattern in s : x {s.x_m:+8.3f} m  y {s.y_m:+8.3f} m  z {s.z_m:+8.3f} m  "
             f"yaw {math.degrees(s.yaw_rad):+8.2f} deg\n"
             f"  UAV in p     : x {u.x_m:+8.3f} m  y {u.y_m:+8.3f} m  z {u.z_m:+8.3f} m  "
             f"yaw {math.degrees(u.yaw_rad):+8.2f} deg\n"
             f"  reprojection : {est.reprojection_error_px:.3f} px ({est.method})")
+
+
+def _estimate_file(estimator: PoseEstimator, path: str, attitude: Attitude) -> FrameResult:
+    """Read one image (any depth, see :func:`uint8_from_image`) and estimate;
+    ValueError saying what is wrong with the file or the image."""
+    try:
+        image = cv2.imread(path, cv2.IMREAD_UNCHANGED) if Path(path).is_file() else None
+    except cv2.error:
+        image = None
+    if image is None:
+        raise ValueError("no such file" if not Path(path).exists() else "not a readable image")
+    estimator.reset()  # images on the command line are independent
+    return estimator.process(uint8_from_image(image), attitude)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,27 +126,22 @@ def run(args: argparse.Namespace) -> int:
     except (CameraError, PatternError) as exc:
         print(f"perch estimate: {exc}", file=sys.stderr)
         return 2
-    if not (math.isfinite(args.roll) and math.isfinite(args.pitch)):
-        print("perch estimate: --roll and --pitch must be finite numbers of degrees",
-              file=sys.stderr)
-        return 2
+    for name in ("roll", "pitch"):
+        value = getattr(args, name)
+        if not (math.isfinite(value) and abs(value) < MAX_TILT_DEG):
+            print(f"perch estimate: --{name} must be a finite angle in degrees with "
+                  f"|{name}| < {MAX_TILT_DEG:g}, got {value!r}", file=sys.stderr)
+            return 2
     attitude = Attitude.from_autopilot(0.0, math.radians(args.roll), math.radians(args.pitch))
     estimator = PoseEstimator(camera, pattern, EstimatorConfig(method=args.method))
     failures = 0
     for path in args.images:
-        image = cv2.imread(path, cv2.IMREAD_UNCHANGED) if Path(path).is_file() else None
-        if image is None:
-            why = "no such file" if not Path(path).exists() else "not a readable image"
-            print(f"perch estimate: {path}: {why}", file=sys.stderr)
-            failures += 1
-            continue
-        if image.dtype != "uint8":
-            image = cv2.convertScaleAbs(image, alpha=255.0 / max(float(image.max()), 1.0))
-        estimator.reset()  # images on the command line are independent
         try:
-            result = estimator.process(image, attitude)
+            result = _estimate_file(estimator, path, attitude)
         except ValueError as exc:
             print(f"perch estimate: {path}: {exc}", file=sys.stderr)
+            if args.json:
+                print(json.dumps(_error_dict(path, str(exc))), flush=True)
             failures += 1
             continue
         if args.json:

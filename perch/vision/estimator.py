@@ -145,18 +145,23 @@ class _Diagnostics:
 
 
 def _as_gray(image: NDArray[Any]) -> NDArray[np.uint8]:
+    """The (H, W) uint8 view of an (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA
+    uint8 image; ValueError naming the dtype or shape for anything else (convert
+    other depths with :func:`perch.vision.image.uint8_from_image`)."""
     img = np.asarray(image)
     if img.dtype != np.uint8:
         raise ValueError(f"image must be 8-bit (uint8), got dtype {img.dtype}")
-    if img.ndim == 2:
-        return img
-    if img.ndim == 3 and img.shape[2] == 3:
-        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGR2GRAY), dtype=np.uint8)
-    if img.ndim == 3 and img.shape[2] == 4:
-        return np.asarray(cv2.cvtColor(img, cv2.COLOR_BGRA2GRAY), dtype=np.uint8)
     if img.ndim == 3 and img.shape[2] == 1:
-        return img[:, :, 0]
-    raise ValueError(f"image must be (H, W) gray or (H, W, 3) BGR, got shape {img.shape}")
+        img = img[:, :, 0]
+    if img.ndim == 2:
+        gray = img
+    elif img.ndim == 3 and img.shape[2] in (3, 4) and img.shape[0] and img.shape[1]:
+        code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        gray = cv2.cvtColor(np.ascontiguousarray(img), code)
+    else:
+        raise ValueError(f"image must be (H, W) gray, (H, W, 3) BGR or (H, W, 4) BGRA, "
+                         f"got shape {img.shape}")
+    return np.ascontiguousarray(gray, dtype=np.uint8)
 
 
 class PoseEstimator:
@@ -185,14 +190,17 @@ class PoseEstimator:
                 t_s: float | None = None) -> FrameResult:
         """Estimate from one image taken at ``t_s`` (default: ``attitude.t_s``).
 
-        image : (H, W) gray or (H, W, 3) BGR uint8 of the camera's size.
+        image : (H, W) gray, (H, W, 3) BGR or (H, W, 4) BGRA uint8 of the camera's size.
         attitude : roll and pitch at the image's capture time.
+        Raises ValueError naming what is wrong with the image (dtype, shape, size).
         """
         gray = _as_gray(image)
         if gray.shape != (self.camera.height_px, self.camera.width_px):
             raise ValueError(f"image is {gray.shape[1]}x{gray.shape[0]}, the camera model is "
                              f"{self.camera.width_px}x{self.camera.height_px}")
         t = attitude.t_s if t_s is None else float(t_s)
+        if not math.isfinite(t):
+            raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
         detections = self.detector.detect(gray, self._prediction)
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
         diagnostics = _Diagnostics()
