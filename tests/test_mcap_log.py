@@ -238,3 +238,16 @@ def test_writer_refuses_bad_input_naming_the_file_and_channel(tmp_path: Path) ->
         FlightLogWriter(tmp_path / "no" / "such" / "dir.mcap")
     with FlightLogReader(path) as read:
         assert [m.value for m in read] == [LogEvent(0.3, "fine")]
+
+
+def test_a_header_cut_short_is_a_truncated_log_not_a_struct_error(tmp_path: Path) -> None:
+    """The mcap library lets struct.error through on a record cut short."""
+    from perch.logs.mcap_log import MCAP_MAGIC, TruncatedLogError
+
+    path = tmp_path / "cut.mcap"
+    path.write_bytes(MCAP_MAGIC + b"\x01\x05")
+    with pytest.raises(TruncatedLogError, match=r"cut.mcap: truncated or corrupt MCAP") as info:
+        FlightLogReader(path)
+    assert isinstance(info.value, FlightLogError) and info.value.path == path
+    with FlightLogReader(path, recover=True) as log:
+        assert list(log) == [] and log.camera is None

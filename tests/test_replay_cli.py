@@ -127,3 +127,77 @@ def test_bad_logs_exit_2_with_a_message(tmp_path: Path,
     _write_log(no_frames, frames=False)
     assert main(["replay", str(no_frames)]) == 2
     assert "no camera frames (/camera/image) in the log" in capsys.readouterr().err
+
+
+def test_a_frame_the_estimator_refuses_is_reported_and_the_replay_goes_on(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A half-size frame among good ones: it used to stop the replay (exit 2, no report)."""
+    path = tmp_path / "mixed.mcap"
+    cam = CameraModel.paper_default()
+    with FlightLogWriter(path, camera=cam, clock="sim") as log:
+        for k, (t, view) in enumerate(_views()[:3]):
+            log.write_attitude(view.attitude)  # type: ignore[attr-defined]
+            image = view.image  # type: ignore[attr-defined]
+            log.write_frame(t, image[::2, ::2] if k == 1 else image)
+    assert main(["replay", str(path), "--json"]) == 1
+    captured = capsys.readouterr()
+    report = json.loads(captured.out)
+    assert report["frames"] == 3 and report["replayed_detected"] == 2
+    (failed,) = report["failed_frames"]
+    assert failed["index"] == 1 and failed["t_s"] == pytest.approx(1.1)
+    assert "424x240" in failed["error"] and "848x480" in failed["error"]
+    assert "mixed.mcap: frame 1 at 1.100 s: image is 424x240" in captured.err
+    assert main(["replay", str(path)]) == 1
+    out = capsys.readouterr().out
+    assert "1 frame(s) failed (no replayed pose):" in out and "frame 1 at 1.100 s" in out
+
+
+@pytest.mark.parametrize("content, says", [
+    (b"", "not an MCAP file (the file is empty)"),
+    (b"\x89MC", "not an MCAP file (it starts with b'\\x89MC'"),
+    (b"PK\x03\x04" + bytes(100), "not an MCAP file (it starts with b'PK\\x03\\x04"),
+    (b"\x89MCAP0\r\n", "truncated or corrupt MCAP"),
+    (b"\x89MCAP0\r\n" + b"garbage", "truncated or corrupt MCAP"),
+])
+def test_files_that_are_not_mcap_exit_2_with_one_line(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], content: bytes, says: str) -> None:
+    path = tmp_path / "bad.mcap"
+    path.write_bytes(content)
+    assert main(["replay", str(path)]) == 2
+    captured = capsys.readouterr()
+    (line,) = captured.err.strip().splitlines()
+    assert line.startswith(f"perch replay: {path}: ") and says in line, line
+    assert "Traceback" not in captured.err and captured.out == ""
+
+
+def test_a_cut_log_names_the_recover_flag(tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "flight.mcap"
+    _write_log(path)
+    cut = tmp_path / "crashed.mcap"
+    cut.write_bytes(path.read_bytes()[: len(path.read_bytes()) // 2])
+    assert main(["replay", str(cut)]) == 2
+    err = capsys.readouterr().err
+    assert "perch replay --recover reads what was written" in err
+    assert "recover=True" not in err
+    # With the flag the cut log is read up to where it stops (here: before the first
+    # complete chunk of frames).
+    assert main(["replay", str(cut), "--recover"]) == 2
+    assert "no camera frames (/camera/image) in the log" in capsys.readouterr().err
+
+
+def test_an_image_message_with_no_data_exits_2_naming_the_file(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+    from perch.logs import TOPICS
+
+    path = tmp_path / "empty_image.mcap"
+    with FlightLogWriter(path, camera=CameraModel.paper_default(), clock="sim") as log:
+        log._write(TOPICS["image"], 10**9,  # a writer bug or a corrupt record
+                   CompressedImage(format="jpeg", data=b"").SerializeToString(),
+                   CompressedImage)
+    assert main(["replay", str(path)]) == 2
+    err = capsys.readouterr().err
+    (line,) = err.strip().splitlines()
+    assert str(path) in line and "/camera/image" in line and "no data (0 bytes)" in line

@@ -12,7 +12,15 @@ Every comparison is made in the ``uav_in_pattern`` view (the UAV in the
 pattern frame: z = height, the view set-points are typed in). Position RMS
 is of the 3-D distance; yaw differences are wrapped to (-180, 180] degrees.
 The camera and pattern are those recorded in the log unless ``--camera`` /
-``--pattern`` are given. Exit status 2 for a bad log or option, 0 otherwise.
+``--pattern`` are given.
+
+A frame the estimator refuses (a frame of another size than the camera
+model, an image it cannot use) is listed in the report with its index, time
+and reason, and the replay goes on with the next frame.
+
+Exit status: 0 when every frame was replayed, 1 when some frames failed (the
+report is printed, listing them), 2 for a bad log or option (one line on
+stderr naming the file).
 """
 
 from __future__ import annotations
@@ -35,14 +43,15 @@ from perch.geometry import (
     transform_from_relative_pose,
 )
 from perch.logs import TOPICS, FlightLogError, FlightLogReader, Truth, ns_from_s
+from perch.logs.mcap_log import TruncatedLogError
 from perch.messages import Attitude, PoseEstimate, RelativePose
 from perch.pattern import PAPER_PATTERN, Pattern, PatternError, load_pattern
 from perch.sources import Frame
 from perch.vision import EstimatorConfig, PoseEstimator
 from perch.vision.estimator import METHODS
 
-__all__ = ["Comparison", "ReplayError", "ReplayReport", "format_report", "register", "replay",
-           "run"]
+__all__ = ["Comparison", "FrameFailure", "ReplayError", "ReplayReport", "format_report",
+           "register", "replay", "run"]
 
 
 class ReplayError(ValueError):
@@ -70,8 +79,21 @@ class Comparison:
 
 
 @dataclass(frozen=True)
+class FrameFailure:
+    """A frame the estimator could not process: its index in the log, capture time, why."""
+
+    index: int
+    t_s: float
+    error: str
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"index": self.index, "t_s": self.t_s, "error": self.error}
+
+
+@dataclass(frozen=True)
 class ReplayReport:
-    """What a replay found. Fractions are of ``frames``; comparisons None without pairs."""
+    """What a replay found. Fractions are of ``frames`` (failed frames included, as
+    frames without a replayed pose); comparisons None without pairs."""
 
     frames: int
     method: str
@@ -81,6 +103,7 @@ class ReplayReport:
     replayed_vs_recorded: Comparison | None
     replayed_vs_truth: Comparison | None
     recorded_vs_truth: Comparison | None
+    failed_frames: tuple[FrameFailure, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         def cmp(c: Comparison | None) -> dict[str, Any] | None:
@@ -96,6 +119,7 @@ class ReplayReport:
             "replayed_vs_recorded": cmp(self.replayed_vs_recorded),
             "replayed_vs_truth": cmp(self.replayed_vs_truth),
             "recorded_vs_truth": cmp(self.recorded_vs_truth),
+            "failed_frames": [f.as_dict() for f in self.failed_frames],
         }
 
 
@@ -153,19 +177,21 @@ def replay(log: FlightLogReader, camera: CameraModel, pattern: Pattern, method: 
     estimator = PoseEstimator(camera, pattern, config)
     replayed: dict[int, RelativePose] = {}
     frame_keys: list[int] = []
+    failures: list[FrameFailure] = []
     outside = 0
     for frame in log.values(TOPICS["image"]):
         assert isinstance(frame, Frame)
         if times.size and not (times[0] <= frame.t_s <= times[-1]):
             outside += 1
         attitude = _attitude_at(frame.t_s, times, rolls, pitches)
-        try:
-            result = estimator.process(frame.image, attitude, t_s=frame.t_s)
-        except ValueError as exc:
-            raise ReplayError(f"{log.path}: frame {frame.index} at {frame.t_s:.3f} s: "
-                              f"{exc}") from None
         key = ns_from_s(frame.t_s)
         frame_keys.append(key)
+        try:
+            result = estimator.process(frame.image, attitude, t_s=frame.t_s)
+        except ValueError as exc:  # this frame only; the next is searched afresh
+            failures.append(FrameFailure(frame.index, frame.t_s, str(exc)))
+            estimator.reset()
+            continue
         if result.estimate is not None:
             replayed[key] = result.estimate.uav_in_pattern
     if not frame_keys:
@@ -178,6 +204,7 @@ def replay(log: FlightLogReader, camera: CameraModel, pattern: Pattern, method: 
         replayed_vs_recorded=_compare(replayed, recorded),
         replayed_vs_truth=_compare(replayed, truth),
         recorded_vs_truth=_compare(recorded, truth),
+        failed_frames=tuple(failures),
     )
 
 
@@ -226,6 +253,9 @@ def format_report(path: Path, r: ReplayReport) -> str:
     lines.append(_row("replayed vs recorded", r.replayed_vs_recorded))
     lines.append(_row("replayed vs truth", r.replayed_vs_truth))
     lines.append(_row("recorded vs truth", r.recorded_vs_truth))
+    if r.failed_frames:
+        lines.append(f"  {len(r.failed_frames)} frame(s) failed (no replayed pose):")
+        lines.extend(f"    frame {f.index} at {f.t_s:.3f} s: {f.error}" for f in r.failed_frames)
     return "\n".join(lines)
 
 
@@ -238,6 +268,11 @@ def run(args: argparse.Namespace) -> int:
             pattern = (load_pattern(args.pattern) if args.pattern
                        else log.pattern or PAPER_PATTERN)
             report = replay(log, camera, pattern, args.method)
+    except TruncatedLogError as exc:
+        print(f"perch replay: {exc.path}: truncated or corrupt MCAP: no valid summary at its "
+              f"end ({exc.detail}); the recording did not finish (a crash?): "
+              f"perch replay --recover reads what was written", file=sys.stderr)
+        return 2
     except (FlightLogError, ReplayError, CameraError, PatternError) as exc:
         print(f"perch replay: {exc}", file=sys.stderr)
         return 2
@@ -245,4 +280,7 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({"log": str(args.log), **report.as_dict()}))
     else:
         print(format_report(args.log, report))
-    return 0
+    for f in report.failed_frames:
+        print(f"perch replay: {args.log}: frame {f.index} at {f.t_s:.3f} s: {f.error}",
+              file=sys.stderr)
+    return 1 if report.failed_frames else 0

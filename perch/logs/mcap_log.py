@@ -46,6 +46,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import sys
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass
@@ -77,6 +78,7 @@ from perch.sources.base import Frame, check_image
 
 __all__ = [
     "IMAGE_FORMATS",
+    "MCAP_MAGIC",
     "SCHEMAS",
     "TOPICS",
     "FlightLogError",
@@ -84,6 +86,7 @@ __all__ = [
     "FlightLogWriter",
     "LogEvent",
     "LogMessage",
+    "TruncatedLogError",
     "Truth",
     "ns_from_s",
 ]
@@ -121,8 +124,30 @@ _FRAME_CAMERA = "camera"
 _METADATA = "perch"
 
 
+#: What the mcap library raises on bytes that are not (or no longer) MCAP; its
+#: record parser lets struct.error through on a record cut short.
+_READ_ERRORS = (McapError, EOFError, ValueError, OSError, struct.error)
+#: The 8 bytes every MCAP file starts (and ends) with.
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
 class FlightLogError(ValueError):
     """A flight log cannot be written or read; the message names the file."""
+
+
+class TruncatedLogError(FlightLogError):
+    """A log without a valid summary at its end (a recording that did not finish):
+    ``FlightLogReader(path, recover=True)`` reads what was written.
+
+    path : the file. detail : what the MCAP reader said.
+    """
+
+    def __init__(self, path: Path, detail: str) -> None:
+        self.path = path
+        self.detail = detail
+        super().__init__(f"{path}: truncated or corrupt MCAP: no valid summary at its end "
+                         f"({detail}); the recording did not finish (a crash?): "
+                         f"FlightLogReader(path, recover=True) reads what was written")
 
 
 @dataclass(frozen=True)
@@ -549,21 +574,32 @@ class FlightLogReader:
 
     def _read_summary(self) -> None:
         try:
+            start = self._stream.read(len(MCAP_MAGIC))
+            self._stream.seek(0)
+        except OSError as exc:
+            raise self._fail(f"cannot read the log: {exc.strerror}") from None
+        if not start:
+            raise self._fail("not an MCAP file (the file is empty)")
+        if start != MCAP_MAGIC:
+            raise self._fail(f"not an MCAP file (it starts with {start!r}, an MCAP file "
+                             f"with {MCAP_MAGIC!r})")
+        try:
             reader = SeekingReader(self._stream)
             reader.get_header()
-        except (McapError, EOFError, ValueError, OSError) as exc:
-            raise self._fail(f"not an MCAP file ({exc})") from None
+        except _READ_ERRORS as exc:
+            if not self.recover:
+                raise TruncatedLogError(self.path, f"no valid header: {exc or 'cut short'}"
+                                        ) from None
+            self._scan_stream()
+            return
         try:
             summary = reader.get_summary()
             if summary is None:
                 raise McapError("no summary section")
             self.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-        except (McapError, EOFError, ValueError, OSError, StopIteration) as exc:
+        except (*_READ_ERRORS, StopIteration) as exc:
             if not self.recover:
-                raise self._fail(
-                    f"truncated or corrupt MCAP: no valid summary at its end ({exc}); the "
-                    f"recording did not finish (a crash?): FlightLogReader(path, recover=True) "
-                    f"reads what was written") from None
+                raise TruncatedLogError(self.path, str(exc) or type(exc).__name__) from None
             self._scan_stream()
             return
         schemas = summary.schemas
@@ -581,7 +617,7 @@ class FlightLogReader:
         try:
             for m in NonSeekingReader(self._stream).iter_metadata():
                 self.metadata[m.name] = dict(m.metadata)
-        except (McapError, EOFError, ValueError, OSError):
+        except _READ_ERRORS:
             pass  # the end of what was written
         for topic, schema_name, _, _ in self._iter_raw(None, order_by_time=False):
             self.channels.setdefault(topic, schema_name)
@@ -648,10 +684,10 @@ class FlightLogReader:
             for schema, channel, message in records:
                 yield (channel.topic, "" if schema is None else schema.name, message.log_time,
                        message.data)
-        except (McapError, EOFError, ValueError, OSError) as exc:
+        except _READ_ERRORS as exc:
             if self.recover:
                 return  # the end of what was written
-            raise self._fail(f"corrupt MCAP data: {exc}") from None
+            raise self._fail(f"corrupt MCAP data: {exc or type(exc).__name__}") from None
 
     def messages(self, topics: Iterable[str] | None = None, *,
                  order_by_time: bool = False) -> Iterator[LogMessage]:
@@ -692,7 +728,12 @@ class FlightLogReader:
     def _decode(self, topic: str, data: bytes, log_time_ns: int, index: int) -> Any:
         if topic == TOPICS["image"]:
             msg = CompressedImage.FromString(data)
-            decoded = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            if not msg.data:
+                raise ValueError(f"the {msg.format!r} image has no data (0 bytes)")
+            try:
+                decoded = cv2.imdecode(np.frombuffer(msg.data, np.uint8), cv2.IMREAD_UNCHANGED)
+            except cv2.error:
+                decoded = None
             image: NDArray[np.uint8] | None = (
                 None if decoded is None else np.asarray(decoded, dtype=np.uint8))
             if image is None:
