@@ -22,7 +22,15 @@ from numpy.typing import NDArray
 
 from perch.geometry import R_B_C_DOWNWARD, check_transform, transform_from
 
-__all__ = ["CameraError", "CameraModel", "load_camera"]
+__all__ = ["DISTORTION_MAX_ABS", "FOCAL_MAX_IMAGE_SIZES", "CameraError", "CameraModel",
+           "load_camera"]
+
+#: The largest focal length accepted, in image sizes (the larger of width and
+#: height): 100 is a field of view of about 0.6 degree.
+FOCAL_MAX_IMAGE_SIZES = 100.0
+#: The largest magnitude accepted for a distortion coefficient (OpenCV's
+#: rational model reaches tens; 1e3 is far past any real lens).
+DISTORTION_MAX_ABS = 1e3
 
 
 class CameraError(ValueError):
@@ -51,20 +59,43 @@ class CameraModel:
     T_b_c: NDArray[np.float64] = field(default_factory=_default_T_b_c)
 
     def __post_init__(self) -> None:
-        K = np.asarray(self.camera_matrix, dtype=float)
+        try:
+            K = np.asarray(self.camera_matrix, dtype=float)
+        except (TypeError, ValueError):
+            raise CameraError(f"camera_matrix is not a numeric matrix: "
+                              f"{self.camera_matrix!r}") from None
         if K.shape != (3, 3) or not np.all(np.isfinite(K)):
             raise CameraError(f"camera_matrix must be a finite 3x3 matrix, got {K.tolist()}")
         if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0, 0, 1]):
             raise CameraError(f"camera_matrix is not a pinhole matrix: {K.tolist()}")
-        d = np.asarray(self.distortion, dtype=float).reshape(-1)
+        try:
+            d = np.asarray(self.distortion, dtype=float).reshape(-1)
+        except (TypeError, ValueError):
+            raise CameraError(f"distortion is not a list of numbers: "
+                              f"{self.distortion!r}") from None
         if d.size not in (0, 4, 5, 8, 12, 14) or not np.all(np.isfinite(d)):
             raise CameraError(f"distortion must have 0, 4, 5, 8, 12 or 14 finite coefficients, "
                               f"got {d.tolist()}")
+        if np.any(np.abs(d) > DISTORTION_MAX_ABS):
+            k = int(np.argmax(np.abs(d)))
+            raise CameraError(f"distortion coefficient {k} is {float(d[k])!r}, not a plausible lens "
+                              f"(|coefficient| <= {DISTORTION_MAX_ABS:g})")
         for name in ("width_px", "height_px"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
                 raise CameraError(f"{name} must be a positive integer, got {value!r}")
             object.__setattr__(self, name, int(value))
+        w, h = int(self.width_px), int(self.height_px)
+        f_max = FOCAL_MAX_IMAGE_SIZES * max(w, h)
+        for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
+            if not 1.0 < f < f_max:
+                raise CameraError(f"camera_matrix {name} = {float(f)!r} px is not a plausible focal "
+                                  f"length for a {w}x{h} image (1 < {name} < {f_max:g})")
+        for name, c, size in (("cx", K[0, 2], w), ("cy", K[1, 2], h)):
+            if not -0.5 <= c <= size - 0.5:
+                raise CameraError(f"camera_matrix {name} = {float(c)!r} px: the principal point must "
+                                  f"be inside the {w}x{h} image (-0.5 <= {name} <= "
+                                  f"{size - 0.5:g})")
         try:
             T = check_transform(self.T_b_c)
         except ValueError as exc:
@@ -152,6 +183,20 @@ _W_KEYS = ("image_width", "width")
 _H_KEYS = ("image_height", "height")
 
 
+#: Keys only a ROS camera_info has: such a file always gives its image size.
+_ROS_ONLY_KEYS = ("distortion_model", "camera_name", "rectification_matrix", "projection_matrix")
+
+
+def _image_size(value: Any, name: str, path: Path) -> int:
+    """An image width or height from a file: a whole number >= 1 (``848`` or, as
+    ``cv2.FileStorage`` reads it, ``848.0``); bool, text and fractions refused."""
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise CameraError(f"{path}: {name} must be an integer, got {value!r}")
+    if not (math.isfinite(value) and float(value).is_integer() and value >= 1):
+        raise CameraError(f"{path}: {name} must be an integer >= 1, got {value!r}")
+    return int(value)
+
+
 def _first(data: dict[str, Any], keys: tuple[str, ...]) -> Any:
     for key in keys:
         if key in data:
@@ -170,6 +215,13 @@ _OpenCVYamlLoader.add_constructor(
 )
 
 
+def _filestorage_number(node: Any, key: str, path: Path) -> float:
+    if not (node.isInt() or node.isReal()):
+        raise CameraError(f"{path}: {key} holds a value that is not a number: "
+                          f"{node.string() or node.type()!r}")
+    return float(node.real())
+
+
 def _load_opencv_filestorage(path: Path) -> dict[str, Any]:
     """Read an OpenCV XML calibration file with ``cv2.FileStorage``."""
     try:
@@ -186,13 +238,20 @@ def _load_opencv_filestorage(path: Path) -> dict[str, Any]:
             node = fs.getNode(key)
             if node.empty():
                 continue
-            if node.isInt() or node.isReal():
-                out[key] = node.real()
-            elif node.isSeq():
-                out[key] = [node.at(i).real() for i in range(node.size())]
-            else:
-                mat = node.mat()
-                out[key] = mat if mat is not None else None
+            try:
+                if node.isInt() or node.isReal():
+                    out[key] = node.real()
+                elif node.isSeq():
+                    out[key] = [_filestorage_number(node.at(i), key, path)
+                                for i in range(node.size())]
+                else:
+                    mat = node.mat()
+                    out[key] = mat if mat is not None else None
+            except (cv2.error, SystemError) as exc:
+                cause = exc.__cause__ if exc.__cause__ is not None else exc
+                reason = str(cause).strip().splitlines()[-1] if str(cause).strip() else ""
+                raise CameraError(f"{path}: {key} is not a valid matrix (it must hold "
+                                  f"rows x cols numbers): {reason}") from None
     finally:
         fs.release()
     return out
@@ -205,7 +264,13 @@ def load_camera(path: str | Path) -> CameraModel:
 
     An optional ``T_b_c`` (4x4, camera pose in the FLU body frame) sets the
     mounting; without it the camera looks straight down, image top forward.
-    Image size defaults to 848x480 when the file does not give it.
+    Image size defaults to 848x480 when an OpenCV or plain file does not give
+    it; a ROS ``camera_info`` must give it. Raises :class:`CameraError` naming
+    the file, the field and the value for anything else: a size that is not a
+    whole number >= 1, an implausible focal length (not 1 px < f < 100 image
+    sizes), a principal point outside the image, a non-finite or implausible
+    distortion coefficient (|k| > 1e3), a matrix of the wrong size or with text
+    in it.
     """
     path = Path(path)
     try:
@@ -242,13 +307,14 @@ def load_camera(path: str | Path) -> CameraModel:
     if model not in (None, "plumb_bob", "rational_polynomial"):
         raise CameraError(f"{path}: distortion_model {model!r} is not supported "
                           f"(use plumb_bob or rational_polynomial)")
+    ros = any(key in data for key in _ROS_ONLY_KEYS)
     size = []
     for keys, default in ((_W_KEYS, 848), (_H_KEYS, 480)):
         value = _first(data, keys)
-        try:
-            size.append(default if value is None else int(value))
-        except (TypeError, ValueError):
-            raise CameraError(f"{path}: {keys[0]} must be an integer, got {value!r}") from None
+        if value is None and ros:
+            raise CameraError(f"{path}: a ROS camera_info must give {keys[0]} (the image "
+                              f"size the calibration is for)")
+        size.append(default if value is None else _image_size(value, keys[0], path))
     T_raw = data.get("T_b_c")
     try:
         return CameraModel(

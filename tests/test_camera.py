@@ -252,7 +252,7 @@ def test_ros_rational_polynomial(tmp_path):
         ("width.yaml", f"camera_matrix: {K.tolist()}\nimage_width: wide\n",
          "image_width must be an integer, got 'wide'"),
         ("zero.yaml", f"camera_matrix: {K.tolist()}\nimage_height: 0\n",
-         "height_px must be a positive integer"),
+         "image_height must be an integer >= 1, got 0"),
         ("tbc.yaml", f"camera_matrix: {K.tolist()}\nT_b_c: [[1, 0], [0, 1]]\n",
          "T_b_c: expected a transform of shape"),
     ],
@@ -282,3 +282,96 @@ def test_missing_and_binary_files(tmp_path):
     binary.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe")
     with pytest.raises(CameraError, match=f"{binary}: not a text calibration file"):
         load_camera(binary)
+
+
+# --- implausible values ------------------------------------------------------
+
+def _plain(**fields) -> str:
+    """A plain YAML calibration of K, D5, 848x480 with some fields replaced."""
+    data = {"image_width": 848, "image_height": 480, "camera_matrix": K.tolist(),
+            "distortion_coefficients": D5.tolist(), **fields}
+    return "".join(f"{key}: {json.dumps(value)}\n" for key, value in data.items())
+
+
+def _K(**entries) -> list:
+    k = K.copy()
+    index = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2)}
+    for name, value in entries.items():
+        k[index[name]] = value
+    return k.tolist()
+
+
+@pytest.mark.parametrize(
+    ("content", "match"),
+    [
+        (_plain(image_width=True), "image_width must be an integer, got True"),
+        (_plain(image_height=False), "image_height must be an integer, got False"),
+        (_plain(image_width=848.7), "image_width must be an integer >= 1, got 848.7"),
+        (_plain(image_width="848"), "image_width must be an integer, got '848'"),
+        (_plain(image_height=-480), "image_height must be an integer >= 1, got -480"),
+        (_plain(camera_matrix=_K(fx=1e-9)), r"fx = 1e-09 px is not a plausible focal length"),
+        (_plain(camera_matrix=_K(fy=1e6)), r"fy = 1000000.0 px is not a plausible focal"),
+        (_plain(camera_matrix=_K(cx=-5000.0)), r"cx = -5000.0 px: the principal point must "
+                                               r"be inside the 848x480 image"),
+        (_plain(camera_matrix=_K(cy=480.0)), r"cy = 480.0 px: the principal point"),
+        (_plain(distortion_coefficients=[1e300, 0, 0, 0, 0]),
+         r"distortion coefficient 0 is 1e\+300, not a plausible lens"),
+        (_plain(distortion_coefficients=[0.1, 0, 0, 0, -5e3]), "distortion coefficient 4"),
+        (ROS_CAMERA_INFO.replace("image_width: 848\n", ""),
+         "a ROS camera_info must give image_width"),
+        (ROS_CAMERA_INFO.replace("image_height: 480\n", ""),
+         "a ROS camera_info must give image_height"),
+    ],
+)
+def test_implausible_calibrations_name_the_file_field_and_value(tmp_path, content, match):
+    path = tmp_path / "calib.yaml"
+    path.write_text(content)
+    with pytest.raises(CameraError, match=match) as info:
+        load_camera(path)
+    assert str(info.value).startswith(f"{path}: ")
+
+
+def test_the_limits_keep_real_calibrations():
+    CameraModel(K, D5, 848, 480)
+    CameraModel(np.array([[1.5, 0, -0.5], [0, 1.5, 479.5], [0, 0, 1]]), D5, 848, 480)
+    CameraModel.from_fov(32, 24).scaled(0.5)
+    CameraModel(K, np.array([0.1, -0.2, 0, 0, 0.03, 80.0, -120.0, 900.0]), 848, 480)
+
+
+_XML_K = """<?xml version="1.0"?>
+<opencv_storage>
+<camera_matrix type_id="opencv-matrix"><rows>3</rows><cols>3</cols><dt>d</dt>
+  <data>{}</data></camera_matrix>
+</opencv_storage>
+"""
+
+
+@pytest.mark.parametrize(("data", "match"), [
+    ("612.5 0. 421.25 0. 611.75 238.5 0. 0.", "camera_matrix is not a valid matrix"),
+    ("612.5 0. 421.25 0. abc 238.5 0. 0. 1.", "camera_matrix is not a valid matrix"),
+])
+def test_a_filestorage_matrix_of_the_wrong_size_or_with_text(tmp_path, data, match):
+    """cv2.FileStorage raised cv2.error on these (in perch fly and perch replay)."""
+    path = tmp_path / "calib.xml"
+    path.write_text(_XML_K.format(data))
+    with pytest.raises(CameraError, match=f"{path}: {match}"):
+        load_camera(path)
+
+
+def test_a_filestorage_sequence_with_text(tmp_path):
+    path = tmp_path / "calib.yml"
+    path.write_text(f"%YAML:1.0\n---\ncamera_matrix: {K.tolist()}\n"
+                    "distortion_coefficients: [0.1, wide, 0, 0, 0]\n")
+    with pytest.raises(CameraError, match="not a numeric matrix|not a number"):
+        load_camera(path)
+
+
+def test_the_sample_calibrations_still_load():
+    from pathlib import Path
+
+    data = Path(__file__).resolve().parents[1] / "perch" / "data"
+    files = [p for p in data.rglob("*") if p.suffix in (".yaml", ".yml", ".xml", ".json")
+             and "camera" in p.read_text(errors="ignore")[:4000]]
+    for path in files:
+        if any(key in path.read_text(errors="ignore") for key in ("camera_matrix", "K:")):
+            load_camera(path)
