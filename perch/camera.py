@@ -78,8 +78,8 @@ class CameraModel:
                               f"got {d.tolist()}")
         if np.any(np.abs(d) > DISTORTION_MAX_ABS):
             k = int(np.argmax(np.abs(d)))
-            raise CameraError(f"distortion coefficient {k} is {float(d[k])!r}, not a plausible lens "
-                              f"(|coefficient| <= {DISTORTION_MAX_ABS:g})")
+            raise CameraError(f"distortion coefficient {k} is {float(d[k])!r}, not a "
+                              f"plausible lens (|coefficient| <= {DISTORTION_MAX_ABS:g})")
         for name in ("width_px", "height_px"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
@@ -89,12 +89,12 @@ class CameraModel:
         f_max = FOCAL_MAX_IMAGE_SIZES * max(w, h)
         for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
             if not 1.0 < f < f_max:
-                raise CameraError(f"camera_matrix {name} = {float(f)!r} px is not a plausible focal "
-                                  f"length for a {w}x{h} image (1 < {name} < {f_max:g})")
+                raise CameraError(f"camera_matrix {name} = {float(f)!r} px is not a plausible "
+                                  f"focal length for a {w}x{h} image (1 < {name} < {f_max:g})")
         for name, c, size in (("cx", K[0, 2], w), ("cy", K[1, 2], h)):
             if not -0.5 <= c <= size - 0.5:
-                raise CameraError(f"camera_matrix {name} = {float(c)!r} px: the principal point must "
-                                  f"be inside the {w}x{h} image (-0.5 <= {name} <= "
+                raise CameraError(f"camera_matrix {name} = {float(c)!r} px: the principal point "
+                                  f"must be inside the {w}x{h} image (-0.5 <= {name} <= "
                                   f"{size - 0.5:g})")
         try:
             T = check_transform(self.T_b_c)

@@ -362,7 +362,7 @@ def test_a_filestorage_sequence_with_text(tmp_path):
     path = tmp_path / "calib.yml"
     path.write_text(f"%YAML:1.0\n---\ncamera_matrix: {K.tolist()}\n"
                     "distortion_coefficients: [0.1, wide, 0, 0, 0]\n")
-    with pytest.raises(CameraError, match="not a numeric matrix|not a number"):
+    with pytest.raises(CameraError, match=r"not a numeric matrix|not a number"):
         load_camera(path)
 
 
