@@ -12,16 +12,41 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 from perch import __version__
+
+__all__ = ["COMMANDS", "PerchParser", "build_parser", "main", "port"]
 
 #: Subcommand modules under perch.commands, in the order ``perch --help`` lists them.
 COMMANDS = ("sim", "fly", "pattern", "estimate", "profile", "replay", "campaign", "experiment",
             "bench")
 
 
+def port(text: str) -> int:
+    """An argparse ``type`` for a TCP/UDP port: an integer 1..65535 (a bad one is a usage
+    error, exit status 2, naming the value, instead of an OverflowError when binding)."""
+    try:
+        value = int(text, 10)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"port {value} is outside 1..65535")
+    return value
+
+
+class PerchParser(argparse.ArgumentParser):
+    """perch's parser (and, through ``add_subparsers``, every subcommand's): it knows the
+    shared argument types by name, so a subcommand can say ``type="port"`` without
+    importing this module."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.register("type", "port", port)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = PerchParser(
         prog="perch",
         description="Follow a moving ground robot with a multirotor and land on it, "
                     "from a downward camera and an ArUco marker pattern.",

@@ -80,7 +80,8 @@ def register(subparsers: Any) -> None:
                    help="serve the web ground station (default: on, localhost)")
     p.add_argument("--gs-host", default="127.0.0.1",
                    help="address the ground station listens on (default 127.0.0.1)")
-    p.add_argument("--gs-port", type=int, default=8765, help="its port (default 8765)")
+    p.add_argument("--gs-port", type="port", default=8765, metavar="PORT",
+                   help="its port, 1..65535 (default 8765)")
     p.set_defaults(func=run)
 
 

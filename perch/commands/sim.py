@@ -55,7 +55,7 @@ def register(subparsers: Any) -> None:
                          "(no output folder); --scenario empty: an empty world")
     gs.add_argument("--host", default="127.0.0.1",
                     help="address the ground station listens on (default: 127.0.0.1)")
-    gs.add_argument("--port", type=int, default=8765, help="its port (default: 8765)")
+    gs.add_argument("--port", type="port", default=8765, help="its port (default: 8765)")
     gs.add_argument("--speedup", type=float, default=1.0, metavar="X",
                     help="simulated seconds per wall second (default: 1, real time)")
     p.set_defaults(func=run)
