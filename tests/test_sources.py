@@ -30,6 +30,7 @@ from perch.sources import (
     StaleFrameError,
     open_source,
     parse_spec,
+    redact_credentials,
 )
 from perch.sources.base import RawFrame
 
@@ -360,3 +361,50 @@ def test_simulated_source_reports_a_bad_pose() -> None:
     with SimulatedSource(renderer, lambda t: (np.full((4, 4), np.nan), None), 5.0) as source:
         with pytest.raises(CorruptFrameError, match=r"simulated camera .*cannot render"):
             source.read()
+
+
+# -- credentials are never shown ------------------------------------------------------------
+
+
+@pytest.mark.parametrize("spec, shown", [
+    ("rtsp://admin:secret@10.0.0.2:554/stream", "rtsp://admin:***@10.0.0.2:554/stream"),
+    ("http://pilot:hunter2@cam.local/video.mjpg", "http://pilot:***@cam.local/video.mjpg"),
+    ("rtsp://admin:p@ss-secret@10.0.0.2/x", "rtsp://admin:***@10.0.0.2/x"),  # a raw '@'
+    ("rtsp://secret-token@10.0.0.2/x", "rtsp://***@10.0.0.2/x"),
+    ("rtsp://10.0.0.2/x?user=admin&password=secret&channel=1",
+     "rtsp://10.0.0.2/x?user=admin&password=***&channel=1"),
+    ("rtspsrc location=rtsp://u:secret@h/x user-id=u user-pw=secret ! decodebin ! appsink",
+     "rtspsrc location=rtsp://u:***@h/x user-id=u user-pw=*** ! decodebin ! appsink"),
+])
+def test_redaction_removes_every_kind_of_camera_credential(spec: str, shown: str) -> None:
+    assert redact_credentials(spec) == shown
+    assert redact_credentials(f"camera {spec!r}: cannot open") == f"camera {shown!r}: cannot open"
+
+
+@pytest.mark.parametrize("text", ["/dev/video0", "camera 2", "runs/flight.mp4",
+                                  "udp://0.0.0.0:5600", "tcp://127.0.0.1:5760",
+                                  "v4l2src ! videoconvert ! appsink key-int-max=3"])
+def test_redaction_leaves_text_without_credentials_alone(text: str) -> None:
+    assert redact_credentials(text) == text
+
+
+def test_a_sources_name_and_errors_never_carry_its_password(tmp_path: Path) -> None:
+    url = "rtsp://admin:secret@127.0.0.1:9/stream"
+    source = OpenCVSource(url)
+    assert "secret" not in source.name and source.spec.target == url  # opened as given
+    with pytest.raises(ValueError) as bad:  # a bad argument names the source
+        OpenCVSource(url, latency_s=-1.0)
+    assert "admin:***@" in str(bad.value) and "secret" not in str(bad.value)
+    with pytest.raises(SourceError) as error:  # an error built from the raw URL
+        raise SourceTimeout(f"{url}: no new frame")
+    assert "secret" not in str(error.value) and "admin:***@" in str(error.value)
+
+    class Named(SourceBase):
+        def _next(self, timeout_s: float) -> RawFrame | None:
+            return RawFrame(None, 0.0, 0)
+
+    named = Named("http://pilot:hunter2@cam/video", size=None, rate_hz=None, clock="media")
+    assert named.name == "http://pilot:***@cam/video"
+    with pytest.raises(CorruptFrameError) as corrupt:
+        named.read()
+    assert "hunter2" not in str(corrupt.value)

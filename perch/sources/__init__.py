@@ -26,9 +26,11 @@ from perch.sources.base import (
 )
 from perch.sources.folder import FolderSource, load_timestamps
 from perch.sources.opencv import CaptureSpec, OpenCVSource, parse_spec
+from perch.sources.redact import REDACTED, redact_credentials
 from perch.sources.simulated import PoseCallback, SimulatedSource
 
 __all__ = [
+    "REDACTED",
     "CaptureSpec",
     "Clock",
     "CorruptFrameError",
@@ -48,6 +50,7 @@ __all__ = [
     "load_timestamps",
     "open_source",
     "parse_spec",
+    "redact_credentials",
 ]
 
 

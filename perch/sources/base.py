@@ -15,7 +15,8 @@ subclass for everything else:
   timestamp that did not increase, or for a live source the very same
   pixels): a stale frame is never handed out as new.
 
-Every message names the source. :attr:`FrameSource.stats` counts what
+Every message names the source, never its credentials
+(:mod:`perch.sources.redact`). :attr:`FrameSource.stats` counts what
 happened. Timestamps are seconds; which clock they are on is the source's
 :attr:`FrameSource.clock`:
 
@@ -40,6 +41,8 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.sources.redact import redact_credentials
+
 __all__ = [
     "Clock",
     "CorruptFrameError",
@@ -58,7 +61,11 @@ Clock = Literal["monotonic", "media", "sidecar", "sim"]
 
 
 class SourceError(RuntimeError):
-    """A camera source failed; the message names the source."""
+    """A camera source failed; the message names the source (without credentials:
+    every message goes through :func:`~perch.sources.redact.redact_credentials`)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(redact_credentials(str(message)))
 
 
 class SourceOpenError(SourceError):
@@ -190,6 +197,7 @@ class SourceBase(ABC):
 
     def __init__(self, name: str, *, size: tuple[int, int] | None, rate_hz: float | None,
                  clock: Clock, reject_identical: bool = False) -> None:
+        name = redact_credentials(name)  # it is printed and recorded
         if size is not None:
             if (len(size) != 2 or not all(isinstance(v, int) and v > 0 for v in size)):
                 raise ValueError(f"{name}: size must be (width_px, height_px) positive "

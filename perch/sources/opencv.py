@@ -45,6 +45,7 @@ from perch.sources.base import (
     SourceOpenError,
     SourceTimeout,
 )
+from perch.sources.redact import redact_credentials
 
 __all__ = ["CaptureSpec", "OpenCVSource", "parse_spec"]
 
@@ -55,7 +56,8 @@ _URL = re.compile(r"^(rtsp|rtsps|rtmp|http|https|udp|tcp|srt)://", re.IGNORECASE
 
 @dataclass(frozen=True)
 class CaptureSpec:
-    """What a spec string means: the kind of input, what to open, and how."""
+    """What a spec string means: the kind of input, what to open (``target``, with any
+    credentials), and how; ``name`` is what is shown, without credentials."""
 
     kind: Kind
     target: str | int
@@ -65,11 +67,6 @@ class CaptureSpec:
     @property
     def live(self) -> bool:
         return self.kind != "file"
-
-
-def _redact(url: str) -> str:
-    """The URL without ``user:password@``."""
-    return re.sub(r"^([a-z]+://)[^/@]*@", r"\1", url, flags=re.IGNORECASE)
 
 
 def parse_spec(spec: str | int) -> CaptureSpec:
@@ -85,12 +82,12 @@ def parse_spec(spec: str | int) -> CaptureSpec:
     if not text:
         raise SourceOpenError("camera spec is empty")
     if _URL.match(text):
-        return CaptureSpec("stream", text, cv2.CAP_FFMPEG, _redact(text))
+        return CaptureSpec("stream", text, cv2.CAP_FFMPEG, redact_credentials(text))
     if " ! " in text or text.endswith("appsink") or "appsink" in text.split("!")[-1]:
         return CaptureSpec("gstreamer", text, cv2.CAP_GSTREAMER, "gstreamer pipeline")
     if text.startswith("/dev/"):
         return CaptureSpec("device", text, v4l2, text)
-    return CaptureSpec("file", text, cv2.CAP_FFMPEG, Path(text).name)
+    return CaptureSpec("file", text, cv2.CAP_FFMPEG, redact_credentials(Path(text).name))
 
 
 def _check_openable(spec: CaptureSpec) -> None:
