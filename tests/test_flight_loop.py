@@ -144,6 +144,27 @@ def test_a_frame_without_attitude_gives_no_estimate_and_says_so_once() -> None:
         "the attitude at the frames' capture time is known again"]
 
 
+class _LookupFails(SimAutopilot):
+    def attitude_at(self, t_s: float) -> None:
+        raise IndexError("history index out of range")
+
+
+def test_an_attitude_lookup_that_raises_skips_the_frame_with_the_reason() -> None:
+    world = _world(airborne=True)
+    ap = _LookupFails(world)
+    _advance(world, ap, 0.2)
+    loop = FlightLoop(HighLevelController(), ap, PoseEstimator(CameraModel.paper_default(),
+                                                               PAPER_PATTERN))
+    image = np.zeros((480, 848), np.uint8)
+    for t in (0.1, 0.15):
+        frame = loop.process_frame(image, t)
+        assert frame.attitude is None and frame.estimate is None
+        assert "attitude lookup at the capture time" in frame.reason
+        assert "IndexError: history index out of range" in frame.reason
+    said = loop.drain_events()
+    assert len(said) == 1 and "IndexError" in said[0].text
+
+
 class _SlowTakeoff(SimAutopilot):
     """The simulator's autopilot whose take-off returns only when released, as a real
     autopilot's returns only at the height."""

@@ -141,7 +141,8 @@ def test_fly_starts_commands_logs_serves_and_lands_on_exit(
     assert len(images) == 40 and len(estimates) == 40 and len(setpoints) > 5
     assert estimates[0].uav_in_pattern.z_m == pytest.approx(1.5, abs=0.05)
     assert "taking_off" in states and states[-1] == "goto"
-    assert any("ended (the camera ended); vehicle left: LAND" in e for e in events)
+    assert any(re.search(r"ended \(the camera ended: frames\d*: end of the stream\); "
+                         r"vehicle left: LAND", e) for e in events)
 
 
 def test_fly_sigterm_stops_commanding_holds_and_closes_the_log(

@@ -21,7 +21,8 @@ Frames: :meth:`FlightLoop.process_frame` pairs the image with
 ``autopilot.attitude_at(capture time)``; a frame without an attitude there (too
 old for the history, or newer than the last sample that arrived) gives no
 estimate, and says so (an event once per run of such frames; every
-:class:`FrameEstimate` carries the reason).
+:class:`FrameEstimate` carries the reason); so does a lookup that raises (the
+adapter's error is in the reason: a frame is skipped, the flight goes on).
 
 Commands: the controller's action is applied at once. A refused command
 (:class:`~perch.autopilot.base.AutopilotError`) becomes an event, once per
@@ -185,14 +186,21 @@ class FlightLoop:
 
     def process_frame(self, image: NDArray[np.uint8], t_capture_s: float) -> FrameEstimate:
         """Run the estimator on ``image`` (captured at ``t_capture_s``, adapter clock) with
-        the autopilot's attitude at that time. No attitude there: no estimate, said once
-        per run of such frames. ``ValueError`` from the estimator (an image of the wrong
-        size) propagates."""
+        the autopilot's attitude at that time. No attitude there, or a lookup that raised:
+        no estimate, said once per run of such frames (the reason is on the result).
+        ``ValueError`` from the estimator (an image of the wrong size) propagates."""
         if self.estimator is None:
             raise ValueError("FlightLoop.process_frame needs an estimator")
-        attitude = self.autopilot.attitude_at(t_capture_s)
+        lookup_error = ""
+        try:
+            attitude = self.autopilot.attitude_at(t_capture_s)
+        except Exception as exc:  # the adapter's lookup failed: this frame has no attitude
+            _log.debug("attitude_at(%.3f) failed", t_capture_s, exc_info=True)
+            attitude, lookup_error = None, f"{type(exc).__name__}: {exc}"
         if attitude is None:
-            reason = (f"no attitude at the capture time {t_capture_s:.3f} s (outside the "
+            reason = (f"the attitude lookup at the capture time {t_capture_s:.3f} s failed "
+                      f"({lookup_error}): no estimate" if lookup_error else
+                      f"no attitude at the capture time {t_capture_s:.3f} s (outside the "
                       f"autopilot's attitude history): no estimate")
             if not self._attitude_missing:
                 self._attitude_missing = True

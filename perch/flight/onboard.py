@@ -8,17 +8,23 @@
   rate and stamped when it is read), waits briefly for the attitude at the
   capture time to arrive, and runs the estimator through
   :meth:`perch.flight.loop.FlightLoop.process_frame`. A camera that stops
-  delivering, a corrupt or a stale frame is said (once per outage, per kind)
-  and skipped; the controller then sees no fresh estimate and does what its
-  target-loss rules say.
+  delivering is said (once per outage); a frame that cannot be used (corrupt,
+  stale, no attitude at its capture time, an exception from the attitude
+  lookup, the stamping or the estimator) is skipped and counted by kind
+  (:attr:`OnboardLoop.frames_skipped`; the first of each kind is an event, the
+  counts are said at the end) and never ends the flight; the controller then
+  sees no fresh estimate and does what its target-loss rules say.
 - the **control loop** (the calling thread) steps the
   :class:`~perch.flight.loop.FlightLoop` at the controller's rate with the
   newest estimate, sends the scheduled commands (``--commands``) when due,
   records everything (:class:`~perch.flight.record.FlightRecorder`) and feeds
   the ground station's session.
 
-It ends when ``stop`` is set (Ctrl-C, SIGTERM), after ``max_time_s``, or when the
-camera fails for good, and always leaves the vehicle safe
+It ends when ``stop`` is set (Ctrl-C, SIGTERM), after ``max_time_s``, when a
+recorded source ends, or when the camera fails for good (a lost device: then
+:attr:`OnboardLoop.failure` says why; the reason is in ``ended_because`` in every
+case). Scheduled commands not yet sent are said (which, how many:
+:attr:`OnboardLoop.unsent`). It always leaves the vehicle safe
 (:meth:`OnboardLoop.shutdown`): it stops commanding and holds (zero set-point,
 then the adapter is released), switches to LOITER, or lands, as ``on_exit`` says.
 """
@@ -55,6 +61,7 @@ from perch.sources.base import (
     SourceTimeout,
     StaleFrameError,
 )
+from perch.sources.redact import redact_credentials
 from perch.vision import PoseEstimator
 from perch.vision.draw import draw_markers
 
@@ -221,10 +228,19 @@ class OnboardLoop:
         self._stop_camera = threading.Event()
         self._t0_wall = 0.0
         self._t_last = -math.inf
+        self._elapsed_s = 0.0
         self.frames_processed = 0
         self.estimates = 0
         self.steps = 0
         self.ended_because = ""
+        #: Frames not used, by kind ("corrupt frame", "no attitude", "frame error", ...).
+        self.frames_skipped: dict[str, int] = {}
+        #: Why the camera thread ended ("" while it runs).
+        self.camera_ended = ""
+        #: What ended the flight when it was a failure (the camera lost), else None.
+        self.failure: str | None = None
+        #: The scheduled commands the flight ended before sending.
+        self.unsent: tuple[ScheduledCommand, ...] = ()
 
     # ------------------------------------------------------------------ events
 
@@ -248,38 +264,65 @@ class OnboardLoop:
     # ------------------------------------------------------------------ camera thread
 
     def _camera(self) -> None:
+        why, failed = "the camera thread ended without a reason", True
+        try:
+            why, failed = self._read_frames()
+        except Exception as exc:  # a bug outside the per-frame guard: say it, end failed
+            _log.exception("the camera thread failed")
+            why = f"the camera thread failed: {type(exc).__name__}: {exc}"
+        finally:  # why (and whether it failed) is known before the loop sees it ended
+            self.camera_ended = redact_credentials(why)
+            if failed:
+                self.failure = self.camera_ended
+            self._camera_done.set()
+
+    def _skip(self, kind: str, text: str) -> None:
+        """Count a frame not used, of ``kind``; the first of each kind is an event (the
+        counts are said when the flight ends)."""
+        self.frames_skipped[kind] = self.frames_skipped.get(kind, 0) + 1
+        _log.debug("frame skipped (%s): %s", kind, text)
+        if self.frames_skipped[kind] == 1:
+            self._event("camera", f"{text} (the first {kind}; the others are counted)")
+
+    def _read_frames(self) -> tuple[str, bool]:
+        """Read, stamp and estimate frames until the source ends or the loop stops.
+        Returns why reading ended and whether that is a failure. A frame that cannot be
+        used (corrupt, stale, no attitude, an exception while stamping or estimating it)
+        is skipped and counted (:attr:`frames_skipped`); it never ends the flight."""
         cfg = self.config
-        said: set[str] = set()
+        timed_out = False
         play0: tuple[float, float] | None = None  # (source t of the first frame, wall then)
         pending = self._first_frame
         frame: Frame | None
-        try:
-            while not self._stop_camera.is_set():
-                if pending is not None:
-                    frame, pending = pending, None
-                else:
-                    try:
-                        frame = self.source.read(timeout_s=cfg.frame_timeout_s)
-                    except SourceTimeout as exc:
-                        if "timeout" not in said:
-                            said.add("timeout")
-                            self._event("camera", f"{exc}: the camera stopped delivering")
-                        continue
-                    except (CorruptFrameError, StaleFrameError) as exc:
-                        kind = type(exc).__name__
-                        if kind not in said:
-                            said.add(kind)
-                            self._event("camera", f"{exc} (said once)")
-                        continue
-                    except SourceError as exc:
-                        self._event("camera", f"the camera failed: {exc}")
-                        return
-                if frame is None:
-                    self._event("camera", f"{self.source.name}: end of the stream")
-                    return
-                if "timeout" in said:
-                    said.discard("timeout")
-                    self._event("camera", "the camera delivers again")
+        while not self._stop_camera.is_set():
+            if pending is not None:
+                frame, pending = pending, None
+            else:
+                try:
+                    frame = self.source.read(timeout_s=cfg.frame_timeout_s)
+                except SourceTimeout as exc:
+                    if not timed_out:
+                        timed_out = True
+                        self._event("camera", f"{exc}: the camera stopped delivering")
+                    continue
+                except CorruptFrameError as exc:
+                    self._skip("corrupt frame", str(exc))
+                    continue
+                except StaleFrameError as exc:
+                    self._skip("stale frame", str(exc))
+                    continue
+                except SourceError as exc:
+                    return f"the camera failed: {exc}", True
+                except Exception as exc:  # the source's own bug or backend error
+                    _log.exception("reading %s failed", self.source.name)
+                    return (f"the camera failed: {self.source.name}: reading raised "
+                            f"{type(exc).__name__}: {redact_credentials(str(exc))}"), True
+            if frame is None:
+                return f"{self.source.name}: end of the stream", False
+            if timed_out:
+                timed_out = False
+                self._event("camera", "the camera delivers again")
+            try:
                 if cfg.frames_on_autopilot_clock:
                     t_capture = frame.t_s
                 else:
@@ -288,36 +331,42 @@ class OnboardLoop:
                         play0 = (frame.t_s, now)
                     due = play0[1] + (frame.t_s - play0[0])
                     if due > now and self._stop_camera.wait(due - now):
-                        return
+                        break
                     t_capture = self.autopilot.time_s()
                 self._wait_for_attitude(t_capture)
-                try:
-                    result = self.flight.process_frame(frame.image, t_capture)
-                except ValueError as exc:  # an image the estimator cannot take
-                    self._event("camera", f"frame {frame.index} not used: {exc}")
-                    continue
-                except Exception as exc:  # a bug or an OpenCV error: never kill the camera
-                    _log.exception("frame %d: estimator failed", frame.index)
-                    self._event("camera", f"frame {frame.index} not used: estimator error "
+                result = self.flight.process_frame(frame.image, t_capture)
+            except ValueError as exc:  # an image the estimator cannot take
+                self._skip("unusable image", f"frame {frame.index} not used: {exc}")
+                continue
+            except Exception as exc:  # a bug, an OpenCV or adapter error: never end the flight
+                _log.exception("frame %d: not used", frame.index)
+                self._skip("frame error", f"frame {frame.index} not used: "
                                           f"{type(exc).__name__}: {exc}")
-                    continue
-                self.frames_processed += 1
-                while True:
+                continue
+            if result.attitude is None:  # recorded, but no estimate: the reason says why
+                self._skip("no attitude", f"frame {frame.index}: {result.reason}")
+            self.frames_processed += 1
+            while True:
+                try:
+                    self._frames.put_nowait((frame.image, result))
+                    break
+                except queue.Full:  # the control loop is behind: drop the oldest
                     try:
-                        self._frames.put_nowait((frame.image, result))
-                        break
-                    except queue.Full:  # the control loop is behind: drop the oldest
-                        try:
-                            self._frames.get_nowait()
-                        except queue.Empty:
-                            pass
-        finally:
-            self._camera_done.set()
+                        self._frames.get_nowait()
+                    except queue.Empty:
+                        pass
+        return "stopped", False
 
     def _wait_for_attitude(self, t_s: float) -> None:
-        """Until the attitude at ``t_s`` has arrived (or ``attitude_wait_s`` passed)."""
+        """Until the attitude at ``t_s`` has arrived (or ``attitude_wait_s`` passed, or the
+        lookup raises: :meth:`FlightLoop.process_frame` then says why)."""
         deadline = time.monotonic() + self.config.attitude_wait_s
-        while self.autopilot.attitude_at(t_s) is None and time.monotonic() < deadline:
+        while time.monotonic() < deadline:
+            try:
+                if self.autopilot.attitude_at(t_s) is not None:
+                    return
+            except Exception:
+                return
             if self._stop_camera.wait(0.005):
                 return
 
@@ -395,12 +444,13 @@ class OnboardLoop:
                     why = f"--max-time {cfg.max_time_s:g} s reached"
                     break
                 if self._camera_done.is_set() and self._frames.empty():
-                    why = "the camera ended"
+                    why = f"the camera ended: {self.camera_ended}"
                     break
                 self._wait_until(next_t, stop)
                 if stop.is_set():
                     continue
                 t = self._now()
+                self._elapsed_s = t - t_start
                 next_t = max(next_t + cfg.control_dt_s, t)
                 before = newest
                 newest, published = self._take_frames(newest, state, published)
@@ -417,12 +467,29 @@ class OnboardLoop:
         finally:
             self.ended_because = why or "interrupted"
             self._stop_camera.set()
+            self._say_unsent()
             self.shutdown()
             camera.join(2.0)
+            self._say_skipped()
             self._drain_events()
             if self.recorder is not None:
                 self.recorder.close()
         return self.ended_because
+
+    def _say_unsent(self) -> None:
+        """The scheduled commands never sent (the flight ended first): which and how many."""
+        self.unsent, self.commands = tuple(self.commands), []
+        if self.unsent:
+            which = ", ".join(f"{type(c.command).__name__} at {c.at_s:g} s"
+                              for c in self.unsent)
+            self._event("commands", f"{len(self.unsent)} scheduled command(s) not sent: the "
+                                    f"flight ended ({self.ended_because}) at "
+                                    f"{self._elapsed_s:.1f} s, before {which}")
+
+    def _say_skipped(self) -> None:
+        if self.frames_skipped:
+            counts = ", ".join(f"{n} {kind}" for kind, n in self.frames_skipped.items())
+            self._event("camera", f"frames not used: {counts}")
 
     def shutdown(self) -> str:
         """Stop commanding and leave the vehicle as ``on_exit`` says (see the module doc)."""
