@@ -8,10 +8,21 @@ and serving the web ground station, until Ctrl-C or SIGTERM; then it stops
 commanding and leaves the vehicle holding (or in LOITER, or landing:
 ``--on-exit``), and closes the log.
 
-It refuses to start (exit status 2, nothing commanded) when a file cannot be
-read, the camera cannot be opened or delivers no frame, the calibration's image
-size differs from the camera's frames, or no autopilot answers (no HEARTBEAT
-within ``--connect-timeout``) or it is not a vehicle perch flies.
+It refuses to start (exit status 2, a one-line reason, nothing commanded) when
+an argument is out of range, a file cannot be read or parsed (not UTF-8, a bad
+value: the message names the file), the flight log exists (unless
+``--overwrite``) or is not a ``.mcap`` file, the camera cannot be opened or
+delivers no frame, the calibration's image size differs from the camera's
+frames, or no autopilot answers (no HEARTBEAT within ``--connect-timeout``) or
+it is not a vehicle perch flies.
+
+Camera credentials (``rtsp://user:password@...``) are never printed nor
+recorded: the camera is named by :func:`perch.sources.redact_credentials`.
+
+Exit status: 0 the flight ended as asked (Ctrl-C or SIGTERM, ``--max-time``,
+the end of a recorded camera source); 1 it ended because of a failure (the
+camera failed or was lost: the reason is printed); 2 it did not start (bad
+input, see above); 130 a second Ctrl-C.
 """
 
 from __future__ import annotations
@@ -21,13 +32,18 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
 from perch.autopilot.base import AutopilotError
 
-__all__ = ["FlyError", "register", "run"]
+__all__ = ["EXIT_FAILED", "EXIT_REFUSED", "FlyError", "register", "run"]
+
+#: Exit status of a flight ended by a failure (the camera lost), and of a refusal to start.
+EXIT_FAILED = 1
+EXIT_REFUSED = 2
 
 
 class FlyError(ValueError):
@@ -41,7 +57,10 @@ def register(subparsers: Any) -> None:
                     "frames with the autopilot's attitude at their capture time -> pose "
                     "estimator -> high-level controller -> velocity set-points over MAVLink "
                     "(ArduCopter GUIDED, PX4 OFFBOARD). Ctrl-C or SIGTERM stops commanding "
-                    "and leaves the vehicle safe.")
+                    "and leaves the vehicle safe.",
+        epilog="exit status: 0 ended as asked (Ctrl-C, SIGTERM, --max-time, end of a "
+               "recorded camera); 1 ended by a failure (camera lost); 2 did not start "
+               "(bad input: the reason is printed)")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection: /dev/ttyACM0:921600, udp:0.0.0.0:14550, "
                         "tcp:127.0.0.1:5760, ...")
@@ -60,9 +79,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--commands", type=Path, metavar="FILE",
                    help="commands to send at given times after the start "
                         "(- {at_s: 1, command: {type: takeoff, height_m: 1.5}})")
-    p.add_argument("--log", type=Path, metavar="FILE",
-                   help="flight log (default: flights/perch-<date>-<time>.mcap)")
-    p.add_argument("--no-log", action="store_true", help="record no flight log")
+    log = p.add_mutually_exclusive_group()
+    log.add_argument("--log", type=Path, metavar="FILE.mcap",
+                     help="flight log, a new .mcap file (default: "
+                          "flights/perch-<date>-<time>.mcap)")
+    log.add_argument("--no-log", action="store_true", help="record no flight log")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the flight log if it exists (default: refuse to start)")
     p.add_argument("--on-exit", choices=("hold", "loiter", "land"), default="hold",
                    help="what the vehicle does when perch stops: hold (zero set-point in "
                         "GUIDED, default), loiter (switch to LOITER) or land")
@@ -85,39 +108,80 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _load(args: argparse.Namespace) -> dict[str, Any]:
-    """Every file, checked, before anything is opened."""
-    from perch.camera import CameraError, CameraModel, load_camera
-    from perch.control.config import ControlConfig, ControlConfigError, load_control_config
-    from perch.flight.onboard import CommandsFileError, load_commands
-    from perch.mission.config import MissionConfig, MissionConfigError, load_mission_config
-    from perch.pattern import PAPER_PATTERN, PatternError, load_pattern
+def _read(flag: str, path: Path, loader: Callable[[Path], Any]) -> Any:
+    """``loader(path)``; whatever it raises for a bad file becomes a :class:`FlyError`
+    naming ``flag`` and the file (UnicodeDecodeError, the loaders' ValueError subclasses,
+    OSError, OpenCV's parse errors)."""
+    import cv2
 
-    out: dict[str, Any] = {}
     try:
-        out["camera"] = (load_camera(args.calibration) if args.calibration
-                         else CameraModel.paper_default())
-        out["pattern"] = load_pattern(args.pattern) if args.pattern else PAPER_PATTERN
-        out["mission"] = load_mission_config(args.mission) if args.mission else MissionConfig()
-        out["control"] = load_control_config(args.control) if args.control else ControlConfig()
-        out["commands"] = load_commands(args.commands) if args.commands else ()
-    except (CameraError, PatternError, MissionConfigError, ControlConfigError,
-            CommandsFileError) as exc:
-        raise FlyError(str(exc)) from None
+        return loader(path)
+    except UnicodeDecodeError as exc:
+        raise FlyError(f"{flag} {path}: not UTF-8 text (byte {exc.start}: {exc.reason})") \
+            from None
+    except ValueError as exc:
+        text = str(exc)
+        raise FlyError(text if str(path) in text else f"{flag} {path}: {text}") from None
     except OSError as exc:
-        raise FlyError(f"{exc.filename}: {exc.strerror}") from None
+        raise FlyError(f"{flag} {exc.filename or path}: {exc.strerror or exc}") from None
+    except cv2.error as exc:  # an OpenCV file (XML calibration) its parser refused
+        last = (str(exc).strip().splitlines() or ["?"])[-1]
+        why = last.split(") ", 1)[-1] if "error: (" in last else last  # OpenCV's own words
+        raise FlyError(f"{flag} {path}: OpenCV cannot read it: {why}") from None
+
+
+def _log_path(args: argparse.Namespace) -> Path | None:
+    """The flight log to create (None: ``--no-log``): a ``.mcap`` file that does not
+    exist, unless ``--overwrite``. An existing file is never replaced silently."""
+    if args.no_log:
+        if args.overwrite:
+            raise FlyError("--overwrite: there is no flight log to replace (--no-log)")
+        return None
+    path: Path = args.log if args.log is not None else (
+        Path("flights") / time.strftime("perch-%Y%m%d-%H%M%S.mcap"))
+    if path.suffix.lower() != ".mcap":
+        raise FlyError(f"--log {path}: a flight log is an .mcap file (refusing to write "
+                       f"over anything else)")
+    if path.is_dir():
+        raise FlyError(f"--log {path}: is a folder")
+    if path.exists() and not args.overwrite:
+        raise FlyError(f"--log {path}: exists; refusing to replace it (--overwrite "
+                       f"replaces it, or choose another --log)")
+    return path
+
+
+def _load(args: argparse.Namespace) -> dict[str, Any]:
+    """Every file and argument, checked, before anything is opened."""
+    from perch.camera import CameraModel, load_camera
+    from perch.control.config import ControlConfig, load_control_config
+    from perch.flight.onboard import load_commands
+    from perch.mission.config import MissionConfig, load_mission_config
+    from perch.pattern import PAPER_PATTERN, load_pattern
+
     for name, value in (("--max-time", args.max_time), ("--connect-timeout",
                                                          args.connect_timeout),
                         ("--camera-rate", args.camera_rate)):
         if value is not None and not (value > 0 and value < float("inf")):
             raise FlyError(f"{name} must be a number > 0, got {value}")
+    out: dict[str, Any] = {"log": _log_path(args)}
+    out["camera"] = (_read("--calibration", args.calibration, load_camera)
+                     if args.calibration else CameraModel.paper_default())
+    out["pattern"] = (_read("--pattern", args.pattern, load_pattern) if args.pattern
+                      else PAPER_PATTERN)
+    out["mission"] = (_read("--mission", args.mission, load_mission_config) if args.mission
+                      else MissionConfig())
+    out["control"] = (_read("--control", args.control, load_control_config) if args.control
+                      else ControlConfig())
+    out["commands"] = (_read("--commands", args.commands, load_commands) if args.commands
+                       else ())
     return out
 
 
 def _open_camera(args: argparse.Namespace, camera: Any) -> tuple[Any, Any]:
     """The opened source and its first frame, of the calibration's size."""
-    from perch.sources import SourceError, open_source
+    from perch.sources import SourceError, open_source, redact_credentials
 
+    shown = redact_credentials(args.camera)
     rate = args.camera_rate
     if rate is None and Path(args.camera).is_dir():
         rate = 30.0
@@ -126,7 +190,7 @@ def _open_camera(args: argparse.Namespace, camera: Any) -> tuple[Any, Any]:
         source = open_source(spec, rate_hz=rate)
         source.open()
     except (SourceError, ValueError) as exc:
-        raise FlyError(f"camera {args.camera!r}: {exc}") from None
+        raise FlyError(f"camera {shown!r}: {exc}") from None
     try:
         frame = None
         last: SourceError | None = None
@@ -138,9 +202,9 @@ def _open_camera(args: argparse.Namespace, camera: Any) -> tuple[Any, Any]:
                 last = exc
                 continue
             if frame is None:
-                raise FlyError(f"camera {args.camera!r}: delivered no frame (empty stream)")
+                raise FlyError(f"camera {shown!r}: delivered no frame (empty stream)")
         if frame is None:
-            raise FlyError(f"camera {args.camera!r}: no frame within 5 s ({last})")
+            raise FlyError(f"camera {shown!r}: no frame within 5 s ({last})")
         size = (camera.width_px, camera.height_px)
         if frame.size != size:
             which = f"{args.calibration}" if args.calibration else "the default (paper) camera"
@@ -195,11 +259,26 @@ def _serve(args: argparse.Namespace, session: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    from perch.sources import redact_credentials
+
+    try:
+        return _fly(args)
+    except FlyError as exc:
+        print(f"perch fly: {redact_credentials(str(exc))}", file=sys.stderr)
+        return EXIT_REFUSED
+
+
+def _fly(args: argparse.Namespace) -> int:
+    """The flight; a :class:`FlyError` before the first control step (nothing opened is
+    left open)."""
     from perch.flight.onboard import OnboardConfig, OnboardLoop
     from perch.mission.controller import HighLevelController
+    from perch.sources import redact_credentials
     from perch.vision import PoseEstimator
 
     stack: list[Any] = []  # closed in reverse order
+    recorder: Any = None
+    connect = redact_credentials(args.connect)
     try:
         loaded = _load(args)
         camera = loaded["camera"]
@@ -208,36 +287,44 @@ def run(args: argparse.Namespace) -> int:
         autopilot = _connect(args)
         stack.append(autopilot)
         print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
-              f"{autopilot.kind.value if autopilot.kind else '?'} on {args.connect} "
+              f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
         controller = HighLevelController(loaded["mission"], control=loaded["control"])
+        estimator = PoseEstimator(camera, loaded["pattern"])
+        config = OnboardConfig(
+            control_dt_s=loaded["control"].dt_s,
+            frames_on_autopilot_clock=source.clock == "monotonic", max_time_s=args.max_time,
+            on_exit=args.on_exit)
         session: Any = None
         if args.ground_station:
             from perch.groundstation.session import ControllerSession
 
             session = ControllerSession(controller, info={
-                "flight": "real", "vehicle": args.connect, "camera": source.name})
+                "flight": "real", "vehicle": connect, "camera": source.name})
             server = _serve(args, session)
             if server is not None:
                 stack.append(server)
-        recorder = None
-        if not args.no_log:
-            recorder = _open_log(args, camera, loaded["pattern"])
+        if loaded["log"] is not None:
+            recorder = _open_log(args, loaded["log"], camera, loaded["pattern"], source.name)
+            stack.append(recorder)
         if args.take_control and autopilot.status().in_air:
             try:
                 autopilot.take_control()
             except AutopilotError as exc:
                 raise FlyError(f"--take-control: {exc}") from None
-    except FlyError as exc:
-        print(f"perch fly: {exc}", file=sys.stderr)
+    except BaseException as exc:  # nothing opened stays open; a refusal leaves no log
         for item in reversed(stack):
             _close(item)
-        return 2
-    config = OnboardConfig(
-        control_dt_s=loaded["control"].dt_s,
-        frames_on_autopilot_clock=source.clock == "monotonic", max_time_s=args.max_time,
-        on_exit=args.on_exit)
-    loop = OnboardLoop(source, autopilot, PoseEstimator(camera, loaded["pattern"]),
+        if recorder is not None:
+            recorder.writer.path.unlink(missing_ok=True)
+        if isinstance(exc, FlyError):
+            raise
+        if isinstance(exc, ValueError | OSError | AutopilotError):
+            raise FlyError(str(exc) or type(exc).__name__) from None
+        raise
+    if recorder is not None:
+        stack.remove(recorder)  # the loop closes it
+    loop = OnboardLoop(source, autopilot, estimator,
                        session if session is not None else controller, config,
                        recorder=recorder, commands=loaded["commands"], session=session,
                        first_frame=first, say=lambda text: print(text, flush=True))
@@ -252,23 +339,47 @@ def run(args: argparse.Namespace) -> int:
             _close(item)
     print(f"perch fly: {why}; {loop.steps} control steps, {loop.frames_processed} frames, "
           f"{loop.estimates} estimates" + (f"; log {recorder.writer.path}" if recorder else ""))
+    return _warnings(loop, recorder)
+
+
+def _warnings(loop: Any, recorder: Any) -> int:
+    """What the user must know about the flight just ended, on stderr; the exit status."""
+    if loop.frames_skipped:
+        counts = ", ".join(f"{n} {kind}" for kind, n in loop.frames_skipped.items())
+        print(f"perch fly: warning: frames not used: {counts}", file=sys.stderr)
+    if loop.unsent:
+        which = ", ".join(f"{type(c.command).__name__} at {c.at_s:g} s" for c in loop.unsent)
+        print(f"perch fly: warning: {len(loop.unsent)} scheduled command(s) never sent "
+              f"(the flight ended first): {which}", file=sys.stderr)
     if recorder is not None and recorder.failed:
         print(f"perch fly: warning: the flight log is incomplete: {recorder.failed}",
               file=sys.stderr)
+    if loop.failure is not None:
+        print(f"perch fly: the flight ended by a failure: {loop.failure}", file=sys.stderr)
+        return EXIT_FAILED
     return 0
 
 
-def _open_log(args: argparse.Namespace, camera: Any, pattern: Any) -> Any:
+def _open_log(args: argparse.Namespace, path: Path, camera: Any, pattern: Any,
+              camera_name: str) -> Any:
+    """The flight log on ``path`` (checked by :func:`_log_path`), created exclusively
+    unless ``--overwrite``: a file that appeared meanwhile is not replaced either."""
+    import os
+
     from perch.flight.record import FlightRecorder
     from perch.logs import FlightLogError, FlightLogWriter
+    from perch.sources import redact_credentials
 
-    path: Path = args.log if args.log is not None else (
-        Path("flights") / time.strftime("perch-%Y%m%d-%H%M%S.mcap"))
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+        if not args.overwrite:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644))
         writer = FlightLogWriter(path, camera=camera, pattern=pattern, clock="monotonic",
-                                 metadata={"connect": args.connect,
-                                           "camera_source": args.camera})
+                                 metadata={"connect": redact_credentials(args.connect),
+                                           "camera_source": camera_name})
+    except FileExistsError:
+        raise FlyError(f"--log {path}: exists; refusing to replace it (--overwrite "
+                       f"replaces it, or choose another --log)") from None
     except (FlightLogError, OSError) as exc:
         raise FlyError(f"flight log: {exc}") from None
     return FlightRecorder(writer)

@@ -104,6 +104,9 @@ def load_commands(path: str | Path) -> tuple[ScheduledCommand, ...]:
         text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise CommandsFileError(f"{p}: cannot read: {exc.strerror}") from None
+    except UnicodeDecodeError as exc:
+        raise CommandsFileError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.reason})") \
+            from None
     try:
         if p.suffix.lower() == ".json":
             data: Any = json.loads(text)
