@@ -112,6 +112,8 @@ def _read(flag: str, path: Path, loader: Callable[[Path], Any]) -> Any:
     """``loader(path)``; whatever it raises for a bad file becomes a :class:`FlyError`
     naming ``flag`` and the file (UnicodeDecodeError, the loaders' ValueError subclasses,
     OSError, OpenCV's parse errors)."""
+    import re
+
     import cv2
 
     try:
@@ -126,7 +128,8 @@ def _read(flag: str, path: Path, loader: Callable[[Path], Any]) -> Any:
         raise FlyError(f"{flag} {exc.filename or path}: {exc.strerror or exc}") from None
     except cv2.error as exc:  # an OpenCV file (XML calibration) its parser refused
         last = (str(exc).strip().splitlines() or ["?"])[-1]
-        why = last.split(") ", 1)[-1] if "error: (" in last else last  # OpenCV's own words
+        found = re.search(r"error: \([^)]*\)\s*(.+)", last)  # OpenCV's own words
+        why = found.group(1) if found else last
         raise FlyError(f"{flag} {path}: OpenCV cannot read it: {why}") from None
 
 
