@@ -279,12 +279,12 @@ class OnboardLoop:
                 self.failure = self.camera_ended
             self._camera_done.set()
 
-    def _skip(self, kind: str, text: str) -> None:
-        """Count a frame not used, of ``kind``; the first of each kind is an event (the
-        counts are said when the flight ends)."""
+    def _skip(self, kind: str, text: str, *, say: bool = True) -> None:
+        """Count a frame not used, of ``kind``; the first of each kind is an event unless
+        ``say`` is False (already said elsewhere); the counts are said when the flight ends."""
         self.frames_skipped[kind] = self.frames_skipped.get(kind, 0) + 1
         _log.debug("frame skipped (%s): %s", kind, text)
-        if self.frames_skipped[kind] == 1:
+        if say and self.frames_skipped[kind] == 1:
             self._event("camera", f"{text} (the first {kind}; the others are counted)")
 
     def _read_frames(self) -> tuple[str, bool]:
@@ -346,8 +346,8 @@ class OnboardLoop:
                 self._skip("frame error", f"frame {frame.index} not used: "
                                           f"{type(exc).__name__}: {exc}")
                 continue
-            if result.attitude is None:  # recorded, but no estimate: the reason says why
-                self._skip("no attitude", f"frame {frame.index}: {result.reason}")
+            if result.attitude is None:  # recorded without an estimate; FlightLoop said why
+                self._skip("no attitude", f"frame {frame.index}: {result.reason}", say=False)
             self.frames_processed += 1
             while True:
                 try:
