@@ -6,11 +6,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
 from perch.cli import main as cli_main
 from perch.cli import port
+from perch.commands import fly
 from perch.flight.onboard import CommandsFileError, load_commands
 
 
@@ -141,3 +143,15 @@ def test_the_commands_loader_names_a_file_that_is_not_utf8(tmp_path: Path) -> No
     path.write_bytes(b"- {at_s: 1, command: land}\n# \xe9t\xe9\n")
     with pytest.raises(CommandsFileError, match=r"c\.yaml: not UTF-8 text \(byte 29"):
         load_commands(path)
+
+
+def test_a_flight_ended_by_a_failure_exits_1_and_says_why(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    ended = SimpleNamespace(frames_skipped={"corrupt frame": 3}, unsent=(), failure=None)
+    assert fly._warnings(ended, None) == 0
+    assert "frames not used: 3 corrupt frame" in capsys.readouterr().err
+    lost = SimpleNamespace(frames_skipped={}, unsent=(),
+                           failure="the camera failed: cam: capture failed: unplugged")
+    assert fly._warnings(lost, None) == fly.EXIT_FAILED == 1
+    assert ("the flight ended by a failure: the camera failed: cam: capture failed: "
+            "unplugged") in capsys.readouterr().err
