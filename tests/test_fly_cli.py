@@ -292,3 +292,63 @@ def test_onboard_loop_lands_by_vision_over_mavlink_on_the_vehicle_clock(tmp_path
     with FlightLogReader(tmp_path / "f.mcap") as reader:
         states = [o.state for o in reader.values(TOPICS["mode"])]
     assert "land_descend" in states and states[-1] in ("land_final", "landed")
+
+
+# --------------------------------------------------------------------------- what it never does
+
+
+class _TcpCamera:
+    """A network camera: serves a video file's bytes to one client over TCP, then hangs up
+    (the stream then stops delivering: the flight goes on, without frames)."""
+
+    def __init__(self, data: bytes) -> None:
+        self.server = socket.create_server(("127.0.0.1", 0))
+        self.port = int(self.server.getsockname()[1])
+        self.thread = threading.Thread(target=self._serve, args=(data,), daemon=True)
+        self.thread.start()
+
+    def _serve(self, data: bytes) -> None:
+        conn, _ = self.server.accept()
+        with conn:
+            conn.sendall(data)
+
+    def close(self) -> None:
+        self.thread.join(5)
+        self.server.close()
+
+
+def test_fly_never_shows_the_camera_password_replaces_a_log_only_when_told_and_says_unsent(
+        tmp_path: Path, frames: Path, endpoint: MavlinkSimEndpoint,
+        capfd: pytest.CaptureFixture[str]) -> None:
+    video = tmp_path / "camera.avi"
+    writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 20.0, (848, 480))
+    for path in sorted(frames.glob("*.png")):
+        writer.write(cv2.imread(str(path)))
+    writer.release()
+    camera = _TcpCamera(video.read_bytes())
+    log = tmp_path / "flight.mcap"
+    log.write_bytes(b"an earlier flight")
+    commands = tmp_path / "commands.yaml"
+    commands.write_text("- {at_s: 0, command: hold}\n- {at_s: 100, command: land}\n")
+    try:
+        rc = cli_main(["fly", "--connect", endpoint.connect_url, "--camera",
+                       f"tcp://pilot:hunter2@127.0.0.1:{camera.port}", "--commands",
+                       str(commands), "--log", str(log), "--overwrite", "--max-time", "0.6",
+                       "--no-ground-station"])
+    finally:
+        camera.close()
+    out, err = capfd.readouterr()  # everything written to fds 1 and 2 (FFmpeg's too)
+    assert rc == 0, err
+    assert f"camera tcp://pilot:***@127.0.0.1:{camera.port} 848x480" in out
+    assert "--max-time 0.6 s reached" in out
+    assert "1 scheduled command(s) never sent (the flight ended first): Land at 100 s" in err
+    data = log.read_bytes()
+    assert b"an earlier flight" not in data  # replaced, as --overwrite asked
+    for text in (out, err):
+        assert "hunter2" not in text
+    assert b"hunter2" not in data
+    with FlightLogReader(log) as reader:
+        assert reader.info["camera_source"] == f"tcp://pilot:***@127.0.0.1:{camera.port}"
+        events = [e.text for e in reader.values(TOPICS["events"])]
+    assert any("1 scheduled command(s) not sent" in e and "Land at 100 s" in e
+               for e in events)
