@@ -7,9 +7,11 @@ real autopilot reports it). The live simulation is run unpaced and unrendered.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import re
 import warnings
+from collections.abc import Iterator
 
 import cv2
 import numpy as np
@@ -26,6 +28,7 @@ from perch.sim.scenario import load_scenario
 with warnings.catch_warnings():  # recent Starlette would rather have httpx2 than httpx
     warnings.filterwarnings("ignore", message=".*httpx2")
     from fastapi.testclient import TestClient
+    from starlette.testclient import WebSocketTestSession
 
 BASE = "http://127.0.0.1"
 WS = "ws://127.0.0.1"
@@ -68,6 +71,20 @@ def client(session: ControllerSession, token: str) -> TestClient:
 
 def auth(token: str) -> dict[str, str]:
     return {"Authorization": f"Bearer {token}"}
+
+
+@contextlib.contextmanager
+def in_control(client: TestClient, token: str
+               ) -> Iterator[tuple[WebSocketTestSession, dict[str, str]]]:
+    """A control link that took control, and the headers that POST commands as it."""
+    with client.websocket_connect(WS + "/ws/control") as ws:
+        ws.send_json({"type": "auth", "token": token})
+        hello = ws.receive_json()
+        assert hello["type"] == "auth" and hello["ok"] is True
+        ws.send_json({"type": "take_control"})
+        reply = ws.receive_json()
+        assert reply["type"] == "control" and reply["in_control"] is True, reply
+        yield ws, {**auth(token), "X-Perch-Operator": hello["operator_id"]}
 
 
 def airborne(session: ControllerSession) -> None:
@@ -163,8 +180,9 @@ def test_parse_command_gives_perch_commands() -> None:
 
 def test_a_valid_command_changes_the_controller_mode(client: TestClient, token: str,
                                                      session: ControllerSession) -> None:
-    r = client.post("/api/command", json={"type": "set_mode", "mode": "autonomous"},
-                    headers=auth(token))
+    with in_control(client, token) as (_, headers):
+        r = client.post("/api/command", json={"type": "set_mode", "mode": "autonomous"},
+                        headers=headers)
     assert r.status_code == 200
     assert r.json()["accepted"] is True and r.json()["mode"] == "autonomous"
     assert session.controller.mode is Mode.AUTONOMOUS
@@ -177,8 +195,9 @@ def test_a_valid_command_changes_the_controller_mode(client: TestClient, token: 
 
 def test_a_refused_command_returns_the_controller_reason(client: TestClient, token: str,
                                                          session: ControllerSession) -> None:
-    r = client.post("/api/command", json={"type": "takeoff", "height_m": 99},
-                    headers=auth(token))
+    with in_control(client, token) as (_, headers):
+        r = client.post("/api/command", json={"type": "takeoff", "height_m": 99},
+                        headers=headers)
     assert r.status_code == 200
     assert r.json()["accepted"] is False and "outside" in r.json()["reason"]
     assert session.controller.state == "on_ground"
@@ -202,7 +221,8 @@ def test_commands_carry_the_flight_time_of_the_last_step(session: ControllerSess
 def test_telemetry_websocket_delivers_snapshots(client: TestClient, token: str,
                                                 session: ControllerSession) -> None:
     airborne(session)
-    with client.websocket_connect(WS + "/ws/telemetry") as ws:
+    with client.websocket_connect(WS + "/ws/telemetry") as ws, \
+            in_control(client, token) as (_, headers):
         first = ws.receive_json()
         assert first["type"] == "telemetry"
         assert first["mode"] == "teleoperated" and first["state"] == "teleop"
@@ -210,7 +230,7 @@ def test_telemetry_websocket_delivers_snapshots(client: TestClient, token: str,
         assert first["setpoint"] == {"vx_m_s": 0.0, "vy_m_s": 0.0, "vz_m_s": 0.0,
                                      "wz_rad_s": 0.0}
         assert client.post("/api/command", json={"type": "set_mode", "mode": "autonomous"},
-                           headers=auth(token)).json()["accepted"]
+                           headers=headers).json()["accepted"]
         session.step(0.1, None, flying(0.1))
         for _ in range(50):
             snap = ws.receive_json()
@@ -236,9 +256,7 @@ def test_control_websocket_needs_the_token_first(client: TestClient) -> None:
 def test_control_websocket_streams_teleop_and_zeroes_it_when_closed(
         client: TestClient, token: str, session: ControllerSession) -> None:
     airborne(session)
-    with client.websocket_connect(WS + "/ws/control") as ws:
-        ws.send_json({"type": "auth", "token": token})
-        assert ws.receive_json() == {"type": "auth", "ok": True}
+    with in_control(client, token) as (ws, _):
         ws.send_text("{oops")
         msg = ws.receive_json()
         assert msg["type"] == "error" and msg["error"] == "malformed"
@@ -253,6 +271,7 @@ def test_control_websocket_streams_teleop_and_zeroes_it_when_closed(
     out = session.step(0.15, None, flying(0.15))
     assert out.setpoint is not None and out.setpoint.vx_m_s == 0.0
     assert any("teleop released" in e.text for e in session.telemetry().events)
+    assert session.operator() is None  # and control with it
 
 
 def test_cross_origin_websockets_are_refused(client: TestClient) -> None:

@@ -19,6 +19,16 @@ rule is kept here, on the wall clock: once a non-zero Teleop set-point is
 older than ``deadman_s`` the session sends a zero one (the controller keeps
 its own dead-man rule on the flight clock, ``MissionConfig.teleop_deadman_s``).
 
+One operator at a time: a command submitted on behalf of an operator (the server
+passes the name of the control link it came from) is accepted only from the
+operator in control. :meth:`ControllerSession.take_control` hands control to an
+operator (taking it from another one zeroes that one's moving teleop set-point);
+:meth:`ControllerSession.release_control` gives it back (the server calls it when
+that operator's link closes), and so does the dead-man rule when it fires. The
+telemetry says who is in control (``operator``). Commands submitted without an
+operator (the flight's own process: tests, an embedding script) are not subject
+to the rule.
+
 The web server only needs the :class:`FlightSession` protocol.
 """
 
@@ -37,6 +47,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.autopilot.base import VehicleStatus
+from perch.groundstation.message import CommandError, parse_command
 from perch.messages import PoseEstimate
 from perch.mission.commands import Command, CommandResult, Teleop
 from perch.mission.controller import HighLevelController
@@ -50,7 +61,7 @@ __all__ = [
     "FlightSession",
     "Telemetry",
     "encode_jpeg",
-    "parse_command",
+    "parse_command",  # re-exported from perch.groundstation.message
 ]
 
 #: Ground-station dead-man time (s, wall clock): no Teleop input for this long means zero speed.
@@ -58,31 +69,6 @@ DEFAULT_DEADMAN_S = 0.5
 #: Events kept for the telemetry snapshot (the newest).
 _EVENTS_KEPT = 50
 _ZERO_TELEOP = Teleop(0.0, 0.0, 0.0, 0.0)
-
-
-class CommandError(ValueError):
-    """A ground station message is not a valid command; the text says what is wrong."""
-
-
-def parse_command(data: Any) -> Command:
-    """A command from its JSON form (the scenario timeline's form, ``docs/groundstation.md``).
-
-    ``{"type": "land"}``, ``{"type": "goto", "x_m": 0, "y_m": 0.5, "z_m": 3, "yaw_deg": 90}``
-    (pattern frame, z = height), ``{"type": "teleop", "vx_m_s": .., "vy_m_s": ..,
-    "vz_m_s": .., "wz_rad_s": ..}`` (stabilized frame, FLU), ``set_mode``
-    (``mode``: autonomous | teleoperated), ``takeoff`` (``height_m``), ``hold``,
-    ``abort_landing``. Only the form is checked here (types, finite numbers, no
-    unknown key); the controller checks the limits. Raises :class:`CommandError`.
-    """
-    from perch.sim.scenario import ScenarioError
-    from perch.sim.scenario import parse_command as parse
-
-    if not isinstance(data, Mapping):
-        raise CommandError(f"command: expected a JSON object with 'type', got {data!r}")
-    try:
-        return parse("command", data)
-    except (ScenarioError, ValueError) as exc:  # RelativePose refuses NaN with a ValueError
-        raise CommandError(str(exc)) from None
 
 
 def describe(command: Command) -> str:
@@ -128,6 +114,10 @@ class Telemetry:
     events : the newest events, oldest first.
     frame_seq : counts the camera frames published (0: none yet).
     info : what the flight says about itself (e.g. ``{"flight": "sim", "scenario": ..}``).
+    operator : the name of the operator in control (``"operator 2"``); None: nobody.
+    counters : the autopilot link's health counters (``autopilot.counters()``: messages
+        dropped for NaN/inf, foreign component, stale fields, ...); empty when the
+        autopilot keeps none.
     """
 
     t_s: float
@@ -140,6 +130,8 @@ class Telemetry:
     events: tuple[EventRecord, ...]
     frame_seq: int
     info: dict[str, Any] = field(default_factory=dict)
+    operator: str | None = None
+    counters: dict[str, int] = field(default_factory=dict)
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -149,6 +141,7 @@ class Telemetry:
             "events": [{"seq": e.seq, "t_s": e.t_s, "source": e.source, "text": e.text}
                        for e in self.events],
             "frame_seq": self.frame_seq, "info": dict(self.info),
+            "operator": self.operator, "counters": dict(self.counters),
         }
 
 
@@ -164,12 +157,26 @@ class FlightSession(Protocol):
         """``(frame_seq, JPEG bytes)`` of the newest annotated camera image, None before one."""
         ...
 
-    def submit(self, command: Command) -> CommandResult:
-        """Send ``command`` to the controller now; its verdict."""
+    def submit(self, command: Command, operator: str | None = None) -> CommandResult:
+        """Send ``command`` to the controller now, on behalf of ``operator`` (refused
+        unless that operator is in control; None: the flight's own process); its verdict."""
         ...
 
-    def release_teleop(self, why: str) -> None:
-        """The operator's teleop link went away: zero speed if it was moving."""
+    def take_control(self, operator: str) -> str:
+        """``operator`` is in control from now on (taken from whoever had it); what happened."""
+        ...
+
+    def release_control(self, operator: str, why: str) -> bool:
+        """``operator`` gives control back (its link closed, ...): zero speed if its teleop
+        was moving. False (and nothing done) when ``operator`` was not in control."""
+        ...
+
+    def operator(self) -> str | None:
+        """Who is in control (None: nobody)."""
+        ...
+
+    def control_refusal(self, operator: str) -> str | None:
+        """Why ``operator`` may not command now (None: it is in control)."""
         ...
 
 
@@ -188,6 +195,8 @@ class ControllerSession:
     info : static facts for the page (``Telemetry.info``).
     wall_clock : monotonic seconds (tests pass a fake one).
     jpeg_quality : 1..100.
+    autopilot : the flight's autopilot; when it has ``counters() -> dict[str, int]`` (the
+        MAVLink adapter's link health), the telemetry carries them.
     """
 
     def __init__(self, controller: HighLevelController, *,
@@ -195,7 +204,7 @@ class ControllerSession:
                  on_accepted: Callable[[Command, float], None] | None = None,
                  info: Mapping[str, Any] | None = None,
                  wall_clock: Callable[[], float] = time.monotonic,
-                 jpeg_quality: int = 80) -> None:
+                 jpeg_quality: int = 80, autopilot: object | None = None) -> None:
         if not (isinstance(deadman_s, int | float) and math.isfinite(deadman_s)
                 and deadman_s > 0):
             raise ValueError(f"deadman_s must be a finite number > 0, got {deadman_s!r}")
@@ -220,6 +229,9 @@ class ControllerSession:
         self._frame_seq = 0
         self._teleop_moving = False
         self._teleop_wall = -math.inf
+        self._operator: str | None = None
+        self._autopilot = autopilot
+        self._counters_error: str | None = None
 
     # -- the flight's side -------------------------------------------------------------------
     @property
@@ -253,8 +265,13 @@ class ControllerSession:
                 return False
             self._teleop_moving = False
             self._controller.command(_ZERO_TELEOP, self._t_s)
+            released = ""
+            if self._operator is not None:
+                released = f"; {self._operator} is no longer in control"
+                self._operator = None
             self.add_event(self._t_s, "groundstation",
-                           f"dead-man: no teleop input for {self._deadman_s:g} s: zero speed")
+                           f"dead-man: no teleop input for {self._deadman_s:g} s: zero speed"
+                           f"{released}")
             return True
 
     def step(self, t_s: float, estimate: PoseEstimate | None, vehicle: VehicleStatus,
@@ -303,21 +320,94 @@ class ControllerSession:
 
     # -- the ground station's side ---------------------------------------------------------------
     def telemetry(self) -> Telemetry:
+        counters = self._counters()  # outside the lock: it calls into the autopilot
         with self.lock:
             c = self._controller
             return Telemetry(t_s=self._t_s, mode=c.mode.value, state=c.state,
                              action=self._action, estimate=self._estimate,
                              setpoint=self._setpoint, last_command=self._last_command,
                              events=tuple(self._events), frame_seq=self._frame_seq,
-                             info=self._info)
+                             info=self._info, operator=self._operator, counters=counters)
+
+    def _counters(self) -> dict[str, int]:
+        """The autopilot's ``counters()`` ({} when it has none). One that fails or returns
+        something else than names and integers gives {} and one event saying why."""
+        get = getattr(self._autopilot, "counters", None)
+        if get is None:
+            return {}
+        try:
+            raw = get()
+            if not isinstance(raw, Mapping):
+                raise TypeError(f"returned {type(raw).__name__}, not a dict")
+            counters: dict[str, int] = {}
+            for name, value in raw.items():
+                if not isinstance(name, str) or isinstance(value, bool) \
+                        or not isinstance(value, int):
+                    raise TypeError(f"entry {name!r}: {value!r} is not a name and an integer")
+                counters[name] = value
+            return counters
+        except Exception as exc:  # an adapter's bug must not take the telemetry down
+            why = f"autopilot counters(): {exc}"
+            with self.lock:
+                if why != self._counters_error:  # said once, not 10 times a second
+                    self._counters_error = why
+                    self.add_event(self._t_s, "groundstation", f"{why}: not shown")
+            return {}
 
     def frame_jpeg(self) -> tuple[int, bytes] | None:
         with self.lock:
             return self._frame
 
-    def submit(self, command: Command) -> CommandResult:
+    def operator(self) -> str | None:
+        with self.lock:
+            return self._operator
+
+    def control_refusal(self, operator: str) -> str | None:
+        """Why ``operator`` may not command now (None: it is in control)."""
+        with self.lock:
+            if self._operator == operator:
+                return None
+            if self._operator is None:
+                return "nobody is in control: take control first"
+            return f"{self._operator} is in control: take control first"
+
+    def take_control(self, operator: str) -> str:
+        if not isinstance(operator, str) or not operator:
+            raise ValueError(f"operator must be a non-empty name, got {operator!r}")
+        with self.lock:
+            previous = self._operator
+            if previous == operator:
+                return f"{operator} is already in control"
+            zeroed = ""
+            if previous is not None and self._teleop_moving:
+                self._teleop_moving = False
+                self._controller.command(_ZERO_TELEOP, self._t_s)
+                zeroed = f" ({previous}'s teleop zeroed)"
+            self._operator = operator
+            text = (f"{operator} took control" if previous is None
+                    else f"{operator} took control from {previous}{zeroed}")
+            self.add_event(self._t_s, "groundstation", text)
+            return text
+
+    def release_control(self, operator: str, why: str) -> bool:
+        with self.lock:
+            if operator != self._operator:
+                return False
+            self._operator = None
+            self.add_event(self._t_s, "groundstation",
+                           f"{operator} released control ({why})")
+            self.release_teleop(why)
+            return True
+
+    def submit(self, command: Command, operator: str | None = None) -> CommandResult:
         with self.lock:
             t = self._t_s
+            refusal = None if operator is None else self.control_refusal(operator)
+            if refusal is not None:
+                if not isinstance(command, Teleop):  # a refused stream is not 15 events/s
+                    self.add_event(t, "groundstation",
+                                   f"{describe(command)} from {operator}: refused ({refusal})")
+                return CommandResult(False, refusal)
             result = self._controller.command(command, t)
             if isinstance(command, Teleop):
                 moving = command != _ZERO_TELEOP
