@@ -11,13 +11,13 @@ from __future__ import annotations
 import asyncio
 import json
 import socket
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, MutableMapping, Sequence
 from typing import Any
 
 import httpx
 import pytest
 from websockets.exceptions import ConnectionClosed
-from websockets.sync.client import ClientConnection, connect
+from websockets.sync.client import connect
 
 from perch.groundstation import ControllerSession
 from perch.groundstation.message import MAX_MESSAGE_BYTES, MAX_NESTING
@@ -48,7 +48,7 @@ def ws_url(server: BackgroundServer) -> str:
     return f"ws://{server.host}:{server.port}/ws/control"
 
 
-def close_code(ws: ClientConnection) -> tuple[int, str]:
+def close_code(ws: Any) -> tuple[int, str]:
     """Read until the server closes the link; its close code and reason."""
     with pytest.raises(ConnectionClosed) as info:
         for _ in range(10):
@@ -118,12 +118,12 @@ def test_a_chunked_body_cannot_get_past_the_limit(server: Served) -> None:
 
 def test_a_content_length_that_is_not_a_count_is_refused() -> None:
     """uvicorn refuses it before the app; the middleware does too, for any other server."""
-    sent: list[dict[str, Any]] = []
+    sent: list[MutableMapping[str, Any]] = []
 
     async def app(scope: Any, receive: Any, send: Any) -> None:
         raise AssertionError("the app must not be called")
 
-    async def send(message: dict[str, Any]) -> None:
+    async def send(message: MutableMapping[str, Any]) -> None:
         sent.append(message)
 
     async def receive() -> dict[str, Any]:
