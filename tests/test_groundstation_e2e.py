@@ -3,7 +3,9 @@
 time on 127.0.0.1.
 
 The page must show the camera view changing, show the missing and wrong token
-errors, and with the right token switch to autonomous and start a landing.
+errors, and with the right token take control, switch to autonomous and start a
+landing; a second tab watches (its commands refused, shown on its page); the keys and
+a (scripted) gamepad teleoperate.
 """
 
 from __future__ import annotations
@@ -104,10 +106,26 @@ def test_page_shows_the_camera_and_lands_the_uav(flight: tuple[str, str, object]
             expect(page.locator("#error-text")).to_contain_text("forbidden (403): wrong token")
             assert sim.session.telemetry().mode == "teleoperated"
 
-            # The right token: autonomous, then land.
+            # The right token but not in control: refused, shown on the page.
             page.fill("#token", token)
             page.click("#token-form button[type=submit]")
             expect(page.locator("#token-state")).to_have_text("token set")
+            page.click("#mode-autonomous")
+            expect(page.locator("#error-text")).to_contain_text("not_in_control (409)")
+            assert sim.session.telemetry().mode == "teleoperated"
+
+            # Take control (every viewer sees who has it), then autonomous, then land.
+            page.click("#take-control")
+            expect(page.locator("#control")).to_have_text("you (operator 1)")
+            expect(page.locator("#control-state")).to_have_text("in control")
+            watcher = browser.new_page()
+            watcher.goto(f"{url}#token={token}")
+            expect(watcher.locator("#control")).to_have_text("operator 1")
+            expect(watcher.locator("#control-state")).to_have_text("watching as operator 2")
+            watcher.click("#land")
+            expect(watcher.locator("#error-text")).to_contain_text(
+                "not_in_control (409): operator 1 is in control: take control first")
+            watcher.close()
             page.click("#mode-autonomous")
             expect(page.locator("#mode")).to_have_text("autonomous")
             expect(page.locator("#state")).to_have_text("hold")
@@ -152,6 +170,14 @@ def test_keyboard_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
             expect(page.locator("#token-state")).to_have_text("token set")
             assert "token" not in page.url  # taken out of the address bar
             expect(page.locator("#state")).to_have_text("teleop")
+            page.locator("h1").click()
+            page.keyboard.down("w")  # not in control: nothing sent, the page says why
+            expect(page.locator("#error-text")).to_contain_text(
+                "teleop: take control first (nobody is in control)")
+            page.keyboard.up("w")
+            assert vx() == 0.0
+            page.click("#take-control")
+            expect(page.locator("#control-state")).to_have_text("in control")
             page.fill("#teleop-speed", "0.5")
             page.locator("h1").click()  # focus away from the fields
             page.keyboard.down("w")

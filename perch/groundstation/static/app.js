@@ -1,6 +1,7 @@
 // perch ground station page: plain JS, no build step, nothing fetched from elsewhere.
 // Telemetry and camera come over websockets (/ws/telemetry, /ws/camera); commands go to
-// POST /api/command with the token; teleoperation streams over /ws/control.
+// POST /api/command with the token and this tab's control link id; teleoperation streams
+// over /ws/control. One operator (one control link) is in control at a time.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -55,7 +56,8 @@ async function sendCommand(command) {
   try {
     response = await fetch("/api/command", {
       method: "POST",
-      headers: { "Content-Type": "application/json", "Authorization": "Bearer " + token },
+      headers: Object.assign({ "Content-Type": "application/json", "Authorization": "Bearer " + token },
+                             operatorId ? { "X-Perch-Operator": operatorId } : {}),
       body: JSON.stringify(command),
     });
   } catch (err) {
@@ -105,8 +107,33 @@ $("abort").addEventListener("click", () => sendCommand({ type: "abort_landing" }
 let control = null;        // the /ws/control websocket once authenticated
 let controlReady = false;
 let lastTeleopError = "";
+let operatorName = "";     // this tab's control link: its name ("operator 2") and id
+let operatorId = "";
+let holder = null;         // who is in control (telemetry; null: nobody)
+function inControl() { return Boolean(operatorName) && holder === operatorName; }
+function showControl() {
+  $("control").textContent = holder ? (holder === operatorName ? `you (${holder})` : holder)
+    : "nobody";
+  const pill = $("control-state");
+  pill.textContent = inControl() ? "in control"
+    : (operatorName ? `watching as ${operatorName}` : "watching");
+  pill.className = "pill" + (inControl() ? " ok" : "");
+}
+function sendControl(type) {
+  if (!token) { showError("missing token: enter the token perch printed at start"); return; }
+  if (!(controlReady && control && control.readyState === WebSocket.OPEN)) {
+    showError("control link not connected yet: try again in a moment");
+    return;
+  }
+  control.send(JSON.stringify({ type: type }));
+}
+$("take-control").addEventListener("click", () => sendControl("take_control"));
+$("release-control").addEventListener("click", () => sendControl("release_control"));
+let controlRetry = null;   // one reconnect timer, never two links
 function openControl() {
+  clearTimeout(controlRetry);
   if (control) { control.onclose = null; control.close(); control = null; controlReady = false; }
+  operatorName = ""; operatorId = ""; showControl();
   if (!token) { return; }
   const ws = new WebSocket(WS_BASE + "/ws/control");
   control = ws;
@@ -114,7 +141,13 @@ function openControl() {
   ws.onmessage = (ev) => {
     let msg;
     try { msg = JSON.parse(ev.data); } catch (_) { return; }
-    if (msg.type === "auth") { controlReady = true; lastTeleopError = ""; }
+    if (msg.type === "auth") {
+      controlReady = true; lastTeleopError = "";
+      operatorName = msg.operator || ""; operatorId = msg.operator_id || ""; showControl();
+    } else if (msg.type === "control") {
+      if (msg.in_control) { holder = msg.operator; } else if (holder === msg.operator) { holder = null; }
+      showControl();
+    }
     else if (msg.type === "error") {
       showError(`teleop link: ${msg.error}: ${msg.reason}`);
       if (msg.error === "forbidden" || msg.error === "unauthorized") {
@@ -128,7 +161,8 @@ function openControl() {
   };
   ws.onclose = () => {
     controlReady = false;
-    if (control === ws) { control = null; setTimeout(openControl, 2000); }
+    operatorName = ""; operatorId = ""; showControl();
+    if (control === ws) { control = null; controlRetry = setTimeout(openControl, 2000); }
   };
 }
 
@@ -175,8 +209,15 @@ setInterval(() => {
   const cmd = teleopInput();
   let moving = Boolean(cmd.vx_m_s || cmd.vy_m_s || cmd.vz_m_s || cmd.wz_rad_s);
   const pill = $("teleop-state");
-  const allowed = flying.mode === "teleoperated" && flying.state === "teleop";
-  if (moving && !allowed) {
+  const allowed = flying.mode === "teleoperated" && flying.state === "teleop" && inControl();
+  if (moving && !inControl()) {
+    // The server would refuse every message from a tab that is not in control.
+    if (!teleopWarned) {
+      showError(`teleop: take control first (${holder ? holder + " is" : "nobody is"} in control)`);
+      teleopWarned = true;
+    }
+    moving = false;
+  } else if (moving && !allowed) {
     // The controller would refuse every message: say it once instead of 15 times a second.
     if (!teleopWarned) {
       showError(`teleop: only in teleoperated mode while flying (mode ${flying.mode}, ` +
@@ -267,6 +308,9 @@ let lastEventSeq = 0;
 function showTelemetry(m) {
   $("t").textContent = fmt(m.t_s, 2) + " s";
   flying = { mode: m.mode, state: m.state };
+  holder = m.operator || null;
+  showControl();
+  showCounters(m.counters || {});
   $("mode").textContent = m.mode;
   $("state").textContent = m.state;
   $("action").textContent = m.action;
@@ -297,6 +341,23 @@ function showTelemetry(m) {
     if (/refused|dead-man|lost|abort|failed/.test(ev.text)) { li.className = "refused"; }
     list.insertBefore(li, list.firstChild);
     while (list.children.length > 200) { list.removeChild(list.lastChild); }
+  }
+}
+function showCounters(counters) {
+  const list = $("counters");
+  const names = Object.keys(counters).sort();
+  list.replaceChildren();
+  if (!names.length) {
+    const li = document.createElement("li");
+    li.className = "muted"; li.textContent = "none reported";
+    list.appendChild(li);
+  }
+  for (const name of names) {
+    const li = document.createElement("li");
+    li.textContent = `${name.replace(/_/g, " ")}: ${counters[name]}`;
+    li.dataset.name = name;
+    if (counters[name] > 0) { li.className = "bad"; }
+    list.appendChild(li);
   }
 }
 function openTelemetry() {
