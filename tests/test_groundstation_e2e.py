@@ -200,3 +200,60 @@ def test_keyboard_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
             assert not any("refused Teleop" in e.text for e in sim.session.telemetry().events)
         finally:
             browser.close()
+
+
+#: A gamepad the page reads through the Gamepad API, its axes set by the test
+#: (standard mapping: 0/1 left stick x right / y down, 2/3 right stick x / y).
+SCRIPTED_GAMEPAD = """
+window.__pad = { axes: [0, 0, 0, 0] };
+Object.defineProperty(navigator, "getGamepads", { configurable: true, value: () => [{
+  id: "scripted pad (STANDARD GAMEPAD)", index: 0, connected: true, mapping: "standard",
+  axes: window.__pad.axes.slice(), buttons: [], timestamp: performance.now() }] });
+"""
+
+
+def test_gamepad_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
+    """Left stick up and half left: forward at the speed field, left at half of it; the
+    right stick inside the dead zone: no yaw; sticks centred: zero."""
+    _chromium_or_skip()
+    from playwright.sync_api import expect, sync_playwright
+
+    from perch.sim.live import LiveSimulation
+
+    url, token, sim = flight
+    assert isinstance(sim, LiveSimulation)
+
+    def setpoint() -> dict[str, float] | None:
+        return sim.session.telemetry().setpoint
+
+    def wait_for(check: Callable[[], bool], what: str) -> None:
+        deadline = time.monotonic() + TIMEOUT_MS / 1000
+        while not check():
+            assert time.monotonic() < deadline, f"{what}: {setpoint()}"
+            time.sleep(0.05)
+
+    with sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
+        try:
+            page = browser.new_page()
+            page.add_init_script(SCRIPTED_GAMEPAD)
+            page.set_default_timeout(TIMEOUT_MS)
+            expect.set_options(timeout=TIMEOUT_MS)
+            page.goto(f"{url}#token={token}")
+            expect(page.locator("#state")).to_have_text("teleop")
+            page.click("#take-control")
+            expect(page.locator("#control-state")).to_have_text("in control")
+            page.fill("#teleop-speed", "0.5")
+            page.evaluate("window.__pad.axes = [-0.5, -1.0, 0.05, 0.0]")
+            wait_for(lambda: (sp := setpoint()) is not None and sp["vx_m_s"] == pytest.approx(0.5)
+                     and sp["vy_m_s"] == pytest.approx(0.25), "the stick did not give (0.5, 0.25)")
+            sp = setpoint()
+            assert sp is not None and sp["wz_rad_s"] == 0.0 and sp["vz_m_s"] == 0.0
+            expect(page.locator("#gamepad-state")).to_contain_text("scripted pad")
+            expect(page.locator("#teleop-state")).to_have_text("sending")
+            page.evaluate("window.__pad.axes = [0, 0, 0, 0]")
+            wait_for(lambda: (sp := setpoint()) is not None and sp["vx_m_s"] == 0.0
+                     and sp["vy_m_s"] == 0.0, "centring the sticks did not zero the speed")
+            expect(page.locator("#teleop-state")).to_have_text("idle")
+        finally:
+            browser.close()
