@@ -214,7 +214,7 @@ def run(args: argparse.Namespace) -> int:
         if args.ground_station:
             from perch.groundstation.session import ControllerSession
 
-            session = ControllerSession(controller, info={
+            session = ControllerSession(controller, autopilot=autopilot, info={
                 "flight": "real", "vehicle": args.connect, "camera": source.name})
             server = _serve(args, session)
             if server is not None:
