@@ -1,7 +1,9 @@
 """The web ground station: a page in the operator's browser to watch and direct a flight.
 
 :mod:`perch.groundstation.session` bridges a flight's thread and the web server
-(:class:`ControllerSession`); :mod:`perch.groundstation.server` is the FastAPI
+(:class:`ControllerSession`, one operator in control at a time);
+:mod:`perch.groundstation.message` is the wire format (every refusal says why);
+:mod:`perch.groundstation.server` is the FastAPI
 app (:func:`create_app`) and a uvicorn runner (:class:`BackgroundServer`).
 ``docs/groundstation.md`` documents the page, the API and the security choices.
 The server is imported lazily: ``import perch.groundstation`` stays cheap.
