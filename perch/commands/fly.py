@@ -302,7 +302,7 @@ def _fly(args: argparse.Namespace) -> int:
         if args.ground_station:
             from perch.groundstation.session import ControllerSession
 
-            session = ControllerSession(controller, info={
+            session = ControllerSession(controller, autopilot=autopilot, info={
                 "flight": "real", "vehicle": connect, "camera": source.name})
             server = _serve(args, session)
             if server is not None:
