@@ -105,3 +105,29 @@ def test_set_gains_keeps_the_integral_term() -> None:
     assert np.isclose(pi.integral[1], 0.5)  # ki was 0: the accumulated error is kept
     with pytest.raises(ValueError, match="kp"):
         pi.set_gains([-1.0, 0.0], [0.0, 0.0])
+
+
+def test_measured_step_is_integrated_bounded_and_nominal_within_tolerance():
+    from perch.control.pi import MAX_STEP_FACTOR
+
+    pi = DiscretePI(kp=0.0, ki=1.0, dt_s=0.05, output_limit=10.0, n=1)
+    pi.step([1.0], elapsed_s=0.10)  # a loop that ran at half its rate
+    assert pi.integral[0] == pytest.approx(0.10)
+    pi.reset()
+    pi.step([1.0], elapsed_s=60.0)  # a stall integrates at most MAX_STEP_FACTOR * dt_s
+    assert pi.integral[0] == pytest.approx(MAX_STEP_FACTOR * 0.05)
+    pi.reset()
+    pi.step([1.0], elapsed_s=0.0)
+    assert pi.integral[0] == 0.0
+    # Within 1e-9 s of dt_s: exactly dt_s, bit for bit as without elapsed_s.
+    nominal = DiscretePI(kp=0.4, ki=0.3, dt_s=0.05, output_limit=10.0, n=1)
+    noisy = DiscretePI(kp=0.4, ki=0.3, dt_s=0.05, output_limit=10.0, n=1)
+    for k in range(1, 50):
+        e = [np.sin(k)]
+        a = nominal.step(e)
+        b = noisy.step(e, elapsed_s=k * 0.05 - (k - 1) * 0.05)  # 0.05 +- rounding
+        assert a.output[0] == b.output[0]
+    assert nominal.integral[0] == noisy.integral[0]
+    for bad in (-0.01, float("nan")):
+        with pytest.raises(ValueError, match="elapsed_s"):
+            pi.step([1.0], elapsed_s=bad)

@@ -376,3 +376,27 @@ def test_config_files_yaml_toml_json(tmp_path):
     with pytest.raises(ControlConfigError, match="format"):
         load_control_config(tmp_path / "c.ini")
     assert ControlConfig.from_dict(ControlConfig().to_dict()) == ControlConfig()
+
+
+def _integral_gain_over(spacing_s: float) -> float:
+    """x integral gained in 1 s of holding a constant 0.1 m error, updates every spacing_s."""
+    gen = SetpointGenerator(ControlConfig(target_feedforward=False))
+    world = static_world(RelativePose(0.1, 0.0, 1.5, 0.0))  # the UAV stays here
+    gen.command(RelativePose(0.0, 0.0, 1.5, 0.0))  # already at its height and yaw
+    t = 0.0
+    for _ in range(40):  # 2 s at 20 Hz: the 0.1 m trajectory is over, the error is constant
+        gen.update(t, make_estimate(t, world.T_w_s(), world.T_w_p()))
+        t = round(t + 0.05, 9)
+    c0 = gen.integral_p[0]
+    for k in range(1, round(1.0 / spacing_s) + 1):
+        tk = t - 0.05 + k * spacing_s
+        out = gen.update(tk, make_estimate(tk, world.T_w_s(), world.T_w_p()))
+        assert out.status is GeneratorStatus.HOLDING
+    return float(gen.integral_p[0] - c0)
+
+
+def test_integral_uses_the_measured_update_spacing():
+    # A loop that overruns (updates every 0.10 s with dt_s 0.05 s) integrates what elapsed.
+    nominal = _integral_gain_over(0.05)
+    assert nominal == pytest.approx(-0.1 * 1.0, rel=1e-6)  # error x = 0 - 0.1 m, for 1 s
+    assert _integral_gain_over(0.10) == pytest.approx(nominal, rel=1e-6)

@@ -34,7 +34,11 @@ UAV turns relative to it.
 Integrator policy: ``c`` is kept across new set-points (the disturbance it
 learned, e.g. the robot's speed, outlives a set-point, and zeroing it would
 make the set-point jump); it is frozen while no estimate is fresh (nothing to
-integrate); it is zeroed only by :meth:`SetpointGenerator.reset`, which the
+integrate); it accumulates over the time measured between updates, not
+the nominal ``dt_s`` (a loop that overruns still integrates what elapsed; at
+most ``MAX_STEP_FACTOR * dt_s`` per update, and exactly ``dt_s`` when the
+spacing is ``dt_s`` up to 1e-9 s, :class:`perch.control.pi.DiscretePI`); it is
+zeroed only by :meth:`SetpointGenerator.reset`, which the
 high-level controller calls on a mode change. With feed-forward the integral
 learns only what the feed-forward misses; when the feed-forward starts, the
 integral gives up (per axis, towards zero) what it now explains, and when it
@@ -273,6 +277,7 @@ class SetpointGenerator:
         if self._last_t_s is not None and t_s <= self._last_t_s:
             raise ValueError(f"update times must increase: t_s={t_s!r} after "
                              f"{self._last_t_s!r}")
+        elapsed_s = None if self._last_t_s is None else t_s - self._last_t_s
         self._last_t_s = t_s
         if estimate is not None:
             if estimate.t_s > t_s + _CLOCK_TOLERANCE_S:
@@ -319,7 +324,8 @@ class SetpointGenerator:
             limit = np.array([band.integral_band_m, band.integral_band_m, math.inf,
                               band.integral_band_rad])
             integrand = np.clip(e_s, -limit, limit)
-        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand)
+        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand,
+                             elapsed_s=elapsed_s)
         v = step.output
         setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))
         self._sent.add(setpoint)

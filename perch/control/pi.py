@@ -4,7 +4,7 @@ One :class:`DiscretePI` runs ``n`` decoupled axes. Per step, with the error
 ``e(k)`` (desired minus measured, so a positive error asks for a positive
 output) and a feed-forward ``ff(k)``::
 
-    c(k)   = c(k-1) + e(k) * dt_s                    # explicit dt (eq. 6 erratum)
+    c(k)   = c(k-1) + e(k) * h(k)                    # explicit step (eq. 6 erratum)
     u(k)   = ff(k) + kp * e(k) + ki * c(k)           # eq. 5
     out(k) = clip(u(k), -output_limit, output_limit)
 
@@ -12,16 +12,34 @@ Anti-windup, per axis: (1) conditional integration: when the output of an
 axis saturates and its error pushes further into the saturation, ``c`` of
 that axis is not updated this step; (2) the integral term is clamped,
 ``|ki * c| <= integral_limit``. The integral starts at zero.
+
+The step ``h(k)`` is ``dt_s`` unless the caller passes the time that really
+elapsed since the previous step (``elapsed_s``, e.g. measured from the update
+times of a loop that overran): then ``h(k) = clip(elapsed_s, 0, MAX_STEP_FACTOR
+* dt_s)``, except that an elapsed time within :data:`STEP_TOLERANCE_S` of
+``dt_s`` (floating-point noise of ``k * dt_s`` clocks) integrates exactly
+``dt_s``. The bound keeps one stalled step (a loop blocked for seconds) from
+dumping its whole gap into ``c``: a stall that long means the error sampled
+now says little about the error during the gap.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-__all__ = ["DiscretePI", "PIStep"]
+__all__ = ["MAX_STEP_FACTOR", "STEP_TOLERANCE_S", "DiscretePI", "PIStep"]
+
+#: The integrated step is at most this many nominal ``dt_s`` (a longer gap since
+#: the previous step integrates ``MAX_STEP_FACTOR * dt_s``).
+MAX_STEP_FACTOR: float = 4.0
+
+#: An elapsed time this close to ``dt_s`` (s) integrates exactly ``dt_s``, so a
+#: loop paced at ``k * dt_s`` gives bit-identical results whatever its rounding.
+STEP_TOLERANCE_S: float = 1e-9
 
 
 def _vector(name: str, value: ArrayLike, n: int, minimum: float) -> NDArray[np.float64]:
@@ -133,14 +151,32 @@ class DiscretePI:
             c_max = np.where(self._ki > 0, self._i_limit / self._ki, np.inf)
         return np.clip(c, -c_max, c_max)
 
+    def integration_step_s(self, elapsed_s: float | None) -> float:
+        """The step ``h`` (s) integrated for ``elapsed_s`` since the previous step.
+
+        None or within :data:`STEP_TOLERANCE_S` of ``dt_s``: ``dt_s`` exactly;
+        otherwise ``elapsed_s`` clipped to ``[0, MAX_STEP_FACTOR * dt_s]``.
+        Raises ``ValueError`` on a NaN or negative ``elapsed_s``.
+        """
+        if elapsed_s is None:
+            return self._dt_s
+        if not (isinstance(elapsed_s, int | float) and not math.isnan(elapsed_s)
+                and elapsed_s >= 0.0):
+            raise ValueError(f"elapsed_s must be a number >= 0, got {elapsed_s!r}")
+        if abs(elapsed_s - self._dt_s) < STEP_TOLERANCE_S:
+            return self._dt_s
+        return min(float(elapsed_s), MAX_STEP_FACTOR * self._dt_s)
+
     def step(self, error: ArrayLike, feedforward: ArrayLike = 0.0,
-             integrand: ArrayLike | None = None) -> PIStep:
-        """Advance one ``dt_s``: ``error`` (desired - measured), ``feedforward``, shape (n,).
+             integrand: ArrayLike | None = None, elapsed_s: float | None = None) -> PIStep:
+        """Advance one step: ``error`` (desired - measured), ``feedforward``, shape (n,).
 
         ``integrand``: what ``c`` accumulates instead of ``error`` (shape (n,),
         e.g. the error clipped to a band so a large transient cannot wind it up);
-        default ``error``.
+        default ``error``. ``elapsed_s``: the time since the previous step (s);
+        None: ``dt_s``. What is integrated is :meth:`integration_step_s`.
         """
+        h = self.integration_step_s(elapsed_s)
         e = np.asarray(error, dtype=float).reshape(self.size)
         ff = np.broadcast_to(np.asarray(feedforward, dtype=float), (self.size,))
         g = e if integrand is None else np.asarray(integrand, dtype=float).reshape(self.size)
@@ -148,7 +184,7 @@ class DiscretePI:
             raise ValueError(f"error, feedforward and integrand must be finite, got "
                              f"{e.tolist()}, {ff.tolist()}, {g.tolist()}")
         p_term = self._kp * e
-        c_new = self._clamp(self._c + g * self._dt_s)
+        c_new = self._clamp(self._c + g * h)
         u = ff + p_term + self._ki * c_new
         winding = (np.abs(u) > self._limit) & (np.sign(e) == np.sign(u))
         self._c = np.where(winding, self._c, c_new)
