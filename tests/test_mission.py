@@ -70,6 +70,7 @@ class Plant:
     latency_s: float = 0.08
     attitude_ok: bool = True
     drift_w: np.ndarray = field(default_factory=lambda: np.zeros(2))  # a gust's push, m/s
+    yaw_stuck: bool = False          # the UAV cannot turn (yaw rate set-points ignored)
     _next_capture: float = 0.0
     _queue: list[PoseEstimate] = field(default_factory=list)
 
@@ -126,7 +127,7 @@ class Plant:
         h = dt / n
         for _ in range(n):
             c, s = math.cos(self.uav_w[3]), math.sin(self.uav_w[3])
-            v = self.v_s
+            v = self.v_s * np.array([1.0, 1.0, 1.0, 0.0 if self.yaw_stuck else 1.0])
             d = self.drift_w if self.ap_mode != "ground" else np.zeros(2)
             self.uav_w += h * np.array([c * v[0] - s * v[1] + d[0], s * v[0] + c * v[1] + d[1],
                                         v[2], v[3]])
@@ -531,6 +532,23 @@ def test_dwell_restarts_when_the_error_grows() -> None:
     assert t_descend - t_push > MissionConfig().land_dwell_s + 0.5
 
 
+def test_descent_waits_for_the_yaw_gate_even_with_x_and_y_aligned() -> None:
+    cfg = MissionConfig()
+    ctrl, plant = airborne(at=P_A)
+    plant.uav_w[3] += cfg.land_yaw_error_rad * 2.0  # turned 10 deg off the landing yaw...
+    plant.yaw_stuck = True                          # ...and it stays so; x, y are centred
+    log = fly(ctrl, plant, 3 * cfg.land_dwell_s, {0.0: Land()})
+    assert set(log.states) == {"land_align"}
+    assert all(math.hypot(p.x_m, p.y_m) < cfg.land_xy_error_m / 2 for p in log.truth)
+    assert all(o.setpoint is None or o.setpoint.vz_m_s > -0.05 for o in log.outputs)
+    plant.yaw_stuck = False  # it can turn again: aligned in yaw, the dwell runs, it descends
+    log = fly(ctrl, plant, 10.0, until="land_descend")
+    assert ctrl.state == "land_descend"
+    k = log.first("land_descend")
+    window = log.truth[k - round(cfg.land_dwell_s / DT):k]
+    assert all(abs(wrap_angle(p.yaw_rad)) < cfg.land_yaw_error_rad + 0.01 for p in window)
+
+
 def _descending(config: MissionConfig | None = None) -> tuple[HighLevelController, Plant, Log]:
     ctrl, plant = airborne(config, at=P_A)
     log = fly(ctrl, plant, 15.0, {0.0: Land()}, until="land_descend")
@@ -744,6 +762,20 @@ def test_longer_loss_searches_towards_the_robot_climbing_and_regains() -> None:
     assert log.states[-1] == "goto" and any("pattern regained" in e for e in log.events)
     t = plant.uav_in_pattern()
     assert math.hypot(t.x_m, t.y_m) < 0.15 and abs(t.z_m - 1.5) < 0.1
+
+
+def test_search_climbs_no_higher_than_its_ceiling() -> None:
+    cfg = MissionConfig(search_height_m=2.0, search_s=8.0)  # 0.4 m/s for 8 s: 3.2 m of climb
+    ctrl, plant = airborne(cfg, at=P_A)
+    plant.occluded = True
+    log = fly(ctrl, plant, cfg.estimate_max_age_s + cfg.coast_s + cfg.search_s - 0.5)
+    assert ctrl.state == "lost_search"
+    search = [(o, p) for o, p in zip(log.outputs, log.truth, strict=True)
+              if o.state == "lost_search"]
+    heights = [p.z_m for _, p in search]
+    assert max(heights) <= cfg.search_height_m + cfg.search_climb_m_s * DT + 1e-6
+    assert heights[-1] > cfg.search_height_m - 0.05  # it did climb to the ceiling
+    assert search[-1][0].setpoint is not None and search[-1][0].setpoint.vz_m_s == 0.0
 
 
 def test_search_finds_a_robot_that_drove_out_of_view() -> None:

@@ -116,6 +116,7 @@ class Run:
     outputs: list
     robot_v_p: np.ndarray       # true (vx, vy, wz) of the pattern in p, per step
     generator: SetpointGenerator
+    i_term_p: np.ndarray        # the integral term ki * c in pattern axes, per step, (n, 4)
 
 
 def fly(robot: Robot, *, feedforward: bool, duration_s: float = 40.0, seed: int = 0,
@@ -132,7 +133,8 @@ def fly(robot: Robot, *, feedforward: bool, duration_s: float = 40.0, seed: int 
     dt, sub = cfg.dt_s, 10
     pending: deque[tuple[float, PoseEstimate]] = deque()
     next_capture = 0.0
-    errs, times, outputs, v_true = [], [], [], []
+    errs, times, outputs, v_true, i_terms = [], [], [], [], []
+    ki = cfg.axis_array("ki_per_s2")
     t = 0.0
     for _ in range(round(duration_s / dt)):
         while next_capture <= t + 1e-9:
@@ -147,6 +149,7 @@ def fly(robot: Robot, *, feedforward: bool, duration_s: float = 40.0, seed: int 
         gen.report_velocity(uav.velocity_s(t))
         out = gen.update(t, estimate)
         outputs.append(out)
+        i_terms.append(ki * gen.integral_p)
         truth = relative_pose_from_transform(invert_transform(robot.T_w_p()) @ uav.T_w_s())
         errs.append(math.hypot(truth.x_m - P_F.x_m, truth.y_m - P_F.y_m))
         times.append(t)
@@ -159,7 +162,8 @@ def fly(robot: Robot, *, feedforward: bool, duration_s: float = 40.0, seed: int 
             robot.step(t, dt / sub)
             t += dt / sub
         t = round(t, 9)
-    return Run(np.array(errs), np.array(times), outputs, np.array(v_true), gen)
+    return Run(np.array(errs), np.array(times), outputs, np.array(v_true), gen,
+               np.array(i_terms))
 
 
 def rms(x: np.ndarray) -> float:
@@ -332,6 +336,39 @@ def test_generator_resets_the_estimate_after_a_loss_and_keeps_following():
     # the UAV keeps up (here it coasts at 0 while lost: the plant gets no set-point).
     assert run.outputs[back + 40].target_motion.ready
     assert np.max(run.err_xy_m[run.t_s >= 28.0]) < 0.05
+
+
+def test_feedforward_and_integral_hand_over_continuously_when_the_feedforward_stops_and_starts():
+    """The generator's docstring: when the feed-forward stops (the filter restarted after a
+    loss) the integral takes it over; when it starts again the integral gives up what it
+    explains; ``v_t + ki c`` stays continuous through both and nothing is counted twice."""
+    run = fly(Robot(1.0), feedforward=True, duration_s=22.0, blackout=(14.0, 15.0))
+
+    def ff_p(i: int) -> np.ndarray:  # the feed-forward of step i in pattern axes (x, y)
+        o = run.outputs[i]
+        if o.feedforward_s is None or o.estimated is None:
+            return np.zeros(2)
+        c, s = math.cos(o.estimated.yaw_rad), math.sin(o.estimated.yaw_rad)
+        f = o.feedforward_s
+        return np.array([c * f.vx_m_s - s * f.vy_m_s, s * f.vx_m_s + c * f.vy_m_s])
+
+    def total_p(i: int) -> np.ndarray:
+        return ff_p(i) + run.i_term_p[i, :2]
+
+    sent = [i for i, o in enumerate(run.outputs) if o.setpoint is not None]
+    before = max(i for i in sent if run.t_s[i] < 14.5)  # the last set-point before the loss
+    back = min(i for i in sent if run.t_s[i] > 15.0)    # the first one after it
+    assert np.linalg.norm(ff_p(before)) == pytest.approx(1.0, abs=0.1)  # the robot's speed
+    # Stop: the filter restarted, no feed-forward; the integral carries its velocity on.
+    assert np.linalg.norm(ff_p(back)) == 0.0
+    assert np.linalg.norm(run.i_term_p[back, :2]) == pytest.approx(1.0, abs=0.1)
+    assert np.linalg.norm(total_p(back) - total_p(before)) < 0.02
+    # Start: once the filter is ready again the integral gives it back.
+    start = next(i for i in range(back, len(run.outputs)) if np.linalg.norm(ff_p(i)) > 0.0)
+    assert np.linalg.norm(ff_p(start)) > 0.5
+    assert np.linalg.norm(run.i_term_p[start - 1, :2]) > 0.5  # it had carried the motion
+    assert np.linalg.norm(run.i_term_p[start, :2]) < 0.05     # and gave it up: not twice
+    assert np.linalg.norm(total_p(start) - total_p(start - 1)) < 0.2  # twice: ~0.9 m/s jump
 
 
 # ---- the carried velocity ----------------------------------------------------------------------
