@@ -72,3 +72,34 @@ def test_missing_required_argument_exits_non_zero():
     with pytest.raises(SystemExit) as exc:
         main(["profile", "--to", "0,0,2,0"])
     assert exc.value.code != 0
+
+
+@pytest.mark.parametrize("to, message", [
+    ("0,0,1e6,0", "beyond the 1000 m limit"),
+    ("1e308,0,2,0", "beyond the 1000 m limit"),
+    ("0,-1e8,2,0", "beyond the 1000 m limit"),
+    ("0,0,2,1e9", "beyond the 1000 rad limit"),
+])
+def test_out_of_range_poses_are_refused_quickly_with_the_limit(to, message, capsys):
+    assert main(["profile", "--from", "0,0,1.5,0", "--to", to, "--json"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and "Traceback" not in err
+
+
+def test_sample_count_and_unplannable_limits_are_refused(tmp_path, capsys):
+    fine = tmp_path / "fine.yaml"
+    fine.write_text("dt_s: 0.00001\nestimate_timeout_s: 0.5\n")
+    assert main(["profile", "--from", "0,0,1,0", "--to", "10,0,1,0", "--json",
+                 "--config", str(fine)]) == 2
+    assert "more than 200000 samples" in capsys.readouterr().err
+    slow = tmp_path / "slow.yaml"  # 1000 m at 0.1 m/s: 10 000 s
+    slow.write_text("x: {max_speed: 0.1, max_accel: 0.1}\n")
+    assert main(["profile", "--from", "0,0,1,0", "--to", "1000,0,1,0", "--json",
+                 "--config", str(slow)]) == 2
+    assert "more than the 3600 s limit" in capsys.readouterr().err
+    tiny = tmp_path / "tiny.yaml"  # valid (> 0) but no finite profile exists
+    tiny.write_text("x: {max_speed: 1.0e-300, max_accel: 1.0e-300, max_setpoint: 1.0}\n")
+    assert main(["profile", "--from", "0,0,1,0", "--to", "1,0,1,0", "--json",
+                 "--config", str(tiny)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot plan this move" in err and "too extreme" in err

@@ -150,3 +150,8 @@ def test_properties_over_random_moves_and_limits(start, goal, v, a):
     dt = t[1] - t[0]
     assert np.all(np.abs(np.diff(arr.position, axis=0)) <= v_max * dt * (1 + 1e-6) + 1e-9)
     assert np.all(np.abs(np.diff(arr.velocity, axis=0)) <= a_max * dt * (1 + 1e-6) + 1e-9)
+
+
+def test_synchronize_refuses_a_profile_that_is_not_finite():
+    with np.errstate(all="ignore"), pytest.raises(ValueError, match="too extreme"):
+        synchronize([1.0], [1e-300], [1e-300])

@@ -4,6 +4,13 @@ Plans the synchronized trapezoidal trajectory from one pose to another (the
 UAV's stabilized frame in the pattern frame: x, y, height z in m, yaw in rad)
 and plots position and speed against time per axis (like figure 8b of the
 paper), or prints the profile sampled at the control rate as JSON.
+
+Limits (each refused with exit status 2 and the reason): every position
+coordinate within :data:`MAX_POSITION_M` and the yaw within :data:`MAX_YAW_RAD`
+(far beyond any set-point the high-level controller accepts: 10 m off the
+robot, 30 m high), a profile no longer than :data:`MAX_DURATION_S`, and at
+most :data:`MAX_SAMPLES` samples at the control rate (a config with a tiny
+``dt_s``).
 """
 
 from __future__ import annotations
@@ -19,9 +26,20 @@ import numpy as np
 
 from perch.control import AXES, ControlConfig, ControlConfigError, Trajectory, load_control_config
 from perch.control.trajectory import plan
+from perch.geometry import wrap_angle
 from perch.messages import RelativePose
 
-__all__ = ["parse_pose", "profile_json", "register", "run"]
+__all__ = ["MAX_DURATION_S", "MAX_POSITION_M", "MAX_SAMPLES", "MAX_YAW_RAD", "parse_pose",
+           "profile_json", "register", "run"]
+
+#: Largest |x|, |y|, |z| (m) of a pose ``perch profile`` plans between.
+MAX_POSITION_M = 1000.0
+#: Largest |yaw| (rad) of a pose (yaw moves are wrapped to the short way anyway).
+MAX_YAW_RAD = 1000.0
+#: Longest profile (s) ``perch profile`` computes: an hour of flight.
+MAX_DURATION_S = 3600.0
+#: Most samples at the control rate (``duration / dt_s``) it writes.
+MAX_SAMPLES = 200_000
 
 
 def parse_pose(text: str) -> RelativePose:
@@ -35,6 +53,13 @@ def parse_pose(text: str) -> RelativePose:
         raise ValueError(f"expected X,Y,Z,YAW as numbers, got {text!r}") from None
     if not all(math.isfinite(v) for v in values):
         raise ValueError(f"pose values must be finite, got {text!r}")
+    for name, v in zip(("x", "y", "z"), values, strict=False):
+        if abs(v) > MAX_POSITION_M:
+            raise ValueError(f"{name} = {v:g} m is beyond the {MAX_POSITION_M:g} m limit, "
+                             f"got {text!r}")
+    if abs(values[3]) > MAX_YAW_RAD:
+        raise ValueError(f"yaw = {values[3]:g} rad is beyond the {MAX_YAW_RAD:g} rad limit, "
+                         f"got {text!r}")
     return RelativePose(*values)
 
 
@@ -44,12 +69,13 @@ def profile_json(trajectory: Trajectory, dt_s: float) -> dict[str, object]:
     Pattern frame; ``t`` from 0; yaw wrapped to (-pi, pi]; sampled every ``dt_s``
     and at the end.
     """
-    samples = []
-    for t in trajectory.sample_times(dt_s):
-        s = trajectory.sample(float(t))
-        samples.append({"t": float(t - trajectory.t0_s), "x": s.pose.x_m, "y": s.pose.y_m,
-                        "z": s.pose.z_m, "yaw": s.pose.yaw_rad, "vx": s.vx_m_s,
-                        "vy": s.vy_m_s, "vz": s.vz_m_s, "wz": s.wz_rad_s})
+    times = trajectory.sample_times(dt_s)
+    arrays = trajectory.evaluate(times)  # one vectorized evaluation, not one per sample
+    pos, vel = arrays.position, arrays.velocity
+    samples = [{"t": float(t - trajectory.t0_s), "x": float(p[0]), "y": float(p[1]),
+                "z": float(p[2]), "yaw": float(wrap_angle(float(p[3]))), "vx": float(v[0]),
+                "vy": float(v[1]), "vz": float(v[2]), "wz": float(v[3])}
+               for t, p, v in zip(times, pos, vel, strict=True)]
     return {"duration": trajectory.duration_s, "samples": samples}
 
 
@@ -93,7 +119,21 @@ def run(args: argparse.Namespace) -> int:
     if args.out is None and not args.json:
         print("perch profile: error: give --out FILE.png, --json, or both", file=sys.stderr)
         return 2
-    trajectory = plan(start, goal, config.max_speed, config.max_accel)
+    try:
+        with np.errstate(all="ignore"):  # extreme limits: the ValueError says it, once
+            trajectory = plan(start, goal, config.max_speed, config.max_accel)
+    except ValueError as exc:
+        print(f"perch profile: error: cannot plan this move: {exc}", file=sys.stderr)
+        return 2
+    if trajectory.duration_s > MAX_DURATION_S:
+        print(f"perch profile: error: the profile lasts {trajectory.duration_s:.4g} s, more than "
+              f"the {MAX_DURATION_S:g} s limit (a shorter move or higher speed limits)",
+              file=sys.stderr)
+        return 2
+    if trajectory.duration_s / config.dt_s > MAX_SAMPLES:
+        print(f"perch profile: error: {trajectory.duration_s:.4g} s at dt_s {config.dt_s:g} s is "
+              f"more than {MAX_SAMPLES} samples (a larger dt_s in the config)", file=sys.stderr)
+        return 2
     if args.out is not None:
         out = Path(args.out)
         if out.suffix.lower() != ".png":

@@ -92,6 +92,8 @@ def synchronize(distances: ArrayLike, max_speed: ArrayLike,
     ``distances``, ``max_speed``, ``max_accel``: shape (n,), the move of each
     axis (sign ignored) and its limits (> 0). Axes that do not move impose
     nothing. The result keeps every axis within both its limits (to rounding).
+    Raises ``ValueError`` on bad shapes or limits, and when the profile is not
+    finite in floating point (e.g. 1e300 m at 1e-300 m/s).
     """
     d = np.abs(np.asarray(distances, dtype=float))
     v = np.asarray(max_speed, dtype=float)
@@ -133,6 +135,9 @@ def synchronize(distances: ArrayLike, max_speed: ArrayLike,
     over_a = float(np.max(d / (t_ramp * (T - t_ramp)) / a))
     k = max(1.0, over_v, math.sqrt(over_a))
     T, t_ramp = k * T, k * t_ramp
+    if not (math.isfinite(T) and math.isfinite(t_ramp) and t_ramp > 0.0):
+        raise ValueError(f"no finite synchronized profile for d={d.tolist()}, v={v.tolist()}, "
+                         f"a={a.tolist()}: distances or limits too extreme for floating point")
     return t_ramp, max(T - 2.0 * t_ramp, 0.0)
 
 
