@@ -24,6 +24,8 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from perch.configfile import load_json, load_yaml, read_text
+
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
 
@@ -252,17 +254,20 @@ def load_pattern(path: str | Path) -> Pattern:
     """
     path = Path(path)
     try:
-        text = path.read_text()
+        text = read_text(path, PatternError)
     except OSError as exc:
         raise PatternError(f"{path}: cannot read pattern file: {exc.strerror}") from None
-    except UnicodeDecodeError:
-        raise PatternError(f"{path}: not a text pattern file (YAML, JSON or CSV)") from None
     dictionary = "DICT_4X4_1000"
     if path.suffix.lower() == ".csv":
-        rows: Any = list(csv.DictReader(text.splitlines()))
+        reader = csv.DictReader(text.splitlines())
+        header = reader.fieldnames or []
+        repeated = sorted({h for h in header if header.count(h) > 1})
+        if repeated:
+            raise PatternError(f"{path}: line 1: column(s) {repeated} given twice in the header")
+        rows: Any = list(reader)
     else:
         try:
-            data = json.loads(text) if path.suffix.lower() == ".json" else yaml.safe_load(text)
+            data = load_json(text) if path.suffix.lower() == ".json" else load_yaml(text)
         except (json.JSONDecodeError, yaml.YAMLError) as exc:
             raise PatternError(f"{path}: not valid {path.suffix[1:].upper() or 'YAML'}: {exc}") \
                 from None

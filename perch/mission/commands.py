@@ -7,11 +7,14 @@ frame in the pattern frame, ``(x, y, height z, yaw)``, metres and radians.
 from __future__ import annotations
 
 import enum
+import math
 from dataclasses import dataclass
 
 from perch.messages import RelativePose
+from perch.mission.config import MissionConfig
 
 __all__ = [
+    "MAX_SCHEDULED_COMMANDS",
     "AbortLanding",
     "Command",
     "CommandResult",
@@ -22,7 +25,12 @@ __all__ = [
     "SetMode",
     "TakeOff",
     "Teleop",
+    "limit_reason",
 ]
+
+#: Most entries of a scheduled mission (a scenario's timeline, ``perch fly
+#: --commands``): an hour with a command every 0.36 s. A real mission has tens.
+MAX_SCHEDULED_COMMANDS = 10_000
 
 
 class Mode(enum.Enum):
@@ -88,3 +96,39 @@ class CommandResult:
 
     accepted: bool
     reason: str = ""
+
+
+def limit_reason(command: Command, config: MissionConfig) -> str | None:
+    """Why the high-level controller would refuse ``command`` by its limits, or None.
+
+    The checks of :class:`perch.mission.controller.HighLevelController` that do
+    not depend on the flight's state, so a scenario or commands file is refused
+    at load instead of in flight: a TakeOff's height within ``[min_height_m,
+    max_height_m]``; a GoTo's finite set-point with ``|x|, |y| <= max_xy_m`` and
+    its height within ``[min_height_m, marker_max_height_m]``. Teleop speeds are
+    clipped in flight, not refused; the other commands have no parameters.
+    """
+    cfg = config
+    if isinstance(command, TakeOff):
+        h = command.height_m
+        if isinstance(h, bool) or not isinstance(h, int | float) or not math.isfinite(h):
+            return f"height_m must be a finite number, got {h!r}"
+        if not cfg.min_height_m <= h <= cfg.max_height_m:
+            return (f"height_m {h!r} outside [{cfg.min_height_m}, {cfg.max_height_m}] m "
+                    f"(min_height_m, max_height_m)")
+        return None
+    if isinstance(command, GoTo):
+        sp = command.setpoint
+        values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
+        for key, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, int | float) \
+                    or not math.isfinite(value):
+                return f"setpoint.{key} must be a finite number, got {value!r}"
+        for key in ("x_m", "y_m"):
+            if abs(values[key]) > cfg.max_xy_m:
+                return f"|setpoint.{key}| {values[key]!r} > max_xy_m {cfg.max_xy_m} m"
+        if not cfg.min_height_m <= sp.z_m <= cfg.marker_max_height_m:
+            return (f"setpoint.z_m {sp.z_m!r} outside [{cfg.min_height_m}, "
+                    f"{cfg.marker_max_height_m}] m (min_height_m, marker_max_height_m: "
+                    f"the markers are not seen higher)")
+    return None

@@ -35,15 +35,17 @@ documents every field)::
       - {label: g, when: reached, command: land}
     end: {when: landed, delay_s: 1}
 
-Timeline entries fire one after the other, each once the previous one has
-fired and its own trigger holds: ``at_s`` (simulation time), or ``when`` one of
-:class:`Condition`, then ``delay_s`` more; with neither, right after the
-previous entry (plus ``delay_s``). A command the controller refuses is sent
-again every ``retry_s`` (default 1 s; 0: never) until accepted. An entry sends a ``command`` to the
-high-level controller (as a ground station would), does an ``action`` on the
-world (``start_robot``: the robot begins its segments; without such an entry
-it starts at t = 0), or only marks a phase (its ``label`` is drawn on the
-figure).
+Timeline entries fire one after the other, each once the previous one has fired
+and its own trigger holds (at most
+:data:`~perch.mission.commands.MAX_SCHEDULED_COMMANDS` entries; each command is
+checked at load against the scenario's ``mission`` limits): ``at_s``
+(simulation time), or ``when`` one of :class:`Condition`, then ``delay_s``
+more; with neither, right after the previous entry (plus ``delay_s``). A
+command the controller refuses is sent again every ``retry_s`` (default 1 s; 0:
+never) until accepted. An entry sends a ``command`` to the high-level
+controller (as a ground station would), does an ``action`` on the world
+(``start_robot``: the robot begins its segments; without such an entry it
+starts at t = 0), or only marks a phase (its ``label`` is drawn on the figure).
 """
 
 from __future__ import annotations
@@ -59,9 +61,11 @@ from typing import Any
 
 import yaml
 
+from perch.configfile import load_yaml, read_text
 from perch.control.config import ControlConfig, ControlConfigError
 from perch.messages import RelativePose
 from perch.mission.commands import (
+    MAX_SCHEDULED_COMMANDS,
     AbortLanding,
     Command,
     GoTo,
@@ -71,6 +75,7 @@ from perch.mission.commands import (
     SetMode,
     TakeOff,
     Teleop,
+    limit_reason,
 )
 from perch.mission.config import MissionConfig, MissionConfigError
 from perch.sim.multirotor import MultirotorConfig, MultirotorConfigError
@@ -200,7 +205,8 @@ class CameraSettings:
     """The onboard camera as the simulator renders it (the paper's model otherwise).
 
     rate_hz : frame rate (it must divide the physics rate).
-    exposure_s : exposure time; the image moves during it (motion blur).
+    exposure_s : exposure time, >= 0 and shorter than one frame period
+        ``1 / rate_hz``; the image moves during it (motion blur).
     noise_sigma : additive Gaussian sensor noise, gray levels.
     motion_blur : blur consumed frames by the vehicle's motion over the exposure.
     ground : ground texture kind (``solar_farm`` or ``grass``).
@@ -330,15 +336,27 @@ _COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
 }
 
 
-def parse_command(where: str, data: Any) -> Command:
+def parse_command(where: str, data: Any, limits: MissionConfig | None = None) -> Command:
     """A high-level controller command from ``"land"`` or ``{type: goto, x_m: ...}``.
 
     Types: ``takeoff`` (height_m), ``set_mode`` (mode: autonomous | teleoperated),
     ``goto`` (x_m, y_m, z_m, yaw_rad or yaw_deg; pattern frame, z = height),
     ``land``, ``hold``, ``abort_landing``, ``teleop`` (vx_m_s, vy_m_s, vz_m_s,
-    wz_rad_s; stabilized frame FLU). Only the form is checked here; the
-    controller validates against its limits when the command is sent.
+    wz_rad_s; stabilized frame FLU). With ``limits`` (the mission config the
+    controller will fly), a command it would refuse by its limits
+    (:func:`perch.mission.commands.limit_reason`: take-off height, GoTo
+    set-point) is refused here, naming ``where``; without, only the form is
+    checked and the controller refuses it when it is sent.
     """
+    command = _parse_command(where, data)
+    if limits is not None:
+        reason = limit_reason(command, limits)
+        if reason is not None:
+            raise ScenarioError(f"{where}: {describe_command(command)}: {reason}")
+    return command
+
+
+def _parse_command(where: str, data: Any) -> Command:
     if isinstance(data, str):
         data = {"type": data}
     if not isinstance(data, Mapping) or "type" not in data:
@@ -416,17 +434,20 @@ def _trigger(where: str, data: Mapping[str, Any]) -> Trigger:
     )
 
 
-def _timeline(data: Any) -> tuple[TimelineEntry, ...]:
+def _timeline(data: Any, mission: MissionConfig) -> tuple[TimelineEntry, ...]:
     if not isinstance(data, list) or not data:
         raise ScenarioError(f"timeline: expected a non-empty list of entries, got {data!r}")
+    if len(data) > MAX_SCHEDULED_COMMANDS:
+        raise ScenarioError(f"timeline: {len(data)} entries, more than the "
+                            f"{MAX_SCHEDULED_COMMANDS} a scenario may have")
     entries: list[TimelineEntry] = []
     for i, item in enumerate(data):
         where = f"timeline[{i}]"
         _keys(where, item, ("label", "at_s", "when", "delay_s", "command", "action", "retry_s"))
         if "command" in item and "action" in item:
             raise ScenarioError(f"{where}: give a command or an action, not both")
-        command = parse_command(f"{where}.command", item["command"]) if "command" in item \
-            else None
+        command = parse_command(f"{where}.command", item["command"], mission) \
+            if "command" in item else None
         action = None
         if "action" in item:
             try:
@@ -490,9 +511,15 @@ def _camera(data: Any) -> CameraSettings:
     seed = d.get("ground_seed")
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise ScenarioError(f"camera.ground_seed must be a non-negative integer, got {seed!r}")
+    rate_hz = _number("camera.rate_hz", d.get("rate_hz", 30.0), minimum=0.0, strict=True)
+    exposure_s = _number("camera.exposure_s", d.get("exposure_s", 0.008), minimum=0.0)
+    if exposure_s >= 1.0 / rate_hz:  # the renderer blurs over it: seconds of it cost minutes
+        raise ScenarioError(f"camera.exposure_s ({exposure_s!r} s) must be shorter than one "
+                            f"frame period (1 / rate_hz = {1.0 / rate_hz:.4g} s): a camera "
+                            f"exposes each frame within its period")
     return CameraSettings(
-        rate_hz=_number("camera.rate_hz", d.get("rate_hz", 30.0), minimum=0.0, strict=True),
-        exposure_s=_number("camera.exposure_s", d.get("exposure_s", 0.008), minimum=0.0),
+        rate_hz=rate_hz,
+        exposure_s=exposure_s,
         noise_sigma=_number("camera.noise_sigma", d.get("noise_sigma", 2.0), minimum=0.0),
         motion_blur=_bool("camera.motion_blur", d.get("motion_blur", True)),
         ground=ground, ground_seed=seed,
@@ -575,7 +602,7 @@ def _scenario(data: Any, source: str) -> Scenario:
         control=control,
         mission=mission,
         reach=_reach(d.get("reach", {}) or {}),
-        timeline=_timeline(d["timeline"]),
+        timeline=_timeline(d["timeline"], mission),
         end=end,
         source=source,
     )
@@ -588,7 +615,7 @@ def _parse_text(text: str, suffix: str, source: str) -> Any:
     try:
         if suffix == ".toml":
             return tomllib.loads(text)
-        return yaml.safe_load(text)
+        return load_yaml(text)  # YAML 1.2 floats (1e9), duplicate keys refused
     except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
         raise ScenarioError(f"{source}: cannot parse: {exc}") from None
 
@@ -627,8 +654,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
             raise ScenarioError(f"{path}: unknown scenario format {path.suffix!r}; use "
                                 f"{', '.join(_SUFFIXES)}")
         try:
-            text = path.read_text(encoding="utf-8")
-        except (OSError, UnicodeDecodeError) as exc:
+            text = read_text(path, ScenarioError)
+        except OSError as exc:
             raise ScenarioError(f"{path}: cannot read: {exc}") from None
         return scenario_from_dict(_parse_text(text, path.suffix, str(path)), str(path))
     if text_name in shipped:
