@@ -6,6 +6,26 @@ direction. Each marker ``i`` is a square of side ``side_m`` (the outer black
 square) centred at ``(x_m, y_m, 0)`` in ``p`` with axes parallel to ``p``
 (ArUco: x right, y up on the printed marker). The paper's pattern (Table 1)
 is :data:`PAPER_PATTERN`.
+
+What a pattern must be to be detected (checked when it is built, each error
+naming the markers):
+
+- every marker's side at least :data:`MIN_MARKER_SIDE_M` (1 cm: about 15 px at
+  the paper's camera from 0.3 m, the lowest height it flies with the markers
+  seen; a 10 um marker is not even drawn);
+- every marker within :data:`MAX_PATTERN_EXTENT_M` (2 m) of the origin in x and
+  y: a landing platform on a ground robot (Table 1's is 0.5 m); a table typed
+  in millimetres is refused here instead of printing a page of hundreds of
+  metres;
+- between any two markers a white gap (the shortest distance between the two
+  squares) of at least :data:`MIN_MARKER_GAP_M` (1 mm): markers that touch or
+  overlap merge into one black blob and neither is detected, by perch or by
+  plain OpenCV. A gap under one module (bit cell, ``side / (bits + 2)``) of
+  the smaller marker is accepted but reported by :meth:`Pattern.narrow_gaps`,
+  and :func:`load_pattern` warns about it (:class:`PatternWarning`): the gap
+  vanishes in the image from a lower height than the markers' size would
+  allow. Table 1 has such a gap (2.95 mm between markers 55 and 168, under
+  55's 10 mm module; ``shared/DESIGN.md``) and stays the built-in default.
 """
 
 from __future__ import annotations
@@ -13,6 +33,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import warnings
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -31,10 +52,14 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DICTIONARIES",
+    "MAX_PATTERN_EXTENT_M",
+    "MIN_MARKER_GAP_M",
+    "MIN_MARKER_SIDE_M",
     "PAPER_PATTERN",
     "Marker",
     "Pattern",
     "PatternError",
+    "PatternWarning",
     "PrintSheet",
     "load_pattern",
     "print_sheet",
@@ -43,6 +68,26 @@ __all__ = [
 
 class PatternError(ValueError):
     """A pattern description is invalid; the message names the offending entry."""
+
+
+class PatternWarning(UserWarning):
+    """A pattern is valid but hard to detect (markers closer than one module)."""
+
+
+#: Smallest marker side (outer black square), m.
+MIN_MARKER_SIDE_M = 0.01
+#: Every marker corner lies within this of the pattern's origin in x and in y, m.
+MAX_PATTERN_EXTENT_M = 2.0
+#: Smallest white gap between two markers, m (they merge when they touch).
+MIN_MARKER_GAP_M = 0.001
+
+
+def _gap_m(a: Marker, b: Marker) -> float:
+    """Shortest distance between the squares of ``a`` and ``b`` (0 if they touch or
+    overlap), m."""
+    gx = abs(a.x_m - b.x_m) - (a.side_m + b.side_m) / 2.0
+    gy = abs(a.y_m - b.y_m) - (a.side_m + b.side_m) / 2.0
+    return math.hypot(max(gx, 0.0), max(gy, 0.0))
 
 
 #: ArUco dictionaries by name and their number of ids.
@@ -110,6 +155,20 @@ class Pattern:
     def marker_bits(self) -> int:
         """Inner bits per side (4 for a 4x4 dictionary)."""
         return int(self.dictionary.split("_")[1][0])
+
+    def narrow_gaps(self) -> list[tuple[int, int, float, float]]:
+        """Pairs of markers closer than one module of the smaller one:
+        ``(id_a, id_b, gap_m, module_m)`` each, in the pattern's order. Valid (the
+        hard minimum is :data:`MIN_MARKER_GAP_M`) but the gap vanishes in the
+        image from lower heights than the markers' size would allow."""
+        cells = self.marker_bits + 2
+        out = []
+        for i, a in enumerate(self.markers):
+            for b in self.markers[i + 1:]:
+                gap, module = _gap_m(a, b), min(a.side_m, b.side_m) / cells
+                if gap < module:
+                    out.append((a.marker_id, b.marker_id, gap, module))
+        return out
 
     def bounds_m(self) -> tuple[float, float, float, float]:
         """``(x_min, y_min, x_max, y_max)`` of all markers in ``p``."""
@@ -188,6 +247,15 @@ def _validate(markers: Sequence[Marker], dictionary: str) -> None:
                 raise PatternError(f"{where}: {name} must be a finite number, got {value!r}")
         if m.side_m <= 0:
             raise PatternError(f"{where}: side_m must be positive, got {m.side_m!r}")
+        if m.side_m < MIN_MARKER_SIDE_M:
+            raise PatternError(f"{where}: side_m {m.side_m!r} m is under the "
+                               f"{MIN_MARKER_SIDE_M * 1000:g} mm a camera can detect "
+                               f"(sizes are in metres)")
+        reach = max(abs(m.x_m), abs(m.y_m)) + m.side_m / 2
+        if reach > MAX_PATTERN_EXTENT_M:
+            raise PatternError(f"{where}: reaches {reach:g} m from the origin, beyond the "
+                               f"{MAX_PATTERN_EXTENT_M:g} m of a landing platform (sizes and "
+                               f"positions are in metres)")
     for a_index, a in enumerate(markers):
         for b in markers[a_index + 1:]:
             overlap_x = min(a.x_m + a.side_m / 2, b.x_m + b.side_m / 2) - max(
@@ -198,6 +266,12 @@ def _validate(markers: Sequence[Marker], dictionary: str) -> None:
                 raise PatternError(
                     f"marker id {a.marker_id} and marker id {b.marker_id} overlap "
                     f"by {overlap_x * 1000:.1f} mm x {overlap_y * 1000:.1f} mm")
+            gap = _gap_m(a, b)
+            if gap < MIN_MARKER_GAP_M - 1e-9:  # 1e-9: rounding of typed positions
+                raise PatternError(
+                    f"marker id {a.marker_id} and marker id {b.marker_id} are "
+                    f"{gap * 1000:.2f} mm apart, under the {MIN_MARKER_GAP_M * 1000:g} mm "
+                    f"minimum: touching markers merge into one blob and neither is detected")
 
 
 #: Table 1 of the paper: ids 55, 168, 227, 946 of the 4x4 dictionary.
@@ -250,7 +324,8 @@ def load_pattern(path: str | Path) -> Pattern:
     YAML/JSON: ``{"dictionary": "DICT_4X4_1000", "markers": [{"id": 55,
     "side_m": 0.06, "x_m": -0.06175, "y_m": 0.06175}, ...]}``.
     CSV: a header ``id,side_m,x_m,y_m`` and one marker per row (dictionary
-    DICT_4X4_1000). Raises :class:`PatternError` naming the file and entry.
+    DICT_4X4_1000). Raises :class:`PatternError` naming the file and entry;
+    warns (:class:`PatternWarning`) about markers closer than one module.
     """
     path = Path(path)
     try:
@@ -282,9 +357,15 @@ def load_pattern(path: str | Path) -> Pattern:
             raise PatternError(f"{path}: 'markers' must be a list")
     markers = _markers_from_rows(rows, str(path))
     try:
-        return Pattern(markers=tuple(markers), dictionary=dictionary)
+        pattern = Pattern(markers=tuple(markers), dictionary=dictionary)
     except PatternError as exc:
         raise PatternError(f"{path}: {exc}") from None
+    for id_a, id_b, gap, module in pattern.narrow_gaps():
+        warnings.warn(PatternWarning(
+            f"{path}: markers {id_a} and {id_b} are {gap * 1000:.2f} mm apart, under one "
+            f"module ({module * 1000:.2f} mm) of the smaller: they merge in the image from "
+            f"a lower height than their size allows"), stacklevel=2)
+    return pattern
 
 
 # --- print-ready sheet -------------------------------------------------------
@@ -392,18 +473,20 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
     if not (math.isfinite(margin_m) and 0.0 <= margin_m <= 1.0):
         raise ValueError(f"margin_m must be from 0 to 1 m, got {margin_m!r}")
     from matplotlib.figure import Figure
-    from matplotlib.patches import PathPatch, Rectangle
+    from matplotlib.patches import PathPatch
 
     dpi = int(dpi)
-    bx0, by0, bx1, by1 = pattern.bounds_m()
-    bx0, by0, bx1, by1 = min(bx0, 0.0), min(by0, 0.0), max(bx1, 0.0), max(by1, 0.0)
+    bx0, by0, bx1, by1 = pattern.bounds_m()  # the page covers the markers, not the origin
+    origin_shown = bx0 - margin_m <= 0.0 <= bx1 + margin_m and by0 <= 0.0 <= by1 + margin_m
     inset = max(margin_m, 5 * _MM)
     lines = [
         f"perch marker pattern: {pattern.dictionary}, {len(pattern.markers)} markers "
         f"(sizes are the outer black squares)",
         *(f"id {m.marker_id}: side {m.side_m / _MM:.2f} mm, centre x {m.x_m / _MM:+.2f} mm, "
           f"y {m.y_m / _MM:+.2f} mm" for m in pattern.markers),
-        "Red lines: the pattern's x (right) and y (up) axes, crossing at its origin.",
+        "Red lines: the pattern's x (right) and y (up) axes, crossing at its origin."
+        if origin_shown else
+        "The pattern's origin is off this page; the centres above are relative to it.",
         "Mount with +y towards the ground robot's front.",
         "Print at 100 % (no 'fit to page') and check the scale bar is 10 cm long.",
     ]
@@ -434,6 +517,16 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
                                edgecolor="none", linewidth=0.0, snap=False))
 
     # Red axes through the origin, interrupted around the markers.
+    if origin_shown:
+        _draw_axes(ax, pattern, (x0, y0, x1, y1), by0, margin_m)
+    _draw_scale_and_caption(ax, x0 + inset, bar_y0, caption_top, lines)
+    return PrintSheet(figure=figure, extent_m=(x0, y0, x1, y1), dpi=dpi)
+
+
+def _draw_axes(ax: Any, pattern: Pattern, extent_m: tuple[float, float, float, float],
+               by0: float, margin_m: float) -> None:
+    """The pattern's red x and y axes through its origin, stopping short of every marker."""
+    x0, _, x1, y1 = extent_m
     c = _CROSS_CLEARANCE_M
     grown = [(m.x_m - m.side_m / 2 - c, m.y_m - m.side_m / 2 - c,
               m.x_m + m.side_m / 2 + c, m.y_m + m.side_m / 2 + c) for m in pattern.markers]
@@ -453,8 +546,12 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
         ax.text(x1 - edge, 0.5 * _MM, "+x", ha="right", va="bottom", **label)
         ax.text(0.8 * _MM, y1 - edge, "+y", ha="left", va="top", **label)
 
-    # Scale bar: 10 cm, ticks every centimetre, longer at 0, 5 and 10 cm.
-    sx0 = x0 + inset
+
+def _draw_scale_and_caption(ax: Any, sx0: float, bar_y0: float, caption_top: float,
+                            lines: list[str]) -> None:
+    """Scale bar: 10 cm, ticks every centimetre, longer at 0, 5 and 10 cm; the caption."""
+    from matplotlib.patches import Rectangle
+
     ax.add_patch(Rectangle((sx0, bar_y0), _SCALE_BAR_M, 1.5 * _MM, facecolor="black",
                            edgecolor="none", snap=False))
     for k in range(11):
@@ -468,4 +565,3 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
     for n, text in enumerate(lines):
         ax.text(sx0, caption_top - n * _LINE_M, text, ha="left", va="top",
                 fontsize=_CAPTION_PT)
-    return PrintSheet(figure=figure, extent_m=(x0, y0, x1, y1), dpi=dpi)

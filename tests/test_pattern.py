@@ -14,6 +14,7 @@ from perch.pattern import (
     Marker,
     Pattern,
     PatternError,
+    PatternWarning,
     load_pattern,
     print_sheet,
 )
@@ -72,7 +73,8 @@ def test_corners_i_match_the_ippe_square_object_points():
 def test_to_dict_round_trips_through_a_file(tmp_path):
     path = tmp_path / "paper.json"
     path.write_text(json.dumps(PAPER_PATTERN.to_dict()))
-    assert load_pattern(path) == PAPER_PATTERN
+    with pytest.warns(PatternWarning, match="markers 55 and 168 are 2.95 mm apart"):
+        assert load_pattern(path) == PAPER_PATTERN
 
 
 def test_dictionaries_table():
@@ -111,9 +113,38 @@ def test_refuses_overlapping_markers_naming_both():
         two(Marker(3, 0.1, 0, 0), Marker(4, 0.1, 0.09, 0))
 
 
-def test_accepts_markers_that_only_touch():
-    pattern = two(Marker(3, 0.1, 0, 0), Marker(4, 0.1, 0.1, 0))
-    assert pattern.ids == (3, 4)
+def test_refuses_markers_that_touch_or_are_closer_than_the_hard_minimum():
+    # edge to edge, corner to corner, 0.5 mm apart: black borders merge, nothing is detected
+    for b in (Marker(4, 0.1, 0.1, 0), Marker(4, 0.1, 0.1, 0.1), Marker(4, 0.1, 0.1005, 0)):
+        with pytest.raises(PatternError, match=r"marker id 3 and marker id 4 are 0\.[0-5]0 mm "
+                                               r"apart, under the 1 mm minimum"):
+            two(Marker(3, 0.1, 0, 0), b)
+    # 1 mm is accepted, but under one module (0.1 m / 6) it is reported as narrow
+    pattern = two(Marker(3, 0.1, 0, 0), Marker(4, 0.05, 0.076, 0))
+    ((a, b, gap, module),) = pattern.narrow_gaps()
+    assert (a, b) == (3, 4) and gap == pytest.approx(0.001) and module == pytest.approx(0.05 / 6)
+    assert two(Marker(3, 0.1, 0, 0), Marker(4, 0.05, 0.085, 0)).narrow_gaps() == []
+    # diagonal neighbours: the gap is the distance between the squares' corners
+    assert two(Marker(3, 0.1, 0, 0), Marker(4, 0.1, 0.1008, 0.1008)).ids == (3, 4)
+
+
+def test_table_1_loads_and_reports_its_narrow_gap():
+    """DESIGN.md erratum: 2.95 mm between 55 and 168, under 55's 10 mm module; still valid."""
+    ((a, b, gap, module),) = PAPER_PATTERN.narrow_gaps()
+    assert (a, b) == (55, 168)
+    assert gap == pytest.approx(0.00295) and module == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(("marker", "message"), [
+    (Marker(4, 0.00001, 0.5, 0.5), r"side_m 1e-05 m is under the 10 mm"),   # 10 um
+    (Marker(4, 0.009, 0.5, 0.5), r"side_m 0.009 m is under the 10 mm"),
+    (Marker(4, 0.1, 3.0, 3.0), r"reaches 3.05 m from the origin, beyond the 2 m"),
+    (Marker(4, 60.0, -61.75, 61.75), r"reaches 91.75 m"),                  # millimetres
+])
+def test_refuses_undetectable_or_implausibly_placed_markers(marker, message):
+    with pytest.raises(PatternError, match=rf"marker #2 \(id 4\): {message}"):
+        two(Marker(3, 0.1, 0, 0), marker)
+    assert Pattern((Marker(4, 0.01, 1.995, -1.995),)).ids == (4,)  # the limits themselves
 
 
 @pytest.mark.parametrize("side", [0.0, -0.1])
@@ -230,7 +261,7 @@ def test_missing_and_binary_files(tmp_path):
         load_pattern(missing)
     binary = tmp_path / "bin.yaml"
     binary.write_bytes(b"\xff\xfe\x00\x81garbage")
-    with pytest.raises(PatternError, match=f"{binary}: not a text pattern file"):
+    with pytest.raises(PatternError, match=f"{binary}: not UTF-8 text"):
         load_pattern(binary)
 
 
@@ -280,12 +311,12 @@ def test_render_default_extent_rounds_out_to_whole_pixels():
 
 
 def test_render_clips_and_skips_sub_pixel_markers():
-    pattern = Pattern((Marker(1, 0.1, 0.0, 0.0), Marker(2, 0.0001, 1.0, 0.0)))
-    image, _ = pattern.render(1000.0, extent_m=(0.0, -0.05, 1.2, 0.05))
-    assert image.shape == (100, 1200)
-    # Only the right half of marker 1 is in view; its right border is x in [0.0333, 0.05].
-    assert np.all(image[:, 34:50] == 0)
-    assert np.all(image[:, 50:] == 255)    # marker 2 is 0.1 px wide: not drawn
+    pattern = Pattern((Marker(1, 1.0, 0.0, 0.0), Marker(2, 0.01, 1.5, 0.0)))
+    image, _ = pattern.render(50.0, extent_m=(0.0, -0.5, 1.7, 0.5))
+    assert image.shape == (50, 85)
+    # Only the right half of marker 1 is in view; its right border is x in [0.333, 0.5].
+    assert np.all(image[:, 17:25] == 0)
+    assert np.all(image[:, 25:] == 255)    # marker 2 is 0.5 px wide: not drawn
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, float("nan"), float("inf")])
@@ -319,3 +350,27 @@ def test_print_sheet_layout():
 def test_print_sheet_refuses_bad_arguments(dpi, margin_m):
     with pytest.raises(ValueError, match=r"dpi|margin_m"):
         print_sheet(PAPER_PATTERN, dpi=dpi, margin_m=margin_m)
+
+
+def test_print_sheet_covers_the_markers_not_the_origin():
+    far = Pattern((Marker(7, 0.1, 1.5, 1.5),))  # one marker 2 m from the origin
+    sheet = print_sheet(far, dpi=50)
+    x0, y0, x1, y1 = sheet.extent_m
+    assert x0 < 1.45 and x1 > 1.55 and y1 > 1.55 and y0 < 1.45  # the marker is on the page
+    assert sheet.width_m < 0.2 and sheet.height_m < 0.3           # and the page is small
+    assert not x0 <= 0.0 <= x1                                    # the origin is not
+    texts = [t.get_text() for t in sheet.figure.axes[0].texts]
+    assert any("origin is off this page" in t for t in texts)
+    assert not sheet.figure.axes[0].lines  # no red axes drawn off the page
+    paper = print_sheet(PAPER_PATTERN, dpi=50)  # Table 1 holds its origin: axes drawn
+    assert paper.figure.axes[0].lines
+    assert any("crossing at its origin" in t.get_text() for t in paper.figure.axes[0].texts)
+
+
+def test_narrow_gap_in_a_file_warns_naming_the_file_and_markers(tmp_path):
+    path = tmp_path / "close.yaml"
+    path.write_text("markers:\n  - {id: 1, side_m: 0.06, x_m: 0, y_m: 0}\n"
+                    "  - {id: 2, side_m: 0.06, x_m: 0.065, y_m: 0}\n")
+    with pytest.warns(PatternWarning, match=rf"{path}: markers 1 and 2 are 5.00 mm apart, "
+                                            r"under one module \(10.00 mm\)"):
+        load_pattern(path)

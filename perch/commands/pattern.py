@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         pattern = PAPER_PATTERN if args.pattern is None else load_pattern(args.pattern)
     except PatternError as exc:
         print(f"perch pattern: {exc}", file=sys.stderr)
-        return 1
+        return 2
     margin_mm = float(args.margin_mm)
     if not (math.isfinite(margin_mm) and 0.0 <= margin_mm <= 1000.0):
         print(f"perch pattern: --margin-mm must be from 0 to 1000, got {args.margin_mm}",
