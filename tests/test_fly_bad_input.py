@@ -106,6 +106,23 @@ def test_a_file_that_is_not_utf8_is_refused_naming_it(
     assert str(path) in line and ("UTF-8" in line or "text" in line), line
 
 
+def test_a_commands_file_the_controller_would_refuse_is_refused_at_load(
+        tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """A take-off to 300 m is refused when the file is read (exit 2, naming the entry),
+    not minutes later in flight; so is a file of more entries than a mission has."""
+    high = tmp_path / "high.yaml"
+    high.write_text("- {at_s: 0.5, command: {type: takeoff, height_m: 300}}\n")
+    line = _refused([*FLY, "--no-log", "--commands", str(high)], capfd)
+    assert str(high) in line and "entry 0" in line and "300" in line, line
+    from perch.mission.commands import MAX_SCHEDULED_COMMANDS
+
+    many = tmp_path / "many.json"
+    many.write_text("[" + ",".join(['{"at_s": 1, "command": "land"}']
+                                   * (MAX_SCHEDULED_COMMANDS + 1)) + "]")
+    line = _refused([*FLY, "--no-log", "--commands", str(many)], capfd)
+    assert str(many) in line and "entries" in line, line
+
+
 XML = """<?xml version="1.0"?>
 <opencv_storage>
 <image_width>848</image_width><image_height>480</image_height>
@@ -141,7 +158,7 @@ def test_the_camera_password_is_never_printed(capfd: pytest.CaptureFixture[str])
 def test_the_commands_loader_names_a_file_that_is_not_utf8(tmp_path: Path) -> None:
     path = tmp_path / "c.yaml"
     path.write_bytes(b"- {at_s: 1, command: land}\n# \xe9t\xe9\n")
-    with pytest.raises(CommandsFileError, match=r"c\.yaml: not UTF-8 text \(byte 29"):
+    with pytest.raises(CommandsFileError, match=r"c\.yaml: not UTF-8 text \(byte 0xe9 at offset 29"):
         load_commands(path)
 
 

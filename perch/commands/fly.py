@@ -175,7 +175,9 @@ def _load(args: argparse.Namespace) -> dict[str, Any]:
                       else MissionConfig())
     out["control"] = (_read("--control", args.control, load_control_config) if args.control
                       else ControlConfig())
-    out["commands"] = (_read("--commands", args.commands, load_commands) if args.commands
+    mission = out["mission"]
+    out["commands"] = (_read("--commands", args.commands,
+                             lambda path: load_commands(path, mission)) if args.commands
                        else ())
     return out
 

@@ -31,7 +31,6 @@ then the adapter is released), switches to LOITER, or lands, as ``on_exit`` says
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 import queue
@@ -53,6 +52,7 @@ from perch.flight.loop import ControllerLike, FlightEvent, FlightLoop, FrameEsti
 from perch.flight.record import FlightRecorder
 from perch.messages import PoseEstimate
 from perch.mission.commands import Command, CommandResult
+from perch.mission.config import MissionConfig
 from perch.sources.base import (
     CorruptFrameError,
     Frame,
@@ -86,7 +86,8 @@ class ScheduledCommand:
     command: Command
 
 
-def load_commands(path: str | Path) -> tuple[ScheduledCommand, ...]:
+def load_commands(path: str | Path,
+                  limits: MissionConfig | None = None) -> tuple[ScheduledCommand, ...]:
     """Scheduled commands from a YAML, TOML (``commands = [...]``) or JSON file::
 
         - {at_s: 0.5, command: {type: takeoff, height_m: 1.5}}
@@ -95,29 +96,36 @@ def load_commands(path: str | Path) -> tuple[ScheduledCommand, ...]:
         - {at_s: 15, command: land}
 
     Commands have the scenario timeline's (and the ground station's) form
-    (:func:`perch.sim.scenario.parse_command`); times must not decrease.
+    (:func:`perch.sim.scenario.parse_command`); times must not decrease. With
+    ``limits``, a command the controller would refuse in flight (a take-off to
+    300 m) is refused here, naming its entry. The file is read as every perch
+    config file is (:func:`perch.configfile.read_text`: UTF-8, at most
+    ``MAX_CONFIG_BYTES``; YAML 1.2 numbers, no duplicate keys) and holds at most
+    :data:`~perch.mission.commands.MAX_SCHEDULED_COMMANDS` entries.
     """
+    from perch.configfile import load_json, load_yaml, read_text
+    from perch.mission.commands import MAX_SCHEDULED_COMMANDS
     from perch.sim.scenario import ScenarioError, parse_command
 
     p = Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        text = read_text(p, CommandsFileError)
     except OSError as exc:
         raise CommandsFileError(f"{p}: cannot read: {exc.strerror}") from None
-    except UnicodeDecodeError as exc:
-        raise CommandsFileError(f"{p}: not UTF-8 text (byte {exc.start}: {exc.reason})") \
-            from None
     try:
         if p.suffix.lower() == ".json":
-            data: Any = json.loads(text)
+            data: Any = load_json(text)
         elif p.suffix.lower() == ".toml":
             data = tomllib.loads(text).get("commands")
         else:
-            data = yaml.safe_load(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
+            data = load_yaml(text)
+    except (ValueError, tomllib.TOMLDecodeError, yaml.YAMLError) as exc:
         raise CommandsFileError(f"{p}: cannot parse: {exc}") from None
     if not isinstance(data, list):
         raise CommandsFileError(f"{p}: expected a list of {{at_s, command}} entries")
+    if len(data) > MAX_SCHEDULED_COMMANDS:
+        raise CommandsFileError(f"{p}: {len(data)} entries, more than the "
+                                f"{MAX_SCHEDULED_COMMANDS} a commands file may have")
     out: list[ScheduledCommand] = []
     for i, entry in enumerate(data):
         where = f"{p}: entry {i}"
@@ -132,7 +140,7 @@ def load_commands(path: str | Path) -> tuple[ScheduledCommand, ...]:
             raise CommandsFileError(f"{where}: at_s {at} is before the previous entry's "
                                     f"{out[-1].at_s}")
         try:
-            command = parse_command(f"{where}.command", entry["command"])
+            command = parse_command(f"{where}.command", entry["command"], limits)
         except ScenarioError as exc:
             raise CommandsFileError(str(exc)) from None
         out.append(ScheduledCommand(float(at), command))
