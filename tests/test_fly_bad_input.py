@@ -158,7 +158,8 @@ def test_the_camera_password_is_never_printed(capfd: pytest.CaptureFixture[str])
 def test_the_commands_loader_names_a_file_that_is_not_utf8(tmp_path: Path) -> None:
     path = tmp_path / "c.yaml"
     path.write_bytes(b"- {at_s: 1, command: land}\n# \xe9t\xe9\n")
-    with pytest.raises(CommandsFileError, match=r"c\.yaml: not UTF-8 text \(byte 0xe9 at offset 29"):
+    with pytest.raises(CommandsFileError,
+                       match=r"c\.yaml: not UTF-8 text \(byte 0xe9 at offset 29"):
         load_commands(path)
 
 
