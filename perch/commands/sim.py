@@ -7,7 +7,10 @@ shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
 ground station instead (``docs/groundstation.md``); ``--vehicle external --connect URL``
 lets an external MAVLink vehicle (ArduPilot SITL) fly it while perch simulates the robot
 and the camera (``docs/mavlink.md``, :mod:`perch.flight.external`). Exit status: 0 when the run
-completed (whatever its metrics), 2 for a bad scenario or option.
+completed (whatever its metrics), 2 for a bad scenario or option, or when the output folder
+already holds a run and ``--overwrite`` is not given (:mod:`perch.commands.outputs`), 130 or 143
+when Ctrl-C or SIGTERM stopped the run (its log and video are finished, ``interrupted.json``
+says so).
 """
 
 from __future__ import annotations
@@ -17,6 +20,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
+from perch.commands.outputs import OutputError, prepare_output_folder
 from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario
 
 
@@ -32,7 +37,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=None, metavar="N",
                    help="random seed (default: the scenario's)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: runs/<scenario>-<seed>)")
+                   help="output folder (default: runs/<scenario>-<seed>); one that already "
+                        "holds a run is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the run already in the output folder: all of perch's files "
+                        "there are removed first (files perch did not write are left)")
     p.add_argument("--list", action="store_true", help="list the shipped scenarios and exit")
     p.add_argument("--no-video", action="store_true", help="do not write the camera video")
     p.add_argument("--no-log", action="store_true",
@@ -122,6 +131,10 @@ def run(args: argparse.Namespace) -> int:
     if refusal:
         print(f"perch sim: {refusal}", file=sys.stderr)
         return 2
+    if args.ground_station and (args.out is not None or args.overwrite):
+        print("perch sim: --ground-station writes no output folder; --out and --overwrite "
+              "are for batch runs", file=sys.stderr)
+        return 2
     if args.ground_station:
         if not (args.speedup > 0 and args.speedup < float("inf")):
             print(f"perch sim: --speedup must be > 0, got {args.speedup}", file=sys.stderr)
@@ -135,16 +148,24 @@ def run(args: argparse.Namespace) -> int:
     from perch.camera import CameraModel
     from perch.logs import FlightLogError
     from perch.pattern import PAPER_PATTERN
-    from perch.sim.outputs import CameraVideo, open_flight_log, write_outputs
-    from perch.sim.runner import run_scenario
+    from perch.sim.outputs import (
+        OUTPUT_NAMES,
+        CameraVideo,
+        open_flight_log,
+        write_interrupted,
+        write_outputs,
+    )
+    from perch.sim.runner import FrameRecord, run_scenario
 
     seed = scenario.seed if args.seed is None else args.seed
     out_dir: Path = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{seed}"
     try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        print(f"perch sim: cannot create {out_dir}: {exc}", file=sys.stderr)
+        prepared = prepare_output_folder(out_dir, OUTPUT_NAMES, overwrite=args.overwrite)
+    except OutputError as exc:
+        print(f"perch sim: {exc}", file=sys.stderr)
         return 2
+    if note := prepared.note("perch sim"):
+        print(note, file=sys.stderr)
     camera = CameraModel.paper_default()
     log_path = None if args.no_log else out_dir / "log.mcap"
     try:
@@ -154,27 +175,53 @@ def run(args: argparse.Namespace) -> int:
         print(f"perch sim: {exc}", file=sys.stderr)
         return 2
     video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
-    try:
-        if args.vehicle == "external":
-            from perch.flight.external import run_external
+    last_frame_t_s: list[float] = []  # the newest frame's capture time, for an interruption
 
-            result = run_external(scenario, args.connect, seed, progress=not args.quiet,
-                                  on_frame=video, camera=camera, recorder=recorder,
-                                  on_progress=lambda text: print(f"perch sim: {text}",
-                                                                 file=sys.stderr, flush=True))
-        else:
-            result = run_scenario(scenario, seed, progress=not args.quiet, on_frame=video,
-                                  camera=camera, recorder=recorder, autopilot=args.autopilot)
-    except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
-        print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
-        return 2
-    finally:
-        video_path = video.close() if video is not None else None
-        if recorder is not None:
-            recorder.close()
+    def on_frame(record: FrameRecord) -> None:
+        last_frame_t_s[:] = [record.t_capture_s]
+        if video is not None:
+            video(record)
+
+    interrupted: KeyboardInterrupt | None = None
+    with sigterm_as_interrupt():  # SIGTERM finishes the log and the video, as Ctrl-C does
+        try:
+            if args.vehicle == "external":
+                from perch.flight.external import run_external
+
+                result = run_external(scenario, args.connect, seed, progress=not args.quiet,
+                                      on_frame=on_frame, camera=camera, recorder=recorder,
+                                      on_progress=lambda text: print(f"perch sim: {text}",
+                                                                     file=sys.stderr,
+                                                                     flush=True))
+            else:
+                result = run_scenario(scenario, seed, progress=not args.quiet,
+                                      on_frame=on_frame, camera=camera, recorder=recorder,
+                                      autopilot=args.autopilot)
+        except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
+            print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
+            return 2
+        except KeyboardInterrupt as exc:
+            interrupted = exc
+            if recorder is not None:
+                recorder.event(last_frame_t_s[0] if last_frame_t_s else 0.0, "perch",
+                               f"interrupted by {signal_name(exc)}: the run did not end")
+        finally:
+            video_path = video.close() if video is not None else None
+            if recorder is not None:
+                recorder.close()
     if recorder is not None and recorder.failed:
         print(f"perch sim: warning: the flight log is incomplete: {recorder.failed}",
               file=sys.stderr)
+    if interrupted is not None:
+        kept = {name: path for name, path in (("flight_log", log_path), ("video", video_path))
+                if path is not None}
+        t_s = last_frame_t_s[0] if last_frame_t_s else None
+        write_interrupted(out_dir, signal_name(interrupted), t_s, kept)
+        at = "" if t_s is None else f" at t = {t_s:.2f} s"
+        print(f"perch sim: interrupted by {signal_name(interrupted)}{at}; in {out_dir}/: "
+              f"{', '.join(sorted(p.name for p in kept.values())) or 'nothing'} finished up to "
+              f"there, interrupted.json, no metrics", file=sys.stderr)
+        return exit_status(interrupted)
     files = write_outputs(result, out_dir, video_path, log_path)
     for event in result.events:
         if event.source != "timeline":

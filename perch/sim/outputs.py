@@ -17,6 +17,12 @@
   onboard camera view with the detected markers and the pattern axes drawn
   (like figure 13), subsampled and half size, written while the run goes
   (:class:`CameraVideo`).
+- ``interrupted.json``: only when the run was stopped (Ctrl-C, SIGTERM) before it
+  ended (:func:`write_interrupted`); then ``log.mcap`` and the video hold the run up
+  to there and the other files are not written.
+
+:data:`OUTPUT_NAMES` lists every file a run may write (the overwrite rule,
+:mod:`perch.commands.outputs`, removes exactly these).
 """
 
 from __future__ import annotations
@@ -44,8 +50,12 @@ from perch.pattern import Pattern
 from perch.sim.runner import FrameRecord, SimResult, Table
 from perch.vision.draw import draw_markers
 
-__all__ = ["CameraVideo", "annotate_frame", "open_flight_log", "plot_figure", "write_outputs",
-           "write_table"]
+__all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "open_flight_log", "plot_figure",
+           "write_interrupted", "write_outputs", "write_table"]
+
+#: Every file a simulated run may write in its folder (whatever its options).
+OUTPUT_NAMES = ("metrics.json", "log.csv", "frames.csv", "events.jsonl", "figure.png",
+                "log.mcap", "camera.mp4", "camera.gif", "interrupted.json")
 
 
 # --------------------------------------------------------------------------- tables
@@ -265,3 +275,20 @@ def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
     if flight_log is not None:
         files["flight_log"] = flight_log
     return files
+
+
+def write_interrupted(out_dir: Path, signal_name: str, sim_time_s: float | None,
+                      files: dict[str, Path]) -> Path:
+    """Write ``interrupted.json``: the run was stopped by ``signal_name`` at about
+    ``sim_time_s`` (the last camera frame's capture time; None: before the first),
+    ``files`` (by name) hold it up to there, and no metrics were computed."""
+    path = out_dir / "interrupted.json"
+    path.write_text(json.dumps({
+        "interrupted_by": signal_name,
+        "sim_time_s": None if sim_time_s is None else round(sim_time_s, 6),
+        "complete": False,
+        "files": sorted(p.name for p in files.values()),
+        "note": "the run did not end: no metrics.json, log.csv, frames.csv, events.jsonl "
+                "or figure.png",
+    }, indent=2) + "\n", encoding="utf-8")
+    return path
