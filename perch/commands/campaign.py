@@ -4,18 +4,26 @@
 ``real-land`` (wind up to 5 m/s with gusts, sensor noise, estimator rate and
 delay, start offset, robot path when the robot moves) on 2 processes and
 writes ``report.json``, ``summary.md``, ``trials.csv``, the touchdown error
-histogram and each trial's scenario file (``docs/evaluation.md``). Exit
-status: 0 when the campaign ran (whatever its success rate), 2 for a bad
-option or scenario.
+histogram and each trial's scenario file (``docs/evaluation.md``). ``--out`` is
+checked before the first trial (an earlier campaign there is refused unless
+``--overwrite``: :mod:`perch.commands.outputs`); each finished trial is appended
+to ``trials.jsonl`` at once; Ctrl-C or SIGTERM stops the workers and writes the
+report of the finished trials, marked partial. Exit status: 0 when the campaign
+ran (whatever its success rate), 2 for a bad option, scenario or output folder,
+130 (Ctrl-C) or 143 (SIGTERM) when stopped early, with the partial report written.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
+from perch.commands.outputs import OutputError, prepare_output_folder
 
 
 def register(subparsers: Any) -> None:
@@ -30,7 +38,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--scenario", default="real-land", metavar="NAME|FILE",
                    help="base scenario, a shipped name or a file (default: real-land)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="report folder (default: runs/campaign-<scenario>-<seed>)")
+                   help="report folder (default: runs/campaign-<scenario>-<seed>); one that "
+                        "already holds a campaign is refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the campaign already in the report folder: all of perch's "
+                        "files there are removed first (files perch did not write are left)")
     p.add_argument("--seed", type=int, default=0, metavar="S", help="campaign seed (default 0)")
     p.add_argument("--method", choices=("board", "paper"), default=None,
                    help="estimator fusion method for every trial (default: the scenario's)")
@@ -47,12 +59,18 @@ def register(subparsers: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from perch.evaluation.campaign import (
+        REPORT_NAMES,
         CampaignConfig,
         CampaignError,
         Randomization,
+        TrialLog,
+        TrialOutcome,
+        check_backend,
         load_scenario_data,
-        run_campaign,
+        make_trials,
+        run_trials,
         write_report,
+        write_trial_scenarios,
     )
     from perch.sim.scenario import ScenarioError
 
@@ -61,25 +79,56 @@ def run(args: argparse.Namespace) -> int:
         config = CampaignConfig(scenario=args.scenario, trials=args.trials, seed=args.seed,
                                 max_error_m=args.max_error, workers=args.workers,
                                 randomization=randomization)
+        check_backend(args.backend)
         base, _ = load_scenario_data(args.scenario)
+        specs = make_trials(base, config)
     except (CampaignError, ScenarioError) as exc:
         print(f"perch campaign: {exc}", file=sys.stderr)
         return 2
     out: Path = args.out if args.out is not None else \
         Path("runs") / f"campaign-{base['name']}-{args.seed}"
-    import os
-
-    workers = args.workers or os.cpu_count() or 1
-    t0 = time.perf_counter()
-    try:
-        specs, outcomes = run_campaign(config, progress=not args.quiet, backend=args.backend,
-                                       base=base)
-    except (CampaignError, ScenarioError) as exc:
+    try:  # before the first trial: a campaign must not be lost to its report folder
+        prepared = prepare_output_folder(out, REPORT_NAMES, overwrite=args.overwrite)
+        write_trial_scenarios(out, specs)
+    except OutputError as exc:
         print(f"perch campaign: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"perch campaign: cannot write {exc.filename or out}: {exc.strerror or exc}",
+              file=sys.stderr)
+        return 2
+    if note := prepared.note("perch campaign"):
+        print(note, file=sys.stderr)
+
+    workers = args.workers or os.cpu_count() or 1
+    finished: list[TrialOutcome] = []
+    interrupted: KeyboardInterrupt | None = None
+    t0 = time.perf_counter()
+    with sigterm_as_interrupt(), TrialLog(out / "trials.jsonl") as trial_log:
+        def on_outcome(outcome: TrialOutcome) -> None:
+            trial_log.append(outcome)
+            finished.append(outcome)
+
+        try:
+            run_trials(specs, config, progress=not args.quiet, backend=args.backend,
+                       on_outcome=on_outcome)
+        except KeyboardInterrupt as exc:  # Ctrl-C or SIGTERM: report what finished
+            interrupted = exc
+        except (CampaignError, ScenarioError) as exc:
+            print(f"perch campaign: {exc}", file=sys.stderr)
+            return 2
     wall = time.perf_counter() - t0
+    outcomes = sorted(finished, key=lambda o: o.index)
     report = write_report(out, config, specs, outcomes, wall_time_s=wall,
-                          workers=None if args.backend == "ray" else workers)
+                          workers=None if args.backend == "ray" else workers,
+                          interrupted_by=None if interrupted is None
+                          else signal_name(interrupted))
+    if interrupted is not None:
+        print(f"perch campaign: interrupted by {signal_name(interrupted)} after "
+              f"{len(outcomes)} of {len(specs)} trials; partial report in {out}/",
+              file=sys.stderr)
+        if not outcomes:
+            return exit_status(interrupted)
     td = report["touchdown_error_m"]
     low, high = report["success_rate_ci95"]
 
@@ -94,4 +143,4 @@ def run(args: argparse.Namespace) -> int:
     for w in failures[:5]:
         print(f"  seed {w['seed']}: {w['reason']}")
     print(f"report in {out}/ (replay a trial: {report['replay']})")
-    return 0
+    return 0 if interrupted is None else exit_status(interrupted)

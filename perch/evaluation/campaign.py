@@ -7,7 +7,10 @@ texture), flies each in the closed-loop simulator
 (:func:`perch.sim.runner.run_scenario`) on a pool of worker processes and
 aggregates the metrics (:func:`aggregate`) into a report folder
 (:func:`write_report`): ``report.json``, ``trials.csv``, ``touchdown_error.png``,
-``summary.md`` and one scenario file per trial under ``scenarios/``.
+``summary.md`` and one scenario file per trial under ``scenarios/``
+(:data:`REPORT_NAMES`). While it runs, each trial's outcome is appended to
+``trials.jsonl`` as it finishes (:class:`TrialLog`), and a campaign stopped early
+still gets its report, of the finished trials, marked ``"partial": true``.
 
 Every trial has its own seed, derived from the campaign seed and the trial's
 index (:func:`trial_seed`). The seed draws the trial's randomization *and*
@@ -29,12 +32,13 @@ import csv
 import json
 import math
 import os
+import signal
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import numpy as np
 import yaml
@@ -42,21 +46,30 @@ import yaml
 from perch.sim.scenario import SHIPPED_DIR, Scenario, ScenarioError, scenario_from_dict
 
 __all__ = [
+    "REPORT_NAMES",
     "CampaignConfig",
     "CampaignError",
     "Randomization",
+    "TrialLog",
     "TrialOutcome",
     "TrialSpec",
     "aggregate",
+    "check_backend",
     "load_scenario_data",
     "make_trials",
     "randomize_scenario",
     "run_campaign",
     "run_trial",
+    "run_trials",
     "trial_seed",
     "wilson_interval",
     "write_report",
+    "write_trial_scenarios",
 ]
+
+#: Every file a campaign writes in its report folder (glob patterns allowed).
+REPORT_NAMES = ("report.json", "summary.md", "trials.csv", "trials.jsonl", "touchdown_error.png",
+                "scenarios/seed-*.yaml")
 
 _SUFFIXES = (".yaml", ".yml", ".toml")
 
@@ -398,38 +411,121 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
         scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
         result = run_scenario(scenario, spec.seed)
     except Exception as exc:  # a crash is a failed trial, reported with its seed
-        return TrialOutcome(spec.index, spec.seed, {}, f"{type(exc).__name__}: {exc}", params)
+        return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
     return TrialOutcome(spec.index, spec.seed, dict(result.metrics), None, params)
 
 
+def _error_text(exc: BaseException) -> str:
+    """One line: the exception's type (module-qualified unless builtin: OpenCV's is
+    ``cv2.error``, not a bare ``error``) and its message, whitespace runs collapsed."""
+    kind = type(exc)
+    name = kind.__qualname__ if kind.__module__ == "builtins" else \
+        f"{kind.__module__}.{kind.__qualname__}"
+    return " ".join(f"{name}: {exc}".split())
+
+
+class TrialLog:
+    """Appends each finished trial to ``path`` (``trials.jsonl``), one JSON object a line
+    (``index``, ``seed``, ``metrics``, ``error``, ``parameters``), flushed at once, so
+    that what finished survives whatever stops the campaign. A context manager."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        self._file: IO[str] = self.path.open("a", encoding="utf-8")  # closed in close()
+
+    def append(self, outcome: TrialOutcome) -> None:
+        self._file.write(json.dumps(asdict(outcome)) + "\n")
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+    def __enter__(self) -> TrialLog:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _init_pool_worker() -> None:
+    """A pool worker leaves Ctrl-C to the campaign (which then stops it) and dies on
+    SIGTERM (not the handler it may have inherited from the campaign's process)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    _init_worker()
+
+
+def _terminate_workers(pool: ProcessPoolExecutor) -> None:
+    """Stop the pool's workers now, in the middle of their trials."""
+    pool.shutdown(wait=False, cancel_futures=True)
+    terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
+    if terminate is not None:
+        terminate()
+        return
+    processes = dict(getattr(pool, "_processes", None) or {})  # < 3.14: no public way
+    for process in processes.values():
+        if process.is_alive():
+            process.terminate()
+    for process in processes.values():
+        process.join(timeout=5.0)
+
+
+OnOutcome = Callable[["TrialOutcome"], None]
+
+
 def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
-              runner: Callable[[TrialSpec], TrialOutcome]) -> list[TrialOutcome]:
+              runner: Callable[[TrialSpec], TrialOutcome],
+              on_outcome: OnOutcome | None = None) -> list[TrialOutcome]:
+    """Run the trials; ``on_outcome`` gets each as it finishes. Interrupted (Ctrl-C,
+    :class:`perch.commands.interrupt.Terminated`), the workers are terminated and the
+    interruption raised on."""
     from tqdm import tqdm
 
     outcomes: list[TrialOutcome] = []
+
+    def done(outcome: TrialOutcome) -> None:
+        outcomes.append(outcome)
+        if on_outcome is not None:
+            on_outcome(outcome)
+
     with tqdm(total=len(specs), unit="trial", disable=not progress, dynamic_ncols=True,
               desc="campaign") as bar:
         if workers == 1:
             _init_worker()
             for spec in specs:
-                outcomes.append(runner(spec))
+                done(runner(spec))
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_worker) as pool:
-                futures = [pool.submit(runner, spec) for spec in specs]
-                for future in as_completed(futures):
-                    outcomes.append(future.result())
-                    bar.update(1)
+            with ProcessPoolExecutor(max_workers=workers, initializer=_init_pool_worker) as pool:
+                try:
+                    futures = [pool.submit(runner, spec) for spec in specs]
+                    for future in as_completed(futures):
+                        done(future.result())
+                        bar.update(1)
+                except BaseException:
+                    _terminate_workers(pool)
+                    raise
     return sorted(outcomes, key=lambda o: o.index)
 
 
-def _run_ray(specs: Sequence[TrialSpec], progress: bool) -> list[TrialOutcome]:
+def check_backend(backend: str) -> None:
+    """Raise :class:`CampaignError` unless ``backend`` is ``process``, or ``ray`` with
+    Ray installed (checked before a campaign starts)."""
+    if backend not in ("process", "ray"):
+        raise CampaignError(f"backend must be 'process' or 'ray', got {backend!r}")
+    if backend == "ray":
+        import importlib.util
+
+        if importlib.util.find_spec("ray") is None:
+            raise CampaignError("backend 'ray' needs Ray: pip install 'perch[ray]'")
+
+
+def _run_ray(specs: Sequence[TrialSpec], progress: bool,
+             on_outcome: OnOutcome | None = None) -> list[TrialOutcome]:
     """The same trials on a Ray cluster (``pip install perch[ray]``; ``RAY_ADDRESS``
     names an existing cluster, otherwise Ray starts a local one)."""
-    try:
-        import ray
-    except ImportError:
-        raise CampaignError("backend 'ray' needs Ray: pip install 'perch[ray]'") from None
+    check_backend("ray")
+    import ray
     from tqdm import tqdm
 
     ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
@@ -439,7 +535,10 @@ def _run_ray(specs: Sequence[TrialSpec], progress: bool) -> list[TrialOutcome]:
     with tqdm(total=len(specs), unit="trial", disable=not progress, desc="campaign") as bar:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            outcomes.extend(ray.get(done))
+            for outcome in ray.get(done):
+                outcomes.append(outcome)
+                if on_outcome is not None:
+                    on_outcome(outcome)
             bar.update(len(done))
     return sorted(outcomes, key=lambda o: o.index)
 
@@ -455,12 +554,24 @@ def run_campaign(config: CampaignConfig, *, progress: bool = False, backend: str
     """
     data = dict(base) if base is not None else load_scenario_data(config.scenario)[0]
     specs = make_trials(data, config)
+    return specs, run_trials(specs, config, progress=progress, backend=backend)
+
+
+def run_trials(specs: Sequence[TrialSpec], config: CampaignConfig, *, progress: bool = False,
+               backend: str = "process", on_outcome: OnOutcome | None = None
+               ) -> list[TrialOutcome]:
+    """Fly ``specs`` (from :func:`make_trials`); returns the outcomes in trial order.
+
+    on_outcome : called in this process with each outcome as its trial finishes (in
+        finishing order), e.g. :meth:`TrialLog.append`.
+    A Ctrl-C (or SIGTERM made a ``KeyboardInterrupt``) stops the workers and is raised
+    on; what finished has been handed to ``on_outcome``.
+    """
+    check_backend(backend)
     if backend == "ray":
-        return specs, _run_ray(specs, progress)
-    if backend != "process":
-        raise CampaignError(f"backend must be 'process' or 'ray', got {backend!r}")
+        return _run_ray(specs, progress, on_outcome)
     workers = config.workers or os.cpu_count() or 1
-    return specs, _run_pool(specs, min(workers, len(specs)), progress, run_trial)
+    return _run_pool(specs, max(1, min(workers, len(specs))), progress, run_trial, on_outcome)
 
 
 # --------------------------------------------------------------------------- aggregation
@@ -586,13 +697,30 @@ def _fmt(value: Any, scale: float = 1.0, unit: str = "", digits: int = 3) -> str
     return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
 
 
+def _md_cell(text: Any) -> str:
+    """``text`` as one markdown table cell: one line, ``|`` and ``\\`` escaped."""
+    one_line = " ".join(str(text).split())
+    return one_line.replace("\\", "\\\\").replace("|", "\\|")
+
+
+def _partial_line(report: Mapping[str, Any]) -> str:
+    return (f"**Partial: interrupted by {report['interrupted_by']} after "
+            f"{report['trials']} of {report['trials_planned']} trials; the figures below are "
+            f"of the finished trials only.**")
+
+
 def _summary_md(report: Mapping[str, Any], outdir: Path) -> str:
+    title = (f"# Campaign: {report['scenario']}, {report['trials']} trials "
+             f"(seed {report['seed']})")
+    if report["trials"] == 0:
+        return "\n".join([title, "", _partial_line(report), "", "No trial finished.", ""])
     td, tl = report["touchdown_error_m"], report["time_to_land_s"]
     fr, fm = report["follow_rms_error_m"], report["follow_max_error_m"]
     low, high = report["success_rate_ci95"]
     lines = [
-        f"# Campaign: {report['scenario']}, {report['trials']} trials (seed {report['seed']})",
+        title,
         "",
+        *([_partial_line(report), ""] if report.get("partial") else []),
         f"Success ({report['success_criterion']}): **{report['successes']} / "
         f"{report['trials']} = {100 * report['success_rate']:.1f} %** "
         f"(95 % Wilson interval {100 * low:.1f} to {100 * high:.1f} %); "
@@ -612,38 +740,59 @@ def _summary_md(report: Mapping[str, Any], outdir: Path) -> str:
         "Worst trials (replay: `perch sim --scenario "
         f"{outdir}/scenarios/seed-SEED.yaml --seed SEED`):",
         "",
+        "| seed | trial | outcome |",
+        "|---|---|---|",
     ]
-    lines += [f"- seed {w['seed']} (trial {w['index']}): {w['reason']}" for w in report["worst"]]
+    lines += [f"| {w['seed']} | {w['index']} | {_md_cell(w['reason'])} |"
+              for w in report["worst"]]
     lines += ["", "![touchdown error](touchdown_error.png)", ""]
     return "\n".join(lines)
 
 
+def write_trial_scenarios(outdir: Path, specs: Sequence[TrialSpec]) -> None:
+    """Write ``scenarios/seed-<seed>.yaml`` for every trial (each replayable with
+    ``perch sim --scenario FILE --seed SEED``)."""
+    scen_dir = outdir / "scenarios"
+    scen_dir.mkdir(parents=True, exist_ok=True)
+    for spec in specs:
+        (scen_dir / f"seed-{spec.seed}.yaml").write_text(
+            yaml.safe_dump(spec.data, sort_keys=False), encoding="utf-8")
+
+
 def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec],
                  outcomes: Sequence[TrialOutcome], *, wall_time_s: float | None = None,
-                 workers: int | None = None) -> dict[str, Any]:
+                 workers: int | None = None, interrupted_by: str | None = None
+                 ) -> dict[str, Any]:
     """Write the report folder and return ``report.json``'s content.
 
     Files: ``report.json`` (:func:`aggregate` plus the settings), ``trials.csv``
     (one row per trial: seed, drawn parameters, metrics), ``touchdown_error.png``,
-    ``summary.md`` and ``scenarios/seed-<seed>.yaml`` for every trial.
+    ``summary.md`` and ``scenarios/seed-<seed>.yaml`` for every trial of ``specs``.
+    interrupted_by : the campaign was stopped (``"SIGINT"``, ``"SIGTERM"``) and
+        ``outcomes`` are the trials that finished (possibly none): the report says
+        ``"partial": true`` with ``trials_planned`` and ``interrupted_by``, and so does
+        the first line of ``summary.md``.
     """
     outdir.mkdir(parents=True, exist_ok=True)
-    report = aggregate(outcomes, config.max_error_m, config.worst)
+    partial = interrupted_by is not None
+    if not outcomes and not partial:
+        raise ValueError("no trials to report")
+    stats: dict[str, Any] = (aggregate(outcomes, config.max_error_m, config.worst)
+                             if outcomes else {"trials": 0, "successes": 0})
     report = {
         "scenario": config.scenario,
         "seed": config.seed,
-        **report,
+        "partial": partial,
+        "trials_planned": len(specs),
+        "interrupted_by": interrupted_by,
+        **stats,
         "workers": workers,
         "wall_time_s": wall_time_s,
         "randomization": asdict(config.randomization),
         "replay": f"perch sim --scenario {outdir}/scenarios/seed-SEED.yaml --seed SEED",
     }
     (outdir / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
-    scen_dir = outdir / "scenarios"
-    scen_dir.mkdir(exist_ok=True)
-    for spec in specs:
-        (scen_dir / f"seed-{spec.seed}.yaml").write_text(
-            yaml.safe_dump(spec.data, sort_keys=False), encoding="utf-8")
+    write_trial_scenarios(outdir, specs)
     metric_keys = ("landed", "landed_on_platform", "touchdown_error_m",
                    "touchdown_yaw_error_rad", "follow_rms_error_m", "follow_max_error_m",
                    "detection_fraction", "longest_loss_s", "time_to_land_s", "sim_time_s",
@@ -660,6 +809,7 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
                              *("" if o.metrics.get(k) is None else o.metrics[k]
                                for k in metric_keys),
                              o.error or ""])
-    _histogram(outcomes, config.max_error_m, outdir / "touchdown_error.png")
+    if outcomes:
+        _histogram(outcomes, config.max_error_m, outdir / "touchdown_error.png")
     (outdir / "summary.md").write_text(_summary_md(report, outdir), encoding="utf-8")
     return report
