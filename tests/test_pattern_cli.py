@@ -144,8 +144,31 @@ def test_bad_options(tmp_path, capsys, option, value, match):
 
 def test_unwritable_output_is_reported(tmp_path, capsys):
     target = tmp_path / "no" / "such" / "dir" / "sheet"
-    assert main(["pattern", "--out", str(target), "--dpi", "50"]) == 1
-    assert "cannot write" in capsys.readouterr().err
+    assert main(["pattern", "--out", str(target), "--dpi", "50"]) == 2
+    assert f"the folder {target.parent} does not exist" in capsys.readouterr().err
+
+
+def test_existing_files_are_not_replaced_without_overwrite(tmp_path, capsys):
+    (tmp_path / "thesis.png").write_bytes(b"someone's figure")
+    out = str(tmp_path / "thesis.pdf")
+    assert main(["pattern", "--out", out, "--dpi", "50"]) == 2
+    err = capsys.readouterr().err
+    assert "thesis.png already exist" in err and "--overwrite" in err
+    assert (tmp_path / "thesis.png").read_bytes() == b"someone's figure"
+    assert not (tmp_path / "thesis.pdf").exists()
+    assert main(["pattern", "--out", out, "--dpi", "50", "--overwrite"]) == 0
+    assert (tmp_path / "thesis.png").read_bytes().startswith(b"\x89PNG")
+
+
+@pytest.mark.parametrize("name", [".", "sub/", "existing"])
+def test_a_folder_as_out_is_refused(tmp_path, capsys, monkeypatch, name):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "existing").mkdir()
+    assert main(["pattern", "--out", name, "--dpi", "50"]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {name} is a folder; give a file name" in err
+    assert len(err.strip().splitlines()) == 1
+    assert list(tmp_path.glob("*.p*")) == []  # no sub.pdf beside the folder
 
 
 def test_out_is_required(capsys):

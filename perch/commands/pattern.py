@@ -1,13 +1,20 @@
-"""``perch pattern``: write the marker pattern as a print-ready PDF and PNG at true scale."""
+"""``perch pattern``: write the marker pattern as a print-ready PDF and PNG at true scale.
+
+``--out FILE`` names both files (FILE.pdf and FILE.png); an existing one is not replaced
+without ``--overwrite`` and a folder is refused (:mod:`perch.commands.outputs`). Exit
+status: 0, 1 for a pattern file that cannot be read, 2 for a bad option or output name.
+"""
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
+from perch.commands.outputs import OutputError, prepare_output_files
 from perch.pattern import PAPER_PATTERN, PatternError, load_pattern, print_sheet
 
 
@@ -21,8 +28,11 @@ def register(subparsers: Any) -> None:
                     "whatever extension FILE has (.pdf or .png is replaced, any other is kept). "
                     "Print at 100 %% and check the scale bar.",
     )
-    parser.add_argument("--out", required=True, type=Path, metavar="FILE",
-                        help="output name; FILE.pdf and FILE.png are both written")
+    parser.add_argument("--out", required=True, metavar="FILE",
+                        help="output name; FILE.pdf and FILE.png are both written (not a "
+                             "folder); existing ones are refused unless --overwrite")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace FILE.pdf and FILE.png if they exist")
     parser.add_argument("--pattern", type=Path, metavar="FILE",
                         help="pattern file (YAML, JSON or CSV: id, side_m, x_m, y_m); "
                              "default: the paper's Table 1")
@@ -33,7 +43,26 @@ def register(subparsers: Any) -> None:
     parser.set_defaults(func=run)
 
 
+def _output_paths(out: str) -> tuple[Path, Path]:
+    """FILE.pdf and FILE.png for ``--out FILE``, named as :meth:`PrintSheet.save` names
+    them (a ``.pdf`` or ``.png`` suffix is replaced, any other kept). Raises
+    :class:`OutputError` for a folder (``.``, ``sub/``, an existing folder)."""
+    if out.endswith(("/", os.sep)) or Path(out).is_dir() or Path(out).name in ("", ".", ".."):
+        raise OutputError(f"--out {out} is a folder; give a file name (FILE.pdf and FILE.png "
+                          f"are written), e.g. --out {os.path.join(out, 'pattern')}")
+    base = Path(out)
+    if base.suffix.lower() in (".pdf", ".png"):
+        base = base.with_suffix("")
+    return base.with_name(base.name + ".pdf"), base.with_name(base.name + ".png")
+
+
 def run(args: argparse.Namespace) -> int:
+    try:
+        paths = _output_paths(args.out)
+        prepare_output_files(paths, overwrite=args.overwrite)
+    except OutputError as exc:
+        print(f"perch pattern: {exc}", file=sys.stderr)
+        return 2
     try:
         pattern = PAPER_PATTERN if args.pattern is None else load_pattern(args.pattern)
     except PatternError as exc:
@@ -50,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"perch pattern: --{exc}", file=sys.stderr)
         return 2
     try:
-        pdf_path, png_path = sheet.save(args.out)
+        pdf_path, png_path = sheet.save(paths[0])
     except OSError as exc:
         print(f"perch pattern: cannot write {exc.filename or args.out}: {exc.strerror or exc}",
               file=sys.stderr)
