@@ -28,6 +28,14 @@ from perch.sim.scenario import load_scenario, scenario_from_dict
 # --------------------------------------------------------------------------- experiments
 
 
+def _written_are_listed(folder: Path, name: str) -> None:
+    """Every file experiment ``name`` wrote is in output_names (what --overwrite removes)."""
+    from perch.evaluation.experiments import output_names
+
+    written = {str(p.relative_to(folder)) for p in folder.rglob("*") if p.is_file()}
+    assert written and written <= set(output_names(name))
+
+
 def test_pose_experiment_quick_reproduces_the_small_marker_outliers(tmp_path: Path) -> None:
     assert main(["experiment", "pose", "--quick", "--out", str(tmp_path)]) == 0
     out = tmp_path / "pose"
@@ -35,6 +43,7 @@ def test_pose_experiment_quick_reproduces_the_small_marker_outliers(tmp_path: Pa
                  "fig11_euler.png", "frames_fig10.csv", "frames_fig11.csv", "rms.md",
                  "summary.json"):
         assert (out / name).stat().st_size > 0, name
+    _written_are_listed(out, "pose")
     summary = json.loads((out / "summary.json").read_text())
     for motion in ("fig10", "fig11"):
         rms = {r["source"]: r for r in summary["motions"][motion]["rms"]}
@@ -58,6 +67,7 @@ def test_range_experiment_quick(tmp_path: Path) -> None:
     assert main(["experiment", "range", "--quick", "--out", str(tmp_path)]) == 0
     summary = json.loads((tmp_path / "range" / "summary.json").read_text())
     assert (tmp_path / "range" / "range.png").stat().st_size > 0
+    _written_are_listed(tmp_path / "range", "range")
     assert "| 4.00 |" in (tmp_path / "range" / "range.md").read_text()
     assert summary["lowest_m"] is not None and summary["lowest_m"] <= 1.0
     assert summary["highest_m"] is not None and summary["highest_m"] >= 4.0
@@ -72,11 +82,40 @@ def test_flights_experiment_quick(tmp_path: Path) -> None:
     for name in ("paper", "real-follow", "real-land"):
         assert (out / name / "figure.png").stat().st_size > 0
         assert (out / name / "metrics.json").exists()
+    _written_are_listed(out, "flights")
     summary = json.loads((out / "summary.json").read_text())
     land = summary["real-land"]  # flown in full even in the quick form
     assert land["landed_on_platform"] is True
     assert 0.0 <= land["touchdown_error_m"] < 0.10
     assert summary["paper"]["sim_time_s"] == pytest.approx(6.0, abs=0.1)
+
+
+def test_experiment_out_that_is_a_file_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    afile = tmp_path / "results"
+    afile.write_text("mine")
+    assert main(["experiment", "range", "--quick", "--out", str(afile)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {afile} is a file, not a folder" in err and len(err.strip().splitlines()) == 1
+
+
+def test_experiment_refuses_earlier_outputs_before_running_any(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import perch.evaluation.experiments as experiments
+
+    ran: list[str] = []
+    monkeypatch.setattr(experiments, "run_experiment",
+                        lambda name, out, quick=False: ran.append(name) or {"lowest_m": 1,
+                                                                            "highest_m": 2})
+    (tmp_path / "range").mkdir()
+    (tmp_path / "range" / "range.md").write_text("earlier")
+    (tmp_path / "range" / "notes.txt").write_text("mine")
+    assert main(["experiment", "all", "--quick", "--out", str(tmp_path)]) == 2
+    assert "range.md" in capsys.readouterr().err and ran == []  # pose did not run either
+    assert main(["experiment", "range", "--quick", "--out", str(tmp_path), "--overwrite"]) == 0
+    assert ran == ["range"] and not (tmp_path / "range" / "range.md").exists()
+    assert (tmp_path / "range" / "notes.txt").read_text() == "mine"
 
 
 def test_experiment_rejects_an_unknown_name(capsys: pytest.CaptureFixture[str]) -> None:

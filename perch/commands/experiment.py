@@ -3,9 +3,11 @@
 Names: ``pose`` (section 5.2, figures 10 and 11), ``range`` (detection range),
 ``flights`` (sections 5.3 and 5.4: figures 12, 15 and 17 in the simulator), or
 ``all``. Figures and tables go to ``--out`` (default ``runs/experiments``), one
-folder per experiment (``docs/evaluation.md``). ``--quick`` runs a shortened
-form (CI; its numbers are not the experiment's). Exit status: 0, or 2 for an
-unknown name.
+folder per experiment (``docs/evaluation.md``); an experiment's folder that already
+holds its outputs is refused, before anything runs, unless ``--overwrite``
+(:mod:`perch.commands.outputs`). ``--quick`` runs a shortened form (CI; its numbers
+are not the experiment's). Exit status: 0, or 2 for an unknown name or an output
+folder refused.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from perch.commands.outputs import OutputError, prepare_output_folder
 
 _NAMES = ("pose", "range", "flights")
 
@@ -27,7 +31,11 @@ def register(subparsers: Any) -> None:
                     "12, 15 and 17 in the simulator), or all.")
     p.add_argument("name", metavar="NAME", help=f"one of {', '.join(_NAMES)}, or all")
     p.add_argument("--out", type=Path, default=Path("runs") / "experiments", metavar="DIR",
-                   help="output folder (default: runs/experiments)")
+                   help="output folder, one sub-folder per experiment (default: "
+                        "runs/experiments); earlier outputs are refused unless --overwrite")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace the experiments' earlier outputs in --out (files perch did "
+                        "not write are left)")
     p.add_argument("--quick", action="store_true", help="a shortened form (CI)")
     p.set_defaults(func=run)
 
@@ -61,8 +69,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"perch experiment: unknown experiment {args.name!r}; known: "
               f"{', '.join(_NAMES)}, all", file=sys.stderr)
         return 2
-    from perch.evaluation.experiments import run_experiment
+    from perch.evaluation.experiments import output_names, run_experiment
 
+    try:  # every folder before the first experiment runs
+        prepare_output_folder(args.out, (), overwrite=args.overwrite)
+        for name in names:
+            prepared = prepare_output_folder(args.out / name, output_names(name),
+                                             overwrite=args.overwrite)
+            if note := prepared.note("perch experiment"):
+                print(note, file=sys.stderr)
+    except OutputError as exc:
+        print(f"perch experiment: {exc}", file=sys.stderr)
+        return 2
     for name in names:
         t0 = time.perf_counter()
         summary = run_experiment(name, args.out, quick=args.quick)

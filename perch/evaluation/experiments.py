@@ -436,6 +436,27 @@ EXPERIMENTS: dict[str, tuple[Callable[[Path, bool], dict[str, Any]], str]] = {
 }
 
 
+def _flight_output_names() -> tuple[str, ...]:
+    from perch.sim.outputs import OUTPUT_NAMES as SIM_OUTPUT_NAMES
+
+    return ("flights.md", "summary.json",
+            *(f"{scenario}/{file}" for scenario, _ in FLIGHTS for file in SIM_OUTPUT_NAMES))
+
+
+def output_names(name: str) -> tuple[str, ...]:
+    """Every file experiment ``name`` writes in its folder (the overwrite rule,
+    :mod:`perch.commands.outputs`, removes exactly these)."""
+    if name == "pose":
+        return (*(f"{motion}_{part}.png" for motion in ("fig10", "fig11")
+                  for part in ("position", "euler")),
+                "frames_fig10.csv", "frames_fig11.csv", "rms.md", "summary.json")
+    if name == "range":
+        return ("range.md", "range.png", "summary.json")
+    if name == "flights":
+        return _flight_output_names()
+    raise ValueError(f"unknown experiment {name!r}; known: {', '.join(EXPERIMENTS)}")
+
+
 def run_experiment(name: str, out_dir: Path, quick: bool = False) -> dict[str, Any]:
     """Run one experiment of :data:`EXPERIMENTS` into ``out_dir / name``."""
     if name not in EXPERIMENTS:
