@@ -104,6 +104,14 @@ from perch.autopilot.frames import (
     yaw_enu_from_ned,
     yaw_rate_flu_from_ned,
 )
+from perch.autopilot.link import (
+    BadConnectionString,
+    ConnectionFailed,
+    ConnectionSpec,
+    PortInUse,
+    open_link,
+    parse_connection,
+)
 from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
@@ -117,15 +125,19 @@ if getattr(mavutil.mavlink, "WIRE_PROTOCOL_VERSION", "2.0") != "2.0":
 
 __all__ = [
     "ARDUCOPTER_MODES",
+    "COUNTERS",
     "AutopilotEvent",
     "AutopilotKind",
+    "BadConnectionString",
     "CommandRefused",
+    "ConnectionFailed",
     "ConnectionSpec",
     "EventKind",
     "LinkLost",
     "LocalPose",
     "MavlinkAutopilot",
     "MavlinkConfig",
+    "PortInUse",
     "UnsupportedVehicle",
     "landing_target_message",
     "mavutil",
@@ -149,6 +161,51 @@ _MULTIROTOR_TYPES = frozenset({
     mavlink.MAV_TYPE_DODECAROTOR, getattr(mavlink, "MAV_TYPE_DECAROTOR", 35),
 })
 _CLOCK_DRIFT = 1e-4  # s/s the boot-to-local offset may rise (crystal drift, 100 ppm)
+_REBOOT_JUMP_S = 1.0  # s a boot time must go back by to be a reboot candidate
+_REBOOT_CONFIRM = 3  # reboot candidates in a row (a running new clock) that confirm it
+
+
+#: Every counter of :meth:`MavlinkAutopilot.counters`: received messages dropped, by why.
+COUNTERS: tuple[str, ...] = (
+    "dropped_nonfinite",          # a NaN or infinite field (MAVLink's "unknown")
+    "dropped_out_of_range",       # finite but impossible (an angle > 2 pi, 5 km/s, ...)
+    "dropped_foreign_system",     # from another MAVLink system
+    "dropped_foreign_component",  # from another component of the autopilot's system
+    "dropped_not_for_us",         # a COMMAND_ACK addressed to another system/component
+    "dropped_before_heartbeat",   # before the autopilot's first HEARTBEAT
+    "dropped_out_of_order",       # time_boot_ms not newer than the last one taken
+    "dropped_stale",              # time_boot_ms far in the past, not a confirmed reboot
+    "malformed",                  # unreadable (BAD_DATA, a field of the wrong type)
+    "reboots",                    # confirmed autopilot reboots (history cleared)
+)
+#: Messages perch reads (besides HEARTBEAT); others are not perch's business.
+_CONSUMED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE",
+                       "COMMAND_ACK", "STATUSTEXT"})
+_ANGLE_MAX_RAD = 2.0 * math.pi + 1e-3  # MAVLink angles are -pi..pi (some send 0..2 pi)
+_RATE_MAX_RAD_S = 100.0
+_POSITION_MAX_M = 1e6
+_SPEED_MAX_M_S = 1000.0
+#: The float fields perch checks, by message, with the largest magnitude accepted.
+_FLOAT_LIMITS: dict[str, tuple[tuple[str, float], ...]] = {
+    "ATTITUDE": (("roll", _ANGLE_MAX_RAD), ("pitch", _ANGLE_MAX_RAD),
+                 ("yaw", _ANGLE_MAX_RAD), ("rollspeed", _RATE_MAX_RAD_S),
+                 ("pitchspeed", _RATE_MAX_RAD_S), ("yawspeed", _RATE_MAX_RAD_S)),
+    "LOCAL_POSITION_NED": (("x", _POSITION_MAX_M), ("y", _POSITION_MAX_M),
+                           ("z", _POSITION_MAX_M), ("vx", _SPEED_MAX_M_S),
+                           ("vy", _SPEED_MAX_M_S), ("vz", _SPEED_MAX_M_S)),
+}
+
+
+def _bad_field(kind: str, msg: Any) -> tuple[str, str, Any] | None:
+    """``(counter, field, value)`` for the first float field of ``msg`` that is not
+    finite or out of its range, else None."""
+    for name, limit in _FLOAT_LIMITS.get(kind, ()):
+        value = float(getattr(msg, name))
+        if not math.isfinite(value):
+            return ("dropped_nonfinite", name, value)
+        if abs(value) > limit:
+            return ("dropped_out_of_range", name, value)
+    return None
 
 
 class AutopilotKind(Enum):
@@ -231,43 +288,6 @@ class UnsupportedVehicle(AutopilotError):
     """The vehicle on the link is not one perch can fly (names what it is)."""
 
 
-@dataclass(frozen=True)
-class ConnectionSpec:
-    """A pymavlink device string and, for serial ports, the baud rate."""
-
-    device: str
-    baud: int | None = None
-
-
-def parse_connection(url: str) -> ConnectionSpec:
-    """Split a user's connection string into pymavlink's device and baud.
-
-    ``/dev/ttyACM0:921600`` or ``COM3:57600`` -> serial at that baud (pymavlink alone
-    would take ``host:port`` for UDP); ``/dev/ttyUSB0`` -> serial at 115200; ``udp:``,
-    ``udpin:``, ``udpout:``, ``tcp:``, ``tcpin:`` strings pass through (``udp:`` listens,
-    as ``udpin:``). Raises :class:`ValueError` naming the string otherwise.
-    """
-    if not isinstance(url, str) or not url.strip():
-        raise ValueError(f"connection string must be non-empty, got {url!r}")
-    url = url.strip()
-    for prefix in ("udp:", "udpin:", "udpout:", "tcp:", "tcpin:"):
-        if url.startswith(prefix):
-            host, sep, port = url[len(prefix):].rpartition(":")
-            if not sep or not host or not port.isdigit() or not 0 <= int(port) < 65536:
-                raise ValueError(f"connection string {url!r}: expected {prefix}HOST:PORT")
-            return ConnectionSpec(device=url)
-    serial_like = url.startswith("/dev/") or url.upper().startswith("COM")
-    if serial_like:
-        device, sep, baud = url.rpartition(":")
-        if sep and device:
-            if not baud.isdigit() or int(baud) <= 0:
-                raise ValueError(f"connection string {url!r}: baud {baud!r} is not a number")
-            return ConnectionSpec(device=device, baud=int(baud))
-        return ConnectionSpec(device=url, baud=115200)
-    raise ValueError(f"connection string {url!r} not understood; use /dev/ttyACM0:921600, "
-                     f"udp:0.0.0.0:14550, udpout:HOST:PORT or tcp:127.0.0.1:5760")
-
-
 def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     """PX4's HEARTBEAT ``custom_mode``: main mode in bits 16-23, sub mode in bits 24-31."""
     return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
@@ -316,6 +336,8 @@ class MavlinkConfig:
     takeoff_timeout_s : the climb must reach the height within this.
     px4_keepalive_s : PX4 only: resend a zero set-point after this much silence.
     px4_takeoff_speed_m_s : PX4 only: climb rate of the OFFBOARD take-off.
+    stale_after_s : a status field whose message is older than this (s, this computer's
+        clock) is reported as missing (None); see ``docs/mavlink.md``, Freshness.
     """
 
     autopilot: str = "auto"
@@ -335,6 +357,7 @@ class MavlinkConfig:
     takeoff_timeout_s: float = 60.0
     px4_keepalive_s: float = 0.25
     px4_takeoff_speed_m_s: float = 1.0
+    stale_after_s: float = 1.5
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("auto", "ardupilot", "px4"):
@@ -355,7 +378,7 @@ class MavlinkConfig:
         for name in ("connect_timeout_s", "link_timeout_s", "command_timeout_s",
                      "attitude_rate_hz", "position_rate_hz", "state_rate_hz",
                      "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
-                     "px4_keepalive_s", "px4_takeoff_speed_m_s"):
+                     "px4_keepalive_s", "px4_takeoff_speed_m_s", "stale_after_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
                     math.isfinite(value) and value > 0):
@@ -425,26 +448,61 @@ def landing_target_message(mav: Any, kind: AutopilotKind, estimate: PoseEstimate
         [1.0, 0.0, 0.0, 0.0], mavlink.LANDING_TARGET_TYPE_VISION_FIDUCIAL, 1)
 
 
+class ClockVerdict(Enum):
+    """What :meth:`_ClockSync.update` made of one boot-clock sample."""
+
+    NEW = "new"            # newer than the last accepted sample: use it
+    OLD = "old"            # duplicate or slightly out of order: drop it
+    STALE = "stale"        # far in the past but not (yet) a confirmed reboot: drop it
+    REBOOTED = "rebooted"  # a confirmed reboot: clear the history, then use it
+
+
 class _ClockSync:
-    """Offset from the autopilot's boot clock to ours: ``local = boot + offset``."""
+    """Offset from the autopilot's boot clock to ours: ``local = boot + offset``.
+
+    The offset is the smallest ``local - boot`` seen (the sample with the least
+    transport delay), allowed to rise by ``_CLOCK_DRIFT`` per second (crystal drift).
+
+    Reboots: a sample more than ``_REBOOT_JUMP_S`` behind the newest accepted one is
+    only a *candidate*; it is dropped (``STALE``) unless ``_REBOOT_CONFIRM`` candidates
+    in a row arrive, each newer than the one before (a new boot clock running), and
+    then the autopilot rebooted (``REBOOTED``: offset and history restart from the
+    newest). One old or replayed message never clears the history.
+    """
 
     def __init__(self) -> None:
         self.offset_s: float | None = None
         self._last_boot_s = -math.inf
         self._last_local_s = 0.0
+        self._candidates: list[tuple[float, float]] = []  # (boot_s, local_s)
 
-    def update(self, boot_s: float, local_s: float) -> bool:
-        """Take one sample; returns True if the autopilot rebooted (history invalid)."""
-        rebooted = boot_s < self._last_boot_s - 1.0
+    def update(self, boot_s: float, local_s: float) -> ClockVerdict:
+        """Take one sample (boot time and arrival time, s) and say what it is."""
+        if boot_s < self._last_boot_s - _REBOOT_JUMP_S:
+            if self._candidates and boot_s <= self._candidates[-1][0]:
+                self._candidates.clear()  # not a running clock: start over
+            self._candidates.append((boot_s, local_s))
+            if len(self._candidates) < _REBOOT_CONFIRM:
+                return ClockVerdict.STALE
+            self._candidates.clear()
+            self.offset_s = None
+            self._take(boot_s, local_s)
+            return ClockVerdict.REBOOTED
+        self._candidates.clear()
+        if boot_s <= self._last_boot_s:
+            return ClockVerdict.OLD
+        self._take(boot_s, local_s)
+        return ClockVerdict.NEW
+
+    def _take(self, boot_s: float, local_s: float) -> None:
         sample = local_s - boot_s
-        if self.offset_s is None or rebooted:
+        if self.offset_s is None:
             self.offset_s = sample
         else:
             drifted = self.offset_s + _CLOCK_DRIFT * max(local_s - self._last_local_s, 0.0)
             self.offset_s = min(drifted, sample)
         self._last_boot_s = boot_s
         self._last_local_s = local_s
-        return rebooted
 
 
 class MavlinkAutopilot:
@@ -463,9 +521,39 @@ class MavlinkAutopilot:
 
     def __init__(self, url: str, config: MavlinkConfig | None = None,
                  on_event: Callable[[AutopilotEvent], None] | None = None) -> None:
+        self._init_state(config, url, on_event, time.monotonic)
+        spec = parse_connection(url)
+        self._conn = open_link(url, spec, self.config.source_system,
+                               self.config.source_component, self.config.connect_timeout_s)
+        if hasattr(self._conn, "handle_eof"):  # TCP: report the peer's close, do not spin
+            self._conn.handle_eof = self._on_eof
+            self._conn.handle_disconnect = self._on_eof
+        self._thread = threading.Thread(target=self._run, name="perch-mavlink-rx",
+                                        daemon=True)
+        self._thread.start()
+        try:
+            self._connect()
+        except BaseException:
+            self.close()
+            raise
+
+    @classmethod
+    def _detached(cls, config: MavlinkConfig | None = None,
+                  monotonic: Callable[[], float] = time.monotonic) -> MavlinkAutopilot:
+        """An adapter with no link and no receive thread, for driving :meth:`_handle`
+        directly with pymavlink messages (tests); ``monotonic`` is its local clock."""
+        self = cls.__new__(cls)
+        self._init_state(config, "detached", None, monotonic)
+        self._conn = None
+        self._thread = threading.Thread(target=lambda: None)
+        return self
+
+    def _init_state(self, config: MavlinkConfig | None, url: str,
+                    on_event: Callable[[AutopilotEvent], None] | None,
+                    monotonic: Callable[[], float]) -> None:
         self.config = config if config is not None else MavlinkConfig()
         self.url = url
-        spec = parse_connection(url)
+        self._monotonic = monotonic
         self._on_event = on_event
         self._lock = threading.RLock()
         self._send_lock = threading.Lock()
@@ -473,6 +561,7 @@ class MavlinkAutopilot:
         self._stop = threading.Event()
         self._heartbeat_seen = threading.Event()
         self._t_start = time.monotonic()
+        self._counters: dict[str, int] = dict.fromkeys(COUNTERS, 0)
         # Vehicle identity and state (guarded by _lock).
         self.kind: AutopilotKind | None = None
         self.vehicle_type: int | None = None
@@ -493,6 +582,8 @@ class MavlinkAutopilot:
         self._yawspeed: float | None = None
         self._local_ned: tuple[float, float, float, float, float, float] | None = None
         self._local_boot_s: float | None = None
+        # Arrival time (local monotonic s) of the newest accepted message of each kind.
+        self._arrived: dict[str, float] = {}
         self._sys_status: tuple[int, int, int] | None = None  # present, enabled, health
         self._home_down_m: float | None = None
         self._last_statustext = ""
@@ -506,21 +597,6 @@ class MavlinkAutopilot:
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
         self.setpoints_sent = 0
         self.setpoints_dropped = 0
-        self._conn: Any = mavutil.mavlink_connection(
-            spec.device, baud=spec.baud if spec.baud is not None else 115200,
-            source_system=self.config.source_system,
-            source_component=self.config.source_component, autoreconnect=False)
-        if hasattr(self._conn, "handle_eof"):  # TCP: report the peer's close, do not spin
-            self._conn.handle_eof = self._on_eof
-            self._conn.handle_disconnect = self._on_eof
-        self._thread = threading.Thread(target=self._run, name="perch-mavlink-rx",
-                                        daemon=True)
-        self._thread.start()
-        try:
-            self._connect()
-        except BaseException:
-            self.close()
-            raise
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -538,7 +614,8 @@ class MavlinkAutopilot:
             self._thread.join(timeout=5.0)
         with self._send_lock:
             try:
-                self._conn.close()
+                if self._conn is not None:
+                    self._conn.close()
             except OSError:
                 pass
 
@@ -611,7 +688,7 @@ class MavlinkAutopilot:
 
     def _run(self) -> None:
         period = 1.0 / self.config.heartbeat_rate_hz
-        next_hb = time.monotonic()
+        next_hb = self._monotonic()
         while not self._stop.is_set():
             if self._eof:
                 self._stop.wait(0.02)
@@ -622,16 +699,13 @@ class MavlinkAutopilot:
                         msg = self._conn.recv_msg()
                         if msg is None:
                             break
-                        try:
-                            self._handle(msg)
-                        except ValueError as exc:  # e.g. a non-finite ATTITUDE: drop it alone
-                            _log.warning("ignored %s: %s", msg.get_type(), exc)
+                        self._handle(msg)  # never raises: drops and counts a bad one
                 except (OSError, ValueError) as exc:
                     if self._stop.is_set():
                         return
                     _log.debug("receive failed: %s", exc)
                     self._stop.wait(0.02)
-            now = time.monotonic()
+            now = self._monotonic()
             if now >= next_hb:
                 next_hb = max(next_hb + period, now)
                 self._send(self._conn.mav.heartbeat_send, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -658,47 +732,88 @@ class MavlinkAutopilot:
         self._event(EventKind.LINK_LOST, f"link lost: no HEARTBEAT from system "
                                          f"{self._target_system} for {silent:.1f} s")
 
+    def counters(self) -> dict[str, int]:
+        """How many received messages were dropped, by reason (every key of
+        :data:`COUNTERS`, zeros included; ``docs/mavlink.md``, Counters)."""
+        with self._lock:
+            return dict(self._counters)
+
+    def _count(self, name: str) -> None:
+        with self._lock:
+            self._counters[name] += 1
+
     def _handle(self, msg: Any) -> None:
+        """Take in one received message. Never raises: a message perch cannot read is
+        dropped alone and counted (``malformed``), the link and every history stay."""
+        try:
+            self._dispatch(msg)
+        except Exception as exc:
+            self._count("malformed")
+            kind = msg.get_type() if hasattr(msg, "get_type") else type(msg).__name__
+            _log.warning("dropped a malformed %s: %s: %s", kind, type(exc).__name__, exc)
+
+    def _from_autopilot(self, msg: Any) -> bool:
+        """True for a message of the locked autopilot (system and component of its first
+        HEARTBEAT); counts the others by why they are dropped."""
+        if not self._heartbeat_seen.is_set():
+            self._count("dropped_before_heartbeat")
+            return False
+        if msg.get_srcSystem() != self._target_system:
+            self._count("dropped_foreign_system")
+            return False
+        if msg.get_srcComponent() != self._target_component:
+            self._count("dropped_foreign_component")
+            return False
+        return True
+
+    def _dispatch(self, msg: Any) -> None:
         kind = msg.get_type()
         if kind == "BAD_DATA":
+            self._count("malformed")
             return
-        src = msg.get_srcSystem()
         if kind == "HEARTBEAT":
-            if int(msg.autopilot) == mavlink.MAV_AUTOPILOT_INVALID:
-                return  # a ground station, a camera, another companion computer
+            if int(msg.autopilot) == mavlink.MAV_AUTOPILOT_INVALID \
+                    and not self._heartbeat_seen.is_set():
+                self._count("dropped_before_heartbeat")  # a ground station, a camera, ...
+                return
             with self._lock:
                 if not self._heartbeat_seen.is_set():
-                    self._target_system = src
+                    self._target_system = msg.get_srcSystem()
                     self._target_component = msg.get_srcComponent()
                     self._first_heartbeat = msg
                     self._heartbeat_seen.set()
-                if src != self._target_system or \
-                        msg.get_srcComponent() != self._target_component:
-                    return
-            self._on_heartbeat(msg)
+            if self._from_autopilot(msg):
+                self._on_heartbeat(msg)
             return
-        if src != self._target_system or not self._heartbeat_seen.is_set():
+        if kind not in _CONSUMED or not self._from_autopilot(msg):
+            return
+        bad = _bad_field(kind, msg)
+        if bad is not None:
+            reason, field_name, value = bad
+            self._count(reason)
+            _log.debug("dropped %s: %s = %r", kind, field_name, value)
             return
         if kind == "ATTITUDE":
             self._on_attitude(msg)
         elif kind == "LOCAL_POSITION_NED":
-            with self._lock:
-                self._local_ned = (float(msg.x), float(msg.y), float(msg.z),
-                                   float(msg.vx), float(msg.vy), float(msg.vz))
-                self._local_boot_s = msg.time_boot_ms * 1e-3
+            self._on_local_position(msg)
         elif kind == "SYS_STATUS":
+            status = (int(msg.onboard_control_sensors_present),
+                      int(msg.onboard_control_sensors_enabled),
+                      int(msg.onboard_control_sensors_health))
             with self._lock:
-                self._sys_status = (int(msg.onboard_control_sensors_present),
-                                    int(msg.onboard_control_sensors_enabled),
-                                    int(msg.onboard_control_sensors_health))
+                self._sys_status = status
+                self._arrived[kind] = self._monotonic()
         elif kind == "EXTENDED_SYS_STATE":
+            landed_state = int(msg.landed_state)
+            if landed_state not in mavlink.enums["MAV_LANDED_STATE"]:
+                self._count("dropped_out_of_range")
+                return
             with self._lock:
-                self._landed_state = int(msg.landed_state)
+                self._landed_state = landed_state
+                self._arrived[kind] = self._monotonic()
         elif kind == "COMMAND_ACK":
-            with self._lock:
-                waiter = self._ack_waiters.get(int(msg.command))
-            if waiter is not None:
-                waiter.put(int(msg.result))
+            self._on_command_ack(msg)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(
                 errors="replace")
@@ -707,10 +822,40 @@ class MavlinkAutopilot:
                 self._last_statustext = text
             self._event(EventKind.STATUSTEXT, text)
 
+    def _on_command_ack(self, msg: Any) -> None:
+        """An ACK completes perch's command only if it is addressed to perch: target
+        system and component (MAVLink 2 extensions; 0 = broadcast, as MAVLink 1 sends)
+        must be perch's own ids when they are set."""
+        target_system = int(getattr(msg, "target_system", 0) or 0)
+        target_component = int(getattr(msg, "target_component", 0) or 0)
+        if (target_system not in (0, self.config.source_system)
+                or target_component not in (0, self.config.source_component)):
+            self._count("dropped_not_for_us")
+            return
+        command, result = int(msg.command), int(msg.result)
+        with self._lock:
+            waiter = self._ack_waiters.get(command)
+        if waiter is not None:
+            waiter.put(result)
+
+    def _on_local_position(self, msg: Any) -> None:
+        boot_s = msg.time_boot_ms * 1e-3
+        with self._lock:
+            last = self._local_boot_s
+            if last is not None and boot_s <= last:
+                self._count("dropped_stale" if boot_s < last - _REBOOT_JUMP_S
+                            else "dropped_out_of_order")
+                return
+            self._local_ned = (float(msg.x), float(msg.y), float(msg.z),
+                               float(msg.vx), float(msg.vy), float(msg.vz))
+            self._local_boot_s = boot_s
+            self._arrived["LOCAL_POSITION_NED"] = self._monotonic()
+
     def _on_heartbeat(self, msg: Any) -> None:
         events: list[tuple[EventKind, str]] = []
         with self._lock:
-            self._last_hb_local = time.monotonic()
+            self._last_hb_local = self._monotonic()
+            self._arrived["HEARTBEAT"] = self._last_hb_local
             if self._link_lost:
                 self._link_lost = False
                 events.append((EventKind.LINK_RESTORED, "link restored"))
@@ -752,25 +897,40 @@ class MavlinkAutopilot:
         return custom_mode == _ARDU_NUMBER["GUIDED"]
 
     def _on_attitude(self, msg: Any) -> None:
+        """One ATTITUDE (fields already checked finite and in range): time and value
+        enter the history together, or not at all."""
         boot_s = msg.time_boot_ms * 1e-3
-        local = time.monotonic()
+        local = self._monotonic()
+        attitude = attitude_from_mavlink(boot_s, float(msg.roll), float(msg.pitch))
         with self._lock:
-            if self._clock.update(boot_s, local):
+            verdict = self._clock.update(boot_s, local)
+            if verdict is ClockVerdict.OLD:
+                self._counters["dropped_out_of_order"] += 1
+                return
+            if verdict is ClockVerdict.STALE:
+                self._counters["dropped_stale"] += 1
+                return
+            if verdict is ClockVerdict.REBOOTED:
+                self._counters["reboots"] += 1
                 self._boot_s.clear()
                 self._attitudes.clear()
-            if self._boot_s and boot_s <= self._boot_s[-1]:
-                return  # duplicate or out of order
+                self._local_boot_s = None  # the position's clock restarted too
+                self._arrived.pop("LOCAL_POSITION_NED", None)
+                self._local_ned = None
             self._boot_s.append(boot_s)
-            self._attitudes.append(attitude_from_mavlink(boot_s, float(msg.roll),
-                                                         float(msg.pitch)))
+            self._attitudes.append(attitude)
             self._latest_boot_s = boot_s
             self._yaw_ned = float(msg.yaw)
             self._yawspeed = float(msg.yawspeed)
+            self._arrived["ATTITUDE"] = local
             horizon = boot_s - self.config.history_s
             if self._boot_s[0] < horizon - 1.0:  # trim in batches
                 k = bisect.bisect_left(self._boot_s, horizon)
                 del self._boot_s[:k]
                 del self._attitudes[:k]
+        if verdict is ClockVerdict.REBOOTED:
+            self._event(EventKind.PROGRESS, "the autopilot rebooted (its boot clock "
+                                            "restarted): attitude history cleared")
 
     # ------------------------------------------------------------------ clock and sensing
 
@@ -778,7 +938,7 @@ class MavlinkAutopilot:
         """Now, on the adapter's clock (see ``MavlinkConfig.clock``)."""
         if self.config.clock == "vehicle":
             return self._latest_boot_s if self._latest_boot_s is not None else 0.0
-        return time.monotonic()
+        return self._monotonic()
 
     def _boot_from_local(self, t_s: float) -> float | None:
         if self.config.clock == "vehicle":
@@ -881,31 +1041,56 @@ class MavlinkAutopilot:
         with self._lock:
             return self._overridden
 
+    def _age_s(self, kind: str, now: float) -> float:
+        """Seconds since the newest accepted ``kind`` message arrived (inf: never)."""
+        arrived = self._arrived.get(kind)
+        return math.inf if arrived is None else max(now - arrived, 0.0)
+
     def status(self) -> VehicleStatus:
-        """The latest state as streamed; ``guided`` is True only while perch holds the
-        vehicle in GUIDED (OFFBOARD) over a live link."""
+        """The latest state as streamed, each field with its age (``ages_s``); a field
+        whose message is older than ``stale_after_s`` is None. ``guided`` is True only
+        while perch holds the vehicle in GUIDED (OFFBOARD) over a live link.
+
+        ``in_air``/``landed`` come from ``EXTENDED_SYS_STATE`` while it is fresh, else
+        from the HEARTBEAT's armed flag (armed = in the air)."""
+        limit = self.config.stale_after_s
         with self._lock:
+            now = self._monotonic()
+            hb_age = self._age_s("HEARTBEAT", now)
+            att_age = self._age_s("ATTITUDE", now)
+            pos_age = self._age_s("LOCAL_POSITION_NED", now)
+            state_age = self._age_s("EXTENDED_SYS_STATE", now)
             landed_state = self._landed_state
-            if landed_state is None or landed_state == mavlink.MAV_LANDED_STATE_UNDEFINED:
+            if (landed_state is None or landed_state == mavlink.MAV_LANDED_STATE_UNDEFINED
+                    or state_age > limit):
                 landed = not self._armed
                 in_air = self._armed
+                air_age = hb_age
             else:
                 landed = landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
                 in_air = not landed
+                air_age = state_age
             velocity_s = None
             altitude = None
+            velocity_age = max(pos_age, att_age)
             if self._local_ned is not None:
                 _, _, d, vn, ve, vd = self._local_ned
-                if self._yaw_ned is not None:
+                if self._yaw_ned is not None and velocity_age <= limit:
                     velocity_s = stabilized_velocity_from_ned(vn, ve, vd, self._yaw_ned)
-                altitude = (self._home_down_m if self._home_down_m is not None else 0.0) - d
-            yaw_rate = (None if self._yawspeed is None
+                if pos_age <= limit:
+                    altitude = (self._home_down_m if self._home_down_m is not None
+                                else 0.0) - d
+            yaw_rate = (None if self._yawspeed is None or att_age > limit
                         else yaw_rate_flu_from_ned(self._yawspeed))
+            attitude = self.latest_attitude() if att_age <= limit else None
+            ages = {"armed": hb_age, "in_air": air_age, "landed": air_age, "guided": hb_age,
+                    "velocity_s": velocity_age, "yaw_rate_rad_s": att_age,
+                    "altitude_m": pos_age, "attitude": att_age}
             return VehicleStatus(
                 t_s=self.time_s(), armed=self._armed, in_air=in_air, landed=landed,
                 guided=self._in_control and not self._link_lost,
                 velocity_s=velocity_s, yaw_rate_rad_s=yaw_rate, altitude_m=altitude,
-                attitude=self.latest_attitude())
+                attitude=attitude, ages_s=ages)
 
     # ------------------------------------------------------------------ commands
 
@@ -950,7 +1135,7 @@ class MavlinkAutopilot:
     def _raise_if_link_lost(self, what: str) -> None:
         with self._lock:
             lost = self._link_lost
-            silent = time.monotonic() - self._last_hb_local
+            silent = self._monotonic() - self._last_hb_local
         if lost:
             raise LinkLost(f"{what}: link lost (no HEARTBEAT for {silent:.1f} s)")
 

@@ -25,7 +25,7 @@ import bisect
 import math
 from collections import deque
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import STATUS_FIELDS, AutopilotError, VehicleStatus
 from perch.messages import Attitude, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
 from perch.sim.world import World
@@ -118,6 +118,9 @@ class SimAutopilot:
         vehicle = self._vehicle
         state = vehicle.state
         mode = state.mode
+        latest = self.latest_attitude()
+        ages = dict.fromkeys(STATUS_FIELDS, 0.0)  # the simulator's truth is always current
+        ages["attitude"] = math.inf if latest is None else max(state.t_s - latest.t_s, 0.0)
         return VehicleStatus(
             t_s=state.t_s,
             armed=state.armed,
@@ -127,8 +130,14 @@ class SimAutopilot:
             velocity_s=state.velocity_s,
             yaw_rate_rad_s=state.yaw_rate_rad_s,
             altitude_m=vehicle.height_above_home_m,
-            attitude=self.latest_attitude(),
+            attitude=latest,
+            ages_s=ages,
         )
+
+    def counters(self) -> dict[str, int]:
+        """Messages dropped by reason, as :meth:`perch.autopilot.mavlink.MavlinkAutopilot.counters`
+        reports them; the simulated autopilot receives no messages: empty."""
+        return {}
 
     @property
     def flight_mode(self) -> FlightMode:

@@ -40,11 +40,15 @@ T = TypeVar("T")
 
 #: The adapter's settings on loopback: the vehicle's clock, and telemetry fast enough
 #: for the control loop (ArduPilot streams ATTITUDE and LOCAL_POSITION_NED at up to
-#: 50 Hz and more; a real vehicle's defaults are in :class:`MavlinkConfig`).
+#: 50 Hz and more; a real vehicle's defaults are in :class:`MavlinkConfig`). Field ages
+#: are wall seconds while the world is stepped in lockstep, as fast as the machine
+#: allows: ``stale_after_s`` is as long as the link timeout, so a busy machine's pause
+#: never makes telemetry "stale" in a simulation (the same seed flies the same way).
 LOOPBACK_CONFIG = MavlinkConfig(clock="vehicle", connect_timeout_s=10.0, link_timeout_s=5.0,
                                 command_timeout_s=1.0, attitude_rate_hz=50.0,
                                 position_rate_hz=50.0, state_rate_hz=10.0,
-                                arm_timeout_s=30.0, takeoff_timeout_s=60.0)
+                                arm_timeout_s=30.0, takeoff_timeout_s=60.0,
+                                stale_after_s=5.0)
 #: Wall seconds :meth:`MavlinkLoopback.sync` waits before going on with older telemetry.
 _SYNC_TIMEOUT_S = 0.5
 #: Wall seconds a blocking call may take at most in :meth:`MavlinkLoopback.while_stepping`.
