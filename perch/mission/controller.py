@@ -48,6 +48,7 @@ States and transitions (``state`` values; each one is tested in ``tests/test_mis
     lost_coast/lost_search --pattern regained---------------------> the state it left
     lost_search  --search_s elapsed, failsafe hover---------------> failsafe
     lost_search  --search_s elapsed, failsafe teleoperated--------> teleop (mode switched)
+    hold/goto/land_*/lost_* --vehicle data missing > 2 s---------> failsafe | teleop
     autopilot_land/any airborne --vehicle reports landed----------> landed
     landed       --TakeOff----------------------------------------> taking_off
 
@@ -95,6 +96,16 @@ unknown) is ignored (and said so, once per run of such estimates). Only
 estimates that are fresh at a step drive the vehicle. GoTo and Land are
 refused when no fresh estimate is kept ("pattern not in view"): a set-point
 relative to a pattern that is not seen cannot be planned.
+
+Vehicle data: once the autopilot has reported the vehicle's velocity and attitude,
+a step whose status lacks either (None: the adapter reports a field older than its
+staleness limit as missing, ``VehicleStatus.ages_s``) sends no set-point of its own
+in the airborne autonomous states (hold, goto, landing, land_abort, lost_*):
+``Action.HOLD`` instead (the autopilot's own position hold; the state machine goes
+on, so a pattern lost meanwhile is handled as usual). Missing for more than
+``VEHICLE_DATA_HOLD_S`` (2 s): the failsafe (``failsafe``: hover in ``failsafe``, or
+teleoperated). Data back before that: it resumes, said by an event. A vehicle that
+never reports velocity flies as before (the set-point sent stands in for it).
 
 Integrators: the generator is reset on every mode change (its documented
 policy) and kept across set-points within the autonomous mode.
@@ -164,6 +175,11 @@ class State(enum.Enum):
 _GROUNDED = frozenset({State.ON_GROUND, State.LANDED, State.TAKING_OFF})
 _LANDING = frozenset({State.LAND_ALIGN, State.LAND_DESCEND, State.LAND_FINAL})
 _LOST = frozenset({State.LOST_COAST, State.LOST_SEARCH})
+#: Airborne states whose set-points rely on the vehicle's own data (velocity, attitude).
+_NEEDS_VEHICLE_DATA = frozenset({State.HOLD, State.GOTO, State.LAND_ABORT, *_LANDING, *_LOST})
+#: Vehicle data reported once and then missing (None: never sent again, or older than
+#: the adapter's staleness limit): perch holds this long (s), then the failsafe.
+VEHICLE_DATA_HOLD_S = 2.0
 
 
 @dataclass
@@ -255,6 +271,8 @@ class HighLevelController:
         # target loss
         self._resume = State.GOTO
         self._lost_t0 = 0.0
+        self._vehicle_data_seen = False  # velocity and attitude were reported once
+        self._vehicle_data_lost_t: float | None = None  # since when they are missing
         self._search_t0 = 0.0
         self._prediction: _Prediction | None = None
 
@@ -606,6 +624,7 @@ class HighLevelController:
             self._enter(State.LANDED, why)
 
         action, setpoint = self._dispatch(t_s, g, seen, vehicle)
+        action, setpoint = self._guard_vehicle_data(t_s, vehicle, action, setpoint)
         if action is Action.SEND_VELOCITY:
             assert setpoint is not None
             self._last_sent = setpoint
@@ -614,6 +633,41 @@ class HighLevelController:
         return ControllerOutput(t_s=t_s, action=action, setpoint=setpoint, mode=self._mode,
                                 state=self._state.value, takeoff_height_m=takeoff_h,
                                 events=events)
+
+    def _guard_vehicle_data(self, t_s: float, vehicle: VehicleStatus, action: Action,
+                            setpoint: VelocitySetpoint | None,
+                            ) -> tuple[Action, VelocitySetpoint | None]:
+        """Hold, then the failsafe, while the vehicle's velocity or attitude is missing
+        after it was reported (module docstring, Vehicle data)."""
+        missing = [name for name in ("velocity_s", "attitude")
+                   if getattr(vehicle, name) is None]
+        if not missing:
+            self._vehicle_data_seen = True
+            if self._vehicle_data_lost_t is not None:
+                self._vehicle_data_lost_t = None
+                self._event("vehicle data back: resuming")
+            return action, setpoint
+        if not self._vehicle_data_seen or self._state not in _NEEDS_VEHICLE_DATA:
+            self._vehicle_data_lost_t = None
+            return action, setpoint
+        if self._vehicle_data_lost_t is None:
+            self._vehicle_data_lost_t = t_s
+            self._event(f"vehicle data missing or stale ({', '.join(missing)}): holding")
+        missing_s = t_s - self._vehicle_data_lost_t
+        if missing_s > VEHICLE_DATA_HOLD_S:
+            self._vehicle_data_lost_t = None
+            why = f"vehicle data ({', '.join(missing)}) missing for {missing_s:.1f} s"
+            self._prediction = None
+            if self._cfg.failsafe is Failsafe.TELEOPERATED:
+                self._event(f"{why}; failsafe: control handed back to the operator")
+                self._set_mode(Mode.TELEOPERATED, t_s, "failsafe")
+                return self._step_teleop(t_s)
+            self._reset_generator()
+            self._enter(State.FAILSAFE, f"{why}; failsafe: hovering (autopilot position hold)")
+            return Action.HOLD, None
+        if action is Action.SEND_VELOCITY:
+            return Action.HOLD, None
+        return action, setpoint
 
     def _observe_vehicle(self, t_s: float, vehicle: VehicleStatus) -> None:
         """The UAV's own velocity (measured if reported, else what was last sent)."""
