@@ -366,3 +366,47 @@ def test_close_stops_every_thread_and_socket() -> None:
                                     for t in threading.enumerate()), 5.0)
     ap.close()  # idempotent
     ep.close()
+
+
+# ---------------------------------------------------------------- a misbehaving vehicle
+
+
+def test_an_impostor_ack_does_not_complete_a_refused_command() -> None:
+    with linked() as (ep, ap):
+        ep.impostor_component = 154  # a gimbal answers ACCEPTED first to everything
+        ep.refuse(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_DENIED)
+        with pytest.raises(CommandRefused, match="MAV_RESULT_DENIED"):
+            ap.take_control()
+        assert ap.counters()["dropped_foreign_component"] >= 1
+
+
+def test_nan_attitudes_and_a_gimbal_leave_the_history_whole() -> None:
+    with linked() as (ep, ap):
+        assert wait_for(lambda: len(ap._boot_s) > 10)
+        ep.inject_nan_attitude(3)
+        for _ in range(3):
+            ep.send_as_component(154, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR)
+        assert wait_for(lambda: ap.counters()["dropped_nonfinite"] == 3
+                        and ap.counters()["dropped_foreign_component"] >= 9)
+        time.sleep(0.1)
+        with ap._lock:
+            times, values = list(ap._boot_s), list(ap._attitudes)
+        assert len(times) == len(values) and all(abs(a.roll_rad) < 0.1 for a in values)
+        assert ap.attitude_at(ap.time_s() - 0.1) is not None
+        st = ap.status()
+        assert st.landed and st.altitude_m is not None and abs(st.altitude_m) < 1.0
+        assert st.velocity_s is not None and max(map(abs, st.velocity_s)) < 0.5
+
+
+def test_streams_that_stop_make_the_status_fields_missing_then_come_back() -> None:
+    config = MavlinkConfig(connect_timeout_s=5.0, link_timeout_s=2.0, command_timeout_s=0.5,
+                           stale_after_s=0.4)
+    with linked(config=config, speedup=1.0) as (ep, ap):
+        assert wait_for(lambda: ap.status().velocity_s is not None)
+        ep.pause_streams()
+        assert wait_for(lambda: ap.status().velocity_s is None, 2.0)
+        st = ap.status()
+        assert st.attitude is None and st.altitude_m is None and ap.link_ok
+        assert st.ages_s["velocity_s"] > 0.4 and st.ages_s["armed"] < 1.2
+        ep.resume_streams()
+        assert wait_for(lambda: ap.status().velocity_s is not None, 2.0)

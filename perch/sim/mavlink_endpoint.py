@@ -39,6 +39,14 @@ Commands in Guided Mode"; see ``docs/mavlink.md``):
   GPS are reported present, enabled and healthy).
 - ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
 
+A misbehaving vehicle, for tests of perch's robustness:
+:meth:`~MavlinkSimEndpoint.inject_nan_attitude` (the next ATTITUDEs carry NaN roll,
+MAVLink's "unknown"), :meth:`~MavlinkSimEndpoint.send_as_component` (telemetry from
+another component of the system, as a gimbal's), ``impostor_component`` (every
+command is first acknowledged ACCEPTED by another component),
+:meth:`~MavlinkSimEndpoint.pause_streams` / :meth:`~MavlinkSimEndpoint.resume_streams`
+(every stream stops but the HEARTBEAT).
+
 Modes the pilot's radio could select (:meth:`MavlinkSimEndpoint.pilot_set_mode`)
 and that perch does not command (LOITER, BRAKE, POSHOLD, ALT_HOLD, STABILIZE)
 are simulated as a hover holding position. Not simulated: RTL, AUTO and every
@@ -207,6 +215,11 @@ class MavlinkSimEndpoint:
         self._next_due: dict[int, float] = {mavlink.MAVLINK_MSG_ID_HEARTBEAT: v.t_s}
         self._forced: dict[int, int] = {}
         self._said: set[str] = set()
+        self._nan_attitudes = 0
+        self._streams_paused = False
+        #: While set, every COMMAND_LONG is first answered ACCEPTED by this component id
+        #: (an impostor: perch must wait for the autopilot's own answer).
+        self.impostor_component: int | None = None
         #: Every LANDING_TARGET received, decoded (pymavlink messages), oldest first.
         self.landing_targets: list[Any] = []
         #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
@@ -324,6 +337,44 @@ class MavlinkSimEndpoint:
             else:
                 self._forced[command] = result
 
+    def inject_nan_attitude(self, count: int = 1) -> None:
+        """The next ``count`` ATTITUDE messages carry a NaN roll (MAVLink's "unknown")."""
+        with self._lock:
+            self._nan_attitudes += int(count)
+
+    def pause_streams(self) -> None:
+        """Stop every stream but the HEARTBEAT (the link stays up, the data stops)."""
+        with self._lock:
+            self._streams_paused = True
+
+    def resume_streams(self) -> None:
+        """Undo :meth:`pause_streams`."""
+        with self._lock:
+            self._streams_paused = False
+
+    def send_as_component(self, component_id: int = 154,
+                          landed_state: int = mavlink.MAV_LANDED_STATE_ON_GROUND) -> None:
+        """Send, from another component of this system (154: a gimbal), an ATTITUDE
+        rolled 1.2 rad, a LOCAL_POSITION_NED 50 m up and fast, and an EXTENDED_SYS_STATE
+        of ``landed_state``, stamped now: data perch must not mix into the autopilot's."""
+        with self._lock:
+            self._as_component(component_id, lambda mav: (
+                mav.attitude_send(self._boot_ms(self.vehicle.t_s), 1.2, 0.5, 2.0, 0, 0, 3.0),
+                mav.local_position_ned_send(self._boot_ms(self.vehicle.t_s), 0, 0, -50.0,
+                                            9.0, 9.0, 0.0),
+                mav.extended_sys_state_send(mavlink.MAV_VTOL_STATE_UNDEFINED, landed_state)))
+
+    def _as_component(self, component_id: int, send: Callable[[Any], object]) -> None:
+        mav = self._conn.mav
+        own = mav.srcComponent
+        mav.srcComponent = component_id
+        try:
+            send(mav)
+        except OSError as exc:
+            _log.debug("endpoint send failed: %s", exc)
+        finally:
+            mav.srcComponent = own
+
     # ------------------------------------------------------------------ link
 
     def _poll(self) -> None:
@@ -367,6 +418,9 @@ class MavlinkSimEndpoint:
         if target not in (None, 0, self.config.system_id):
             return
         if kind == "COMMAND_LONG":
+            if self.impostor_component is not None:
+                self._as_component(self.impostor_component, lambda mav: mav.command_ack_send(
+                    msg.command, mavlink.MAV_RESULT_ACCEPTED))
             self._ack(msg.command, self._command(msg))
         elif kind == "SET_MODE":
             if not (msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
@@ -530,7 +584,8 @@ class MavlinkSimEndpoint:
         now = v.t_s
         for msg_id, due in list(self._next_due.items()):
             if now + 1e-9 >= due:
-                self._emit(msg_id)
+                if not self._streams_paused or msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    self._emit(msg_id)
                 period = self._intervals_s[msg_id]
                 self._next_due[msg_id] = max(due + period, now - period)
 
@@ -587,8 +642,12 @@ class MavlinkSimEndpoint:
         elif msg_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             att = v.reported_attitude()
             st = v.state
+            roll = att.roll_rad
+            if self._nan_attitudes > 0:
+                self._nan_attitudes -= 1
+                roll = math.nan
             # FLU -> aerospace: roll kept, pitch negated; heading and yaw rate clockwise.
-            self._send(mav.attitude_send, self._boot_ms(att.t_s), att.roll_rad,
+            self._send(mav.attitude_send, self._boot_ms(att.t_s), roll,
                        -att.pitch_rad, yaw_ned_from_enu(st.yaw_rad), st.roll_rate_rad_s,
                        -st.pitch_rate_rad_s, yaw_rate_ned_from_flu(st.yaw_rate_rad_s))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
