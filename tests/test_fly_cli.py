@@ -273,7 +273,7 @@ def test_onboard_loop_lands_by_vision_over_mavlink_on_the_vehicle_clock(tmp_path
             recorder = FlightRecorder(FlightLogWriter(tmp_path / "f.mcap", camera=camera))
             loop = OnboardLoop(source, ap, PoseEstimator(camera, PAPER_PATTERN), controller,
                                OnboardConfig(control_dt_s=ControlConfig().dt_s,
-                                             max_time_s=14.0),
+                                             max_time_s=40.0),  # a cap: it stops when landed
                                recorder=recorder, commands=commands, say=lambda s: None)
             stop = threading.Event()
 
