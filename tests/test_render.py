@@ -337,6 +337,27 @@ def test_distorted_camera_corners_match_projectpoints() -> None:
     assert n_checked >= 15
 
 
+def test_distorted_lens_map_round_trips_through_projectpoints_without_undistortpointsiter(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # OpenCV 5 has no cv2.undistortPointsIter: the renderer must not need it.
+    monkeypatch.delattr(cv2, "undistortPointsIter", raising=False)
+    distortion = np.array([-0.2, 0.04, 0.001, -0.0008, 0.0])
+    camera = CameraModel(CAMERA.camera_matrix, distortion, 848, 480)
+    renderer = Renderer(camera)
+    assert renderer._remap is not None
+    ideal = cv2.convertMaps(*renderer._remap, cv2.CV_32FC2)[0].astype(np.float64)
+    # Each distorted pixel's ideal position, distorted again by OpenCV's own model,
+    # lands back on that pixel (to the map's 1/32 px fixed point).
+    rays = np.column_stack([ideal.reshape(-1, 2), np.ones(ideal.size // 2)]) \
+        @ np.linalg.inv(renderer._K_ideal).T
+    back, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), camera.camera_matrix,
+                                distortion)
+    xs, ys = np.meshgrid(np.arange(848.0), np.arange(480.0))
+    error = np.linalg.norm(back.reshape(-1, 2) - np.column_stack([xs.ravel(), ys.ravel()]),
+                           axis=1)
+    assert error.max() < 0.05, error.max()
+
+
 def test_distortion_bends_the_ground_as_projectpoints_says() -> None:
     # Checker corners over the whole image, the periphery included, where a
     # k1 = -0.2 lens moves them by up to ~25 px.

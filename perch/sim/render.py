@@ -22,7 +22,8 @@ fraction of a texel whatever the texture resolution, not rounded to texels.
 
 With lens distortion, the ideal (undistorted) image is rendered on a canvas
 large enough to hold every distorted pixel's ideal position, then resampled
-with ``cv2.remap`` through a pre-computed map (``cv2.undistortPointsIter``).
+with ``cv2.remap`` through a pre-computed map (``cv2.undistortImagePoints``, which
+OpenCV 4.6+ and 5.x both have; 5.x dropped ``cv2.undistortPointsIter``).
 
 Frames: camera ``c`` is OpenCV's (x right, y down, z optical axis);
 ``T_w_c`` is the camera pose in the world, ``T_w_p`` the pose of the pattern
@@ -483,7 +484,9 @@ class Renderer:
                                  np.arange(height, dtype=np.float64))
             pts = np.stack([xs.ravel(), ys.ravel()], axis=1).reshape(-1, 1, 2)
             criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-6)
-            ideal = cv2.undistortPointsIter(pts, K, cam.distortion, np.eye(3), K, criteria)
+            # Pixel to ideal pixel (R = I, P = K): the same iteration, with the same
+            # criteria, as the former cv2.undistortPointsIter (absent from OpenCV 5).
+            ideal = cv2.undistortImagePoints(pts, K, cam.distortion, None, criteria)
             ideal = ideal.reshape(height, width, 2)
             if not np.all(np.isfinite(ideal)):
                 raise RenderError("the camera's distortion cannot be inverted over the image")
