@@ -13,10 +13,10 @@
   :func:`open_flight_log`): the frames the estimator consumed with their attitude,
   estimates and ``/sim/truth``, controller outputs, set-points and events; open it in
   Foxglove, rerun the estimator on it with ``perch replay``.
-- ``camera.mp4`` (or ``camera.gif`` if no MP4 encoder is available): the
-  onboard camera view with the detected markers and the pattern axes drawn
-  (like figure 13), subsampled and half size, written while the run goes
-  (:class:`CameraVideo`).
+- ``camera.mp4``: H.264 (browsers play it), the onboard camera view with the
+  detected markers and the pattern axes drawn (like figure 13), every 2nd
+  frame, half size, in real time, written while the run goes
+  (:class:`CameraVideo`, :mod:`perch.sim.video`).
 """
 
 from __future__ import annotations
@@ -42,6 +42,7 @@ from perch.geometry import (
 from perch.logs import FlightLogWriter
 from perch.pattern import Pattern
 from perch.sim.runner import FrameRecord, SimResult, Table
+from perch.sim.video import VideoWriter
 from perch.vision.draw import draw_markers
 
 __all__ = ["CameraVideo", "annotate_frame", "open_flight_log", "plot_figure", "write_outputs",
@@ -80,7 +81,7 @@ def annotate_frame(record: FrameRecord, scale: float = 0.5) -> NDArray[np.uint8]
     image = cv2.cvtColor(record.image, cv2.COLOR_GRAY2BGR)
     result = record.result
     if result is not None:
-        draw_markers(image, result.detections)
+        draw_markers(image, result.detections, id_scale=None if scale >= 1.0 else 0.5 / scale)
     if result is not None and result.estimate is not None and record.attitude is not None:
         cam = record.camera
         T_s_c = transform_from(rotation_s_b(record.attitude), [0.0, 0.0, 0.0]) @ cam.T_b_c
@@ -106,65 +107,40 @@ def annotate_frame(record: FrameRecord, scale: float = 0.5) -> NDArray[np.uint8]
 
 
 class CameraVideo:
-    """Writes every ``every``-th consumed frame, annotated, to ``path`` while the run goes.
+    """Writes every ``every``-th consumed frame, annotated (:func:`annotate_frame`), to the
+    H.264 MP4 ``path`` while the run goes (:class:`perch.sim.video.VideoWriter`).
 
-    Use as the runner's ``on_frame`` callback and :meth:`close` it at the end.
-    ``path`` ending in ``.mp4`` uses OpenCV's ``mp4v`` encoder; if it cannot be
-    opened, frames go to an animated GIF (Pillow) next to it instead.
-    fps : playback rate (the defaults, every 4th frame of the 14 Hz estimator played at
-        10 fps, run about 3x faster than real time and keep a 100 s flight near 4 MB).
+    Use as the runner's ``on_frame`` callback and :meth:`close` it at the end. Each
+    frame is time-stamped at its capture time, so the video plays in real time (its
+    clock is the simulator's) whatever ``every`` is. The defaults (every 2nd frame
+    of the 14 Hz estimator, half size, crf 23) keep the 95 s paper run near 3 MB.
     """
 
-    def __init__(self, path: Path, every: int = 4, scale: float = 0.5, fps: float = 10.0,
-                 max_gif_frames: int = 400) -> None:
-        if every < 1:
-            raise ValueError(f"every must be >= 1, got {every!r}")
-        self.path = Path(path)
+    def __init__(self, path: Path, every: int = 2, scale: float = 0.5, crf: int = 23) -> None:
+        if isinstance(every, bool) or not (isinstance(every, int) and every >= 1):
+            raise ValueError(f"every must be an integer >= 1, got {every!r}")
+        if not (isinstance(scale, int | float) and 0 < scale <= 4):
+            raise ValueError(f"scale must be within (0, 4], got {scale!r}")
         self.every = every
         self.scale = scale
-        self.fps = fps
+        self._video = VideoWriter(path, crf=crf)
+        self.path = self._video.path
         self._n = 0
-        self._writer: cv2.VideoWriter | None = None
-        self._gif: list[NDArray[np.uint8]] = []
-        self._max_gif = max_gif_frames
-        self._failed = False
-        self.frames_written = 0
+
+    @property
+    def frames_written(self) -> int:
+        return self._video.frames_written
 
     def __call__(self, record: FrameRecord) -> None:
         self._n += 1
         if (self._n - 1) % self.every:
             return
-        image = annotate_frame(record, self.scale)
-        if self._writer is None and not self._failed:
-            h, w = image.shape[:2]
-            fourcc = cv2.VideoWriter.fourcc(*"mp4v")
-            writer = cv2.VideoWriter(str(self.path), fourcc, self.fps, (w, h))
-            if writer.isOpened():
-                self._writer = writer
-            else:
-                self._failed = True
-                self.path = self.path.with_suffix(".gif")
-        if self._writer is not None:
-            self._writer.write(image)
-        elif len(self._gif) < self._max_gif:
-            self._gif.append(image[:, :, ::-1].copy())
-        self.frames_written += 1
+        self._video.write(annotate_frame(record, self.scale), record.t_capture_s)
 
-    def close(self) -> Path | None:
-        """Finish the file; returns its path (None if no frame was written)."""
-        if self._writer is not None:
-            self._writer.release()
-            self._writer = None
-            return self.path
-        if self._gif:
-            from PIL import Image
-
-            frames = [Image.fromarray(f) for f in self._gif]
-            frames[0].save(self.path, save_all=True, append_images=frames[1:],
-                           duration=round(1000 / self.fps), loop=0)
-            self._gif = []
-            return self.path
-        return None
+    def close(self, end_s: float | None = None) -> Path | None:
+        """Finish the file (the last frame lasts until ``end_s``, s, if given); returns its
+        path (None if no frame was written)."""
+        return self._video.close(end_s)
 
 
 # --------------------------------------------------------------------------- figure
@@ -229,14 +205,18 @@ def _fmt(value: Any, unit: str) -> str:
 
 def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
                     metadata: dict[str, str] | None = None,
-                    jpeg_quality: int = 80) -> FlightRecorder:
+                    jpeg_quality: int = 60, image_rate_hz: float | None = 3.5
+                    ) -> FlightRecorder:
     """A recorder for the runner's ``recorder``, writing the MCAP flight log ``path``
     (simulator clock; camera and pattern in its metadata, for ``perch replay``).
-    ``jpeg_quality`` 80 keeps the sensor-noisy frames near 45 kB (about 0.65 MB per
-    simulated second at 14 Hz) and changes replayed estimates by about a millimetre.
+    Every estimate, attitude and truth record is kept; camera images at most
+    ``image_rate_hz`` a second (None: all 14 a second) at ``jpeg_quality``. The
+    defaults keep the sensor-noisy paper run near 13 MB (all frames at quality 80:
+    81 MB) and replayed estimates within 2 mm RMS of the recorded ones.
     Raises :class:`perch.logs.FlightLogError` if the file cannot be created."""
     return FlightRecorder(FlightLogWriter(path, camera=camera, pattern=pattern, clock="sim",
-                                          jpeg_quality=jpeg_quality, metadata=metadata))
+                                          jpeg_quality=jpeg_quality,
+                                          image_rate_hz=image_rate_hz, metadata=metadata))
 
 
 def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
