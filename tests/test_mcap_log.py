@@ -251,3 +251,45 @@ def test_a_header_cut_short_is_a_truncated_log_not_a_struct_error(tmp_path: Path
     assert isinstance(info.value, FlightLogError) and info.value.path == path
     with FlightLogReader(path, recover=True) as log:
         assert list(log) == [] and log.camera is None
+
+
+# -- image rate, JPEG quality, compression ----------------------------------------------------
+
+
+def test_image_rate_keeps_at_most_that_many_frames_a_second(tmp_path: Path) -> None:
+    path = tmp_path / "rate.mcap"
+    rng = np.random.default_rng(0)
+    times = [k / 14.0 for k in range(28)]  # 2 s of a 14 Hz camera
+    with FlightLogWriter(path, image_rate_hz=3.5, jpeg_quality=60) as log:
+        for t in times:
+            log.write_frame(t, rng.integers(0, 256, (H, W), dtype=np.uint8))
+            log.write_estimate(_estimate(t, rng))
+    assert log.frames_left_out == 21
+    with FlightLogReader(path) as reader:
+        kept = [f.t_s for f in reader.values(TOPICS["image"])]
+        assert reader.info["image_rate_hz"] == "3.5" and reader.info["jpeg_quality"] == "60"
+        assert len(list(reader.values(TOPICS["estimate_detail"]))) == 28  # every estimate
+    assert kept == pytest.approx(times[::4])
+
+
+def test_every_frame_is_kept_by_default_and_chunks_are_zstd(tmp_path: Path) -> None:
+    path = tmp_path / "all.mcap"
+    rng = np.random.default_rng(1)
+    with FlightLogWriter(path) as log:
+        for k in range(5):
+            log.write_frame(k / 30.0, rng.integers(0, 256, (H, W), dtype=np.uint8))
+    assert log.frames_left_out == 0
+    with FlightLogReader(path) as reader:
+        assert reader.message_counts[TOPICS["image"]] == 5
+        assert reader.info["image_rate_hz"] == "all"
+    with path.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes  # type: ignore[union-attr]
+    assert chunks and {c.compression for c in chunks} == {"zstd"}
+
+
+@pytest.mark.parametrize("rate", [0, -1.0, math.nan, math.inf, True, "3"])
+def test_a_bad_image_rate_is_refused_naming_the_file(tmp_path: Path, rate: Any) -> None:
+    with pytest.raises(FlightLogError, match=r"bad\.mcap: image_rate_hz must be a finite "
+                                             r"number > 0 \(or None: every frame\), got"):
+        FlightLogWriter(tmp_path / "bad.mcap", image_rate_hz=rate)
+    assert not (tmp_path / "bad.mcap").exists()

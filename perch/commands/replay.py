@@ -251,6 +251,7 @@ def format_report(path: Path, r: ReplayReport) -> str:
     lines.append(f"  {'RMS (uav_in_pattern)':<22} {'pairs':>6}  {'position m':>10}  "
                  f"{'x m':>8} {'y m':>8} {'z m':>8}  {'yaw deg':>8}")
     lines.append(_row("replayed vs recorded", r.replayed_vs_recorded))
+    lines.append("  (replayed from the log's JPEG copies of the frames, lossy: hence mm, not 0)")
     lines.append(_row("replayed vs truth", r.replayed_vs_truth))
     lines.append(_row("recorded vs truth", r.recorded_vs_truth))
     if r.failed_frames:

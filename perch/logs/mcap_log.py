@@ -77,7 +77,9 @@ from perch.pattern import Marker, Pattern, PatternError
 from perch.sources.base import Frame, check_image
 
 __all__ = [
+    "COMPRESSION",
     "IMAGE_FORMATS",
+    "JPEG_QUALITY_DEFAULT",
     "MCAP_MAGIC",
     "SCHEMAS",
     "TOPICS",
@@ -118,6 +120,10 @@ SCHEMAS = {
 }
 
 IMAGE_FORMATS = ("jpeg", "png")
+#: JPEG quality of the camera images unless told otherwise (1..100).
+JPEG_QUALITY_DEFAULT = 90
+#: How the MCAP chunks are compressed (zstd: the ``zstandard`` package, declared).
+COMPRESSION = CompressionType.ZSTD
 
 _FRAME_S = "s"
 _FRAME_CAMERA = "camera"
@@ -349,9 +355,16 @@ class FlightLogWriter:
     camera, pattern : recorded in the metadata (for replay) when given.
     clock : which clock the times are on (``"sim"``, ``"monotonic"``, ...).
     image_format : ``"jpeg"`` (default, small, lossy) or ``"png"`` (lossless).
-    jpeg_quality : 1..100.
-    chunk_size_bytes : messages are compressed (zstd) and written in chunks of
-        about this size; a crash loses the chunk being filled.
+    jpeg_quality : 1..100 (default 90; :data:`JPEG_QUALITY_DEFAULT`).
+    image_rate_hz : at most this many camera images a second go into the log
+        (None, the default: every frame given to :meth:`write_frame`). A frame is
+        kept when at least ``1 / image_rate_hz`` s (less 1 ms, for clock jitter)
+        have passed since the last kept one; the others are counted in
+        :attr:`frames_left_out`, and the rate is in the ``perch`` metadata
+        (``image_rate_hz``, ``"all"`` when every frame is kept). Every other
+        channel (the estimate of each frame above all) is kept whole.
+    chunk_size_bytes : messages are compressed (zstd, :data:`COMPRESSION`) and
+        written in chunks of about this size; a crash loses the chunk being filled.
 
     Use as a context manager; :meth:`close` writes the index and summary. A
     run that dies before closing leaves a file without them, which
@@ -360,8 +373,8 @@ class FlightLogWriter:
 
     def __init__(self, path: str | Path, *, camera: CameraModel | None = None,
                  pattern: Pattern | None = None, clock: str = "monotonic",
-                 image_format: str = "jpeg", jpeg_quality: int = 90,
-                 chunk_size_bytes: int = 1 << 20,
+                 image_format: str = "jpeg", jpeg_quality: int = JPEG_QUALITY_DEFAULT,
+                 image_rate_hz: float | None = None, chunk_size_bytes: int = 1 << 20,
                  metadata: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
         if image_format not in IMAGE_FORMATS:
@@ -371,8 +384,17 @@ class FlightLogWriter:
                                                   and 1 <= jpeg_quality <= 100):
             raise FlightLogError(f"{self.path}: jpeg_quality must be an integer 1..100, "
                                  f"got {jpeg_quality!r}")
+        if image_rate_hz is not None and (
+                isinstance(image_rate_hz, bool) or not isinstance(image_rate_hz, int | float)
+                or not (math.isfinite(image_rate_hz) and image_rate_hz > 0)):
+            raise FlightLogError(f"{self.path}: image_rate_hz must be a finite number > 0 "
+                                 f"(or None: every frame), got {image_rate_hz!r}")
         self.image_format = image_format
         self.camera = camera
+        self.image_rate_hz = None if image_rate_hz is None else float(image_rate_hz)
+        #: Frames given to :meth:`write_frame` that ``image_rate_hz`` left out.
+        self.frames_left_out = 0
+        self._next_frame_ns: int | None = None
         self._encode_params = ([cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
                                if image_format == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 3])
         try:
@@ -383,10 +405,14 @@ class FlightLogWriter:
             raise FlightLogError(f"{self.path}: chunk_size_bytes must be a positive integer, "
                                  f"got {chunk_size_bytes!r}")
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
-                              compression=CompressionType.ZSTD)
+                              compression=COMPRESSION)
         self._writer.start(profile="", library=f"perch {__version__}")
         info = {"perch_version": __version__, "clock": clock,
-                "python": sys.version.split()[0]}
+                "python": sys.version.split()[0],
+                "image_rate_hz": "all" if image_rate_hz is None else repr(self.image_rate_hz),
+                "image_format": image_format}
+        if image_format == "jpeg":
+            info["jpeg_quality"] = str(jpeg_quality)
         if camera is not None:
             info["camera"] = json.dumps(camera.to_dict())
         if pattern is not None:
@@ -464,11 +490,17 @@ class FlightLogWriter:
     # -- the channels' writers -----------------------------------------------------------------
 
     def write_frame(self, t_s: float, image: NDArray[np.uint8]) -> None:
-        """A camera image (H, W) gray or (H, W, 3) BGR uint8 captured at ``t_s``."""
+        """A camera image (H, W) gray or (H, W, 3) BGR uint8 captured at ``t_s``
+        (left out, and counted, when ``image_rate_hz`` says it comes too soon)."""
         ns = self._ns(TOPICS["image"], t_s)
         reason = check_image(image, None)
         if reason is not None:
             raise FlightLogError(f"{self.path}: frame at {t_s!r} s: {reason}")
+        if self.image_rate_hz is not None:
+            if self._next_frame_ns is not None and ns < self._next_frame_ns:
+                self.frames_left_out += 1
+                return
+            self._next_frame_ns = ns + round(1e9 / self.image_rate_hz) - 1_000_000
         if not self._wrote_calibration and self.camera is not None:
             self._wrote_calibration = True
             cal = _camera_calibration(self.camera, ns)
