@@ -128,7 +128,6 @@ __all__ = [
     "MavlinkConfig",
     "UnsupportedVehicle",
     "landing_target_message",
-    "mavutil",
     "parse_connection",
     "px4_custom_mode",
     "px4_mode_name",

@@ -63,6 +63,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from pymavlink import mavutil  # MAVLink 2: set on importing perch.autopilot.mavlink (below)
+
 from perch.autopilot.frames import (
     MAV_FRAME_BODY_NED,
     MAV_FRAME_BODY_OFFSET_NED,
@@ -75,7 +77,7 @@ from perch.autopilot.frames import (
     yaw_ned_from_enu,
     yaw_rate_ned_from_flu,
 )
-from perch.autopilot.mavlink import ARDUCOPTER_MODES, mavutil, parse_connection
+from perch.autopilot.mavlink import ARDUCOPTER_MODES, parse_connection
 from perch.geometry import wrap_angle
 from perch.messages import VelocitySetpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
