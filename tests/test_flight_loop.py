@@ -259,14 +259,16 @@ def test_perch_sim_writes_a_flight_log_that_perch_replay_reruns(
         setpoints = list(log.values(TOPICS["setpoint"]))
         events = [e.text for e in log.values(TOPICS["events"])]
         truth = list(log.values(TOPICS["truth"]))
-    assert len(frames) == metrics["estimator_frames"] > 50
-    assert len(truth) == len(frames) and "uav_in_pattern" in truth[0].values
+    # Images at most 3.5 a second (open_flight_log), of the 14 a second consumed; the
+    # truth (and estimate) of every consumed frame.
+    assert len(truth) == metrics["estimator_frames"] > 50 and "uav_in_pattern" in truth[0].values
+    assert 0.2 * len(truth) < len(frames) <= 0.25 * len(truth) + 1
     assert outputs[-1].state == "landed" and len(setpoints) > 20
     assert any(e.startswith("timeline: ") and "land: accepted" in e for e in events)
     assert cli_main(["replay", str(log_path), "--json"]) == 0
     report = json.loads(capsys.readouterr().out)
     assert report["frames"] == len(frames)
-    assert report["recorded_detected"] == report["replayed_detected"] > 50
+    assert report["recorded_detected"] == report["replayed_detected"] > 15
     # The recorded attitude is the one each frame was paired with: only JPEG differs.
     assert report["replayed_vs_recorded"]["rms_position_m"] < 0.002
     assert report["replayed_vs_truth"]["pairs"] == report["replayed_detected"]
