@@ -140,7 +140,6 @@ __all__ = [
     "PortInUse",
     "UnsupportedVehicle",
     "landing_target_message",
-    "mavutil",
     "parse_connection",
     "px4_custom_mode",
     "px4_mode_name",
