@@ -329,7 +329,7 @@ def test_any_message_sequence_keeps_every_invariant(
         status = ap.status()
         if status.velocity_s is not None:
             assert all(math.isfinite(v) for v in status.velocity_s)
-            assert status.ages_s["velocity_s"] <= ap.config.stale_after_s
+            assert status.ages_s["velocity_s"] <= ap.config.stale_limit_s
         for name in ("altitude_m", "yaw_rate_rad_s"):
             value = getattr(status, name)
             assert value is None or math.isfinite(value)
@@ -359,3 +359,10 @@ def test_any_boot_time_sequence_keeps_the_history_aligned(
     dropped = c["dropped_out_of_order"] + c["dropped_stale"]
     assert dropped + len(ap._boot_s) <= len(samples)  # each sample taken or dropped once
     assert c["malformed"] == 0
+
+
+def test_the_staleness_limit_defaults_by_clock() -> None:
+    assert MavlinkConfig().stale_limit_s == 1.5
+    assert MavlinkConfig(clock="vehicle").stale_limit_s == 5.0
+    assert MavlinkConfig(clock="vehicle", link_timeout_s=8.0).stale_limit_s == 8.0
+    assert MavlinkConfig(clock="vehicle", stale_after_s=0.7).stale_limit_s == 0.7

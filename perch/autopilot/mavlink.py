@@ -337,7 +337,10 @@ class MavlinkConfig:
     px4_keepalive_s : PX4 only: resend a zero set-point after this much silence.
     px4_takeoff_speed_m_s : PX4 only: climb rate of the OFFBOARD take-off.
     stale_after_s : a status field whose message is older than this (s, this computer's
-        clock) is reported as missing (None); see ``docs/mavlink.md``, Freshness.
+        clock) is reported as missing (None); see ``docs/mavlink.md``, Freshness. None
+        (default): 1.5 s with ``clock="companion"``; with ``clock="vehicle"`` (SITL or a
+        simulation, whose clock may pause while this computer is busy) the larger of
+        5 s and ``link_timeout_s``. Read the value in force from :attr:`stale_limit_s`.
     """
 
     autopilot: str = "auto"
@@ -357,7 +360,12 @@ class MavlinkConfig:
     takeoff_timeout_s: float = 60.0
     px4_keepalive_s: float = 0.25
     px4_takeoff_speed_m_s: float = 1.0
-    stale_after_s: float = 1.5
+    stale_after_s: float | None = None
+
+    @property
+    def stale_limit_s(self) -> float:
+        """The staleness limit in force (s): ``stale_after_s``, or its default."""
+        return _stale_limit_s(self)
 
     def __post_init__(self) -> None:
         if self.autopilot not in ("auto", "ardupilot", "px4"):
@@ -380,10 +388,18 @@ class MavlinkConfig:
                      "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
                      "px4_keepalive_s", "px4_takeoff_speed_m_s", "stale_after_s"):
             value = getattr(self, name)
+            if name == "stale_after_s" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, int | float) or not (
                     math.isfinite(value) and value > 0):
                 raise ValueError(f"MavlinkConfig.{name} must be a finite number > 0, "
                                  f"got {value!r}")
+
+
+def _stale_limit_s(config: MavlinkConfig) -> float:
+    if config.stale_after_s is not None:
+        return float(config.stale_after_s)
+    return 1.5 if config.clock == "companion" else max(5.0, config.link_timeout_s)
 
 
 def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float]:
@@ -1053,7 +1069,7 @@ class MavlinkAutopilot:
 
         ``in_air``/``landed`` come from ``EXTENDED_SYS_STATE`` while it is fresh, else
         from the HEARTBEAT's armed flag (armed = in the air)."""
-        limit = self.config.stale_after_s
+        limit = self.config.stale_limit_s
         with self._lock:
             now = self._monotonic()
             hb_age = self._age_s("HEARTBEAT", now)
