@@ -15,10 +15,12 @@ import math
 from dataclasses import dataclass, field
 
 __all__ = [
+    "STATUS_FIELDS",
     "Attitude",
     "MarkerPose",
     "PoseEstimate",
     "RelativePose",
+    "VehicleStatus",
     "VelocitySetpoint",
 ]
 
@@ -144,3 +146,50 @@ class VelocitySetpoint:
     @classmethod
     def zero(cls, t_s: float) -> VelocitySetpoint:
         return cls(t_s=t_s, vx_m_s=0.0, vy_m_s=0.0, vz_m_s=0.0, wz_rad_s=0.0)
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the autopilot reports about the vehicle, at time ``t_s``.
+
+    armed, in_air, landed : flight state (landed = on a surface, motors idle or off).
+    guided : the autopilot is in the mode that accepts perch's set-points
+        (ArduPilot GUIDED, PX4 OFFBOARD); False when a pilot took over.
+    velocity_s : (vx_m_s, vy_m_s, vz_m_s) velocity in the stabilized frame (FLU),
+        as the autopilot estimates it; None if unknown.
+    yaw_rate_rad_s : yaw rate, positive counter-clockwise seen from above.
+    altitude_m : height above the take-off point (the autopilot's own estimate,
+        not the height above the robot), None if unknown.
+    attitude : the latest roll/pitch (FLU, see :class:`perch.messages.Attitude`).
+    ages_s : how old each field's data is, by field name (``"armed"``, ``"in_air"``,
+        ``"landed"``, ``"guided"``, ``"velocity_s"``, ``"yaw_rate_rad_s"``,
+        ``"altitude_m"``, ``"attitude"``): seconds since the message it comes from
+        arrived (``math.inf`` for a field never received). A field older than the
+        adapter's limit is reported as missing (None) and its age kept here, so
+        "missing" and "stale" can be told apart (``docs/mavlink.md``, Freshness).
+        Empty (the default) when the source does not say: then every field is as
+        current as ``t_s``. Read it with :meth:`age_s`.
+    """
+
+    t_s: float
+    armed: bool
+    in_air: bool
+    landed: bool
+    guided: bool
+    velocity_s: tuple[float, float, float] | None
+    yaw_rate_rad_s: float | None
+    altitude_m: float | None
+    attitude: Attitude | None
+    ages_s: dict[str, float] = field(default_factory=dict, hash=False)
+
+    def age_s(self, name: str) -> float:
+        """The age (s) of field ``name``'s data; 0.0 when the source gave no ages."""
+        if name not in STATUS_FIELDS:
+            raise ValueError(f"VehicleStatus has no field {name!r}; fields with an age: "
+                             f"{', '.join(STATUS_FIELDS)}")
+        return self.ages_s.get(name, 0.0)
+
+
+#: The :class:`VehicleStatus` fields that carry an age in ``VehicleStatus.ages_s``.
+STATUS_FIELDS: tuple[str, ...] = ("armed", "in_air", "landed", "guided", "velocity_s",
+                                  "yaw_rate_rad_s", "altitude_m", "attitude")

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from perch.autopilot.base import VehicleStatus
-from perch.messages import Attitude, PoseEstimate, RelativePose
+from perch.messages import Attitude, PoseEstimate, RelativePose, VehicleStatus
 from perch.mission import (
     Action,
     ControllerOutput,

@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from perch.autopilot.sim import SimAutopilot
 from perch.camera import CameraModel
 from perch.cli import main as cli_main
 from perch.flight import FlightEvent, FlightLoop
@@ -18,6 +17,7 @@ from perch.logs import TOPICS, FlightLogReader
 from perch.messages import PoseEstimate, VelocitySetpoint
 from perch.mission import Action, ControllerOutput, HighLevelController, Mode, SetMode, TakeOff
 from perch.pattern import PAPER_PATTERN
+from perch.sim.autopilot import SimAutopilot
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot, RobotConfig

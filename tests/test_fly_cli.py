@@ -27,21 +27,21 @@ from perch.autopilot.mavlink import MavlinkAutopilot
 from perch.camera import CameraModel
 from perch.cli import main as cli_main
 from perch.control import ControlConfig
-from perch.flight.loopback import LOOPBACK_CONFIG
 from perch.flight.onboard import OnboardConfig, OnboardLoop, ScheduledCommand, load_commands
 from perch.flight.record import FlightRecorder
 from perch.logs import TOPICS, FlightLogReader, FlightLogWriter
 from perch.messages import RelativePose
 from perch.mission import GoTo, HighLevelController, Land, Mode, SetMode
 from perch.pattern import PAPER_PATTERN
+from perch.sim.loopback import LOOPBACK_CONFIG
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot, RobotConfig
 from perch.sim.runner import _T_w_b, _T_w_p
+from perch.sim.source import SimulatedSource
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
-from perch.sources import SimulatedSource
 from perch.vision import PoseEstimator
 
 COMMANDS = """

@@ -18,10 +18,9 @@ import numpy as np
 import pytest
 from starlette.websockets import WebSocketDisconnect
 
-from perch.autopilot.base import VehicleStatus
 from perch.groundstation import CommandError, ControllerSession, parse_command
 from perch.groundstation.server import MAX_MESSAGE_BYTES, STATIC_DIR, create_app, generate_token
-from perch.messages import Attitude, RelativePose
+from perch.messages import Attitude, RelativePose, VehicleStatus
 from perch.mission import GoTo, HighLevelController, Land, Mode, SetMode, TakeOff, Teleop
 from perch.sim.scenario import load_scenario
 

@@ -10,10 +10,9 @@ import warnings
 
 import pytest
 
-from perch.autopilot.base import VehicleStatus
 from perch.groundstation import ControllerSession
 from perch.groundstation.server import create_app, generate_token
-from perch.messages import Attitude
+from perch.messages import Attitude, VehicleStatus
 from perch.mission import HighLevelController, Land, Teleop
 
 with warnings.catch_warnings():  # recent Starlette would rather have httpx2 than httpx

@@ -17,7 +17,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from perch.autopilot.base import STATUS_FIELDS
 from perch.autopilot.mavlink import (
     COUNTERS,
     ClockVerdict,
@@ -26,7 +25,8 @@ from perch.autopilot.mavlink import (
     _ClockSync,
     mavutil,
 )
-from perch.autopilot.sim import SimAutopilot
+from perch.messages import STATUS_FIELDS
+from perch.sim.autopilot import SimAutopilot
 
 mavlink: Any = mavutil.mavlink
 AP_SYS, AP_COMP = 1, 1

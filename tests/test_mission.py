@@ -17,14 +17,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from perch.autopilot.base import VehicleStatus
 from perch.geometry import (
     invert_transform,
     relative_pose_from_transform,
     transform_from_relative_pose,
     wrap_angle,
 )
-from perch.messages import Attitude, PoseEstimate, RelativePose
+from perch.messages import Attitude, PoseEstimate, RelativePose, VehicleStatus
 from perch.mission import (
     AbortLanding,
     Action,

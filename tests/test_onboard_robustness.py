@@ -13,11 +13,10 @@ from typing import Any
 import numpy as np
 import pytest
 
-from perch.autopilot.base import VehicleStatus
 from perch.flight.onboard import OnboardConfig, OnboardLoop, ScheduledCommand
 from perch.flight.record import FlightRecorder
 from perch.logs import TOPICS, FlightLogReader, FlightLogWriter
-from perch.messages import Attitude, VelocitySetpoint
+from perch.messages import Attitude, VehicleStatus, VelocitySetpoint
 from perch.mission import Action, ControllerOutput, Land, Mode, TakeOff
 from perch.mission.commands import Command, CommandResult
 from perch.sources import SourceError

@@ -8,7 +8,8 @@ import pytest
 from perch.messages import RelativePose
 from perch.mission import GoTo, MissionConfig, TakeOff
 from perch.mission.commands import MAX_SCHEDULED_COMMANDS, limit_reason
-from perch.sim.scenario import ScenarioError, load_scenario, parse_command, scenario_from_dict
+from perch.mission.parse import CommandFormError, parse_command
+from perch.sim.scenario import ScenarioError, load_scenario, scenario_from_dict
 
 
 def _scenario(**extra):
@@ -43,7 +44,7 @@ def test_commands_are_checked_against_the_mission_limits_at_load():
     assert s.timeline[0].command == TakeOff(300.0)
     # without limits (the ground station's form check) only the form is checked
     assert parse_command("c", {"type": "takeoff", "height_m": 300}) == TakeOff(300.0)
-    with pytest.raises(ScenarioError, match="c: take off to 300 m: height_m"):
+    with pytest.raises(CommandFormError, match="c: take off to 300 m: height_m"):
         parse_command("c", {"type": "takeoff", "height_m": 300}, MissionConfig())
 
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from perch.autopilot.base import Autopilot, AutopilotError
-from perch.autopilot.sim import SimAutopilot, interpolate_attitude
 from perch.cli import main as cli_main
 from perch.messages import Attitude, RelativePose, VelocitySetpoint
 from perch.mission.commands import GoTo
+from perch.sim.autopilot import SimAutopilot, interpolate_attitude
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.outputs import CameraVideo, annotate_frame, write_outputs
 from perch.sim.robot import Robot, RobotConfig, segments_from_dicts

@@ -21,7 +21,8 @@ import yaml
 
 from perch.autopilot.mavlink import LocalPose, MavlinkAutopilot, mavlink
 from perch.cli import main as cli_main
-from perch.flight.external import (
+from perch.logs import TOPICS, FlightLogReader
+from perch.sim.external import (
     EXTERNAL_MAVLINK_CONFIG,
     ExternalConfig,
     ExternalVehicleError,
@@ -30,7 +31,6 @@ from perch.flight.external import (
     wait_until_armable,
     world_pose,
 )
-from perch.logs import TOPICS, FlightLogReader
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import Multirotor, MultirotorConfig
 from perch.sim.robot import Robot, RobotConfig

@@ -16,13 +16,13 @@ import pytest
 from perch.camera import CameraModel
 from perch.geometry import transform_from
 from perch.sim.render import Renderer
+from perch.sim.source import SimulatedSource
 from perch.sources import (
     CorruptFrameError,
     FolderSource,
     Frame,
     FrameSource,
     OpenCVSource,
-    SimulatedSource,
     SourceBase,
     SourceError,
     SourceOpenError,

@@ -89,7 +89,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import AutopilotError
 from perch.autopilot.frames import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_BODY_NED,
@@ -112,7 +112,7 @@ from perch.autopilot.link import (
     open_link,
     parse_connection,
 )
-from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
+from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
 # variable when its dialect is loaded; it would switch to 2 itself on the first v2 frame).

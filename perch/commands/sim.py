@@ -6,7 +6,7 @@ shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
 ``docs/simulator.md``); ``--ground-station`` flies it in real time from the web
 ground station instead (``docs/groundstation.md``); ``--vehicle external --connect URL``
 lets an external MAVLink vehicle (ArduPilot SITL) fly it while perch simulates the robot
-and the camera (``docs/mavlink.md``, :mod:`perch.flight.external`). Exit status: 0 when the run
+and the camera (``docs/mavlink.md``, :mod:`perch.sim.external`). Exit status: 0 when the run
 completed (whatever its metrics), 2 for a bad scenario or option, or when the output folder
 already holds a run and ``--overwrite`` is not given (:mod:`perch.commands.outputs`), 130 or 143
 when Ctrl-C or SIGTERM stopped the run (its log and video are finished, ``interrupted.json``
@@ -186,7 +186,7 @@ def run(args: argparse.Namespace) -> int:
     with sigterm_as_interrupt():  # SIGTERM finishes the log and the video, as Ctrl-C does
         try:
             if args.vehicle == "external":
-                from perch.flight.external import run_external
+                from perch.sim.external import run_external
 
                 result = run_external(scenario, args.connect, seed, progress=not args.quiet,
                                       on_frame=on_frame, camera=camera, recorder=recorder,

@@ -11,7 +11,7 @@
 
 It knows nothing of where frames, estimates or the autopilot come from: the
 closed-loop simulator (:mod:`perch.sim.runner`, with a
-:class:`~perch.autopilot.sim.SimAutopilot` or a
+:class:`~perch.sim.autopilot.SimAutopilot` or a
 :class:`~perch.autopilot.mavlink.MavlinkAutopilot` on loopback) and ``perch fly``
 (a camera and a real vehicle) run this same code. Times are seconds on the
 autopilot adapter's clock (``Autopilot.time_s``): the capture times of frames,
@@ -50,8 +50,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import Autopilot, AutopilotError, VehicleStatus
-from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
+from perch.autopilot.base import Autopilot, AutopilotError
+from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 from perch.mission.types import Action, ControllerOutput
 from perch.vision import FrameResult, PoseEstimator
 

@@ -96,7 +96,7 @@ def load_commands(path: str | Path,
         - {at_s: 15, command: land}
 
     Commands have the scenario timeline's (and the ground station's) form
-    (:func:`perch.sim.scenario.parse_command`); times must not decrease. With
+    (:func:`perch.mission.parse.parse_command`); times must not decrease. With
     ``limits``, a command the controller would refuse in flight (a take-off to
     300 m) is refused here, naming its entry. The file is read as every perch
     config file is (:func:`perch.configfile.read_text`: UTF-8, at most
@@ -105,7 +105,7 @@ def load_commands(path: str | Path,
     """
     from perch.configfile import load_json, load_yaml, read_text
     from perch.mission.commands import MAX_SCHEDULED_COMMANDS
-    from perch.sim.scenario import ScenarioError, parse_command
+    from perch.mission.parse import CommandFormError, parse_command
 
     p = Path(path)
     try:
@@ -141,7 +141,7 @@ def load_commands(path: str | Path,
                                     f"{out[-1].at_s}")
         try:
             command = parse_command(f"{where}.command", entry["command"], limits)
-        except ScenarioError as exc:
+        except CommandFormError as exc:
             raise CommandsFileError(str(exc)) from None
         out.append(ScheduledCommand(float(at), command))
     return tuple(out)

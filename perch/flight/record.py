@@ -34,9 +34,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import VehicleStatus
 from perch.logs import FlightLogError, FlightLogWriter
-from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
+from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 from perch.mission.types import ControllerOutput
 
 __all__ = ["FlightRecorder"]

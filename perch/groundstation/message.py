@@ -128,8 +128,8 @@ def parse_command(data: Any) -> Command:
     ``abort_landing``. Only the form is checked here (types, finite numbers, no
     unknown key); the controller checks the limits. Raises :class:`CommandError`.
     """
-    from perch.sim.scenario import ScenarioError
-    from perch.sim.scenario import parse_command as parse
+    from perch.mission.parse import CommandFormError
+    from perch.mission.parse import parse_command as parse
 
     if not isinstance(data, Mapping):
         raise CommandError(f"command: expected a JSON object with 'type', got {data!r}")
@@ -138,7 +138,7 @@ def parse_command(data: Any) -> Command:
     try:
         return parse("command", data)
     # RelativePose refuses NaN with a ValueError; an int past a float's range overflows
-    except (ScenarioError, ValueError, OverflowError) as exc:
+    except (CommandFormError, ValueError, OverflowError) as exc:
         raise CommandError(str(exc)) from None
 
 

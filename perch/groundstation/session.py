@@ -46,9 +46,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import VehicleStatus
 from perch.groundstation.message import CommandError, parse_command
-from perch.messages import PoseEstimate
+from perch.messages import PoseEstimate, VehicleStatus
 from perch.mission.commands import Command, CommandResult, Teleop
 from perch.mission.controller import HighLevelController
 from perch.mission.types import Action, ControllerOutput
@@ -73,7 +72,7 @@ _ZERO_TELEOP = Teleop(0.0, 0.0, 0.0, 0.0)
 
 def describe(command: Command) -> str:
     """Short human text of a command (``land``, ``go to (0, 0.5, 3 m, 90 deg)``)."""
-    from perch.sim.scenario import describe_command
+    from perch.mission.parse import describe_command
 
     return describe_command(command)
 

@@ -121,10 +121,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perch.autopilot.base import VehicleStatus
 from perch.control import ControlConfig, GeneratorOutput, GeneratorStatus, SetpointGenerator
 from perch.geometry import wrap_angle
-from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
+from perch.messages import PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
 from perch.mission.commands import (
     AbortLanding,
     Command,

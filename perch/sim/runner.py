@@ -13,12 +13,12 @@ companion computer and the high-level controller:
   reaches the controller ``estimator.delay_s`` after processing started and
   carries its image's capture time. The attitude paired with an image is the
   autopilot's, interpolated at the capture time from the stream as it arrived
-  (:meth:`perch.autopilot.sim.SimAutopilot.attitude_at`); without one the frame
+  (:meth:`perch.sim.autopilot.SimAutopilot.attitude_at`); without one the frame
   gives no estimate.
 - **Controller**: :class:`perch.mission.controller.HighLevelController` steps at
   its control rate with the estimates that arrived since its last step and the
-  :class:`~perch.autopilot.base.VehicleStatus`; its action goes to the
-  :class:`~perch.autopilot.sim.SimAutopilot`. The scenario's timeline sends it
+  :class:`~perch.messages.VehicleStatus`; its action goes to the
+  :class:`~perch.sim.autopilot.SimAutopilot`. The scenario's timeline sends it
   commands, as a ground station would. Nothing of the world frame reaches it.
   The pairing of frames with the attitude, the controller step and the
   application of its action are :class:`perch.flight.loop.FlightLoop`'s, the
@@ -43,18 +43,18 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import Autopilot, VehicleStatus
-from perch.autopilot.sim import SimAutopilot
+from perch.autopilot.base import Autopilot
 from perch.camera import CameraModel
 from perch.flight.loop import FlightEvent, FlightLoop
 from perch.flight.record import FlightRecorder
 from perch.geometry import invert_transform, wrap_angle
-from perch.messages import Attitude, PoseEstimate, RelativePose, VelocitySetpoint
+from perch.messages import Attitude, PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
 from perch.mission.commands import Command, GoTo, Land, TakeOff
 from perch.mission.controller import HighLevelController
 from perch.mission.types import Action as ControllerAction
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
+from perch.sim.autopilot import SimAutopilot
 from perch.sim.ground import default_ground
 from perch.sim.multirotor import FlightMode
 from perch.sim.render import Renderer
@@ -71,7 +71,7 @@ from perch.sim.world import World
 from perch.vision import EstimatorConfig, FrameResult, PoseEstimator
 
 if TYPE_CHECKING:
-    from perch.flight.loopback import MavlinkLoopback
+    from perch.sim.loopback import MavlinkLoopback
 
 __all__ = [
     "AUTOPILOTS",
@@ -397,11 +397,11 @@ class _Loop:
         #: The simulator's own adapter (what the flight loop commands with ``autopilot="sim"``).
         self.autopilot = SimAutopilot(self.world)
         #: ``autopilot="mavlink"``: the world behind a MAVLink endpoint, perch's MAVLink
-        #: adapter connected to it on loopback, stepped in lockstep (perch.flight.loopback).
+        #: adapter connected to it on loopback, stepped in lockstep (perch.sim.loopback).
         self.link: MavlinkLoopback | None = None
         flight_autopilot: Autopilot = self.autopilot
         if autopilot == "mavlink":
-            from perch.flight.loopback import MavlinkLoopback
+            from perch.sim.loopback import MavlinkLoopback
 
             self.link = MavlinkLoopback(self.world)
             flight_autopilot = self.link.autopilot
@@ -463,7 +463,7 @@ class _Loop:
     # -- events ------------------------------------------------------------------------------------
 
     def now_s(self) -> float:
-        """The loop's time now (the world's; perch.flight.external: the vehicle's)."""
+        """The loop's time now (the world's; perch.sim.external: the vehicle's)."""
         return self.world.t_s
 
     def climbed(self) -> bool:
@@ -896,7 +896,7 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
     autopilot : ``"sim"`` (the simulator's adapter, deterministic) or ``"mavlink"``: the
         vehicle behind a MAVLink endpoint that behaves like ArduCopter, perch's MAVLink
         adapter talking to it over UDP on loopback, in lockstep
-        (:class:`perch.flight.loopback.MavlinkLoopback`; same outcome, not bit for bit).
+        (:class:`perch.sim.loopback.MavlinkLoopback`; same outcome, not bit for bit).
     """
     seed = scenario.seed if seed is None else int(seed)
     if seed < 0:

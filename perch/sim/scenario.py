@@ -61,23 +61,16 @@ from typing import Any
 
 import yaml
 
+from perch.checks import angle_rad, finite_number, keys
 from perch.configfile import load_yaml, read_text
 from perch.control.config import ControlConfig, ControlConfigError
-from perch.messages import RelativePose
+from perch.errors import ConfigError
 from perch.mission.commands import (
     MAX_SCHEDULED_COMMANDS,
-    AbortLanding,
     Command,
-    GoTo,
-    Hold,
-    Land,
-    Mode,
-    SetMode,
-    TakeOff,
-    Teleop,
-    limit_reason,
 )
 from perch.mission.config import MissionConfig, MissionConfigError
+from perch.mission.parse import CommandFormError, describe_command, parse_command
 from perch.sim.multirotor import MultirotorConfig, MultirotorConfigError
 from perch.sim.robot import (
     RobotConfig,
@@ -113,7 +106,7 @@ SHIPPED_DIR = ("data", "scenarios")
 _SUFFIXES = (".yaml", ".yml", ".toml")
 
 
-class ScenarioError(ValueError):
+class ScenarioError(ConfigError):
     """A scenario file or entry is invalid; the message names the file and the entry."""
 
 
@@ -282,24 +275,12 @@ class Scenario:
 
 def _keys(where: str, data: Any, allowed: Sequence[str], required: Sequence[str] = ()
           ) -> Mapping[str, Any]:
-    if not isinstance(data, Mapping):
-        raise ScenarioError(f"{where}: expected a mapping, got {data!r}")
-    unknown = sorted(set(data) - set(allowed))
-    if unknown:
-        raise ScenarioError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(allowed)}")
-    missing = [k for k in required if k not in data]
-    if missing:
-        raise ScenarioError(f"{where}: missing {missing}")
-    return data
+    return keys(where, data, allowed, required, ScenarioError)
 
 
 def _number(where: str, value: Any, *, minimum: float | None = None, strict: bool = False
             ) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise ScenarioError(f"{where} must be a finite number, got {value!r}")
-    if minimum is not None and (value < minimum or (strict and value <= minimum)):
-        raise ScenarioError(f"{where} must be {'>' if strict else '>='} {minimum}, got {value!r}")
-    return float(value)
+    return finite_number(where, value, ScenarioError, minimum=minimum, strict=strict)
 
 
 def _bool(where: str, value: Any) -> bool:
@@ -311,105 +292,7 @@ def _bool(where: str, value: Any) -> bool:
 def _angle(where: str, data: Mapping[str, Any], base: str, default: float | None = 0.0
            ) -> float:
     """``<base>_rad`` or ``<base>_deg`` (not both) as radians."""
-    rad, deg = f"{base}_rad", f"{base}_deg"
-    if rad in data and deg in data:
-        raise ScenarioError(f"{where}: give {rad} or {deg}, not both")
-    if rad in data:
-        return _number(f"{where}.{rad}", data[rad])
-    if deg in data:
-        return math.radians(_number(f"{where}.{deg}", data[deg]))
-    if default is None:
-        raise ScenarioError(f"{where}: missing {rad} (or {deg})")
-    return default
-
-
-# --------------------------------------------------------------------------- commands
-
-_COMMAND_FIELDS: dict[str, tuple[str, ...]] = {
-    "takeoff": ("height_m",),
-    "set_mode": ("mode",),
-    "goto": ("x_m", "y_m", "z_m", "yaw_rad", "yaw_deg"),
-    "land": (),
-    "hold": (),
-    "abort_landing": (),
-    "teleop": ("vx_m_s", "vy_m_s", "vz_m_s", "wz_rad_s"),
-}
-
-
-def parse_command(where: str, data: Any, limits: MissionConfig | None = None) -> Command:
-    """A high-level controller command from ``"land"`` or ``{type: goto, x_m: ...}``.
-
-    Types: ``takeoff`` (height_m), ``set_mode`` (mode: autonomous | teleoperated),
-    ``goto`` (x_m, y_m, z_m, yaw_rad or yaw_deg; pattern frame, z = height),
-    ``land``, ``hold``, ``abort_landing``, ``teleop`` (vx_m_s, vy_m_s, vz_m_s,
-    wz_rad_s; stabilized frame FLU). With ``limits`` (the mission config the
-    controller will fly), a command it would refuse by its limits
-    (:func:`perch.mission.commands.limit_reason`: take-off height, GoTo
-    set-point) is refused here, naming ``where``; without, only the form is
-    checked and the controller refuses it when it is sent.
-    """
-    command = _parse_command(where, data)
-    if limits is not None:
-        reason = limit_reason(command, limits)
-        if reason is not None:
-            raise ScenarioError(f"{where}: {describe_command(command)}: {reason}")
-    return command
-
-
-def _parse_command(where: str, data: Any) -> Command:
-    if isinstance(data, str):
-        data = {"type": data}
-    if not isinstance(data, Mapping) or "type" not in data:
-        raise ScenarioError(f"{where}: expected a command name or a mapping with 'type' "
-                            f"({', '.join(_COMMAND_FIELDS)}), got {data!r}")
-    kind = data["type"]
-    if kind not in _COMMAND_FIELDS:
-        raise ScenarioError(f"{where}.type: unknown command {kind!r}; "
-                            f"known: {', '.join(_COMMAND_FIELDS)}")
-    where = f"{where} ({kind})"
-    _keys(where, data, ("type", *_COMMAND_FIELDS[kind]))
-    if kind == "takeoff":
-        _keys(where, data, ("type", "height_m"), ("height_m",))
-        return TakeOff(_number(f"{where}.height_m", data["height_m"], minimum=0.0, strict=True))
-    if kind == "set_mode":
-        _keys(where, data, ("type", "mode"), ("mode",))
-        try:
-            return SetMode(Mode(data["mode"]))
-        except ValueError:
-            raise ScenarioError(f"{where}.mode: unknown mode {data['mode']!r}; known: "
-                                f"{', '.join(m.value for m in Mode)}") from None
-    if kind == "goto":
-        _keys(where, data, _COMMAND_FIELDS["goto"] + ("type",), ("x_m", "y_m", "z_m"))
-        return GoTo(RelativePose(
-            x_m=_number(f"{where}.x_m", data["x_m"]),
-            y_m=_number(f"{where}.y_m", data["y_m"]),
-            z_m=_number(f"{where}.z_m", data["z_m"]),
-            yaw_rad=_angle(where, data, "yaw"),
-        ))
-    if kind == "teleop":
-        _keys(where, data, ("type", *_COMMAND_FIELDS["teleop"]), _COMMAND_FIELDS["teleop"])
-        return Teleop(*(_number(f"{where}.{k}", data[k]) for k in _COMMAND_FIELDS["teleop"]))
-    if kind == "land":
-        return Land()
-    if kind == "hold":
-        return Hold()
-    return AbortLanding()
-
-
-def describe_command(command: Command) -> str:
-    """Short human text of a command (for logs and the figure)."""
-    if isinstance(command, TakeOff):
-        return f"take off to {command.height_m:g} m"
-    if isinstance(command, SetMode):
-        return f"mode {command.mode.value}"
-    if isinstance(command, GoTo):
-        s = command.setpoint
-        return (f"go to ({s.x_m:g}, {s.y_m:g}, {s.z_m:g} m, "
-                f"{math.degrees(s.yaw_rad):g} deg)")
-    if isinstance(command, Teleop):
-        return (f"teleop ({command.vx_m_s:g}, {command.vy_m_s:g}, {command.vz_m_s:g}, "
-                f"{command.wz_rad_s:g})")
-    return {Land: "land", Hold: "hold", AbortLanding: "abort landing"}[type(command)]
+    return angle_rad(where, data, base, ScenarioError, default)
 
 
 # --------------------------------------------------------------------------- sections
@@ -446,8 +329,11 @@ def _timeline(data: Any, mission: MissionConfig) -> tuple[TimelineEntry, ...]:
         _keys(where, item, ("label", "at_s", "when", "delay_s", "command", "action", "retry_s"))
         if "command" in item and "action" in item:
             raise ScenarioError(f"{where}: give a command or an action, not both")
-        command = parse_command(f"{where}.command", item["command"], mission) \
-            if "command" in item else None
+        try:
+            command = parse_command(f"{where}.command", item["command"], mission) \
+                if "command" in item else None
+        except CommandFormError as exc:
+            raise ScenarioError(str(exc)) from None
         action = None
         if "action" in item:
             try:

@@ -1,4 +1,5 @@
-"""Camera sources: devices, video files, streams, folders of images, the simulator.
+"""Camera sources: devices, video files, streams, folders of images (the simulated camera
+is :class:`perch.sim.source.SimulatedSource`).
 
 Every source follows :class:`FrameSource`: a context manager whose
 ``read(timeout_s)`` returns the next :class:`Frame` (image, capture time,
@@ -27,7 +28,6 @@ from perch.sources.base import (
 from perch.sources.folder import FolderSource, load_timestamps
 from perch.sources.opencv import CaptureSpec, OpenCVSource, parse_spec
 from perch.sources.redact import REDACTED, redact_credentials
-from perch.sources.simulated import PoseCallback, SimulatedSource
 
 __all__ = [
     "REDACTED",
@@ -38,8 +38,6 @@ __all__ = [
     "Frame",
     "FrameSource",
     "OpenCVSource",
-    "PoseCallback",
-    "SimulatedSource",
     "SourceBase",
     "SourceError",
     "SourceOpenError",

@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import (
     AutopilotEvent,
     CommandRefused,
@@ -85,7 +85,7 @@ from perch.camera import CameraModel
 from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
 from perch.geometry import wrap_angle
-from perch.messages import RelativePose
+from perch.messages import RelativePose, VehicleStatus
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.robot import Robot

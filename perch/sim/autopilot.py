@@ -25,8 +25,8 @@ import bisect
 import math
 from collections import deque
 
-from perch.autopilot.base import STATUS_FIELDS, AutopilotError, VehicleStatus
-from perch.messages import Attitude, VelocitySetpoint
+from perch.autopilot.base import AutopilotError
+from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
 from perch.sim.world import World
 
