@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from perch.errors import PerchError
 from perch.geometry import R_B_C_DOWNWARD, check_transform, transform_from
 
 __all__ = ["DISTORTION_MAX_ABS", "FOCAL_MAX_IMAGE_SIZES", "CameraError", "CameraModel",
@@ -33,7 +34,7 @@ FOCAL_MAX_IMAGE_SIZES = 100.0
 DISTORTION_MAX_ABS = 1e3
 
 
-class CameraError(ValueError):
+class CameraError(PerchError, ValueError):
     """A camera description or calibration file is invalid."""
 
 

@@ -15,8 +15,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from perch import __version__
+from perch.errors import PerchError
 
-__all__ = ["COMMANDS", "PerchParser", "build_parser", "main", "port"]
+__all__ = ["COMMANDS", "PerchParser", "build_parser", "main", "one_line", "port"]
 
 #: Subcommand modules under perch.commands, in the order ``perch --help`` lists them.
 COMMANDS = ("sim", "fly", "pattern", "estimate", "profile", "replay", "campaign", "experiment",
@@ -43,6 +44,12 @@ class PerchParser(argparse.ArgumentParser):
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self.register("type", "port", port)
+
+
+def one_line(exc: BaseException) -> str:
+    """An error's message on one line (its lines joined by "; "), for ``perch <cmd>: ...``."""
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return "; ".join(lines) or type(exc).__name__
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -72,6 +79,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args))
+    except PerchError as exc:
+        # the one catch-all for perch's own errors (a command may handle its own first)
+        print(f"perch {args.command}: {one_line(exc)}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("perch: interrupted", file=sys.stderr)
         return 130

@@ -23,13 +23,23 @@ from __future__ import annotations
 import json
 import re
 import tomllib
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import yaml
 
-__all__ = ["MAX_CONFIG_BYTES", "DuplicateKeyError", "load_json", "load_yaml",
-           "read_config_mapping", "read_text"]
+from perch.errors import ConfigError
+
+__all__ = [
+    "MAX_CONFIG_BYTES",
+    "DuplicateKeyError",
+    "load_config",
+    "load_json",
+    "load_yaml",
+    "read_config_mapping",
+    "read_text",
+]
 
 #: Largest config, scenario, pattern or commands file read (bytes): text a person
 #: writes (the shipped scenarios are under 3 kB; 1 MiB holds ~14 000 scheduled
@@ -43,7 +53,7 @@ MAX_CONFIG_BYTES = 1 << 20
 _EXPONENT_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$")
 
 
-class DuplicateKeyError(yaml.YAMLError, ValueError):
+class DuplicateKeyError(ConfigError, yaml.YAMLError):
     """A mapping in a config file gives the same key twice; the message names it."""
 
 
@@ -145,3 +155,25 @@ def read_config_mapping(path: str | Path, error: type[ValueError]) -> dict[str, 
     if not isinstance(data, dict):
         raise error(f"{p}: expected a mapping at the top level, got {type(data).__name__}")
     return data
+
+
+_Config = TypeVar("_Config")
+
+
+def load_config(path: str | Path, from_dict: Callable[[dict[str, Any]], _Config],
+                error: type[ValueError]) -> _Config:
+    """A config object from a ``.yaml``/``.yml``, ``.toml`` or ``.json`` file: its top-level
+    mapping (:func:`read_config_mapping`) given to ``from_dict`` (e.g.
+    ``ControlConfig.from_dict``), which raises ``error`` on an unknown key or an
+    impossible value.
+
+    Raises ``error`` naming the file (``"<path>: <what from_dict said>"``) on a parse
+    error, an unknown extension or key, or an impossible value; ``OSError`` if the file
+    cannot be read.
+    """
+    p = Path(path)
+    data = read_config_mapping(p, error)
+    try:
+        return from_dict(data)
+    except error as exc:
+        raise error(f"{p}: {exc}") from exc

@@ -46,6 +46,7 @@ import yaml
 from numpy.typing import NDArray
 
 from perch.configfile import load_json, load_yaml, read_text
+from perch.errors import PerchError
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -66,7 +67,7 @@ __all__ = [
 ]
 
 
-class PatternError(ValueError):
+class PatternError(PerchError, ValueError):
     """A pattern description is invalid; the message names the offending entry."""
 
 

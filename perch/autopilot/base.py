@@ -5,12 +5,13 @@ from __future__ import annotations
 
 from typing import Protocol, runtime_checkable
 
+from perch.errors import PerchError
 from perch.messages import Attitude, VehicleStatus, VelocitySetpoint
 
 __all__ = ["Autopilot", "AutopilotError"]
 
 
-class AutopilotError(RuntimeError):
+class AutopilotError(PerchError, RuntimeError):
     """The autopilot refused a command or the link to it failed."""
 
 

@@ -38,6 +38,7 @@ from types import FrameType
 from typing import Any
 
 from perch.autopilot.base import AutopilotError
+from perch.errors import PerchError
 
 __all__ = ["EXIT_FAILED", "EXIT_REFUSED", "FlyError", "register", "run"]
 
@@ -46,7 +47,7 @@ EXIT_FAILED = 1
 EXIT_REFUSED = 2
 
 
-class FlyError(ValueError):
+class FlyError(PerchError, ValueError):
     """``perch fly`` cannot start; the message says what is missing or wrong."""
 
 

@@ -28,10 +28,12 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from perch.errors import PerchError
+
 __all__ = ["OutputError", "PreparedFolder", "prepare_output_files", "prepare_output_folder"]
 
 
-class OutputError(ValueError):
+class OutputError(PerchError, ValueError):
     """An output place perch may not or cannot write; the message names it."""
 
 

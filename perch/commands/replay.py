@@ -37,6 +37,7 @@ from typing import Any, Literal, cast
 import numpy as np
 
 from perch.camera import CameraError, CameraModel, load_camera
+from perch.errors import PerchError
 from perch.geometry import (
     invert_transform,
     relative_pose_from_transform,
@@ -54,7 +55,7 @@ __all__ = ["Comparison", "FrameFailure", "ReplayError", "ReplayReport", "format_
            "register", "replay", "run"]
 
 
-class ReplayError(ValueError):
+class ReplayError(PerchError, ValueError):
     """The log cannot be replayed (no frames, no camera model, mismatched sizes)."""
 
 

@@ -33,7 +33,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.configfile import read_config_mapping
+from perch.configfile import load_config
+from perch.errors import ConfigError
 
 __all__ = [
     "AXES",
@@ -55,7 +56,7 @@ AXES: tuple[str, str, str, str] = ("x", "y", "z", "yaw")
 PAPER_LOOP_RATE_HZ: float = 14.0
 
 
-class ControlConfigError(ValueError):
+class ControlConfigError(ConfigError):
     """An impossible or unknown control parameter; the message names the field."""
 
 
@@ -328,9 +329,4 @@ def load_control_config(path: str | Path) -> ControlConfig:
     Raises :class:`ControlConfigError` (naming the file) on a parse error, an
     unknown extension or key, or an impossible value; ``OSError`` if unreadable.
     """
-    p = Path(path)
-    data = read_config_mapping(p, ControlConfigError)
-    try:
-        return ControlConfig.from_dict(data)
-    except ControlConfigError as exc:
-        raise ControlConfigError(f"{p}: {exc}") from exc
+    return load_config(path, ControlConfig.from_dict, ControlConfigError)

@@ -43,6 +43,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
+from perch.errors import ConfigError
 from perch.sim.scenario import SHIPPED_DIR, Scenario, ScenarioError, scenario_from_dict
 
 __all__ = [
@@ -74,7 +75,7 @@ REPORT_NAMES = ("report.json", "summary.md", "trials.csv", "trials.jsonl", "touc
 _SUFFIXES = (".yaml", ".yml", ".toml")
 
 
-class CampaignError(ValueError):
+class CampaignError(ConfigError):
     """An invalid campaign setting; the message names the field and the value."""
 
 

@@ -48,6 +48,7 @@ import yaml
 from numpy.typing import NDArray
 
 from perch.autopilot.base import Autopilot, AutopilotError
+from perch.errors import ConfigError
 from perch.flight.loop import ControllerLike, FlightEvent, FlightLoop, FrameEstimate
 from perch.flight.record import FlightRecorder
 from perch.messages import PoseEstimate
@@ -74,7 +75,7 @@ __all__ = ["ON_EXIT", "CommandsFileError", "OnboardConfig", "OnboardLoop", "Sche
 ON_EXIT = ("hold", "loiter", "land")
 
 
-class CommandsFileError(ValueError):
+class CommandsFileError(ConfigError):
     """A commands file cannot be read; the message names the file and the entry."""
 
 

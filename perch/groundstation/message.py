@@ -17,6 +17,7 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from perch.errors import PerchError
 from perch.mission.commands import Command
 
 __all__ = [
@@ -36,11 +37,11 @@ MAX_MESSAGE_BYTES = 4096
 MAX_NESTING = 8
 
 
-class MessageError(ValueError):
+class MessageError(PerchError, ValueError):
     """A message the ground station does not read (too large, not UTF-8, not JSON, too deep)."""
 
 
-class CommandError(ValueError):
+class CommandError(PerchError, ValueError):
     """A ground station message is not a valid command; the text says what is wrong."""
 
 

@@ -24,7 +24,8 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from perch.configfile import read_config_mapping
+from perch.configfile import load_config
+from perch.errors import ConfigError
 
 __all__ = [
     "Failsafe",
@@ -35,7 +36,7 @@ __all__ = [
 ]
 
 
-class MissionConfigError(ValueError):
+class MissionConfigError(ConfigError):
     """An impossible or unknown mission parameter; the message names the field."""
 
 
@@ -304,9 +305,4 @@ def load_mission_config(path: str | Path) -> MissionConfig:
     Raises :class:`MissionConfigError` (naming the file) on a parse error, an
     unknown extension or key, or an impossible value; ``OSError`` if unreadable.
     """
-    p = Path(path)
-    data = read_config_mapping(p, MissionConfigError)
-    try:
-        return MissionConfig.from_dict(data)
-    except MissionConfigError as exc:
-        raise MissionConfigError(f"{p}: {exc}") from exc
+    return load_config(path, MissionConfig.from_dict, MissionConfigError)

@@ -27,6 +27,8 @@ import numpy as np
 import scipy.fft
 from numpy.typing import NDArray
 
+from perch.errors import ConfigError
+
 __all__ = [
     "GROUND_KINDS",
     "GroundError",
@@ -42,7 +44,7 @@ GroundKind = Literal["solar_farm", "grass"]
 GROUND_KINDS: tuple[str, ...] = ("solar_farm", "grass")
 
 
-class GroundError(ValueError):
+class GroundError(ConfigError):
     """A ground texture description is invalid; the message names the field."""
 
 

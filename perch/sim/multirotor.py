@@ -53,6 +53,7 @@ import yaml
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from perch.errors import ConfigError
 from perch.geometry import rotation_s_b, transform_from, wrap_angle
 from perch.messages import Attitude, VelocitySetpoint
 
@@ -80,7 +81,7 @@ _NON_NEGATIVE = frozenset({
 })
 
 
-class MultirotorConfigError(ValueError):
+class MultirotorConfigError(ConfigError):
     """An unknown, missing or impossible multirotor parameter; names the field and value."""
 
 

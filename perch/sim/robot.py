@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from perch.errors import ConfigError
 from perch.geometry import transform_from, wrap_angle
 
 __all__ = [
@@ -46,11 +47,11 @@ __all__ = [
 ]
 
 
-class RobotConfigError(ValueError):
+class RobotConfigError(ConfigError):
     """An unknown or impossible robot parameter; names the field and value."""
 
 
-class SegmentError(ValueError):
+class SegmentError(ConfigError):
     """An invalid motion segment; names the segment and the field."""
 
 

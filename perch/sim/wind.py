@@ -27,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
+from perch.errors import ConfigError
+
 __all__ = ["Gust", "Wind", "WindConfig", "WindConfigError"]
 
 _BLOCK = 4096
 
 
-class WindConfigError(ValueError):
+class WindConfigError(ConfigError):
     """An unknown or impossible wind parameter; names the field and value."""
 
 

@@ -41,6 +41,7 @@ from typing import Any, Literal, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.errors import PerchError
 from perch.sources.redact import redact_credentials
 
 __all__ = [
@@ -60,7 +61,7 @@ __all__ = [
 Clock = Literal["monotonic", "media", "sidecar", "sim"]
 
 
-class SourceError(RuntimeError):
+class SourceError(PerchError, RuntimeError):
     """A camera source failed; the message names the source (without credentials:
     every message goes through :func:`~perch.sources.redact.redact_credentials`)."""
 
