@@ -20,6 +20,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from perch.checks import is_number, whole_number
 from perch.errors import PerchError
 from perch.geometry import R_B_C_DOWNWARD, check_transform, transform_from
 
@@ -83,9 +84,7 @@ class CameraModel:
                               f"plausible lens (|coefficient| <= {DISTORTION_MAX_ABS:g})")
         for name in ("width_px", "height_px"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value <= 0:
-                raise CameraError(f"{name} must be a positive integer, got {value!r}")
-            object.__setattr__(self, name, int(value))
+            object.__setattr__(self, name, whole_number(name, value, CameraError, minimum=1))
         w, h = int(self.width_px), int(self.height_px)
         f_max = FOCAL_MAX_IMAGE_SIZES * max(w, h)
         for name, f in (("fx", K[0, 0]), ("fy", K[1, 1])):
@@ -191,7 +190,7 @@ _ROS_ONLY_KEYS = ("distortion_model", "camera_name", "rectification_matrix", "pr
 def _image_size(value: Any, name: str, path: Path) -> int:
     """An image width or height from a file: a whole number >= 1 (``848`` or, as
     ``cv2.FileStorage`` reads it, ``848.0``); bool, text and fractions refused."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+    if not is_number(value):
         raise CameraError(f"{path}: {name} must be an integer, got {value!r}")
     if not (math.isfinite(value) and float(value).is_integer() and value >= 1):
         raise CameraError(f"{path}: {name} must be an integer >= 1, got {value!r}")

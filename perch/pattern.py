@@ -45,6 +45,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
+from perch.checks import whole_number
 from perch.configfile import load_json, load_yaml, read_text
 from perch.errors import PerchError
 
@@ -469,8 +470,7 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
     (dictionary, each marker's id, side and centre, "print at 100 %").
     The page is rounded up to whole pixels at ``dpi``.
     """
-    if isinstance(dpi, bool) or not isinstance(dpi, int | np.integer) or not 10 <= dpi <= 2400:
-        raise ValueError(f"dpi must be an integer from 10 to 2400, got {dpi!r}")
+    whole_number("dpi", dpi, minimum=10, maximum=2400)
     if not (math.isfinite(margin_m) and 0.0 <= margin_m <= 1.0):
         raise ValueError(f"margin_m must be from 0 to 1 m, got {margin_m!r}")
     from matplotlib.figure import Figure

@@ -179,7 +179,7 @@ def test_shipped_scenarios_load_and_are_listed() -> None:
     ({"control": {"x": {"kp_per_s": -1}}}, r"control: .*kp_per_s"),
     ({"mission": {"land_dwell_s": 0}}, r"mission: land_dwell_s must be > 0"),
     ({"duration_s": math.nan}, "duration_s must be a finite number"),
-    ({"seed": -3}, "seed must be a non-negative integer"),
+    ({"seed": -3}, "seed must be an integer >= 0, got -3"),
 ])
 def test_scenario_errors_name_the_entry(change: dict[str, object], message: str) -> None:
     with pytest.raises(ScenarioError, match=message) as info:

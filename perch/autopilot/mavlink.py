@@ -112,6 +112,7 @@ from perch.autopilot.link import (
     open_link,
     parse_connection,
 )
+from perch.checks import positive, whole_number
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
@@ -367,23 +368,13 @@ class MavlinkConfig:
             raise ValueError(f"MavlinkConfig.clock must be 'companion' or 'vehicle', "
                              f"got {self.clock!r}")
         for name in ("source_system", "source_component"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
-                raise ValueError(f"MavlinkConfig.{name} must be an integer 1..255, "
-                                 f"got {value!r}")
-        if (isinstance(self.command_retries, bool) or not isinstance(self.command_retries, int)
-                or self.command_retries < 1):
-            raise ValueError(f"MavlinkConfig.command_retries must be an integer >= 1, "
-                             f"got {self.command_retries!r}")
+            whole_number(f"MavlinkConfig.{name}", getattr(self, name), minimum=1, maximum=255)
+        whole_number("MavlinkConfig.command_retries", self.command_retries, minimum=1)
         for name in ("connect_timeout_s", "link_timeout_s", "command_timeout_s",
                      "attitude_rate_hz", "position_rate_hz", "state_rate_hz",
                      "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
                      "px4_keepalive_s", "px4_takeoff_speed_m_s", "stale_after_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"MavlinkConfig.{name} must be a finite number > 0, "
-                                 f"got {value!r}")
+            positive(f"MavlinkConfig.{name}", getattr(self, name))
 
 
 def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float]:
@@ -1191,10 +1182,7 @@ class MavlinkAutopilot:
         """Take control (GUIDED/OFFBOARD), arm (retrying while the autopilot says it is not
         ready, up to ``arm_timeout_s``) and climb to ``height_m`` above the take-off point;
         returns at the height. Already flying: take control and return."""
-        if isinstance(height_m, bool) or not isinstance(height_m, int | float) or not (
-                math.isfinite(height_m) and height_m > 0):
-            raise AutopilotError(f"take-off height_m must be a finite number > 0, "
-                                 f"got {height_m!r}")
+        positive("take-off height_m", height_m, AutopilotError)
         if self.status().in_air:
             self.take_control()
             return

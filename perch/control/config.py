@@ -24,7 +24,6 @@ set-point per pose estimate), so they behave the same at any ``dt_s``.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -33,6 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.checks import finite_number, positive
 from perch.configfile import load_config
 from perch.errors import ConfigError
 
@@ -94,11 +94,7 @@ class AxisConfig:
         """Raise :class:`ControlConfigError` naming ``<axis>.<field>`` if impossible."""
         for f in fields(self):
             value = getattr(self, f.name)
-            name = f"{axis}.{f.name}"
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise ControlConfigError(f"{name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise ControlConfigError(f"{name} must be finite, got {value!r}")
+            finite_number(f"{axis}.{f.name}", value, ControlConfigError)
         for name in ("max_speed", "max_accel", "max_setpoint"):
             if getattr(self, name) <= 0.0:
                 raise ControlConfigError(
@@ -116,12 +112,7 @@ class AxisConfig:
 def _check_numbers(owner: str, obj: object) -> None:
     """Every field of the dataclass ``obj`` is a finite number (not a bool)."""
     for f in fields(obj):  # type: ignore[arg-type]
-        value = getattr(obj, f.name)
-        name = f"{owner}.{f.name}"
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ControlConfigError(f"{name} must be a number, got {value!r}")
-        if not math.isfinite(value):
-            raise ControlConfigError(f"{name} must be finite, got {value!r}")
+        finite_number(f"{owner}.{f.name}", getattr(obj, f.name), ControlConfigError)
 
 
 @dataclass(frozen=True)
@@ -253,10 +244,7 @@ class ControlConfig:
                 raise ControlConfigError(f"{axis} must be an AxisConfig, got {cfg!r}")
             cfg.check(axis)
         for name in ("dt_s", "estimate_timeout_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value) or value <= 0.0:
-                raise ControlConfigError(f"{name} must be a finite number > 0, got {value!r}")
+            positive(name, getattr(self, name), ControlConfigError)
         for name in ("latency_compensation", "target_feedforward"):
             if not isinstance(getattr(self, name), bool):
                 raise ControlConfigError(

@@ -43,6 +43,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
+from perch.checks import whole_number
 from perch.errors import ConfigError
 from perch.sim.scenario import SHIPPED_DIR, Scenario, ScenarioError, scenario_from_dict
 
@@ -189,11 +190,8 @@ class CampaignConfig:
     randomization: Randomization = field(default_factory=Randomization)
 
     def __post_init__(self) -> None:
-        if isinstance(self.trials, bool) or not isinstance(self.trials, int) or self.trials < 1:
-            raise CampaignError(f"CampaignConfig.trials must be an integer >= 1, "
-                                f"got {self.trials!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
-            raise CampaignError(f"CampaignConfig.seed must be an integer >= 0, got {self.seed!r}")
+        whole_number("CampaignConfig.trials", self.trials, CampaignError, minimum=1)
+        whole_number("CampaignConfig.seed", self.seed, CampaignError, minimum=0)
         if not (math.isfinite(self.max_error_m) and self.max_error_m > 0):
             raise CampaignError(f"CampaignConfig.max_error_m must be > 0, "
                                 f"got {self.max_error_m!r}")

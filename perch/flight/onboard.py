@@ -48,6 +48,7 @@ import yaml
 from numpy.typing import NDArray
 
 from perch.autopilot.base import Autopilot, AutopilotError
+from perch.checks import is_finite_number
 from perch.errors import ConfigError
 from perch.flight.loop import ControllerLike, FlightEvent, FlightLoop, FrameEstimate
 from perch.flight.record import FlightRecorder
@@ -134,8 +135,7 @@ def load_commands(path: str | Path,
             raise CommandsFileError(f"{where}: expected {{at_s: seconds, command: ...}}, "
                                     f"got {entry!r}")
         at = entry["at_s"]
-        if isinstance(at, bool) or not isinstance(at, int | float) or not (
-                math.isfinite(at) and at >= 0):
+        if not (is_finite_number(at) and at >= 0):
             raise CommandsFileError(f"{where}: at_s must be a number >= 0, got {at!r}")
         if out and at < out[-1].at_s:
             raise CommandsFileError(f"{where}: at_s {at} is before the previous entry's "

@@ -7,9 +7,9 @@ frame in the pattern frame, ``(x, y, height z, yaw)``, metres and radians.
 from __future__ import annotations
 
 import enum
-import math
 from dataclasses import dataclass
 
+from perch.checks import is_finite_number
 from perch.messages import RelativePose
 from perch.mission.config import MissionConfig
 
@@ -111,7 +111,7 @@ def limit_reason(command: Command, config: MissionConfig) -> str | None:
     cfg = config
     if isinstance(command, TakeOff):
         h = command.height_m
-        if isinstance(h, bool) or not isinstance(h, int | float) or not math.isfinite(h):
+        if not is_finite_number(h):
             return f"height_m must be a finite number, got {h!r}"
         if not cfg.min_height_m <= h <= cfg.max_height_m:
             return (f"height_m {h!r} outside [{cfg.min_height_m}, {cfg.max_height_m}] m "
@@ -121,8 +121,7 @@ def limit_reason(command: Command, config: MissionConfig) -> str | None:
         sp = command.setpoint
         values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
         for key, value in values.items():
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value):
+            if not is_finite_number(value):
                 return f"setpoint.{key} must be a finite number, got {value!r}"
         for key in ("x_m", "y_m"):
             if abs(values[key]) > cfg.max_xy_m:

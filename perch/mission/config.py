@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from perch.checks import finite_number, whole_number
 from perch.configfile import load_config
 from perch.errors import ConfigError
 
@@ -225,13 +226,9 @@ class MissionConfig:
                     raise MissionConfigError(
                         f"land_gain_schedule must be true or false, got {value!r}")
             elif f.name == "land_retries":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise MissionConfigError(
-                        f"land_retries must be an integer >= 0, got {value!r}")
+                whole_number("land_retries", value, MissionConfigError, minimum=0)
             else:
-                if isinstance(value, bool) or not isinstance(value, int | float) \
-                        or not math.isfinite(value):
-                    raise MissionConfigError(f"{f.name} must be a finite number, got {value!r}")
+                finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
                 if value <= 0.0:

@@ -121,6 +121,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from perch.checks import is_finite_number
 from perch.control import ControlConfig, GeneratorOutput, GeneratorStatus, SetpointGenerator
 from perch.geometry import wrap_angle
 from perch.messages import PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
@@ -391,7 +392,7 @@ class HighLevelController:
         A refused command changes nothing: the UAV keeps doing what it did.
         """
         name = type(cmd).__name__
-        if isinstance(t_s, bool) or not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        if not is_finite_number(t_s):
             return self._refuse(name, f"command time must be finite, got {t_s!r}")
         t = float(t_s)
         match cmd:
@@ -450,7 +451,7 @@ class HighLevelController:
     def _cmd_takeoff(self, cmd: TakeOff, t_s: float) -> CommandResult:
         h = cmd.height_m
         cfg = self._cfg
-        if isinstance(h, bool) or not isinstance(h, int | float) or not math.isfinite(h):
+        if not is_finite_number(h):
             return CommandResult(False, f"height_m must be a finite number, got {h!r}")
         if not cfg.min_height_m <= h <= cfg.max_height_m:
             return CommandResult(False, f"height_m {h!r} outside [{cfg.min_height_m}, "
@@ -471,8 +472,7 @@ class HighLevelController:
             return f"setpoint must be a RelativePose, got {sp!r}"
         values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
         for key, value in values.items():
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value):
+            if not is_finite_number(value):
                 return f"setpoint.{key} must be a finite number, got {value!r}"
         for key in ("x_m", "y_m"):
             if abs(values[key]) > cfg.max_xy_m:
@@ -557,8 +557,7 @@ class HighLevelController:
         values = {"vx_m_s": cmd.vx_m_s, "vy_m_s": cmd.vy_m_s, "vz_m_s": cmd.vz_m_s,
                   "wz_rad_s": cmd.wz_rad_s}
         for key, value in values.items():
-            if isinstance(value, bool) or not isinstance(value, int | float) \
-                    or not math.isfinite(value):
+            if not is_finite_number(value):
                 return CommandResult(False, f"{key} must be a finite number, got {value!r}")
         if self._mode is not Mode.TELEOPERATED:
             return CommandResult(False, "only in teleoperated mode (send "
@@ -587,7 +586,7 @@ class HighLevelController:
         None (its ``t_s`` is the image's capture time). ``vehicle``: the latest
         status. Raises ``ValueError`` if ``t_s`` is not finite or does not increase.
         """
-        if isinstance(t_s, bool) or not isinstance(t_s, int | float) or not math.isfinite(t_s):
+        if not is_finite_number(t_s):
             raise ValueError(f"t_s must be finite, got {t_s!r}")
         if self._last_t is not None and t_s <= self._last_t:
             raise ValueError(f"step times must increase: t_s={t_s!r} after {self._last_t!r}")

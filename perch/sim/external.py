@@ -82,6 +82,7 @@ from perch.autopilot.mavlink import (
     mavlink,
 )
 from perch.camera import CameraModel
+from perch.checks import positive
 from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
 from perch.geometry import wrap_angle
@@ -159,11 +160,7 @@ class ExternalConfig:
     def __post_init__(self) -> None:
         for name in ("armable_timeout_s", "progress_every_s", "sys_status_rate_hz",
                      "sys_status_grace_s", "stall_timeout_s", "lag_warning_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"ExternalConfig.{name} must be a finite number > 0, "
-                                 f"got {value!r}")
+            positive(f"ExternalConfig.{name}", getattr(self, name))
 
 
 # --------------------------------------------------------------------------- placement

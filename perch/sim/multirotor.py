@@ -53,6 +53,7 @@ import yaml
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from perch.checks import finite_number, whole_number
 from perch.errors import ConfigError
 from perch.geometry import rotation_s_b, transform_from, wrap_angle
 from perch.messages import Attitude, VelocitySetpoint
@@ -154,17 +155,10 @@ class MultirotorConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "physics_rate_hz":
-                if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                    raise MultirotorConfigError(
-                        f"MultirotorConfig.physics_rate_hz must be a positive integer, "
-                        f"got {value!r}")
+                whole_number("MultirotorConfig.physics_rate_hz", value, MultirotorConfigError,
+                             minimum=1)
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise MultirotorConfigError(
-                    f"MultirotorConfig.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise MultirotorConfigError(
-                    f"MultirotorConfig.{f.name} must be finite, got {value!r}")
+            finite_number(f"MultirotorConfig.{f.name}", value, MultirotorConfigError)
             if f.name in _NON_NEGATIVE:
                 if value < 0:
                     raise MultirotorConfigError(

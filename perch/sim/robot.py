@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from perch.checks import finite_number, is_finite_number
 from perch.errors import ConfigError
 from perch.geometry import transform_from, wrap_angle
 
@@ -94,10 +95,7 @@ class RobotConfig:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise RobotConfigError(f"RobotConfig.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise RobotConfigError(f"RobotConfig.{f.name} must be finite, got {value!r}")
+            finite_number(f"RobotConfig.{f.name}", value, RobotConfigError)
             if f.name not in _ROBOT_NON_NEGATIVE and value <= 0:
                 raise RobotConfigError(f"RobotConfig.{f.name} must be > 0, got {value!r}")
 
@@ -121,8 +119,7 @@ def _check(owner: str, name: str, value: float | None, *, positive: bool = True,
         if not optional:
             raise SegmentError(f"{owner}.{name} is required")
         return
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise SegmentError(f"{owner}.{name} must be a finite number, got {value!r}")
+    finite_number(f"{owner}.{name}", value, SegmentError)
     if positive and value <= 0:
         raise SegmentError(f"{owner}.{name} must be > 0, got {value!r}")
 
@@ -219,9 +216,7 @@ class Waypoints:
         if len(self.points) == 0:
             raise SegmentError("Waypoints.points must hold at least one (x_m, y_m)")
         for i, point in enumerate(self.points):
-            if len(point) != 2 or not all(
-                    isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
-                    for v in point):
+            if len(point) != 2 or not all(is_finite_number(v) for v in point):
                 raise SegmentError(f"Waypoints.points[{i}] must be two finite numbers "
                                    f"(x_m, y_m), got {point!r}")
 

@@ -61,7 +61,7 @@ from typing import Any
 
 import yaml
 
-from perch.checks import angle_rad, finite_number, keys
+from perch.checks import angle_rad, finite_number, keys, whole_number
 from perch.configfile import load_yaml, read_text
 from perch.control.config import ControlConfig, ControlConfigError
 from perch.errors import ConfigError
@@ -395,8 +395,8 @@ def _camera(data: Any) -> CameraSettings:
     if ground not in ("solar_farm", "grass"):
         raise ScenarioError(f"camera.ground: unknown ground {ground!r}; known: solar_farm, grass")
     seed = d.get("ground_seed")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-        raise ScenarioError(f"camera.ground_seed must be a non-negative integer, got {seed!r}")
+    if seed is not None:
+        whole_number("camera.ground_seed", seed, ScenarioError, minimum=0)
     rate_hz = _number("camera.rate_hz", d.get("rate_hz", 30.0), minimum=0.0, strict=True)
     exposure_s = _number("camera.exposure_s", d.get("exposure_s", 0.008), minimum=0.0)
     if exposure_s >= 1.0 / rate_hz:  # the renderer blurs over it: seconds of it cost minutes
@@ -455,8 +455,7 @@ def _scenario(data: Any, source: str) -> Scenario:
     if not isinstance(name, str) or not name.strip() or "/" in name:
         raise ScenarioError(f"name must be a non-empty text without '/', got {name!r}")
     seed = d.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise ScenarioError(f"seed must be a non-negative integer, got {seed!r}")
+    whole_number("seed", seed, ScenarioError, minimum=0)
     try:
         wind = WindConfig.from_dict(_keys("wind", d.get("wind", {}),
                                           [*WindConfig.__dataclass_fields__]))

@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from perch.checks import finite_number
 from perch.errors import ConfigError
 
 __all__ = ["Gust", "Wind", "WindConfig", "WindConfigError"]
@@ -40,12 +41,8 @@ class WindConfigError(ConfigError):
 
 def _number(owner: str, name: str, value: Any, *, minimum: float = 0.0,
             strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise WindConfigError(f"{owner}.{name} must be a finite number, got {value!r}")
-    if value < minimum or (strict and value <= minimum):
-        op = ">" if strict else ">="
-        raise WindConfigError(f"{owner}.{name} must be {op} {minimum}, got {value!r}")
-    return float(value)
+    return finite_number(f"{owner}.{name}", value, WindConfigError, minimum=minimum,
+                         strict=strict)
 
 
 @dataclass(frozen=True)
