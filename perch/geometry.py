@@ -22,7 +22,11 @@ __all__ = [
     "check_rotation_matrix",
     "check_transform",
     "invert_transform",
+    "pattern_yaw_from_robot_heading",
     "relative_pose_from_transform",
+    "rotate_planar",
+    "rotate_planar_inverse",
+    "rotation_planar",
     "rotation_s_b",
     "transform_from",
     "transform_from_relative_pose",
@@ -162,3 +166,37 @@ def average_quaternions(
         raise ValueError("quaternions cancel out; they are not close enough to average")
     mean /= norm
     return mean if mean[3] >= 0 else -mean
+
+
+def rotation_planar(yaw_rad: float) -> NDArray[np.float64]:
+    """The 2x2 rotation by ``yaw_rad`` about z (counter-clockwise seen from above):
+    ``[[c, -s], [s, c]]``."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s], [s, c]])
+
+
+def rotate_planar(x: float, y: float, yaw_rad: float) -> tuple[float, float]:
+    """``(x, y)`` turned by ``yaw_rad`` about z (counter-clockwise seen from above):
+    ``(c x - s y, s x + c y)``. With ``yaw_rad`` the yaw of frame ``b`` in ``a``, it maps
+    b-coordinates of a vector to a-coordinates (e.g. a velocity in ``s`` to ``w``).
+
+    Written out with plain floats and this evaluation order (not a matrix product, which
+    may round differently in the last bit): simulator runs stay bit-identical.
+    """
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * x - s * y, s * x + c * y
+
+
+def rotate_planar_inverse(x: float, y: float, yaw_rad: float) -> tuple[float, float]:
+    """``(x, y)`` turned by ``-yaw_rad`` about z: ``(c x + s y, -s x + c y)``, the inverse
+    of :func:`rotate_planar` (a-coordinates to b-coordinates, e.g. a velocity in ``w`` to
+    ``s``). Plain floats, fixed evaluation order, as :func:`rotate_planar`."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return c * x + s * y, -s * x + c * y
+
+
+def pattern_yaw_from_robot_heading(heading_rad: float) -> float:
+    """The yaw of the pattern frame ``p`` from the ground robot's heading (both CCW from
+    the same x axis): ``heading_rad - pi/2``, since pattern +y is the robot's forward
+    direction (``docs/conventions.md``). Not wrapped."""
+    return heading_rad - 0.5 * math.pi

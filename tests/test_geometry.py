@@ -330,3 +330,28 @@ def test_average_weights_pull_towards_the_heavier():
 def test_average_refuses_bad_input(quaternions, weights, match):
     with pytest.raises(ValueError, match=match):
         average_quaternions(quaternions, weights)
+
+
+def test_planar_rotations_are_exact_inverses_and_match_the_matrix() -> None:
+    from perch.geometry import (
+        pattern_yaw_from_robot_heading,
+        rotate_planar,
+        rotate_planar_inverse,
+        rotation_planar,
+    )
+
+    rng = np.random.default_rng(0)
+    for x, y, yaw in rng.uniform(-10.0, 10.0, size=(50, 3)):
+        c, s = math.cos(yaw), math.sin(yaw)
+        # the written-out order the simulator relied on: bit-identical, not just close
+        assert rotate_planar(x, y, yaw) == (c * x - s * y, s * x + c * y)
+        assert rotate_planar_inverse(x, y, yaw) == (c * x + s * y, -s * x + c * y)
+        np.testing.assert_allclose(rotation_planar(yaw) @ [x, y], rotate_planar(x, y, yaw),
+                                   atol=1e-12)
+        np.testing.assert_allclose(rotate_planar_inverse(*rotate_planar(x, y, yaw), yaw),
+                                   (x, y), atol=1e-12)
+    # counter-clockwise: +x turned by +90 deg is +y
+    np.testing.assert_allclose(rotate_planar(1.0, 0.0, math.pi / 2), (0.0, 1.0), atol=1e-15)
+    # pattern +y is the robot's forward: a robot heading along +x has its pattern yawed -90 deg
+    assert pattern_yaw_from_robot_heading(0.0) == -math.pi / 2
+    assert pattern_yaw_from_robot_heading(math.pi / 2) == 0.0

@@ -43,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from perch.geometry import rotation_s_b, wrap_angle
+from perch.geometry import rotate_planar, rotate_planar_inverse, rotation_s_b, wrap_angle
 from perch.messages import Attitude, RelativePose, VelocitySetpoint
 
 __all__ = [
@@ -164,9 +164,7 @@ def ned_velocity_from_body_ned(v: BodyNedVelocity, yaw_ned_rad: float,
                                ) -> tuple[float, float, float]:
     """A ``BODY_NED`` velocity as local NED, rotated by the heading ``yaw_ned_rad`` only
     (clockwise from north), z unchanged: what ArduCopter does on arrival."""
-    c, s = math.cos(yaw_ned_rad), math.sin(yaw_ned_rad)
-    return (c * v.forward_m_s - s * v.right_m_s, s * v.forward_m_s + c * v.right_m_s,
-            v.down_m_s)
+    return (*rotate_planar(v.forward_m_s, v.right_m_s, yaw_ned_rad), v.down_m_s)
 
 
 def stabilized_velocity_from_ned(vn_m_s: float, ve_m_s: float, vd_m_s: float,
@@ -175,9 +173,7 @@ def stabilized_velocity_from_ned(vn_m_s: float, ve_m_s: float, vd_m_s: float,
 
     yaw_ned_rad : the vehicle's heading, clockwise from north (MAVLink ``ATTITUDE.yaw``).
     """
-    c, s = math.cos(yaw_ned_rad), math.sin(yaw_ned_rad)
-    forward = c * vn_m_s + s * ve_m_s
-    right = -s * vn_m_s + c * ve_m_s
+    forward, right = rotate_planar_inverse(vn_m_s, ve_m_s, yaw_ned_rad)
     return (forward, -right, -vd_m_s)
 
 

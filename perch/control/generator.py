@@ -78,7 +78,7 @@ from perch.control.latency import VelocityHistory, constant_motion, propagate
 from perch.control.pi import DiscretePI
 from perch.control.target import TargetEstimator, TargetMotion, carried_velocity_s
 from perch.control.trajectory import Trajectory, plan
-from perch.geometry import wrap_angle
+from perch.geometry import rotate_planar, wrap_angle
 from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
 
 __all__ = ["GeneratorOutput", "GeneratorStatus", "SetpointGenerator"]
@@ -131,8 +131,7 @@ class GeneratorOutput:
 
 def _rot2(yaw_rad: float, xy: NDArray[np.float64]) -> NDArray[np.float64]:
     """Rotate the 2-vector ``xy`` by ``yaw_rad`` about z."""
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+    return np.array(rotate_planar(xy[0], xy[1], yaw_rad))
 
 
 def _p_to_s(yaw_hat: float, v4: NDArray[np.float64]) -> NDArray[np.float64]:

@@ -55,7 +55,7 @@ from numpy.typing import NDArray
 
 from perch.control.config import TargetConfig
 from perch.control.latency import constant_motion
-from perch.geometry import wrap_angle
+from perch.geometry import rotation_planar, wrap_angle
 from perch.messages import RelativePose, VelocitySetpoint
 
 __all__ = ["TargetEstimator", "TargetMotion", "TargetUpdate", "carried_velocity_s"]
@@ -100,8 +100,7 @@ class TargetUpdate:
 
 
 def _rot(yaw_rad: float) -> NDArray[np.float64]:
-    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return np.array([[c, -s], [s, c]])
+    return rotation_planar(yaw_rad)
 
 
 _J = np.array([[0.0, -1.0], [1.0, 0.0]])  # d R(yaw) / d yaw = J R(yaw)

@@ -85,7 +85,7 @@ from perch.camera import CameraModel
 from perch.checks import positive
 from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
-from perch.geometry import wrap_angle
+from perch.geometry import pattern_yaw_from_robot_heading, rotate_planar_inverse, wrap_angle
 from perch.messages import RelativePose, VehicleStatus
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
@@ -208,7 +208,7 @@ def anchor_for(scenario: Scenario, robot: Robot, pose: LocalPose) -> Anchor:
     if v.airborne:
         p = robot.T_w_p() @ np.array([v.offset_x_m, v.offset_y_m, 0.0, 1.0])
         x, y = float(p[0]), float(p[1])
-        yaw_w = robot.heading_rad - 0.5 * math.pi + v.yaw_rad
+        yaw_w = pattern_yaw_from_robot_heading(robot.heading_rad) + v.yaw_rad
     else:
         x, y, _ = robot.pattern_origin_w()
         yaw_w = robot.heading_rad
@@ -235,10 +235,8 @@ def world_pose(anchor: Anchor, pose: LocalPose) -> WorldPose:
 def _in_pattern(robot: Robot, p: WorldPose) -> RelativePose:
     """``T_p_s`` (the UAV in the pattern frame) from a world pose (both level)."""
     ox, oy, oz = robot.pattern_origin_w()
-    yaw_p = robot.heading_rad - 0.5 * math.pi
-    c, s = math.cos(yaw_p), math.sin(yaw_p)
-    dx, dy = p.x_m - ox, p.y_m - oy
-    return RelativePose(c * dx + s * dy, -s * dx + c * dy, p.z_m - oz,
+    yaw_p = pattern_yaw_from_robot_heading(robot.heading_rad)
+    return RelativePose(*rotate_planar_inverse(p.x_m - ox, p.y_m - oy, yaw_p), p.z_m - oz,
                         float(wrap_angle(p.yaw_rad - yaw_p)))
 
 

@@ -84,7 +84,7 @@ from perch.autopilot.frames import (
     yaw_rate_ned_from_flu,
 )
 from perch.autopilot.mavlink import ARDUCOPTER_MODES, mavutil, parse_connection
-from perch.geometry import wrap_angle
+from perch.geometry import rotate_planar_inverse, wrap_angle
 from perch.messages import VelocitySetpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
 from perch.sim.world import World
@@ -600,11 +600,9 @@ class MavlinkSimEndpoint:
             vn, ve, vd = self._target_ned
             wz = self._yaw_rate_enu(vn, ve, yaw_enu)
         # NED -> w (ENU) -> s (heading only); the multirotor rotates s back by the same yaw.
-        c, s = math.cos(yaw_enu), math.sin(yaw_enu)
-        vx_w, vy_w, vz_w = ve, vn, -vd
-        v.command_velocity(VelocitySetpoint(t_s=v.t_s, vx_m_s=c * vx_w + s * vy_w,
-                                            vy_m_s=-s * vx_w + c * vy_w, vz_m_s=vz_w,
-                                            wz_rad_s=wz))
+        vx_s, vy_s = rotate_planar_inverse(ve, vn, yaw_enu)
+        v.command_velocity(VelocitySetpoint(t_s=v.t_s, vx_m_s=vx_s, vy_m_s=vy_s,
+                                            vz_m_s=-vd, wz_rad_s=wz))
 
     def _yaw_rate_enu(self, vn: float, ve: float, yaw_enu: float) -> float:
         """Yaw rate (rad/s, + counter-clockwise) for the current yaw handling."""

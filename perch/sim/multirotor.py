@@ -55,7 +55,13 @@ from scipy.spatial.transform import Rotation
 
 from perch.checks import finite_number, whole_number
 from perch.errors import ConfigError
-from perch.geometry import rotation_s_b, transform_from, wrap_angle
+from perch.geometry import (
+    rotate_planar,
+    rotate_planar_inverse,
+    rotation_s_b,
+    transform_from,
+    wrap_angle,
+)
 from perch.messages import Attitude, VelocitySetpoint
 
 __all__ = [
@@ -340,9 +346,8 @@ class MultirotorState:
     @property
     def velocity_s(self) -> tuple[float, float, float]:
         """Velocity in the stabilized frame s (FLU), m/s."""
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         vx, vy, vz = self.velocity_w
-        return (c * vx + s * vy, -s * vx + c * vy, vz)
+        return (*rotate_planar_inverse(vx, vy, self.yaw_rad), vz)
 
 
 class Multirotor:
@@ -450,10 +455,7 @@ class Multirotor:
             return False
         if self._mode is FlightMode.TAKEOFF:
             self._mode = FlightMode.GUIDED
-        c, s = math.cos(self._yaw), math.sin(self._yaw)
-        vx, vy = setpoint.vx_m_s, setpoint.vy_m_s
-        self._cmd_vx = c * vx - s * vy
-        self._cmd_vy = s * vx + c * vy
+        self._cmd_vx, self._cmd_vy = rotate_planar(setpoint.vx_m_s, setpoint.vy_m_s, self._yaw)
         self._cmd_vz = setpoint.vz_m_s
         self._cmd_wz = setpoint.wz_rad_s
         self._last_sp_t = self._t

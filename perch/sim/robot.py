@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from perch.checks import finite_number, is_finite_number
 from perch.errors import ConfigError
-from perch.geometry import transform_from, wrap_angle
+from perch.geometry import pattern_yaw_from_robot_heading, transform_from, wrap_angle
 
 __all__ = [
     "Arc",
@@ -514,7 +514,7 @@ class Robot:
 
     def T_w_p(self) -> NDArray[np.float64]:
         """Pose of the pattern frame p in w, 4x4: p +y along the robot's heading, z up."""
-        R = Rotation.from_euler("z", self._heading - 0.5 * math.pi).as_matrix()
+        R = Rotation.from_euler("z", pattern_yaw_from_robot_heading(self._heading)).as_matrix()
         return transform_from(R, self.pattern_origin_w())
 
     def platform_contains(self, x_m: float, y_m: float) -> bool:

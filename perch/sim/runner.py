@@ -47,7 +47,12 @@ from perch.autopilot.base import Autopilot
 from perch.camera import CameraModel
 from perch.flight.loop import FlightEvent, FlightLoop
 from perch.flight.record import FlightRecorder
-from perch.geometry import invert_transform, wrap_angle
+from perch.geometry import (
+    invert_transform,
+    pattern_yaw_from_robot_heading,
+    rotate_planar_inverse,
+    wrap_angle,
+)
 from perch.messages import Attitude, PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
 from perch.mission.commands import Command, GoTo, Land, TakeOff
 from perch.mission.controller import HighLevelController
@@ -248,11 +253,9 @@ def _uav_in_pattern(world: World) -> RelativePose:
     """True ``T_p_s`` from the world poses (both level: a planar transform), as
     :meth:`World.uav_in_pattern` but with plain floats (it runs every step)."""
     ox, oy, oz = world.robot.pattern_origin_w()
-    yaw_p = world.robot.heading_rad - 0.5 * math.pi
+    yaw_p = pattern_yaw_from_robot_heading(world.robot.heading_rad)
     x, y, z = world.vehicle.position_w
-    c, s = math.cos(yaw_p), math.sin(yaw_p)
-    dx, dy = x - ox, y - oy
-    return RelativePose(c * dx + s * dy, -s * dx + c * dy, z - oz,
+    return RelativePose(*rotate_planar_inverse(x - ox, y - oy, yaw_p), z - oz,
                         float(wrap_angle(world.vehicle.yaw_rad - yaw_p)))
 
 
@@ -272,7 +275,7 @@ def _T_w_b(yaw_rad: float, pitch_rad: float, roll_rad: float,
 
 def _T_w_p(robot: Robot) -> NDArray[np.float64]:
     """Pattern pose in w (as :meth:`Robot.T_w_p`), with plain floats."""
-    yaw = robot.heading_rad - 0.5 * math.pi
+    yaw = pattern_yaw_from_robot_heading(robot.heading_rad)
     c, s = math.cos(yaw), math.sin(yaw)
     x, y, z = robot.pattern_origin_w()
     return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
@@ -390,7 +393,7 @@ class _Loop:
             v = sc.vehicle
             p = T_w_p @ np.array([v.offset_x_m, v.offset_y_m, v.height_m, 1.0])
             position_w = (float(p[0]), float(p[1]), float(p[2]))
-            yaw_w = float(wrap_angle(robot.heading_rad - 0.5 * math.pi + v.yaw_rad))
+            yaw_w = float(wrap_angle(pattern_yaw_from_robot_heading(robot.heading_rad) + v.yaw_rad))
         self.world = World(vcfg, robot, wind, np.random.default_rng(vehicle_ss),
                            vehicle_position_w=position_w, vehicle_yaw_rad=yaw_w,
                            airborne=sc.vehicle.airborne)

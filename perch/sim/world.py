@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 
 from perch.geometry import (
     invert_transform,
+    pattern_yaw_from_robot_heading,
     relative_pose_from_transform,
     transform_from_relative_pose,
     wrap_angle,
@@ -131,7 +132,7 @@ class World:
         xp, yp, yaw_p = self._attached
         robot = self.robot
         ox, oy, oz = robot.pattern_origin_w()
-        psi = robot.heading_rad - 0.5 * math.pi  # yaw of p in w
+        psi = pattern_yaw_from_robot_heading(robot.heading_rad)  # yaw of p in w
         c, s = math.cos(psi), math.sin(psi)
         x, y = ox + c * xp - s * yp, oy + s * xp + c * yp
         vx, vy = robot.point_velocity_w(x, y)
