@@ -6,6 +6,7 @@ flight uses loads the simulator."""
 from __future__ import annotations
 
 import ast
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -162,6 +163,7 @@ def test_what_a_real_flight_imports_does_not_load_the_simulator(package: str) ->
     code = (f"import sys, {package}\n"
             "print(sorted(m for m in sys.modules if m == 'perch.sim' "
             "or m.startswith('perch.sim.')))")
+    env = {**os.environ, "PYTHONPATH": str(PERCH.parent)}  # this checkout's perch
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                         check=True, env=None)
+                         check=True, env=env)
     assert out.stdout.strip() == "[]", out.stdout
