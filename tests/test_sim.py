@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from perch.autopilot.base import Autopilot, AutopilotError
-from perch.autopilot.sim import SimAutopilot, interpolate_attitude
 from perch.cli import main as cli_main
 from perch.messages import Attitude, RelativePose, VelocitySetpoint
 from perch.mission.commands import GoTo
+from perch.sim.autopilot import SimAutopilot, interpolate_attitude
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.outputs import CameraVideo, annotate_frame, write_outputs
 from perch.sim.robot import Robot, RobotConfig, segments_from_dicts
@@ -179,7 +179,7 @@ def test_shipped_scenarios_load_and_are_listed() -> None:
     ({"control": {"x": {"kp_per_s": -1}}}, r"control: .*kp_per_s"),
     ({"mission": {"land_dwell_s": 0}}, r"mission: land_dwell_s must be > 0"),
     ({"duration_s": math.nan}, "duration_s must be a finite number"),
-    ({"seed": -3}, "seed must be a non-negative integer"),
+    ({"seed": -3}, "seed must be an integer >= 0, got -3"),
 ])
 def test_scenario_errors_name_the_entry(change: dict[str, object], message: str) -> None:
     with pytest.raises(ScenarioError, match=message) as info:

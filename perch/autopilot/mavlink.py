@@ -89,7 +89,7 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import AutopilotError
 from perch.autopilot.frames import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_BODY_NED,
@@ -112,7 +112,8 @@ from perch.autopilot.link import (
     open_link,
     parse_connection,
 )
-from perch.messages import Attitude, PoseEstimate, VelocitySetpoint
+from perch.checks import positive, whole_number
+from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
 # variable when its dialect is loaded; it would switch to 2 itself on the first v2 frame).
@@ -374,14 +375,8 @@ class MavlinkConfig:
             raise ValueError(f"MavlinkConfig.clock must be 'companion' or 'vehicle', "
                              f"got {self.clock!r}")
         for name in ("source_system", "source_component"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
-                raise ValueError(f"MavlinkConfig.{name} must be an integer 1..255, "
-                                 f"got {value!r}")
-        if (isinstance(self.command_retries, bool) or not isinstance(self.command_retries, int)
-                or self.command_retries < 1):
-            raise ValueError(f"MavlinkConfig.command_retries must be an integer >= 1, "
-                             f"got {self.command_retries!r}")
+            whole_number(f"MavlinkConfig.{name}", getattr(self, name), minimum=1, maximum=255)
+        whole_number("MavlinkConfig.command_retries", self.command_retries, minimum=1)
         for name in ("connect_timeout_s", "link_timeout_s", "command_timeout_s",
                      "attitude_rate_hz", "position_rate_hz", "state_rate_hz",
                      "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
@@ -389,10 +384,7 @@ class MavlinkConfig:
             value = getattr(self, name)
             if name == "stale_after_s" and value is None:
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"MavlinkConfig.{name} must be a finite number > 0, "
-                                 f"got {value!r}")
+            positive(f"MavlinkConfig.{name}", value)
 
 
 def _stale_limit_s(config: MavlinkConfig) -> float:
@@ -1206,10 +1198,7 @@ class MavlinkAutopilot:
         """Take control (GUIDED/OFFBOARD), arm (retrying while the autopilot says it is not
         ready, up to ``arm_timeout_s``) and climb to ``height_m`` above the take-off point;
         returns at the height. Already flying: take control and return."""
-        if isinstance(height_m, bool) or not isinstance(height_m, int | float) or not (
-                math.isfinite(height_m) and height_m > 0):
-            raise AutopilotError(f"take-off height_m must be a finite number > 0, "
-                                 f"got {height_m!r}")
+        positive("take-off height_m", height_m, AutopilotError)
         if self.status().in_air:
             self.take_control()
             return

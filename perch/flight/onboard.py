@@ -48,6 +48,8 @@ import yaml
 from numpy.typing import NDArray
 
 from perch.autopilot.base import Autopilot, AutopilotError
+from perch.checks import is_finite_number
+from perch.errors import ConfigError
 from perch.flight.loop import ControllerLike, FlightEvent, FlightLoop, FrameEstimate
 from perch.flight.record import FlightRecorder
 from perch.messages import PoseEstimate
@@ -74,7 +76,7 @@ __all__ = ["ON_EXIT", "CommandsFileError", "OnboardConfig", "OnboardLoop", "Sche
 ON_EXIT = ("hold", "loiter", "land")
 
 
-class CommandsFileError(ValueError):
+class CommandsFileError(ConfigError):
     """A commands file cannot be read; the message names the file and the entry."""
 
 
@@ -96,7 +98,7 @@ def load_commands(path: str | Path,
         - {at_s: 15, command: land}
 
     Commands have the scenario timeline's (and the ground station's) form
-    (:func:`perch.sim.scenario.parse_command`); times must not decrease. With
+    (:func:`perch.mission.parse.parse_command`); times must not decrease. With
     ``limits``, a command the controller would refuse in flight (a take-off to
     300 m) is refused here, naming its entry. The file is read as every perch
     config file is (:func:`perch.configfile.read_text`: UTF-8, at most
@@ -105,7 +107,7 @@ def load_commands(path: str | Path,
     """
     from perch.configfile import load_json, load_yaml, read_text
     from perch.mission.commands import MAX_SCHEDULED_COMMANDS
-    from perch.sim.scenario import ScenarioError, parse_command
+    from perch.mission.parse import CommandFormError, parse_command
 
     p = Path(path)
     try:
@@ -133,15 +135,14 @@ def load_commands(path: str | Path,
             raise CommandsFileError(f"{where}: expected {{at_s: seconds, command: ...}}, "
                                     f"got {entry!r}")
         at = entry["at_s"]
-        if isinstance(at, bool) or not isinstance(at, int | float) or not (
-                math.isfinite(at) and at >= 0):
+        if not (is_finite_number(at) and at >= 0):
             raise CommandsFileError(f"{where}: at_s must be a number >= 0, got {at!r}")
         if out and at < out[-1].at_s:
             raise CommandsFileError(f"{where}: at_s {at} is before the previous entry's "
                                     f"{out[-1].at_s}")
         try:
             command = parse_command(f"{where}.command", entry["command"], limits)
-        except ScenarioError as exc:
+        except CommandFormError as exc:
             raise CommandsFileError(str(exc)) from None
         out.append(ScheduledCommand(float(at), command))
     return tuple(out)

@@ -17,6 +17,7 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from perch.errors import PerchError
 from perch.mission.commands import Command
 
 __all__ = [
@@ -36,11 +37,11 @@ MAX_MESSAGE_BYTES = 4096
 MAX_NESTING = 8
 
 
-class MessageError(ValueError):
+class MessageError(PerchError, ValueError):
     """A message the ground station does not read (too large, not UTF-8, not JSON, too deep)."""
 
 
-class CommandError(ValueError):
+class CommandError(PerchError, ValueError):
     """A ground station message is not a valid command; the text says what is wrong."""
 
 
@@ -128,8 +129,8 @@ def parse_command(data: Any) -> Command:
     ``abort_landing``. Only the form is checked here (types, finite numbers, no
     unknown key); the controller checks the limits. Raises :class:`CommandError`.
     """
-    from perch.sim.scenario import ScenarioError
-    from perch.sim.scenario import parse_command as parse
+    from perch.mission.parse import CommandFormError
+    from perch.mission.parse import parse_command as parse
 
     if not isinstance(data, Mapping):
         raise CommandError(f"command: expected a JSON object with 'type', got {data!r}")
@@ -138,7 +139,7 @@ def parse_command(data: Any) -> Command:
     try:
         return parse("command", data)
     # RelativePose refuses NaN with a ValueError; an int past a float's range overflows
-    except (ScenarioError, ValueError, OverflowError) as exc:
+    except (CommandFormError, ValueError, OverflowError) as exc:
         raise CommandError(str(exc)) from None
 
 

@@ -24,7 +24,9 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from perch.configfile import read_config_mapping
+from perch.checks import finite_number, whole_number
+from perch.configfile import load_config
+from perch.errors import ConfigError
 
 __all__ = [
     "Failsafe",
@@ -35,7 +37,7 @@ __all__ = [
 ]
 
 
-class MissionConfigError(ValueError):
+class MissionConfigError(ConfigError):
     """An impossible or unknown mission parameter; the message names the field."""
 
 
@@ -224,13 +226,9 @@ class MissionConfig:
                     raise MissionConfigError(
                         f"land_gain_schedule must be true or false, got {value!r}")
             elif f.name == "land_retries":
-                if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                    raise MissionConfigError(
-                        f"land_retries must be an integer >= 0, got {value!r}")
+                whole_number("land_retries", value, MissionConfigError, minimum=0)
             else:
-                if isinstance(value, bool) or not isinstance(value, int | float) \
-                        or not math.isfinite(value):
-                    raise MissionConfigError(f"{f.name} must be a finite number, got {value!r}")
+                finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
                 if value <= 0.0:
@@ -304,9 +302,4 @@ def load_mission_config(path: str | Path) -> MissionConfig:
     Raises :class:`MissionConfigError` (naming the file) on a parse error, an
     unknown extension or key, or an impossible value; ``OSError`` if unreadable.
     """
-    p = Path(path)
-    data = read_config_mapping(p, MissionConfigError)
-    try:
-        return MissionConfig.from_dict(data)
-    except MissionConfigError as exc:
-        raise MissionConfigError(f"{p}: {exc}") from exc
+    return load_config(path, MissionConfig.from_dict, MissionConfigError)

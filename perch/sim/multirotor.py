@@ -53,7 +53,15 @@ import yaml
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from perch.geometry import rotation_s_b, transform_from, wrap_angle
+from perch.checks import finite_number, whole_number
+from perch.errors import ConfigError
+from perch.geometry import (
+    rotate_planar,
+    rotate_planar_inverse,
+    rotation_s_b,
+    transform_from,
+    wrap_angle,
+)
 from perch.messages import Attitude, VelocitySetpoint
 
 __all__ = [
@@ -80,7 +88,7 @@ _NON_NEGATIVE = frozenset({
 })
 
 
-class MultirotorConfigError(ValueError):
+class MultirotorConfigError(ConfigError):
     """An unknown, missing or impossible multirotor parameter; names the field and value."""
 
 
@@ -153,17 +161,10 @@ class MultirotorConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name == "physics_rate_hz":
-                if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
-                    raise MultirotorConfigError(
-                        f"MultirotorConfig.physics_rate_hz must be a positive integer, "
-                        f"got {value!r}")
+                whole_number("MultirotorConfig.physics_rate_hz", value, MultirotorConfigError,
+                             minimum=1)
                 continue
-            if isinstance(value, bool) or not isinstance(value, int | float):
-                raise MultirotorConfigError(
-                    f"MultirotorConfig.{f.name} must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise MultirotorConfigError(
-                    f"MultirotorConfig.{f.name} must be finite, got {value!r}")
+            finite_number(f"MultirotorConfig.{f.name}", value, MultirotorConfigError)
             if f.name in _NON_NEGATIVE:
                 if value < 0:
                     raise MultirotorConfigError(
@@ -345,9 +346,8 @@ class MultirotorState:
     @property
     def velocity_s(self) -> tuple[float, float, float]:
         """Velocity in the stabilized frame s (FLU), m/s."""
-        c, s = math.cos(self.yaw_rad), math.sin(self.yaw_rad)
         vx, vy, vz = self.velocity_w
-        return (c * vx + s * vy, -s * vx + c * vy, vz)
+        return (*rotate_planar_inverse(vx, vy, self.yaw_rad), vz)
 
 
 class Multirotor:
@@ -455,10 +455,7 @@ class Multirotor:
             return False
         if self._mode is FlightMode.TAKEOFF:
             self._mode = FlightMode.GUIDED
-        c, s = math.cos(self._yaw), math.sin(self._yaw)
-        vx, vy = setpoint.vx_m_s, setpoint.vy_m_s
-        self._cmd_vx = c * vx - s * vy
-        self._cmd_vy = s * vx + c * vy
+        self._cmd_vx, self._cmd_vy = rotate_planar(setpoint.vx_m_s, setpoint.vy_m_s, self._yaw)
         self._cmd_vz = setpoint.vz_m_s
         self._cmd_wz = setpoint.wz_rad_s
         self._last_sp_t = self._t

@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import AutopilotError, VehicleStatus
+from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import (
     AutopilotEvent,
     CommandRefused,
@@ -82,10 +82,11 @@ from perch.autopilot.mavlink import (
     mavlink,
 )
 from perch.camera import CameraModel
+from perch.checks import positive
 from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
-from perch.geometry import wrap_angle
-from perch.messages import RelativePose
+from perch.geometry import pattern_yaw_from_robot_heading, rotate_planar_inverse, wrap_angle
+from perch.messages import RelativePose, VehicleStatus
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.robot import Robot
@@ -159,11 +160,7 @@ class ExternalConfig:
     def __post_init__(self) -> None:
         for name in ("armable_timeout_s", "progress_every_s", "sys_status_rate_hz",
                      "sys_status_grace_s", "stall_timeout_s", "lag_warning_s"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int | float) or not (
-                    math.isfinite(value) and value > 0):
-                raise ValueError(f"ExternalConfig.{name} must be a finite number > 0, "
-                                 f"got {value!r}")
+            positive(f"ExternalConfig.{name}", getattr(self, name))
 
 
 # --------------------------------------------------------------------------- placement
@@ -211,7 +208,7 @@ def anchor_for(scenario: Scenario, robot: Robot, pose: LocalPose) -> Anchor:
     if v.airborne:
         p = robot.T_w_p() @ np.array([v.offset_x_m, v.offset_y_m, 0.0, 1.0])
         x, y = float(p[0]), float(p[1])
-        yaw_w = robot.heading_rad - 0.5 * math.pi + v.yaw_rad
+        yaw_w = pattern_yaw_from_robot_heading(robot.heading_rad) + v.yaw_rad
     else:
         x, y, _ = robot.pattern_origin_w()
         yaw_w = robot.heading_rad
@@ -238,10 +235,8 @@ def world_pose(anchor: Anchor, pose: LocalPose) -> WorldPose:
 def _in_pattern(robot: Robot, p: WorldPose) -> RelativePose:
     """``T_p_s`` (the UAV in the pattern frame) from a world pose (both level)."""
     ox, oy, oz = robot.pattern_origin_w()
-    yaw_p = robot.heading_rad - 0.5 * math.pi
-    c, s = math.cos(yaw_p), math.sin(yaw_p)
-    dx, dy = p.x_m - ox, p.y_m - oy
-    return RelativePose(c * dx + s * dy, -s * dx + c * dy, p.z_m - oz,
+    yaw_p = pattern_yaw_from_robot_heading(robot.heading_rad)
+    return RelativePose(*rotate_planar_inverse(p.x_m - ox, p.y_m - oy, yaw_p), p.z_m - oz,
                         float(wrap_angle(p.yaw_rad - yaw_p)))
 
 
