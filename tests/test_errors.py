@@ -20,8 +20,7 @@ from perch.sim.scenario import ScenarioError
 
 #: Errors left outside the root, each with why (their modules are being reworked on
 #: other branches; the lead adds ``PerchError`` to their bases on merge).
-OUTSIDE_THE_ROOT = {"perch.logs.mcap_log.FlightLogError", "perch.logs.mcap_log.TruncatedLogError",
-                    "perch.sim.render.RenderError"}
+OUTSIDE_THE_ROOT: set[str] = set()
 
 #: The builtin each error narrowed before the root existed: ``except`` on it still works.
 BUILTIN_OF = {
@@ -33,6 +32,7 @@ BUILTIN_OF = {
     "RobotConfigError": ValueError, "SegmentError": ValueError, "GroundError": ValueError,
     "FlyError": ValueError, "OutputError": ValueError, "ReplayError": ValueError,
     "MessageError": ValueError, "CommandError": ValueError,
+    "FlightLogError": ValueError, "RenderError": ValueError, "VideoError": ValueError,
 }
 
 

@@ -404,9 +404,13 @@ def test_streams_that_stop_make_the_status_fields_missing_then_come_back() -> No
     with linked(config=config, speedup=1.0) as (ep, ap):
         assert wait_for(lambda: ap.status().velocity_s is not None)
         ep.pause_streams()
-        assert wait_for(lambda: ap.status().velocity_s is None, 2.0)
+        def all_missing() -> bool:
+            st = ap.status()
+            return st.velocity_s is None and st.attitude is None and st.altitude_m is None
+
+        assert wait_for(all_missing, 2.0)  # each stream's last message ages on its own
         st = ap.status()
-        assert st.attitude is None and st.altitude_m is None and ap.link_ok
-        assert st.ages_s["velocity_s"] > 0.4 and st.ages_s["armed"] < 1.2
+        assert ap.link_ok  # heartbeats go on: the link is not lost, only the data is stale
+        assert st.ages_s["velocity_s"] > 0.4 and st.ages_s["armed"] < config.link_timeout_s
         ep.resume_streams()
         assert wait_for(lambda: ap.status().velocity_s is not None, 2.0)

@@ -70,6 +70,7 @@ from numpy.typing import NDArray
 
 from perch import __version__
 from perch.camera import CameraError, CameraModel
+from perch.errors import PerchError
 from perch.messages import Attitude, MarkerPose, PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.commands import Mode
 from perch.mission.types import Action, ControllerOutput
@@ -137,7 +138,7 @@ _READ_ERRORS = (McapError, EOFError, ValueError, OSError, struct.error)
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
 
-class FlightLogError(ValueError):
+class FlightLogError(PerchError, ValueError):
     """A flight log cannot be written or read; the message names the file."""
 
 

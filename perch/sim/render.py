@@ -42,6 +42,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.special import ndtri
 
 from perch.camera import CameraModel
+from perch.errors import PerchError
 from perch.geometry import check_transform, invert_transform
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.ground import GroundTexture, default_ground
@@ -57,7 +58,7 @@ _MIP_SWITCH = 0.5
 _CANVAS_TEXELS_PER_PX = 0.5
 
 
-class RenderError(ValueError):
+class RenderError(PerchError, ValueError):
     """A renderer setting or a render request is invalid; the message names the field."""
 
 

@@ -29,6 +29,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.errors import PerchError
+
 __all__ = ["PIXEL_FORMAT", "TIME_BASE_S", "VIDEO_CODEC", "VideoError", "VideoWriter"]
 
 #: The encoder (PyAV's wheels bundle libx264).
@@ -39,7 +41,7 @@ PIXEL_FORMAT = "yuv420p"
 TIME_BASE_S = Fraction(1, 1000)
 
 
-class VideoError(ValueError):
+class VideoError(PerchError, ValueError):
     """A video cannot be written (bad frame, bad time, encoder failure); names the file."""
 
 
