@@ -4,6 +4,11 @@
 - :mod:`perch.mission.types`: what the controller outputs each step (:class:`ControllerOutput`).
 - :mod:`perch.mission.config`: :class:`MissionConfig`, every threshold, validated, from a file.
 - :mod:`perch.mission.controller`: :class:`HighLevelController`, the state machine.
+- :mod:`perch.mission.landing`: the landing sequence (align, descend, final, abort, retry).
+- :mod:`perch.mission.target_loss`: the target-loss policy (coast, search, failsafe).
+- :mod:`perch.mission.guards`: the entry guards, one table for every state.
+- :mod:`perch.mission.states`: :class:`State` and the units' :class:`Decision`.
+- :mod:`perch.mission.prediction`: where the robot is while it is not seen.
 
 States, transitions and the comparison with ArduPilot and PX4 precision landing:
 ``docs/mission.md``.

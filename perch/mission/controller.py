@@ -18,6 +18,14 @@ SetMode and a GoTo sent together both apply) and shows in the next step's
 output. Every acceptance, refusal and transition is an event of the next
 output (and a ``logging`` INFO record of ``perch.mission.controller``).
 
+The controller keeps the modes, the commands and the limits; the landing (align,
+descend, final, abort, retry) is :class:`perch.mission.landing.LandingSequence`, the
+loss of the pattern (coast, search, failsafe) :class:`perch.mission.target_loss.TargetLossPolicy`.
+Each returns a :class:`perch.mission.states.Decision` that the controller applies.
+Every entry into a state is checked against :data:`perch.mission.guards.ENTRY_GUARDS`
+(for each state: the states it is entered from and its condition), and the list below
+is tested against that table (``tests/test_mission_transitions.py``).
+
 States and transitions (``state`` values; each one is tested in ``tests/test_mission.py``)::
 
     on_ground    --TakeOff (either mode)-------------------------> taking_off
@@ -26,10 +34,10 @@ States and transitions (``state`` values; each one is tested in ``tests/test_mis
     taking_off   --timeout, still on the ground-------------------> on_ground
     teleop       --SetMode(AUTONOMOUS)----------------------------> hold
     any airborne --SetMode(TELEOPERATED)--------------------------> teleop  (zero speed)
-    hold/goto/failsafe/land_abort --GoTo (pattern in view)---------> goto
+    hold/goto/failsafe/land_abort/lost_* --GoTo (pattern in view)--> goto
     land_align/land_descend       --GoTo (pattern in view)---------> goto   (landing cancelled)
     goto/failsafe/land_abort/lost_*/land_align/land_descend --Hold-> hold
-    hold/goto/failsafe/land_abort --Land (pattern in view)---------> land_align
+    hold/goto/failsafe/land_abort/lost_* --Land (pattern in view)--> land_align
     land_align   --errors < thresholds for the dwell time---------> land_descend
     land_descend --height <= marker_min_height_m + 0.05 m---------> land_final
     land_descend --error > abort_xy_error_m, or pattern lost
@@ -113,17 +121,14 @@ policy) and kept across set-points within the autonomous mode.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
-from collections import deque
-from dataclasses import dataclass
+from dataclasses import replace
 
 import numpy as np
 
 from perch.autopilot.base import VehicleStatus
-from perch.control import ControlConfig, GeneratorOutput, GeneratorStatus, SetpointGenerator
-from perch.geometry import wrap_angle
+from perch.control import ControlConfig, GeneratorOutput, SetpointGenerator
 from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.commands import (
     AbortLanding,
@@ -137,84 +142,35 @@ from perch.mission.commands import (
     TakeOff,
     Teleop,
 )
-from perch.mission.config import Failsafe, LandStrictness, MissionConfig
+from perch.mission.config import Failsafe, MissionConfig
+from perch.mission.guards import Facts, check_entry
+from perch.mission.landing import LandingInput, LandingSequence, Phase
+from perch.mission.prediction import norm_capped
+from perch.mission.states import (
+    GROUNDED,
+    LANDING,
+    LOST,
+    NEEDS_VEHICLE_DATA,
+    Decision,
+    Fly,
+    State,
+)
+from perch.mission.target_loss import RobotMotionFit, TargetLossPolicy
 from perch.mission.types import Action, ControllerOutput
 
-__all__ = ["HighLevelController", "State"]
+__all__ = ["VEHICLE_DATA_HOLD_S", "HighLevelController", "State"]
 
 _log = logging.getLogger(__name__)
 
 #: An estimate may carry a capture time this far (s) after the step (clock rounding).
 _CLOCK_TOLERANCE_S = 1e-3
-#: The final phase starts once the estimated height is within this (m) of
-#: ``marker_min_height_m`` (the generator's PI approaches its goal asymptotically).
-_FINAL_ENTRY_TOLERANCE_M = 0.05
-#: The abort climb is done once the estimated height is within this (m) of its goal.
-_ABORT_REACHED_TOLERANCE_M = 0.1
-
-
-class State(enum.Enum):
-    """The controller's states (``HighLevelController.state`` is the value)."""
-
-    ON_GROUND = "on_ground"
-    TAKING_OFF = "taking_off"
-    TELEOP = "teleop"
-    HOLD = "hold"
-    GOTO = "goto"
-    LAND_ALIGN = "land_align"
-    LAND_DESCEND = "land_descend"
-    LAND_FINAL = "land_final"
-    LAND_ABORT = "land_abort"
-    AUTOPILOT_LAND = "autopilot_land"
-    LOST_COAST = "lost_coast"
-    LOST_SEARCH = "lost_search"
-    FAILSAFE = "failsafe"
-    LANDED = "landed"
-
-
-_GROUNDED = frozenset({State.ON_GROUND, State.LANDED, State.TAKING_OFF})
-_LANDING = frozenset({State.LAND_ALIGN, State.LAND_DESCEND, State.LAND_FINAL})
-_LOST = frozenset({State.LOST_COAST, State.LOST_SEARCH})
-#: Airborne states whose set-points rely on the vehicle's own data (velocity, attitude).
-_NEEDS_VEHICLE_DATA = frozenset({State.HOLD, State.GOTO, State.LAND_ABORT, *_LANDING, *_LOST})
 #: Vehicle data reported once and then missing (None: never sent again, or older than
 #: the adapter's staleness limit): perch holds this long (s), then the failsafe.
 VEHICLE_DATA_HOLD_S = 2.0
+#: States of a landing in progress (a loss during one keeps it: the landing resumes).
+_IN_LANDING = LANDING | LOST | {State.LAND_ABORT}
 
-
-@dataclass
-class _Prediction:
-    """Where the robot is believed to be while it is not seen (stabilized frame, now).
-
-    ``r_s``: a point of the pattern (its origin while searching, the landing point
-    while descending blind) relative to the UAV, (x, y) m. ``v_s``: the robot's
-    velocity over ground, (x, y) m/s, in the current ``s`` axes. ``height_m``:
-    the UAV's height above the pattern.
-    """
-
-    r_s: np.ndarray
-    v_s: np.ndarray
-    height_m: float
-
-    def advance(self, dt_s: float, u_s: np.ndarray, wz_rad_s: float) -> None:
-        """Move on by ``dt_s`` with the UAV's own velocity ``u_s`` (x, y, z) and yaw rate."""
-        self.r_s = self.r_s + (self.v_s - u_s[:2]) * dt_s
-        self.height_m += float(u_s[2]) * dt_s
-        c, s = math.cos(-wz_rad_s * dt_s), math.sin(-wz_rad_s * dt_s)
-        rot = np.array([[c, -s], [s, c]])
-        self.r_s = rot @ self.r_s
-        self.v_s = rot @ self.v_s
-
-
-def _final_speed_fraction(xy_error_m: float, xy_max_m: float) -> float:
-    """Share of the final descent speed flown at a horizontal error: all of it up to
-    half of ``xy_max_m``, falling linearly to none (height held) at ``xy_max_m``."""
-    return min(max(2.0 - 2.0 * xy_error_m / xy_max_m, 0.0), 1.0)
-
-
-def _norm_capped(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.hypot(v[0], v[1]))
-    return v if n <= limit else v * (limit / n)
+_Out = tuple[Action, VelocitySetpoint | None]
 
 
 class HighLevelController:
@@ -224,6 +180,12 @@ class HighLevelController:
     ``control``: the set-point generator's parameters (``ControlConfig``, paper
     Table 2 if None). Not thread-safe: call :meth:`command` and :meth:`step`
     from one thread (or under one lock).
+
+    It keeps the modes, the commands and the limits, and delegates the landing to
+    :class:`~perch.mission.landing.LandingSequence` and the loss of the pattern to
+    :class:`~perch.mission.target_loss.TargetLossPolicy`, applying what they decide
+    (:class:`~perch.mission.states.Decision`); every entry is checked against
+    :data:`~perch.mission.guards.ENTRY_GUARDS`.
     """
 
     def __init__(self, config: MissionConfig | None = None,
@@ -231,21 +193,26 @@ class HighLevelController:
         self._cfg = config if config is not None else MissionConfig()
         self._ccfg = control if control is not None else ControlConfig()
         self._gen = SetpointGenerator(self._ccfg)
+        self._landing = LandingSequence(self._cfg)
+        self._loss = TargetLossPolicy(self._cfg)
         self._landing_gains = False  # the generator flies the landing's gain schedule
         self._mode = Mode.TELEOPERATED
         self._state = State.ON_GROUND
         self._events: list[str] = []
         self._last_t: float | None = None
-        # estimates and motion
+        # estimates and the UAV's own motion
         self._est: PoseEstimate | None = None
-        self._recent: deque[tuple[float, float, float, float, float]] = deque()
+        self._robot_fit = RobotMotionFit(self._cfg.robot_velocity_window_s)
         self._u_s = np.zeros(3)
         self._wz = 0.0
+        self._carried_s = np.zeros(2)  # the robot's motion the generator feeds forward, low-passed
         self._last_report_t: float | None = None
         self._last_sent: VelocitySetpoint | None = None
         self._last_gen_sp: VelocitySetpoint | None = None
         self._warned: set[str] = set()
         self._guided: bool | None = None
+        self._vehicle_data_seen = False  # velocity and attitude were reported once
+        self._vehicle_data_lost_t: float | None = None  # since when they are missing
         # commands
         self._target: RelativePose | None = None  # what the generator is commanded to
         self._takeoff_height: float | None = None
@@ -256,25 +223,7 @@ class HighLevelController:
         self._deadman_tripped = True
         self._hold_relative = False
         self._hold_lost_said = False
-        # landing
-        self._land_target = RelativePose(0.0, 0.0, 1.5, 0.0)
-        self._attempt = 0
-        self._retry_after_abort = False
-        self._aligned_since: float | None = None
-        self._paused = False
-        self._descent_lost_since: float | None = None
-        self._final_t0 = 0.0
-        self._blind: _Prediction | None = None  # the landing point while unseen, descending
-        self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
-        self._carried_s = np.zeros(2)  # the robot's motion the generator feeds forward, low-passed
         self._autopilot_land_sent = False
-        # target loss
-        self._resume = State.GOTO
-        self._lost_t0 = 0.0
-        self._vehicle_data_seen = False  # velocity and attitude were reported once
-        self._vehicle_data_lost_t: float | None = None  # since when they are missing
-        self._search_t0 = 0.0
-        self._prediction: _Prediction | None = None
 
     # -- properties ---------------------------------------------------------------
     @property
@@ -299,9 +248,16 @@ class HighLevelController:
         return tuple(float(v) for v in kp), tuple(float(v) for v in ki)
 
     @property
+    def landing_phase(self) -> Phase | None:
+        """The landing sequence's data for its state (``Aligning``, ``Descending``,
+        ``Final``, ``Aborting`` of :mod:`perch.mission.landing`; kept while the pattern
+        is lost during a landing), None when no landing is in progress."""
+        return self._landing.phase
+
+    @property
     def landing_attempt(self) -> int:
         """Failed landing attempts since the last Land command (0 on the first try)."""
-        return self._attempt
+        return self._landing.attempt
 
     # -- events and transitions -----------------------------------------------------
     def _event(self, message: str) -> None:
@@ -313,10 +269,16 @@ class HighLevelController:
             self._warned.add(key)
             self._event(message)
 
-    def _enter(self, state: State, why: str) -> None:
+    def _enter(self, state: State, why: str, facts: Facts | None = None) -> None:
+        """Enter ``state`` (said with ``why``) if :data:`ENTRY_GUARDS` allows it for
+        ``facts`` (the mode is filled in here)."""
+        facts = Facts(self._cfg) if facts is None else facts
+        check_entry(self._state, state, replace(facts, mode=self._mode))
         if state is not self._state:
             self._event(f"{self._state.value} -> {state.value}: {why}")
         self._state = state
+        if state not in _IN_LANDING:
+            self._landing.end()
 
     def _command_generator(self, target: RelativePose) -> None:
         self._target = target
@@ -333,8 +295,8 @@ class HighLevelController:
         """Whether this state flies the landing's horizontal gains (``land_gain_schedule``)."""
         if not self._cfg.land_gain_schedule:
             return False
-        state = self._resume if self._state in _LOST else self._state
-        return state in _LANDING or state is State.LAND_ABORT
+        state = self._loss.resume if self._state in LOST else self._state
+        return state in LANDING or state is State.LAND_ABORT
 
     def _schedule_gains(self) -> None:
         """The generator's PI gains for the state: Table 2's (the config's) except while
@@ -382,8 +344,60 @@ class HighLevelController:
         self._mode = mode
         self._reset_generator()
         self._event(f"mode {old.value} -> {mode.value}: {why}")
-        if self._state not in _GROUNDED:
+        if self._state not in GROUNDED:
             self._enter_mode_hold(t_s, f"entered {mode.value} mode")
+
+    def _failsafe(self, t_s: float, why: str) -> _Out:
+        """The configured failsafe (``failsafe``): hover in ``failsafe``, or teleoperated."""
+        self._loss.forget()
+        if self._cfg.failsafe is Failsafe.TELEOPERATED:
+            self._event(f"{why}; failsafe: control handed back to the operator")
+            self._set_mode(Mode.TELEOPERATED, t_s, "failsafe")
+            return self._step_teleop(t_s)
+        self._reset_generator()
+        self._enter(State.FAILSAFE, f"{why}; failsafe: hovering (autopilot position hold)")
+        return Action.HOLD, None
+
+    def _apply(self, t_s: float, g: GeneratorOutput, d: Decision) -> _Out:
+        """Do what a unit decided (:class:`~perch.mission.states.Decision`, in its order)."""
+        if d.reset_generator:
+            self._reset_generator()
+        if d.replan and self._target is not None:
+            self._gen.command(self._target)  # replan from where the UAV now is
+        if d.generator_target is not None:
+            self._command_generator(d.generator_target)
+        for message in d.events:
+            self._event(message)
+        if d.enter is State.HOLD:
+            self._enter_hold(t_s, d.why)
+        elif d.enter is not None:
+            if d.replan:
+                self._landing.resume(d.enter)
+            self._enter(d.enter, d.why, Facts(
+                self._cfg, pattern_in_view=d.pattern_in_view, height_m=d.height_m,
+                aligned_s=d.aligned_s, lost_s=d.lost_s))
+        match d.fly:
+            case Fly.GENERATOR:
+                return self._send(g)
+            case Fly.COAST:
+                return Action.SEND_VELOCITY, self._coast_setpoint(t_s)
+            case Fly.SETPOINT:
+                return Action.SEND_VELOCITY, d.setpoint
+            case Fly.HOLD:
+                return Action.HOLD, None
+            case Fly.LAND:
+                self._autopilot_land_sent = True
+                return Action.LAND, None
+            case Fly.LOSE:
+                return self._start_loss(t_s, g)
+            case Fly.FAILSAFE:
+                return self._failsafe(t_s, d.why)
+        raise AssertionError(f"unhandled {d.fly}")  # pragma: no cover
+
+    def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
+        robot_v = self._robot_fit.velocity_s(self._u_s) if self._est is not None else None
+        return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
+                                                    self._u_s, self._wz))
 
     # -- commands -----------------------------------------------------------------------
     def command(self, cmd: Command, t_s: float) -> CommandResult:
@@ -492,16 +506,17 @@ class HighLevelController:
         if reason is not None:
             return CommandResult(False, reason)
         sp = cmd.setpoint
-        if self._state in _LANDING:
+        if self._state in LANDING:
             self._event("landing cancelled by GoTo")
         self._command_generator(RelativePose(float(sp.x_m), float(sp.y_m), float(sp.z_m),
                                              float(sp.yaw_rad)))
-        self._enter(State.GOTO, f"GoTo {sp.as_dict()}")
+        self._enter(State.GOTO, f"GoTo {sp.as_dict()}",
+                    Facts(self._cfg, pattern_in_view=self._fresh(t_s)))
         return CommandResult(True)
 
     def _cmd_land(self, t_s: float) -> CommandResult:
         reason = self._require_autonomous_airborne()
-        if reason is None and self._state in _LANDING | {State.AUTOPILOT_LAND}:
+        if reason is None and self._state in LANDING | {State.AUTOPILOT_LAND}:
             reason = f"already landing (state {self._state.value})"
         reason = reason or self._pattern_reason(t_s)
         if reason is not None:
@@ -510,15 +525,16 @@ class HighLevelController:
         cfg = self._cfg
         ref = self._target if self._target is not None else self._est.uav_in_pattern
         h = min(max(ref.z_m, cfg.marker_min_height_m), cfg.land_align_max_height_m)
-        self._land_target = RelativePose(cfg.land_x_m, cfg.land_y_m, h, ref.yaw_rad)
-        self._attempt = 0
-        self._enter_align(f"Land: aligning over ({cfg.land_x_m}, {cfg.land_y_m}) at {h:.2f} m")
+        decision = self._landing.begin(
+            RelativePose(cfg.land_x_m, cfg.land_y_m, h, ref.yaw_rad),
+            f"Land: aligning over ({cfg.land_x_m}, {cfg.land_y_m}) at {h:.2f} m",
+            self._fresh(t_s))
+        if decision.generator_target is not None:
+            self._command_generator(decision.generator_target)
+        assert decision.enter is not None
+        self._enter(decision.enter, decision.why,
+                    Facts(self._cfg, pattern_in_view=decision.pattern_in_view))
         return CommandResult(True)
-
-    def _enter_align(self, why: str) -> None:
-        self._aligned_since = None
-        self._command_generator(self._land_target)
-        self._enter(State.LAND_ALIGN, why)
 
     def _cmd_hold(self, t_s: float) -> CommandResult:
         reason = self._require_autonomous_airborne()
@@ -529,24 +545,19 @@ class HighLevelController:
         self._enter_hold(t_s, "Hold")
         return CommandResult(True)
 
-    def _abort_setpoint(self) -> RelativePose:
-        lt = self._land_target
-        return RelativePose(lt.x_m, lt.y_m, self._cfg.abort_height_m, lt.yaw_rad)
-
     def _cmd_abort(self) -> CommandResult:
         if self._mode is not Mode.AUTONOMOUS:
             return CommandResult(False, "only in autonomous mode")
         if self._state is State.AUTOPILOT_LAND:
             return CommandResult(False, "the autopilot's own landing is running: take over "
                                         "with SetMode(TELEOPERATED) or the pilot's radio")
-        lost_landing = self._state in _LOST and self._resume in _LANDING | {State.LAND_ABORT}
-        if self._state not in _LANDING and not lost_landing \
-                and not (self._state is State.LAND_ABORT and self._retry_after_abort):
+        lost_landing = self._state in LOST and self._loss.resume in LANDING | {State.LAND_ABORT}
+        if self._state not in LANDING and not lost_landing \
+                and not (self._state is State.LAND_ABORT and self._landing.retrying):
             return CommandResult(False, f"no landing in progress (state {self._state.value})")
-        self._retry_after_abort = False
-        self._command_generator(self._abort_setpoint())
+        self._command_generator(self._landing.abort())
         if lost_landing:
-            self._resume = State.LAND_ABORT
+            self._loss.resume = State.LAND_ABORT
             return CommandResult(True, "pattern not in view: will climb to the abort height "
                                        "once regained")
         self._enter(State.LAND_ABORT, f"AbortLanding: climbing to {self._cfg.abort_height_m} m "
@@ -567,7 +578,7 @@ class HighLevelController:
         if self._state is not State.TELEOP:
             return CommandResult(False, f"not flying under teleoperation (state "
                                         f"{self._state.value}): take off first")
-        xy = _norm_capped(np.array([cmd.vx_m_s, cmd.vy_m_s], dtype=float), cfg.teleop_max_xy_m_s)
+        xy = norm_capped(np.array([cmd.vx_m_s, cmd.vy_m_s], dtype=float), cfg.teleop_max_xy_m_s)
         vz = min(max(cmd.vz_m_s, -cfg.teleop_max_vz_m_s), cfg.teleop_max_vz_m_s)
         wz = min(max(cmd.wz_rad_s, -cfg.teleop_max_wz_rad_s), cfg.teleop_max_wz_rad_s)
         limited = Teleop(float(xy[0]), float(xy[1]), float(vz), float(wz))
@@ -606,22 +617,17 @@ class HighLevelController:
             carried = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
             a = dt / (self._cfg.robot_velocity_window_s + dt)  # low-pass: the filter's
             self._carried_s += a * (carried - self._carried_s)  # per-sample noise is ~0.1 m/s
-        if self._prediction is not None and self._state in _LOST:
-            self._prediction.advance(dt, self._u_s, self._wz)
-        if seen and g.estimated is not None:
-            self._blind = None
-            self._last_seen = (t_s, g.estimated)
-        elif self._blind is not None:
-            if self._state in (State.LAND_DESCEND, State.LAND_FINAL):
-                self._blind.advance(dt, self._u_s, self._wz)
-            else:
-                self._blind = None
+        if self._state in LOST:
+            self._loss.advance(dt, self._u_s, self._wz)
+        self._landing.observe(t_s, dt, g, seen,
+                              self._state in (State.LAND_DESCEND, State.LAND_FINAL),
+                              self._u_s, self._wz)
 
-        if vehicle.landed and self._state not in _GROUNDED:
+        if vehicle.landed and self._state not in GROUNDED:
             why = ("touchdown" if self._state in (State.LAND_FINAL, State.AUTOPILOT_LAND)
                    else "the vehicle reports it landed")
             self._reset_generator()
-            self._enter(State.LANDED, why)
+            self._enter(State.LANDED, why, Facts(self._cfg, landed=vehicle.landed))
 
         action, setpoint = self._dispatch(t_s, g, seen, vehicle)
         action, setpoint = self._guard_vehicle_data(t_s, vehicle, action, setpoint)
@@ -635,8 +641,7 @@ class HighLevelController:
                                 events=events)
 
     def _guard_vehicle_data(self, t_s: float, vehicle: VehicleStatus, action: Action,
-                            setpoint: VelocitySetpoint | None,
-                            ) -> tuple[Action, VelocitySetpoint | None]:
+                            setpoint: VelocitySetpoint | None) -> _Out:
         """Hold, then the failsafe, while the vehicle's velocity or attitude is missing
         after it was reported (module docstring, Vehicle data)."""
         missing = [name for name in ("velocity_s", "attitude")
@@ -647,7 +652,7 @@ class HighLevelController:
                 self._vehicle_data_lost_t = None
                 self._event("vehicle data back: resuming")
             return action, setpoint
-        if not self._vehicle_data_seen or self._state not in _NEEDS_VEHICLE_DATA:
+        if not self._vehicle_data_seen or self._state not in NEEDS_VEHICLE_DATA:
             self._vehicle_data_lost_t = None
             return action, setpoint
         if self._vehicle_data_lost_t is None:
@@ -656,15 +661,8 @@ class HighLevelController:
         missing_s = t_s - self._vehicle_data_lost_t
         if missing_s > VEHICLE_DATA_HOLD_S:
             self._vehicle_data_lost_t = None
-            why = f"vehicle data ({', '.join(missing)}) missing for {missing_s:.1f} s"
-            self._prediction = None
-            if self._cfg.failsafe is Failsafe.TELEOPERATED:
-                self._event(f"{why}; failsafe: control handed back to the operator")
-                self._set_mode(Mode.TELEOPERATED, t_s, "failsafe")
-                return self._step_teleop(t_s)
-            self._reset_generator()
-            self._enter(State.FAILSAFE, f"{why}; failsafe: hovering (autopilot position hold)")
-            return Action.HOLD, None
+            return self._failsafe(t_s, f"vehicle data ({', '.join(missing)}) missing for "
+                                       f"{missing_s:.1f} s")
         if action is Action.SEND_VELOCITY:
             return Action.HOLD, None
         return action, setpoint
@@ -687,7 +685,7 @@ class HighLevelController:
             self._u_s = np.array([s.vx_m_s, s.vy_m_s, s.vz_m_s])
             self._wz = s.wz_rad_s
         if self._guided is not None and vehicle.guided != self._guided \
-                and self._state not in _GROUNDED:
+                and self._state not in GROUNDED:
             self._event("the autopilot left the guided mode: it ignores perch's set-points"
                         if not vehicle.guided else "the autopilot is back in the guided mode")
         self._guided = vehicle.guided
@@ -712,34 +710,14 @@ class HighLevelController:
             return
         self._warned.clear()
         self._est = estimate
-        p = estimate.pattern_in_stabilized
-        self._recent.append((estimate.t_s, p.x_m, p.y_m, float(self._u_s[0]),
-                             float(self._u_s[1])))
-        while self._recent and self._recent[0][0] < estimate.t_s - \
-                self._cfg.robot_velocity_window_s:
-            self._recent.popleft()
+        self._robot_fit.record(estimate, self._u_s)
 
-    def _robot_velocity_s(self) -> np.ndarray:
-        """The robot's velocity over ground in ``s`` (x, y m/s) from the recent estimates.
-
-        d(p_s_p)/dt = v_robot - v_uav (the frame's rotation neglected over the
-        window), so v_robot = the fitted slope of the pattern's position in ``s``
-        plus the UAV's mean velocity. With fewer than 3 estimates: the UAV's
-        mean velocity (following: the UAV moves with the robot).
-        """
-        if not self._recent:
-            return self._u_s[:2].copy()
-        arr = np.array(self._recent)
-        u = arr[:, 3:5].mean(axis=0)
-        if len(arr) < 3 or arr[-1, 0] - arr[0, 0] < 0.2:
-            return np.asarray(u, dtype=float)
-        t = arr[:, 0] - arr[-1, 0]
-        slope_x = np.polyfit(t, arr[:, 1], 1)[0]
-        slope_y = np.polyfit(t, arr[:, 2], 1)[0]
-        return np.array([slope_x, slope_y]) + u
+    def _landing_input(self, t_s: float, g: GeneratorOutput, seen: bool) -> LandingInput:
+        return LandingInput(t_s, g, seen, self._u_s, self._wz, self._carried_s,
+                            float(self._gen.gains[0][0]))
 
     def _dispatch(self, t_s: float, g: GeneratorOutput, seen: bool,
-                  vehicle: VehicleStatus) -> tuple[Action, VelocitySetpoint | None]:
+                  vehicle: VehicleStatus) -> _Out:
         state = self._state
         if state is State.ON_GROUND:
             if vehicle.in_air and not vehicle.landed:
@@ -756,28 +734,29 @@ class HighLevelController:
             return self._step_hold(g, seen)
         if state is State.GOTO:
             if not seen:
-                return self._start_loss(t_s, State.GOTO)
+                return self._start_loss(t_s, g)
             return self._send(g)
         if state is State.LAND_ALIGN:
-            return self._step_align(t_s, g, seen)
+            return self._apply(t_s, g, self._landing.step_align(self._landing_input(t_s, g, seen)))
         if state is State.LAND_DESCEND:
-            return self._step_descend(t_s, g, seen)
+            return self._apply(t_s, g, self._landing.step_descend(
+                self._landing_input(t_s, g, seen)))
         if state is State.LAND_FINAL:
-            return self._step_final(t_s, g, seen)
+            return self._apply(t_s, g, self._landing.step_final(self._landing_input(t_s, g, seen)))
         if state is State.LAND_ABORT:
-            return self._step_abort(t_s, g, seen)
+            return self._apply(t_s, g, self._landing.step_abort(self._landing_input(t_s, g, seen)))
         if state is State.AUTOPILOT_LAND:
             if not self._autopilot_land_sent:
                 self._autopilot_land_sent = True
                 return Action.LAND, None
             return Action.NONE, None
-        if state in _LOST:
-            return self._step_lost(t_s, g, seen)
+        if state in LOST:
+            return self._apply(t_s, g, self._loss.step(t_s, state, seen))
         if state is State.FAILSAFE:
             return Action.HOLD, None
         raise AssertionError(f"unhandled state {state}")  # pragma: no cover
 
-    def _holding_output(self, t_s: float) -> tuple[Action, VelocitySetpoint | None]:
+    def _holding_output(self, t_s: float) -> _Out:
         """This step's output right after entering a mode's hold state (the
         generator's new set-point takes effect at the next step)."""
         if self._state is State.TELEOP:
@@ -785,7 +764,7 @@ class HighLevelController:
         return Action.HOLD, None
 
     @staticmethod
-    def _send(g: GeneratorOutput) -> tuple[Action, VelocitySetpoint | None]:
+    def _send(g: GeneratorOutput) -> _Out:
         assert g.setpoint is not None
         return Action.SEND_VELOCITY, g.setpoint
 
@@ -796,9 +775,8 @@ class HighLevelController:
             return VelocitySetpoint.zero(t_s)
         return VelocitySetpoint(t_s, s.vx_m_s, s.vy_m_s, 0.0, s.wz_rad_s)
 
-    # -- per-state steps ----------------------------------------------------------------------
-    def _step_takeoff(self, t_s: float,
-                      vehicle: VehicleStatus) -> tuple[Action, VelocitySetpoint | None]:
+    # -- per-state steps of the modes ---------------------------------------------------------
+    def _step_takeoff(self, t_s: float, vehicle: VehicleStatus) -> _Out:
         assert self._takeoff_height is not None
         if not self._takeoff_sent:
             self._takeoff_sent = True
@@ -807,7 +785,8 @@ class HighLevelController:
         alt = vehicle.altitude_m
         reached = alt is not None and vehicle.in_air and \
             alt >= self._takeoff_height - cfg.takeoff_tolerance_m
-        timed_out = t_s - self._takeoff_t0 > cfg.takeoff_timeout_s
+        takeoff_s = t_s - self._takeoff_t0
+        timed_out = takeoff_s > cfg.takeoff_timeout_s
         if reached or (timed_out and vehicle.in_air):
             self._enter_mode_hold(t_s, "take-off complete" if reached else
                                   f"take-off assumed complete after {cfg.takeoff_timeout_s} s "
@@ -815,10 +794,11 @@ class HighLevelController:
             return self._holding_output(t_s)
         if timed_out:
             self._enter(State.ON_GROUND, f"take-off failed: still on the ground after "
-                                         f"{cfg.takeoff_timeout_s} s")
+                                         f"{cfg.takeoff_timeout_s} s",
+                        Facts(cfg, in_air=vehicle.in_air, takeoff_s=takeoff_s))
         return Action.NONE, None
 
-    def _step_teleop(self, t_s: float) -> tuple[Action, VelocitySetpoint | None]:
+    def _step_teleop(self, t_s: float) -> _Out:
         tp = self._teleop
         if tp is None or t_s - self._teleop_t > self._cfg.teleop_deadman_s:
             if tp is not None and not self._deadman_tripped:
@@ -829,237 +809,11 @@ class HighLevelController:
         return Action.SEND_VELOCITY, VelocitySetpoint(t_s, tp.vx_m_s, tp.vy_m_s, tp.vz_m_s,
                                                       tp.wz_rad_s)
 
-    def _step_hold(self, g: GeneratorOutput, seen: bool) -> tuple[Action, VelocitySetpoint | None]:
+    def _step_hold(self, g: GeneratorOutput, seen: bool) -> _Out:
         if self._hold_relative and seen:
             self._hold_lost_said = False
             return self._send(g)
         if self._hold_relative and not self._hold_lost_said:
             self._hold_lost_said = True
             self._event("hold: pattern not in view: autopilot position hold")
-        return Action.HOLD, None
-
-    def _landing_errors(self, g: GeneratorOutput) -> tuple[float, float, float]:
-        """(horizontal distance to the landing point m, |yaw error| rad, height m)."""
-        assert g.estimated is not None
-        e, lt = g.estimated, self._land_target
-        return (math.hypot(e.x_m - lt.x_m, e.y_m - lt.y_m),
-                abs(float(wrap_angle(e.yaw_rad - lt.yaw_rad))), e.z_m)
-
-    def _step_align(self, t_s: float, g: GeneratorOutput,
-                    seen: bool) -> tuple[Action, VelocitySetpoint | None]:
-        if not seen:
-            self._aligned_since = None
-            return self._start_loss(t_s, State.LAND_ALIGN)
-        cfg = self._cfg
-        xy, yaw, _ = self._landing_errors(g)
-        if xy < cfg.land_xy_error_m and yaw < cfg.land_yaw_error_rad:
-            if self._aligned_since is None:
-                self._aligned_since = t_s
-            elif t_s - self._aligned_since >= cfg.land_dwell_s:
-                lt = self._land_target
-                self._paused = False
-                self._descent_lost_since = None
-                self._command_generator(RelativePose(lt.x_m, lt.y_m, cfg.marker_min_height_m,
-                                                     lt.yaw_rad))
-                self._enter(State.LAND_DESCEND,
-                            f"landing accepted: aligned within {cfg.land_xy_error_m} m and "
-                            f"{cfg.land_yaw_error_deg} deg for {cfg.land_dwell_s} s "
-                            f"(now {xy:.3f} m, {math.degrees(yaw):.1f} deg); descending")
-        else:
-            self._aligned_since = None
-        return self._send(g)
-
-    def _step_descend(self, t_s: float, g: GeneratorOutput,
-                      seen: bool) -> tuple[Action, VelocitySetpoint | None]:
-        cfg = self._cfg
-        if not seen:
-            if self._descent_lost_since is None:
-                self._descent_lost_since = t_s
-            if t_s - self._descent_lost_since > cfg.descent_lost_s:
-                return self._fail_attempt(t_s, f"pattern lost for more than "
-                                               f"{cfg.descent_lost_s} s during the descent")
-            return Action.SEND_VELOCITY, self._blind_setpoint(t_s, 0.0)
-        self._descent_lost_since = None
-        xy, _, h = self._landing_errors(g)
-        lt = self._land_target
-        if xy > cfg.abort_xy_error_m:
-            return self._fail_attempt(t_s, f"horizontal error {xy:.3f} m > abort_xy_error_m "
-                                           f"{cfg.abort_xy_error_m} m during the descent")
-        if h <= cfg.marker_min_height_m + _FINAL_ENTRY_TOLERANCE_M:
-            self._final_t0 = t_s
-            self._enter(State.LAND_FINAL, f"height {h:.2f} m: committed final descent at "
-                                          f"{cfg.final_descent_speed_m_s} m/s")
-            return self._step_final(t_s, g, seen)
-        if self._paused and xy < cfg.land_xy_error_m:
-            self._paused = False
-            self._command_generator(RelativePose(lt.x_m, lt.y_m, cfg.marker_min_height_m,
-                                                 lt.yaw_rad))
-            self._event(f"descent resumed: horizontal error {xy:.3f} m")
-        elif not self._paused and xy > cfg.descent_xy_max_m:
-            self._paused = True
-            self._command_generator(RelativePose(lt.x_m, lt.y_m, h, lt.yaw_rad))
-            self._event(f"descent paused: horizontal error {xy:.3f} m > descent_xy_max_m "
-                        f"{cfg.descent_xy_max_m} m")
-        return self._send(g)
-
-    def _step_final(self, t_s: float, g: GeneratorOutput,
-                    seen: bool) -> tuple[Action, VelocitySetpoint | None]:
-        cfg = self._cfg
-        if t_s - self._final_t0 > cfg.final_timeout_s:
-            return self._fail_attempt(t_s, f"no touchdown within final_timeout_s "
-                                           f"{cfg.final_timeout_s} s")
-        if not seen:  # steer to the predicted landing point
-            sp = self._blind_setpoint(t_s, 0.0)
-            r_s = self._blind.r_s if self._blind is not None else np.zeros(2)
-        else:  # keep centring on the pose
-            assert g.setpoint is not None and g.estimated is not None
-            sp = g.setpoint
-            r_s = self._landing_offset_s(g.estimated)
-        # the error ahead: the offset moved by the UAV's velocity relative to the robot
-        ahead = r_s - (self._u_s[:2] - self._carried_s) * cfg.final_lookahead_s
-        xy = float(math.hypot(ahead[0], ahead[1]))
-        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
-        return Action.SEND_VELOCITY, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
-                                                      sp.wz_rad_s)
-
-    def _landing_offset_s(self, uav_in_pattern: RelativePose) -> np.ndarray:
-        """The landing point relative to the UAV at ``uav_in_pattern`` (``T_p_s``), in
-        ``s`` axes: (x, y) m."""
-        lt, e = self._land_target, uav_in_pattern
-        c, s = math.cos(-e.yaw_rad), math.sin(-e.yaw_rad)
-        dx, dy = lt.x_m - e.x_m, lt.y_m - e.y_m
-        return np.array([c * dx - s * dy, s * dx + c * dy])
-
-    def _blind_setpoint(self, t_s: float, vz_m_s: float) -> VelocitySetpoint:
-        """Centring on the landing point while the pattern is unseen during a descent.
-
-        The landing point's offset is predicted from the generator's
-        latency-compensated pose at the last step the pattern was seen, then
-        moved every step by the UAV's own measured velocity against the robot's
-        motion the generator feeds forward (its Kalman filter's estimate,
-        low-passed over ``robot_velocity_window_s``; ~0 for a stopped robot).
-        The horizontal speed is that robot motion
-        plus the landing's proportional gain times the predicted offset, capped
-        at ``blind_max_speed_m_s`` on top of it; no yaw.
-        """
-        if self._blind is None and self._last_seen is not None:
-            t_seen, pose = self._last_seen
-            self._blind = _Prediction(self._landing_offset_s(pose), self._carried_s.copy(),
-                                      pose.z_m)
-            self._blind.advance(max(t_s - t_seen, 0.0), self._u_s, self._wz)
-        pred = self._blind
-        if pred is None:  # pragma: no cover - a landing starts with an estimate
-            return VelocitySetpoint(t_s, 0.0, 0.0, vz_m_s, 0.0)
-        kp = float(self._gen.gains[0][0])
-        v = pred.v_s + _norm_capped(kp * pred.r_s, self._cfg.blind_max_speed_m_s)
-        return VelocitySetpoint(t_s, float(v[0]), float(v[1]), vz_m_s, 0.0)
-
-    def _fail_attempt(self, t_s: float, reason: str) -> tuple[Action, VelocitySetpoint | None]:
-        """A landing attempt failed: act as ``land_strictness`` says, then step that state."""
-        cfg = self._cfg
-        n = self._attempt + 1
-        if cfg.land_strictness is LandStrictness.LAND_ANYWAY:
-            self._reset_generator()
-            self._enter(State.AUTOPILOT_LAND, f"landing attempt {n} failed ({reason}); "
-                                              f"land_anyway: the autopilot lands where it is")
-            self._autopilot_land_sent = True
-            return Action.LAND, None
-        if cfg.land_strictness is LandStrictness.HOVER:
-            self._enter_hold(t_s, f"landing attempt {n} failed ({reason}); hover")
-            return Action.HOLD, None
-        self._attempt = n
-        self._retry_after_abort = n <= cfg.land_retries
-        then = (f"retry {n} of {cfg.land_retries}" if self._retry_after_abort else
-                f"no retries left (land_retries {cfg.land_retries}): will hold above the robot")
-        self._command_generator(self._abort_setpoint())
-        self._enter(State.LAND_ABORT, f"landing attempt {n} failed ({reason}); climbing to "
-                                      f"{cfg.abort_height_m} m, {then}")
-        return Action.SEND_VELOCITY, self._coast_setpoint(t_s)
-
-    def _step_abort(self, t_s: float, g: GeneratorOutput,
-                    seen: bool) -> tuple[Action, VelocitySetpoint | None]:
-        if not seen:
-            return self._start_loss(t_s, State.LAND_ABORT)
-        assert g.estimated is not None
-        reached = abs(g.estimated.z_m - self._cfg.abort_height_m) < _ABORT_REACHED_TOLERANCE_M \
-            and g.status is GeneratorStatus.HOLDING
-        if reached:
-            if self._retry_after_abort:
-                self._retry_after_abort = False
-                self._enter_align(f"at the abort height: realigning (retry {self._attempt} of "
-                                  f"{self._cfg.land_retries})")
-            else:
-                self._enter(State.GOTO, f"at the abort height: holding "
-                                        f"{self._abort_setpoint().as_dict()} above the robot")
-        return self._send(g)
-
-    # -- target loss --------------------------------------------------------------------------
-    def _predict_from_estimate(self, t_s: float) -> _Prediction | None:
-        """Where the pattern is now, from the newest estimate moved on by its age."""
-        est = self._est
-        if est is None:
-            return None
-        p = est.pattern_in_stabilized
-        pred = _Prediction(np.array([p.x_m, p.y_m]), self._robot_velocity_s(),
-                           est.uav_in_pattern.z_m)
-        pred.advance(max(t_s - est.t_s, 0.0), self._u_s, self._wz)
-        return pred
-
-    def _start_loss(self, t_s: float, resume: State) -> tuple[Action, VelocitySetpoint | None]:
-        self._resume = resume
-        self._lost_t0 = t_s
-        self._prediction = self._predict_from_estimate(t_s)
-        if self._est is not None:
-            seen_ago = f"last seen {max(t_s - self._est.t_s, 0.0):.2f} s ago"
-        else:  # pragma: no cover - GoTo/Land need an estimate
-            seen_ago = "never seen"
-        self._enter(State.LOST_COAST, f"pattern lost ({seen_ago}) in {resume.value}: coasting "
-                                      f"for {self._cfg.coast_s} s")
-        return Action.SEND_VELOCITY, self._coast_setpoint(t_s)
-
-    def _step_lost(self, t_s: float, g: GeneratorOutput,
-                   seen: bool) -> tuple[Action, VelocitySetpoint | None]:
-        cfg = self._cfg
-        if seen:
-            resume = self._resume
-            lost_s = t_s - self._lost_t0
-            self._prediction = None
-            if self._target is not None:
-                self._gen.command(self._target)  # replan from where the UAV now is
-            if resume is State.LAND_ALIGN:
-                self._aligned_since = None
-            self._enter(resume, f"pattern regained after {lost_s:.2f} s: resuming")
-            return self._send(g)
-        if self._state is State.LOST_COAST:
-            if t_s - self._lost_t0 <= cfg.coast_s:
-                return Action.SEND_VELOCITY, self._coast_setpoint(t_s)
-            self._search_t0 = t_s
-            self._enter(State.LOST_SEARCH, f"searching for at most {cfg.search_s} s towards the "
-                                           f"robot's predicted position, climbing to "
-                                           f"{cfg.search_height_m} m")
-        if t_s - self._search_t0 > cfg.search_s:
-            return self._give_up(t_s)
-        return Action.SEND_VELOCITY, self._search_setpoint(t_s)
-
-    def _search_setpoint(self, t_s: float) -> VelocitySetpoint:
-        cfg = self._cfg
-        pred = self._prediction
-        if pred is None:  # pragma: no cover - only without any estimate ever
-            return VelocitySetpoint(t_s, 0.0, 0.0, cfg.search_climb_m_s, 0.0)
-        approach = _norm_capped(cfg.search_gain_per_s * pred.r_s, cfg.search_speed_m_s)
-        v = _norm_capped(pred.v_s + approach, cfg.search_max_speed_m_s)
-        vz = cfg.search_climb_m_s if pred.height_m < cfg.search_height_m else 0.0
-        return VelocitySetpoint(t_s, float(v[0]), float(v[1]), vz, 0.0)
-
-    def _give_up(self, t_s: float) -> tuple[Action, VelocitySetpoint | None]:
-        cfg = self._cfg
-        lost_s = t_s - self._lost_t0
-        why = f"target lost for {lost_s:.1f} s: search gave up"
-        self._prediction = None
-        if cfg.failsafe is Failsafe.TELEOPERATED:
-            self._event(f"{why}; failsafe: control handed back to the operator")
-            self._set_mode(Mode.TELEOPERATED, t_s, "failsafe")
-            return self._step_teleop(t_s)
-        self._reset_generator()
-        self._enter(State.FAILSAFE, f"{why}; failsafe: hovering (autopilot position hold)")
         return Action.HOLD, None

@@ -1,0 +1,327 @@
+"""The landing sequence: align, descend, final, abort, retry (``land_*`` states).
+
+As ArduPilot's precision landing splits it, this unit decides and the controller
+acts: every call returns a :class:`~perch.mission.states.Decision` (what to send,
+the generator's new set-point, the state entered and why). Its input each step is
+a :class:`LandingInput` (the time, the generator's output, whether the pattern was
+seen, the UAV's own motion); its state is :attr:`LandingSequence.phase`, one small
+frozen dataclass per landing state holding only what that state needs, replaced
+on every entry (so nothing of a previous phase leaks into the next):
+
+- :class:`Aligning` (``land_align``): since when the errors are under their thresholds;
+- :class:`Descending` (``land_descend``): paused or not, since when the pattern is unseen;
+- :class:`Final` (``land_final``): when the committed final phase began;
+- :class:`Aborting` (``land_abort``): whether a retry follows the climb.
+
+Across the phases: the landing point (``land_target``), the failed attempts
+since the Land command, and the prediction of the landing point while the pattern
+is unseen during the descent (from the last pose seen, :meth:`observe`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from perch.control import GeneratorOutput, GeneratorStatus
+from perch.geometry import wrap_angle
+from perch.messages import RelativePose, VelocitySetpoint
+from perch.mission.config import LandStrictness, MissionConfig
+from perch.mission.guards import Facts, may_enter
+from perch.mission.prediction import Prediction, norm_capped
+from perch.mission.states import Decision, Fly, State
+
+__all__ = ["Aborting", "Aligning", "Descending", "Final", "LandingInput", "LandingSequence",
+           "Phase"]
+
+#: The abort climb is done once the estimated height is within this (m) of its goal.
+_ABORT_REACHED_TOLERANCE_M = 0.1
+
+
+@dataclass(frozen=True)
+class Aligning:
+    """``land_align``: the time (s) since which the errors stay under their thresholds."""
+
+    aligned_since_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Descending:
+    """``land_descend``: the descent paused (height held); since when the pattern is unseen."""
+
+    paused: bool = False
+    lost_since_s: float | None = None
+
+
+@dataclass(frozen=True)
+class Final:
+    """``land_final``: when (s) the committed final descent began."""
+
+    t0_s: float
+
+
+@dataclass(frozen=True)
+class Aborting:
+    """``land_abort``: whether the landing is retried once at the abort height."""
+
+    retry: bool
+
+
+Phase = Aligning | Descending | Final | Aborting
+
+
+@dataclass(frozen=True)
+class LandingInput:
+    """One step's input: ``t_s`` (s); the generator's output ``g`` (its
+    ``estimated`` pose is ``T_p_s``, latency-compensated); ``seen``: a fresh estimate
+    drove the generator; ``u_s``: the UAV's velocity (x, y, z) m/s in ``s``;
+    ``wz_rad_s``: its yaw rate; ``robot_v_s``: the robot's velocity (x, y) m/s in
+    ``s`` (the generator's feed-forward, low-passed); ``kp_xy_per_s``: the
+    generator's horizontal proportional gain now."""
+
+    t_s: float
+    g: GeneratorOutput
+    seen: bool
+    u_s: np.ndarray
+    wz_rad_s: float
+    robot_v_s: np.ndarray
+    kp_xy_per_s: float
+
+
+def _final_speed_fraction(xy_error_m: float, xy_max_m: float) -> float:
+    """Share of the final descent speed flown at a horizontal error: all of it up to
+    half of ``xy_max_m``, falling linearly to none (height held) at ``xy_max_m``."""
+    return min(max(2.0 - 2.0 * xy_error_m / xy_max_m, 0.0), 1.0)
+
+
+class LandingSequence:
+    """Align, descend, final, abort and retry for one Land command at a time."""
+
+    def __init__(self, config: MissionConfig) -> None:
+        self._cfg = config
+        self.land_target = RelativePose(0.0, 0.0, 1.5, 0.0)
+        self.attempt = 0  # failed attempts since the last Land command
+        self.phase: Phase | None = None  # None: no landing in progress
+        self._blind: Prediction | None = None  # the landing point while unseen, descending
+        self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
+
+    # -- what the controller starts, ends and observes --------------------------------
+    def begin(self, land_target: RelativePose, why: str, in_view: bool) -> Decision:
+        """A Land command (``in_view``: a fresh estimate is kept): align over
+        ``land_target`` (attempt 0)."""
+        self.land_target = land_target
+        self.attempt = 0
+        return self._align(why, in_view)
+
+    def abort(self) -> RelativePose:
+        """AbortLanding: climb to the abort height, no retry; the generator's set-point."""
+        self.phase = Aborting(retry=False)
+        return self.abort_setpoint()
+
+    def resume(self, state: State) -> None:
+        """The pattern is regained and ``state`` resumes (the alignment's dwell restarts)."""
+        if state is State.LAND_ALIGN:
+            self.phase = Aligning()
+
+    def lose(self) -> Decision:
+        """The pattern is lost in ``land_align`` or ``land_abort``: the dwell restarts."""
+        if isinstance(self.phase, Aligning):
+            self.phase = Aligning()
+        return Decision(Fly.LOSE)
+
+    def end(self) -> None:
+        """The landing is over (another state than a landing or a loss during one)."""
+        self.phase = None
+
+    @property
+    def retrying(self) -> bool:
+        """In ``land_abort`` with a retry to follow."""
+        return isinstance(self.phase, Aborting) and self.phase.retry
+
+    def abort_setpoint(self) -> RelativePose:
+        lt = self.land_target
+        return RelativePose(lt.x_m, lt.y_m, self._cfg.abort_height_m, lt.yaw_rad)
+
+    def observe(self, t_s: float, dt_s: float, g: GeneratorOutput, seen: bool,
+                descending: bool, u_s: np.ndarray, wz_rad_s: float) -> None:
+        """Every step: keep the last pose seen, move the blind prediction on while
+        ``descending`` (``land_descend``, ``land_final``), drop it otherwise."""
+        if seen and g.estimated is not None:
+            self._blind = None
+            self._last_seen = (t_s, g.estimated)
+        elif self._blind is not None:
+            if descending:
+                self._blind.advance(dt_s, u_s, wz_rad_s)
+            else:
+                self._blind = None
+
+    # -- the steps ----------------------------------------------------------------------
+    def _align(self, why: str, in_view: bool) -> Decision:
+        self.phase = Aligning()
+        return Decision(Fly.GENERATOR, generator_target=self.land_target, enter=State.LAND_ALIGN,
+                        why=why, pattern_in_view=in_view)
+
+    def _errors(self, g: GeneratorOutput) -> tuple[float, float, float]:
+        """(horizontal distance to the landing point m, |yaw error| rad, height m)."""
+        assert g.estimated is not None
+        e, lt = g.estimated, self.land_target
+        return (math.hypot(e.x_m - lt.x_m, e.y_m - lt.y_m),
+                abs(float(wrap_angle(e.yaw_rad - lt.yaw_rad))), e.z_m)
+
+    def step_align(self, inp: LandingInput) -> Decision:
+        phase = self.phase
+        assert isinstance(phase, Aligning)
+        if not inp.seen:
+            return self.lose()
+        cfg, t_s = self._cfg, inp.t_s
+        xy, yaw, _ = self._errors(inp.g)
+        if not (xy < cfg.land_xy_error_m and yaw < cfg.land_yaw_error_rad):
+            self.phase = Aligning()
+            return Decision(Fly.GENERATOR)
+        if phase.aligned_since_s is None:
+            self.phase = Aligning(t_s)
+            return Decision(Fly.GENERATOR)
+        aligned_s = t_s - phase.aligned_since_s
+        if not may_enter(State.LAND_DESCEND, Facts(cfg, aligned_s=aligned_s)):
+            return Decision(Fly.GENERATOR)
+        lt = self.land_target
+        self.phase = Descending()
+        return Decision(Fly.GENERATOR, enter=State.LAND_DESCEND, aligned_s=aligned_s,
+                        generator_target=RelativePose(lt.x_m, lt.y_m, cfg.marker_min_height_m,
+                                                      lt.yaw_rad),
+                        why=f"landing accepted: aligned within {cfg.land_xy_error_m} m and "
+                            f"{cfg.land_yaw_error_deg} deg for {cfg.land_dwell_s} s "
+                            f"(now {xy:.3f} m, {math.degrees(yaw):.1f} deg); descending")
+
+    def step_descend(self, inp: LandingInput) -> Decision:
+        phase = self.phase
+        assert isinstance(phase, Descending)
+        cfg, t_s = self._cfg, inp.t_s
+        if not inp.seen:
+            if phase.lost_since_s is None:
+                phase = self.phase = replace(phase, lost_since_s=t_s)
+            assert phase.lost_since_s is not None
+            if t_s - phase.lost_since_s > cfg.descent_lost_s:
+                return self._fail(f"pattern lost for more than {cfg.descent_lost_s} s during "
+                                  f"the descent")
+            return Decision(Fly.SETPOINT, self._blind_setpoint(inp, 0.0))
+        phase = self.phase = replace(phase, lost_since_s=None)
+        xy, _, h = self._errors(inp.g)
+        lt = self.land_target
+        if xy > cfg.abort_xy_error_m:
+            return self._fail(f"horizontal error {xy:.3f} m > abort_xy_error_m "
+                              f"{cfg.abort_xy_error_m} m during the descent")
+        if may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
+            self.phase = Final(t_s)
+            final = self.step_final(inp)
+            return replace(final, enter=State.LAND_FINAL, height_m=h,
+                           why=f"height {h:.2f} m: committed final descent at "
+                               f"{cfg.final_descent_speed_m_s} m/s")
+        if phase.paused and xy < cfg.land_xy_error_m:
+            self.phase = Descending(paused=False)
+            return Decision(Fly.GENERATOR, events=(f"descent resumed: horizontal error "
+                                                   f"{xy:.3f} m",),
+                            generator_target=RelativePose(lt.x_m, lt.y_m,
+                                                          cfg.marker_min_height_m, lt.yaw_rad))
+        if not phase.paused and xy > cfg.descent_xy_max_m:
+            self.phase = Descending(paused=True)
+            return Decision(Fly.GENERATOR, events=(f"descent paused: horizontal error {xy:.3f} "
+                                                   f"m > descent_xy_max_m "
+                                                   f"{cfg.descent_xy_max_m} m",),
+                            generator_target=RelativePose(lt.x_m, lt.y_m, h, lt.yaw_rad))
+        return Decision(Fly.GENERATOR)
+
+    def step_final(self, inp: LandingInput) -> Decision:
+        phase = self.phase
+        assert isinstance(phase, Final)
+        cfg, t_s = self._cfg, inp.t_s
+        if t_s - phase.t0_s > cfg.final_timeout_s:
+            return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
+        if not inp.seen:  # steer to the predicted landing point
+            sp = self._blind_setpoint(inp, 0.0)
+            r_s = self._blind.r_s if self._blind is not None else np.zeros(2)
+        else:  # keep centring on the pose
+            g = inp.g
+            assert g.setpoint is not None and g.estimated is not None
+            sp = g.setpoint
+            r_s = self._offset_s(g.estimated)
+        # the error ahead: the offset moved by the UAV's velocity relative to the robot
+        ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
+        xy = float(math.hypot(ahead[0], ahead[1]))
+        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
+        return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
+                                                       sp.wz_rad_s))
+
+    def step_abort(self, inp: LandingInput) -> Decision:
+        phase = self.phase
+        assert isinstance(phase, Aborting)
+        if not inp.seen:
+            return self.lose()
+        g = inp.g
+        assert g.estimated is not None
+        reached = abs(g.estimated.z_m - self._cfg.abort_height_m) < _ABORT_REACHED_TOLERANCE_M \
+            and g.status is GeneratorStatus.HOLDING
+        if not reached:
+            return Decision(Fly.GENERATOR)
+        if phase.retry:
+            return self._align(f"at the abort height: realigning (retry {self.attempt} of "
+                               f"{self._cfg.land_retries})", inp.seen)
+        self.phase = None
+        return Decision(Fly.GENERATOR, enter=State.GOTO, pattern_in_view=inp.seen,
+                        why=f"at the abort height: holding {self.abort_setpoint().as_dict()} "
+                            f"above the robot")
+
+    def _fail(self, reason: str) -> Decision:
+        """A landing attempt failed: what ``land_strictness`` says."""
+        cfg = self._cfg
+        n = self.attempt + 1
+        if cfg.land_strictness is LandStrictness.LAND_ANYWAY:
+            self.phase = None
+            return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
+                            why=f"landing attempt {n} failed ({reason}); land_anyway: the "
+                                f"autopilot lands where it is")
+        if cfg.land_strictness is LandStrictness.HOVER:
+            self.phase = None
+            return Decision(Fly.HOLD, enter=State.HOLD,
+                            why=f"landing attempt {n} failed ({reason}); hover")
+        self.attempt = n
+        retry = n <= cfg.land_retries
+        self.phase = Aborting(retry)
+        then = (f"retry {n} of {cfg.land_retries}" if retry else
+                f"no retries left (land_retries {cfg.land_retries}): will hold above the robot")
+        return Decision(Fly.COAST, generator_target=self.abort_setpoint(), enter=State.LAND_ABORT,
+                        why=f"landing attempt {n} failed ({reason}); climbing to "
+                            f"{cfg.abort_height_m} m, {then}")
+
+    def _offset_s(self, uav_in_pattern: RelativePose) -> np.ndarray:
+        """The landing point relative to the UAV at ``uav_in_pattern`` (``T_p_s``), in
+        ``s`` axes: (x, y) m."""
+        lt, e = self.land_target, uav_in_pattern
+        c, s = math.cos(-e.yaw_rad), math.sin(-e.yaw_rad)
+        dx, dy = lt.x_m - e.x_m, lt.y_m - e.y_m
+        return np.array([c * dx - s * dy, s * dx + c * dy])
+
+    def _blind_setpoint(self, inp: LandingInput, vz_m_s: float) -> VelocitySetpoint:
+        """Centring on the landing point while the pattern is unseen during a descent.
+
+        The landing point's offset is predicted from the generator's
+        latency-compensated pose at the last step the pattern was seen, then
+        moved every step by the UAV's own measured velocity against the robot's
+        motion the generator feeds forward (its Kalman filter's estimate,
+        low-passed over ``robot_velocity_window_s``; ~0 for a stopped robot).
+        The horizontal speed is that robot motion
+        plus the landing's proportional gain times the predicted offset, capped
+        at ``blind_max_speed_m_s`` on top of it; no yaw.
+        """
+        t_s = inp.t_s
+        if self._blind is None and self._last_seen is not None:
+            t_seen, pose = self._last_seen
+            self._blind = Prediction(self._offset_s(pose), inp.robot_v_s.copy(), pose.z_m)
+            self._blind.advance(max(t_s - t_seen, 0.0), inp.u_s, inp.wz_rad_s)
+        pred = self._blind
+        if pred is None:  # pragma: no cover - a landing starts with an estimate
+            return VelocitySetpoint(t_s, 0.0, 0.0, vz_m_s, 0.0)
+        v = pred.v_s + norm_capped(inp.kp_xy_per_s * pred.r_s, self._cfg.blind_max_speed_m_s)
+        return VelocitySetpoint(t_s, float(v[0]), float(v[1]), vz_m_s, 0.0)
