@@ -18,9 +18,12 @@ from perch.configfile import load_config
 from perch.errors import ConfigError, PerchError
 from perch.sim.scenario import ScenarioError
 
-#: Errors left outside the root, each with why (their modules are being reworked on
-#: other branches; the lead adds ``PerchError`` to their bases on merge).
-OUTSIDE_THE_ROOT: set[str] = set()
+#: Errors left outside the root, each with why.
+OUTSIDE_THE_ROOT = {
+    # a defect of perch (a transition its own table refuses), never bad input: it must not
+    # be mapped to "exit 2, bad input" by the CLI's catch-all (perch.mission.guards)
+    "perch.mission.guards.TransitionError",
+}
 
 #: The builtin each error narrowed before the root existed: ``except`` on it still works.
 BUILTIN_OF = {

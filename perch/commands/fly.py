@@ -295,7 +295,8 @@ def _fly(args: argparse.Namespace) -> int:
         print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
-        controller = HighLevelController(loaded["mission"], control=loaded["control"])
+        controller = HighLevelController(loaded["mission"], control=loaded["control"],
+                                         strict_transitions=False)  # a defect never ends it
         estimator = PoseEstimator(camera, loaded["pattern"])
         config = OnboardConfig(
             control_dt_s=loaded["control"].dt_s,
