@@ -70,11 +70,22 @@ class DetectorConfig:
         at least 16 px), so the window does not drown in noise contours.
     adaptive_window_min_px / _max_px / _step_px : ArUco adaptive threshold
         window sizes.
+    quick_search_min_side_px : when the pattern was lost a moment ago with its
+        largest marker at least this long a side (pixels), the whole image is
+        searched with the one threshold window ``quick_search_window_px``
+        instead of the three (5 times cheaper; on rendered frames it finds every
+        marker of 20 px or more that the three find; markers smaller than that
+        need the wider windows). 0 disables the quick search.
+    quick_search_window_px : that window (odd, >= 3).
+    full_search_every_frames : while the pattern stays lost, every this many
+        frames (the first frame after the loss, then every n-th) the full
+        three-window search is made instead of the quick one, so that a pattern
+        that came back much smaller (the UAV climbed) is still found.
     """
 
     tracking: bool = True
     refine_edges: bool = True
-    roi_margin: float = 0.4
+    roi_margin: float = 0.15
     roi_margin_min_px: float = 24.0
     upsample_below_px: float = 22.0
     upsample_factor: float = 3.0
@@ -84,11 +95,14 @@ class DetectorConfig:
     adaptive_window_min_px: int = 3
     adaptive_window_max_px: int = 23
     adaptive_window_step_px: int = 10
+    quick_search_min_side_px: float = 20.0
+    quick_search_window_px: int = 3
+    full_search_every_frames: int = 10
 
     def __post_init__(self) -> None:
         for name in ("roi_margin", "roi_margin_min_px", "upsample_below_px", "upsample_factor",
                      "downscale_above_px", "min_marker_perimeter_px",
-                     "window_perimeter_fraction"):
+                     "window_perimeter_fraction", "quick_search_min_side_px"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
@@ -99,6 +113,14 @@ class DetectorConfig:
         if not 3 <= self.adaptive_window_min_px <= self.adaptive_window_max_px:
             raise ValueError("DetectorConfig adaptive window sizes must satisfy "
                              "3 <= adaptive_window_min_px <= adaptive_window_max_px")
+        n = self.full_search_every_frames
+        if not (isinstance(n, int) and n >= 1):
+            raise ValueError(f"DetectorConfig.full_search_every_frames must be an integer "
+                             f">= 1, got {n!r}")
+        q = self.quick_search_window_px
+        if not (isinstance(q, int) and q >= 3 and q % 2 == 1):
+            raise ValueError(f"DetectorConfig.quick_search_window_px must be an odd "
+                             f"integer >= 3, got {q!r}")
 
 
 @dataclass(frozen=True)
@@ -120,7 +142,8 @@ class Detections:
 
     markers : the pattern markers seen once, sorted by id.
     unknown_ids : ids found that are not in the pattern.
-    strategy : the detection strategy used (``full``, ``roi``, ``roi-up``, ``roi-down``).
+    strategy : the detection strategy used (``full``, ``full-quick``, ``roi``, ``roi-up``,
+        ``roi-down``).
     duplicates : every copy of a pattern id found at two or more places (a
         second pattern, a reflection, a printed spare), sorted by id; those ids
         are not in ``markers``: the estimator chooses between the copies
@@ -182,17 +205,17 @@ class MarkerDetector:
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
-             threshold_window_px: int | None = None
+             threshold_window_px: int | None = None, passes: int = 2
              ) -> tuple[list[NDArray[np.float64]], list[int]]:
-        """Run ArUco; ``threshold_window_px`` gives the first of two adaptive
-        threshold windows instead of the configured range."""
+        """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
+        adaptive threshold windows, 10 px apart, instead of the configured range."""
         cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
         if threshold_window_px is None:
             windows = (cfg.adaptive_window_min_px, cfg.adaptive_window_max_px,
                        cfg.adaptive_window_step_px)
         else:
-            windows = (threshold_window_px, threshold_window_px + 10, 10)
+            windows = (threshold_window_px, threshold_window_px + 10 * (passes - 1), 10)
         p = self._params
         if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
                                                            p.adaptiveThreshWinSizeMax,
@@ -247,15 +270,36 @@ class MarkerDetector:
         corners, ids = self._run(gray, self.config.min_marker_perimeter_px)
         return self._refined(gray, self._split(corners, ids, "full"))
 
-    def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None
-               ) -> Detections:
-        """Detect pattern markers in a grayscale image (H, W) uint8."""
-        if prediction is None or not self.config.tracking or len(prediction.outline_px) == 0:
-            return self.detect_full(gray)
+    def detect_quick(self, gray: NDArray[np.uint8]) -> Detections:
+        """Detect in the whole image with one adaptive threshold window
+        (``quick_search_window_px``): for markers expected large enough
+        (``quick_search_min_side_px``), 5 times cheaper than :meth:`detect_full`."""
+        corners, ids = self._run(gray, self.config.min_marker_perimeter_px,
+                                 self.config.quick_search_window_px, passes=1)
+        return self._refined(gray, self._split(corners, ids, "full-quick"))
+
+    def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None,
+               recent_side_px: float | None = None) -> Detections:
+        """Detect pattern markers in a grayscale image (H, W) uint8.
+
+        prediction : where the pattern is expected (tracking), or None.
+        recent_side_px : the side (pixels) of the largest marker when the pattern
+            was last seen, a moment ago (None: unknown, or too long ago). When it
+            is at least ``quick_search_min_side_px``, a full-image search is the
+            quick one (:meth:`detect_quick`) and gives the frame's result even
+            when it finds nothing: the caller passes None now and then so that a
+            pattern that came back much smaller is still found.
+        """
+        cfg = self.config
+        quick = (recent_side_px is not None and cfg.quick_search_min_side_px > 0
+                 and recent_side_px >= cfg.quick_search_min_side_px)
+        search_full = self.detect_quick if quick else self.detect_full
+        if prediction is None or not cfg.tracking or len(prediction.outline_px) == 0:
+            return search_full(gray)
         tracked = self._detect_window(gray, prediction)
         if tracked is not None and self._confirms(tracked, prediction):
             return self._refined(gray, tracked)
-        return self.detect_full(gray)
+        return search_full(gray)
 
     def _confirms(self, tracked: Detections, prediction: Prediction) -> bool:
         """True when the window's detections prove the prediction right.

@@ -180,11 +180,20 @@ class PoseEstimator:
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
         self._corners_p_by_id = {m.marker_id: self._corners_p[k]
                                  for k, m in enumerate(pattern.markers)}
-        self._prediction: Prediction | None = None
+        # The last estimate (pattern in s, the markers used), projected into the
+        # next image with that image's own attitude (see :meth:`_predict`).
+        self._last: PoseEstimate | None = None
+        # Side (px) of the largest marker when the pattern was last seen, and the
+        # frames since without a pose: they choose the full-image search
+        # (MarkerDetector.detect, recent_side_px).
+        self._recent_side_px: float | None = None
+        self._lost_frames = 0
 
     def reset(self) -> None:
         """Forget the tracked pattern (the next frame is searched whole)."""
-        self._prediction = None
+        self._last = None
+        self._recent_side_px = None
+        self._lost_frames = 0
 
     def process(self, image: NDArray[Any], attitude: Attitude,
                 t_s: float | None = None) -> FrameResult:
@@ -201,11 +210,19 @@ class PoseEstimator:
         t = attitude.t_s if t_s is None else float(t_s)
         if not math.isfinite(t):
             raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
-        detections = self.detector.detect(gray, self._prediction)
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
+        prediction = self._predict(self._last, T_s_c) if self._last is not None else None
+        every = self.config.detector.full_search_every_frames
+        recent = self._recent_side_px if self._lost_frames % every != 1 % every else None
+        detections = self.detector.detect(gray, prediction, recent)
         diagnostics = _Diagnostics()
         estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
-        self._prediction = self._predict(estimate, T_s_c) if estimate else None
+        self._last = estimate
+        if estimate is not None:
+            self._recent_side_px = math.sqrt(max(estimate.marker_areas_px))
+            self._lost_frames = 0
+        else:
+            self._lost_frames += 1
         return FrameResult(t_s=t, estimate=estimate, detections=detections, reason=reason,
                            duplicates=tuple(diagnostics.duplicates),
                            unsolved_ids=tuple(sorted(diagnostics.unsolved_ids)))
@@ -393,7 +410,11 @@ class PoseEstimator:
     # -- tracking -----------------------------------------------------------------------------
 
     def _predict(self, estimate: PoseEstimate, T_s_c: NDArray[np.float64]) -> Prediction:
-        """Project the whole pattern with this frame's pose, for the next frame's search."""
+        """Project the whole pattern, at the last frame's pose in ``s``, into this frame
+        seen with this frame's camera pose ``T_s_c`` (its own roll and pitch): a change
+        of attitude between frames moves the pattern in the image by about the focal
+        length times the angle (30 px for 3 degrees), which the window then need not
+        cover."""
         T_c_p = invert_transform(T_s_c) @ transform_from_relative_pose(
             estimate.pattern_in_stabilized)
         pts = self._corners_p.reshape(-1, 3)
