@@ -23,6 +23,10 @@ from numpy.typing import NDArray
 __all__ = ["refine_corners_from_edges", "refine_markers_from_edges"]
 
 _FRACTIONS = np.linspace(0.12, 0.88, 16)
+_N_OFFSETS = 9
+_UNIT = np.linspace(-1.0, 1.0, _N_OFFSETS)  # offsets across an edge, in units of its reach
+_NEXT = np.array([1, 2, 3, 0])  # corner k+1 (np.roll(-1) over the 4 corners, without its cost)
+_PREV = np.array([3, 0, 1, 2])  # corner k-1
 
 
 def refine_corners_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.float64],
@@ -50,12 +54,12 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     n_markers = len(c)
     if n_markers == 0:
         return c.copy()
-    b = np.roll(c, -1, axis=1)  # edge k runs from corner k to corner k+1
+    b = c[:, _NEXT]  # edge k runs from corner k to corner k+1
     side = np.linalg.norm(b - c, axis=2).mean(axis=1)  # (n,)
     cell = side / cells
     reach = 0.5 * cell
-    n_off = 9
-    unit = np.linspace(-1.0, 1.0, n_off)  # offsets in units of reach
+    n_off = _N_OFFSETS
+    unit = _UNIT
     direction = (b - c) / np.linalg.norm(b - c, axis=2, keepdims=True)
     normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # (n, 4, 2)
     centre = c.mean(axis=1, keepdims=True)
@@ -75,12 +79,14 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     level = (dark + light) / 2.0
     idx = np.argmax(profile >= level[..., None], axis=-1)  # first dark-to-light crossing
     valid = ((light - dark) > 20.0) & (idx > 0)
-    i1 = np.maximum(idx, 1)[..., None]
-    p0 = np.take_along_axis(profile, i1 - 1, axis=-1)[..., 0]
-    p1 = np.take_along_axis(profile, i1, axis=-1)[..., 0]
+    i1 = np.maximum(idx, 1)
+    flat_profile = profile.reshape(-1, n_off)
+    rows = np.arange(len(flat_profile))
+    p0 = flat_profile[rows, i1.ravel() - 1].reshape(i1.shape)
+    p1 = flat_profile[rows, i1.ravel()].reshape(i1.shape)
     frac = (level - p0) / np.maximum(p1 - p0, 1e-9)
     step = (unit[1] - unit[0]) * reach
-    s = (unit[i1[..., 0] - 1] * reach[:, None, None]) + frac * step[:, None, None]
+    s = (unit[i1 - 1] * reach[:, None, None]) + frac * step[:, None, None]
     edge_pts = base + s[..., None] * normal[:, :, None, :]  # (n, 4, m, 2)
     w = valid.astype(np.float64)
     count = w.sum(axis=-1)  # (n, 4)
@@ -92,7 +98,7 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
     line_dir = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (n, 4, 2)
     # Corner k is where edge k-1 (from corner k-1 to k) meets edge k.
-    p, dp = np.roll(mean, 1, axis=1), np.roll(line_dir, 1, axis=1)
+    p, dp = mean[:, _PREV], line_dir[:, _PREV]
     q, dq = mean, line_dir
     det = dp[..., 0] * (-dq[..., 1]) - (-dq[..., 0]) * dp[..., 1]
     rhs = q - p
