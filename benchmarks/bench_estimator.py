@@ -1,4 +1,4 @@
-"""Estimator benchmark: throughput, accuracy and detection range (issue 2).
+"""Estimator benchmark: throughput, accuracy and detection range (issues 2 and 14).
 
 Run by hand: ``python benchmarks/bench_estimator.py [--quick]``. A thin wrapper
 around :mod:`perch.evaluation.bench` (``perch bench`` runs these and the
@@ -13,6 +13,7 @@ import cv2
 
 from perch.evaluation.bench import (
     RANGE_HEIGHTS_M,
+    SEQUENCES,
     format_accuracy,
     format_range,
     format_throughput,
@@ -30,7 +31,8 @@ def main() -> None:
     cv2.setNumThreads(1)
     q = args.quick
     views = ViewRenderer()
-    print(format_throughput(measure_throughput(views, 60 if q else 300, 1 if q else 3)) + "\n")
+    thr = [measure_throughput(views, 60 if q else 300, 1 if q else 3, name) for name in SEQUENCES]
+    print(format_throughput(thr) + "\n")
     print(format_accuracy(measure_accuracy(views, 10 if q else 60)) + "\n")
     print(format_range(measure_detection_range(views, 5 if q else 20, RANGE_HEIGHTS_M)))
 

@@ -27,9 +27,10 @@ from perch.geometry import relative_pose_from_transform
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.vision import EstimatorConfig, PoseEstimator
 
-from .views import ViewRenderer, yaw_error_rad
+from .views import View, ViewRenderer, yaw_error_rad
 
 __all__ = [
+    "SEQUENCES",
     "AccuracyRow",
     "PlainBaseline",
     "RangeRow",
@@ -45,6 +46,7 @@ __all__ = [
     "measure_sim_speed",
     "measure_throughput",
     "run_all",
+    "sequence_frames",
 ]
 
 #: Heights (m) of the detection range sweep.
@@ -77,74 +79,126 @@ class PlainBaseline:
 
 # --------------------------------------------------------------------------- throughput
 
-
-@dataclass(frozen=True)
-class Throughput:
-    """Frames per second of perch's estimator and of the baseline (median of runs)."""
-
-    frames: int
-    repeats: int
-    perch_fps: float
-    baseline_fps: float
-    ratios: tuple[float, ...]
-    perch_found: int
-    baseline_found: int
-
-    @property
-    def ratio(self) -> float:
-        return statistics.median(self.ratios)
+#: The throughput sequences: name -> what it is.
+SEQUENCES = {
+    "descending": "descending 12 m -> 0.25 m (geometric), drifting, turning, rolling",
+    "following": "at 3 m over the moving robot: the pattern crosses the view and leaves it",
+}
 
 
-def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 3
-                       ) -> Throughput:
-    """A 30 fps sequence descending 3.0 -> 1.5 m and turning, both estimators."""
+def sequence_frames(views: ViewRenderer, name: str, n_frames: int = 300) -> list[View]:
+    """The rendered frames (30 fps, sensor noise sigma 2) of a throughput sequence
+    (:data:`SEQUENCES`)."""
     frames = []
     for k in range(n_frames):
         t = k / 30.0
         s = k / max(n_frames - 1, 1)
-        frames.append(views.render(3.0 - 1.5 * s, x_m=0.15 * math.sin(1.3 * t),
-                                   y_m=0.1 * math.cos(0.9 * t), yaw_rad=0.6 * t,
-                                   roll_rad=0.06 * math.sin(3 * t),
-                                   pitch_rad=0.05 * math.cos(2.5 * t), noise_sigma=2.0, seed=k))
+        if name == "descending":
+            h = 12.0 * (0.25 / 12.0) ** s
+            frames.append(views.render(h, x_m=0.02 * h * math.sin(1.3 * t),
+                                       y_m=0.02 * h * math.cos(0.9 * t), yaw_rad=0.3 * t,
+                                       roll_rad=0.06 * math.sin(3 * t),
+                                       pitch_rad=0.05 * math.cos(2.5 * t), noise_sigma=2.0,
+                                       seed=k))
+        elif name == "following":
+            frames.append(views.render(3.0 + 0.3 * math.sin(0.7 * t), x_m=-1.5 + 3.8 * s,
+                                       y_m=0.3 * math.sin(0.8 * t),
+                                       yaw_rad=0.2 * math.sin(0.5 * t),
+                                       roll_rad=0.08 * math.sin(2 * t),
+                                       pitch_rad=0.08 * math.cos(1.7 * t), noise_sigma=2.0,
+                                       seed=1000 + k))
+        else:
+            raise ValueError(f"unknown throughput sequence {name!r}; known: {sorted(SEQUENCES)}")
+    return frames
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """Per-frame time of perch's estimator and of the baseline over one sequence.
+
+    Times are medians over the repeats of each run's mean and 95th percentile
+    (ms per frame); the ratios (baseline / perch, per run) are the figures that
+    count on a shared machine. ``lost`` counts frames where the baseline found
+    a pattern marker and perch gave no pose.
+    """
+
+    sequence: str
+    frames: int
+    repeats: int
+    perch_mean_ms: float
+    perch_p95_ms: float
+    baseline_mean_ms: float
+    baseline_p95_ms: float
+    mean_ratios: tuple[float, ...]
+    p95_ratios: tuple[float, ...]
+    perch_found: int
+    baseline_found: int
+    lost: int
+
+    @property
+    def ratio(self) -> float:
+        """Median over runs of baseline mean / perch mean."""
+        return statistics.median(self.mean_ratios)
+
+    @property
+    def p95_ratio(self) -> float:
+        """Median over runs of baseline p95 / perch p95."""
+        return statistics.median(self.p95_ratios)
+
+
+def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 3,
+                       sequence: str = "descending") -> Throughput:
+    """Time perch and the plain OpenCV baseline on the frames of ``sequence``."""
+    frames = sequence_frames(views, sequence, n_frames)
     # Interleaved: each frame goes through perch, then the baseline, so that a
     # change of machine load during the run affects both alike (the machine
     # is shared; the ratio is the figure that counts).
-    ours_fps, base_fps = [], []
-    found_ours = found_base = 0
+    runs = []
+    found_ours = found_base = lost = 0
     for _ in range(repeats):
         estimator = PoseEstimator(views.camera, views.pattern)
         baseline = PlainBaseline(views.camera, views.pattern)
-        t_ours = t_base = 0.0
-        found_ours = found_base = 0
+        t_ours, t_base = [], []
+        found_ours = found_base = lost = 0
         for f in frames:
             t0 = time.perf_counter()
-            found_ours += estimator.process(f.image, f.attitude).estimate is not None
+            ours = estimator.process(f.image, f.attitude).estimate is not None
             t1 = time.perf_counter()
-            found_base += baseline.process(f.image) > 0
+            base = baseline.process(f.image) > 0
             t2 = time.perf_counter()
-            t_ours += t1 - t0
-            t_base += t2 - t1
-        ours_fps.append(n_frames / t_ours)
-        base_fps.append(n_frames / t_base)
-    return Throughput(n_frames, repeats, statistics.median(ours_fps),
-                      statistics.median(base_fps),
-                      tuple(o / b for o, b in zip(ours_fps, base_fps, strict=True)),
-                      found_ours, found_base)
+            t_ours.append(t1 - t0)
+            t_base.append(t2 - t1)
+            found_ours += ours
+            found_base += base
+            lost += base and not ours
+        runs.append((1e3 * float(np.mean(t_ours)), 1e3 * float(np.percentile(t_ours, 95)),
+                     1e3 * float(np.mean(t_base)), 1e3 * float(np.percentile(t_base, 95))))
+    med = [statistics.median(r[k] for r in runs) for k in range(4)]
+    return Throughput(sequence, n_frames, repeats, med[0], med[1], med[2], med[3],
+                      tuple(r[2] / r[0] for r in runs), tuple(r[3] / r[1] for r in runs),
+                      found_ours, found_base, lost)
 
 
-def format_throughput(r: Throughput) -> str:
-    return "\n".join([
-        f"## Throughput: {r.frames} frames at 30 fps, descending 3.0 -> 1.5 m and turning, "
-        f"one thread, each frame through both in turn, median of {r.repeats}",
-        "| estimator | frames/s | ms/frame | frames with a pose |",
-        "|---|---|---|---|",
-        f"| plain OpenCV baseline | {r.baseline_fps:.0f} | {1000 / r.baseline_fps:.1f} | "
-        f"{r.baseline_found}/{r.frames} |",
-        f"| perch (board, tracking) | {r.perch_fps:.0f} | {1000 / r.perch_fps:.1f} | "
-        f"{r.perch_found}/{r.frames} |",
-        f"ratio perch / baseline: median {r.ratio:.2f}x "
-        f"(runs: {', '.join(f'{x:.2f}' for x in r.ratios)})",
-    ])
+def format_throughput(results: Sequence[Throughput]) -> str:
+    """One table for all sequences, then the ratios of each run."""
+    r0 = results[0]
+    lines = [f"## Throughput: {r0.frames} frames per sequence at 30 fps, one thread, each "
+             f"frame through perch then plain OpenCV, median of {r0.repeats} runs",
+             "| sequence | estimator | mean ms/frame | p95 ms/frame | frames with a pose "
+             "(OpenCV: >= 1 marker) |",
+             "|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r.sequence} | plain OpenCV baseline | {r.baseline_mean_ms:.2f} | "
+                     f"{r.baseline_p95_ms:.2f} | {r.baseline_found}/{r.frames} |")
+        lines.append(f"| {r.sequence} | perch (board, tracking) | {r.perch_mean_ms:.2f} | "
+                     f"{r.perch_p95_ms:.2f} | {r.perch_found}/{r.frames} |")
+    for r in results:
+        lines.append(f"{r.sequence} ({SEQUENCES[r.sequence]}): ratio OpenCV / perch, mean "
+                     f"{r.ratio:.2f}x, p95 {r.p95_ratio:.2f}x (runs: mean "
+                     f"{', '.join(f'{x:.2f}' for x in r.mean_ratios)}; p95 "
+                     f"{', '.join(f'{x:.2f}' for x in r.p95_ratios)}); frames OpenCV "
+                     f"finds without a perch pose: {r.lost}")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------- accuracy
@@ -383,7 +437,8 @@ def run_all(quick: bool = False, echo: Callable[[str], None] = print) -> dict[st
     """
     cv2.setNumThreads(1)
     views = ViewRenderer()
-    thr = measure_throughput(views, 60 if quick else 300, 1 if quick else 3)
+    thr = [measure_throughput(views, 60 if quick else 300, 1 if quick else 3, name)
+           for name in SEQUENCES]
     echo(format_throughput(thr) + "\n")
     acc = measure_accuracy(views, 10 if quick else 60)
     echo(format_accuracy(acc) + "\n")
