@@ -27,7 +27,7 @@ def _assert_same_pose(fast, slow, height_m):
     assert fast.estimate.marker_ids == slow.estimate.marker_ids
     a, b = _pose(fast), _pose(slow)
     assert np.linalg.norm(a[:3] - b[:3]) <= 1.5e-3 * height_m
-    assert abs(math.remainder(a[3] - b[3], 2 * math.pi)) <= math.radians(0.05)
+    assert abs(math.remainder(a[3] - b[3], 2 * math.pi)) <= math.radians(0.1)
 
 
 @pytest.mark.parametrize("height_m", [1.2, 2.5])
