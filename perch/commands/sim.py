@@ -6,16 +6,21 @@ shipped scenarios; ``--scenario FILE`` flies a scenario file. Outputs go to
 ``docs/simulator.md``); ``--ground-station`` flies it in real time from the web
 ground station instead (``docs/groundstation.md``); ``--vehicle external --connect URL``
 lets an external MAVLink vehicle (ArduPilot SITL) fly it while perch simulates the robot
-and the camera (``docs/mavlink.md``, :mod:`perch.flight.external`). Exit status: 0 when the run
-completed (whatever its metrics), 2 for a bad scenario or option, or when the output folder
-already holds a run and ``--overwrite`` is not given (:mod:`perch.commands.outputs`), 130 or 143
-when Ctrl-C or SIGTERM stopped the run (its log and video are finished, ``interrupted.json``
-says so).
+and the camera (``docs/mavlink.md``, :mod:`perch.flight.external`). Exit status
+(:data:`EXIT_STATUS`): 0 the run met the scenario's goal (``goal:``, by default from the
+timeline: a Land command means landed on the platform; :mod:`perch.sim.metrics`); 3 it
+completed but did not (it did not land, landed off the platform, followed outside the
+bound, or the end condition did not hold by ``duration_s``: the summary and
+``metrics.json``'s ``goal_reason`` say why); 2 a bad scenario or option, or an output
+folder that already holds a run without ``--overwrite`` (:mod:`perch.commands.outputs`);
+130 or 143 Ctrl-C or SIGTERM stopped the run (its log and video are finished,
+``interrupted.json`` says so).
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -24,13 +29,29 @@ from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interr
 from perch.commands.outputs import OutputError, prepare_output_folder
 from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario
 
+__all__ = ["EXIT_GOAL_NOT_MET", "EXIT_STATUS", "register", "run"]
+
+#: Exit status of a run that completed without meeting its scenario's goal.
+EXIT_GOAL_NOT_MET = 3
+#: Every exit status of ``perch sim`` (the ``--help`` epilog).
+EXIT_STATUS = ("exit status: 0 the run met the scenario's goal (goal: land, follow or none; "
+               "default from the timeline: a Land command means landed on the platform); "
+               "3 it completed without meeting it (did not land, landed off the platform, "
+               "followed outside the bound, or the end condition did not hold by "
+               "duration_s; the reason is printed and in metrics.json); 2 bad scenario, "
+               "option or output folder; 130/143 stopped by Ctrl-C/SIGTERM")
+#: The flight log's defaults: camera images kept per second, their JPEG quality.
+LOG_IMAGE_RATE_HZ = 3.5
+LOG_JPEG_QUALITY = 60
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "sim", help="fly a scenario in the closed-loop simulator (the paper's by default)",
         description="Fly a scenario in perch's closed-loop simulator: the real estimator, "
                     "set-point generator and high-level controller fly a simulated "
-                    "multirotor over a simulated ground robot from rendered camera images.")
+                    "multirotor over a simulated ground robot from rendered camera images.",
+        epilog=EXIT_STATUS)
     p.add_argument("--scenario", default="paper", metavar="NAME|FILE",
                    help="a shipped scenario name (see --list) or a .yaml/.toml file "
                         "(default: paper)")
@@ -46,6 +67,13 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-video", action="store_true", help="do not write the camera video")
     p.add_argument("--no-log", action="store_true",
                    help="do not write the MCAP flight log (log.mcap)")
+    p.add_argument("--log-image-rate", default=None, metavar="HZ|all",
+                   help=f"camera images a second kept in log.mcap, or 'all' (every frame the "
+                        f"estimator consumed; default {LOG_IMAGE_RATE_HZ:g}); estimates, "
+                        f"attitude and truth are kept for every frame")
+    p.add_argument("--log-jpeg-quality", default=None, metavar="Q",
+                   help=f"JPEG quality of the logged images, 1..100 (default "
+                        f"{LOG_JPEG_QUALITY})")
     p.add_argument("--autopilot", choices=("sim", "mavlink"), default="sim",
                    help="sim: the simulator's own adapter (default, deterministic); mavlink: "
                         "the simulated multirotor behind an ArduCopter-like MAVLink endpoint, "
@@ -70,29 +98,37 @@ def register(subparsers: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _summary(metrics: dict[str, Any]) -> str:
-    def fmt(key: str, unit: str = "", scale: float = 1.0, digits: int = 3) -> str:
-        value = metrics.get(key)
-        if value is None:
-            return "n/a"
-        if isinstance(value, bool):
-            return "yes" if value else "no"
-        return f"{value * scale:.{digits}f}{unit}"
-
-    lines = [
-        f"scenario {metrics['scenario']} (seed {metrics['seed']})",
-        f"  landed on platform : {fmt('landed_on_platform')}",
-        f"  touchdown error    : {fmt('touchdown_error_m', ' m')}   "
-        f"yaw error {fmt('touchdown_yaw_error_rad', ' deg', 57.29577951308232, 2)}",
-        f"  follow error       : RMS {fmt('follow_rms_error_m', ' m')}   "
-        f"max {fmt('follow_max_error_m', ' m')}",
-        f"  detection          : {fmt('detection_fraction', ' %', 100.0, 1)} of frames   "
-        f"longest loss {fmt('longest_loss_s', ' s', 1.0, 2)}",
-        f"  time to land       : {fmt('time_to_land_s', ' s', 1.0, 1)}",
-        f"  simulated          : {fmt('sim_time_s', ' s', 1.0, 1)} in "
-        f"{fmt('wall_time_s', ' s', 1.0, 1)} ({fmt('realtime_factor', 'x real time', 1.0, 1)})",
-    ]
-    return "\n".join(lines)
+def _log_options(args: argparse.Namespace) -> tuple[float | None, int]:
+    """(images a second kept in the log, None: all; JPEG quality) from the options.
+    Raises ValueError naming the option and the value."""
+    given = [name for name, value in (("--log-image-rate", args.log_image_rate),
+                                      ("--log-jpeg-quality", args.log_jpeg_quality))
+             if value is not None]
+    if args.no_log and given:
+        raise ValueError(f"{' and '.join(given)}: there is no flight log to tune (--no-log)")
+    rate: float | None = LOG_IMAGE_RATE_HZ
+    if args.log_image_rate is not None:
+        text = args.log_image_rate.strip()
+        if text == "all":
+            rate = None
+        else:
+            try:
+                rate = float(text)
+            except ValueError:
+                rate = math.nan
+            if not (rate > 0 and math.isfinite(rate)):
+                raise ValueError(f"--log-image-rate must be a number of images a second > 0 "
+                                 f"or 'all', got {args.log_image_rate!r}")
+    quality = LOG_JPEG_QUALITY
+    if args.log_jpeg_quality is not None:
+        try:
+            quality = int(args.log_jpeg_quality, 10)
+        except ValueError:
+            quality = 0
+        if not 1 <= quality <= 100:
+            raise ValueError(f"--log-jpeg-quality must be an integer 1..100, got "
+                             f"{args.log_jpeg_quality!r}")
+    return rate, quality
 
 
 def _vehicle_refusal(args: argparse.Namespace) -> str:
@@ -131,9 +167,16 @@ def run(args: argparse.Namespace) -> int:
     if refusal:
         print(f"perch sim: {refusal}", file=sys.stderr)
         return 2
-    if args.ground_station and (args.out is not None or args.overwrite):
-        print("perch sim: --ground-station writes no output folder; --out and --overwrite "
-              "are for batch runs", file=sys.stderr)
+    try:
+        log_image_rate_hz, log_jpeg_quality = _log_options(args)
+    except ValueError as exc:
+        print(f"perch sim: {exc}", file=sys.stderr)
+        return 2
+    if args.ground_station and (args.out is not None or args.overwrite
+                                or args.log_image_rate is not None
+                                or args.log_jpeg_quality is not None):
+        print("perch sim: --ground-station writes no output folder; --out, --overwrite and "
+              "the --log-* options are for batch runs", file=sys.stderr)
         return 2
     if args.ground_station:
         if not (args.speedup > 0 and args.speedup < float("inf")):
@@ -152,6 +195,7 @@ def run(args: argparse.Namespace) -> int:
         OUTPUT_NAMES,
         CameraVideo,
         open_flight_log,
+        run_summary,
         write_interrupted,
         write_outputs,
     )
@@ -170,7 +214,8 @@ def run(args: argparse.Namespace) -> int:
     log_path = None if args.no_log else out_dir / "log.mcap"
     try:
         recorder = None if log_path is None else open_flight_log(
-            log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)})
+            log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)},
+            jpeg_quality=log_jpeg_quality, image_rate_hz=log_image_rate_hz)
     except FlightLogError as exc:
         print(f"perch sim: {exc}", file=sys.stderr)
         return 2
@@ -183,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
             video(record)
 
     interrupted: KeyboardInterrupt | None = None
+    end_s: float | None = None  # the flight's last simulated time: the video lasts until it
     with sigterm_as_interrupt():  # SIGTERM finishes the log and the video, as Ctrl-C does
         try:
             if args.vehicle == "external":
@@ -197,6 +243,7 @@ def run(args: argparse.Namespace) -> int:
                 result = run_scenario(scenario, seed, progress=not args.quiet,
                                       on_frame=on_frame, camera=camera, recorder=recorder,
                                       autopilot=args.autopilot)
+            end_s = _flight_end_s(result.log, last_frame_t_s)
         except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
             print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
             return 2
@@ -206,7 +253,7 @@ def run(args: argparse.Namespace) -> int:
                 recorder.event(last_frame_t_s[0] if last_frame_t_s else 0.0, "perch",
                                f"interrupted by {signal_name(exc)}: the run did not end")
         finally:
-            video_path = video.close() if video is not None else None
+            video_path = video.close(end_s) if video is not None else None
             if recorder is not None:
                 recorder.close()
     if recorder is not None and recorder.failed:
@@ -223,10 +270,19 @@ def run(args: argparse.Namespace) -> int:
               f"there, interrupted.json, no metrics", file=sys.stderr)
         return exit_status(interrupted)
     files = write_outputs(result, out_dir, video_path, log_path)
-    for event in result.events:
-        if event.source != "timeline":
-            continue
-        print(f"  {event.t_s:7.2f} s  {event.text}")
-    print(_summary(result.metrics))
+    print(run_summary(result))
     print(f"outputs in {out_dir}/: {', '.join(sorted(p.name for p in files.values()))}")
+    if not result.metrics.goal_met:
+        print(f"perch sim: goal not met ({result.metrics.goal}): "
+              f"{result.metrics.goal_reason}", file=sys.stderr)
+        return EXIT_GOAL_NOT_MET
     return 0
+
+
+def _flight_end_s(log: Any, last_frame_t_s: list[float]) -> float | None:
+    """The last control step's time (s, the run's clock), for the video's end; None when
+    it is not after the last frame (the video then ends one frame interval after it)."""
+    if not len(log):
+        return None
+    end = float(log["t_s"][-1])
+    return end if not last_frame_t_s or end > last_frame_t_s[0] + 1e-3 else None

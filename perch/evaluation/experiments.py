@@ -408,7 +408,7 @@ def flights(out_dir: Path, quick: bool = False) -> dict[str, Any]:
             scenario = dataclasses.replace(scenario, duration_s=_QUICK_CUT_S)
         result = run_scenario(scenario)
         write_outputs(result, out_dir / name)
-        m = result.metrics
+        m = result.metrics.to_dict()
         summary[name] = m
 
         def f(key: str, scale: float = 1.0, digits: int = 2, m: dict[str, Any] = m) -> str:

@@ -65,7 +65,6 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,6 +87,7 @@ from perch.geometry import wrap_angle
 from perch.messages import RelativePose
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
+from perch.sim.metrics import SimMetrics
 from perch.sim.robot import Robot
 from perch.sim.runner import (
     _EPS_S,
@@ -521,10 +521,11 @@ class _ExternalLoop(_Loop):
 
 
 def _metrics(loop: _ExternalLoop, sim_time_s: float, wall_time_s: float, log: Table,
-             frames: Table) -> dict[str, Any]:
+             frames: Table) -> SimMetrics:
     """The runner's metrics, the touchdown ones from the reported pose (see the module doc)."""
-    m = compute_metrics(loop, sim_time_s, wall_time_s, log, frames)
     td = loop.touchdown
+    m = compute_metrics(loop, sim_time_s, wall_time_s, log, frames,
+                        touchdown_t_s=None if td is None else td[0])
     landed = td is not None
     yaw_error = None
     if td is not None and loop.landing_yaw is not None:
@@ -532,22 +533,22 @@ def _metrics(loop: _ExternalLoop, sim_time_s: float, wall_time_s: float, log: Ta
     time_to_land = None
     if td is not None and loop.land_command_t is not None and td[0] >= loop.land_command_t:
         time_to_land = float(td[0] - loop.land_command_t)
-    m.update({
-        "landed": landed,
-        "landed_on_platform": bool(td is not None and td[3]),
-        "touchdown_error_m": None if td is None else float(math.hypot(td[1].x_m, td[1].y_m)),
-        "touchdown_yaw_error_rad": yaw_error,
-        "touchdown_vertical_speed_m_s": None if td is None else float(td[2]),
-        "time_to_land_s": time_to_land,
-        "vehicle": "external",
-        "connect": loop.ap.url,
-        "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
-                       "not ground truth",
-        "t0_s": float(loop.t0_s),
-        "max_lag_s": float(loop.max_lag_s),
-        "loop_wall_time_s": float(loop.loop_wall_s),
-    })
-    return m
+    return m.replace(
+        landed=landed,
+        landed_on_platform=bool(td is not None and td[3]),
+        touchdown_error_m=None if td is None else float(math.hypot(td[1].x_m, td[1].y_m)),
+        touchdown_yaw_error_rad=yaw_error,
+        touchdown_vertical_speed_m_s=None if td is None else float(td[2]),
+        time_to_land_s=time_to_land,
+        extra={
+            "vehicle": "external",
+            "connect": loop.ap.url,
+            "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
+                           "not ground truth",
+            "t0_s": float(loop.t0_s),
+            "max_lag_s": float(loop.max_lag_s),
+            "loop_wall_time_s": float(loop.loop_wall_s),
+        })
 
 
 # --------------------------------------------------------------------------- entry point

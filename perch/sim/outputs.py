@@ -8,7 +8,9 @@
   (:data:`perch.sim.runner.FRAME_COLUMNS`).
 - ``events.jsonl``: one JSON object per event (``t_s``, ``source``, ``text``).
 - ``figure.png``: like the paper's figure 12: speed set-points above; estimated
-  (dots) and true (lines) relative pose ``T_p_s`` below; phases marked.
+  (dots, drawn over the truth) and true (lines) relative pose ``T_p_s`` below; phases,
+  landing aborts and retries marked; and a top view of the UAV's and the robot's
+  ground tracks (figures 12, 15 and 17).
 - ``log.mcap``: the flight log (:mod:`perch.logs`, written while the run goes by
   :func:`open_flight_log`): the frames the estimator consumed with their attitude,
   estimates and ``/sim/truth``, controller outputs, set-points and events; open it in
@@ -31,6 +33,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -48,12 +52,13 @@ from perch.geometry import (
 )
 from perch.logs import FlightLogWriter
 from perch.pattern import Pattern
-from perch.sim.runner import FrameRecord, SimResult, Table
+from perch.sim.runner import FrameRecord, SimEvent, SimResult, Table
 from perch.sim.video import VideoWriter
 from perch.vision.draw import draw_markers
 
-__all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "open_flight_log", "plot_figure",
-           "write_interrupted", "write_outputs", "write_table"]
+__all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "notable_events", "open_flight_log",
+           "outcome_text", "plot_figure", "run_summary", "write_interrupted", "write_outputs",
+           "write_table"]
 
 #: Every file a simulated run may write in its folder (whatever its options).
 OUTPUT_NAMES = ("metrics.json", "log.csv", "frames.csv", "events.jsonl", "figure.png",
@@ -154,13 +159,106 @@ class CameraVideo:
         return self._video.close(end_s)
 
 
+# --------------------------------------------------------------------------- summary
+
+#: What makes an event worth the summary, first match wins: (kind, pattern on its text).
+_NOTABLE: tuple[tuple[str, re.Pattern[str]], ...] = tuple(
+    (kind, re.compile(pattern, re.IGNORECASE)) for kind, pattern in (
+        ("failsafe", r"failsafe|missing or stale|left the guided mode|link .* lost"),
+        ("refusal", r"\brefused\b|not sent"),
+        ("retry", r"realigning|resent"),
+        ("abort", r"attempt \d+ failed|abortlanding|landing cancelled"),
+        ("timeout", r"timeout|timed out|did not hold|dead-man|stood still|behind the "
+                    r"vehicle's clock|interrupted"),
+    ))
+
+
+def notable_events(events: Iterable[SimEvent]) -> list[tuple[str, SimEvent]]:
+    """The events a person must see after a run, with their kind (``failsafe``,
+    ``refusal``, ``abort``, ``retry``, ``timeout``): every one of those the controller,
+    the autopilot, the camera and the world reported (the timeline's own lines are
+    listed apart: its refusals are the controller's too)."""
+    out = []
+    for event in events:
+        if event.source == "timeline":
+            continue
+        for kind, pattern in _NOTABLE:
+            if pattern.search(event.text):
+                out.append((kind, event))
+                break
+    return out
+
+
+def _distance(m: float) -> str:
+    return f"{100 * m:.1f} cm" if m < 0.1 else f"{m:.2f} m"
+
+
+def outcome_text(metrics: Any) -> str:
+    """``landed on the platform (0.8 cm from the centre)``, ``landed off the platform
+    (0.31 m from the centre)`` or ``did not land`` (``metrics``: a run's metrics)."""
+    if not metrics.get("landed"):
+        return "did not land"
+    error = metrics.get("touchdown_error_m")
+    where = "" if error is None else f" ({_distance(error)} from the centre)"
+    side = "on" if metrics.get("landed_on_platform") else "off"
+    return f"landed {side} the platform{where}"
+
+
+def run_summary(result: SimResult) -> str:
+    """What ``perch sim`` prints after a run: the timeline's events, the outcome, the
+    goal's verdict, every abort, retry, timeout, failsafe and refusal with its reason,
+    then the metrics."""
+    metrics = result.metrics
+
+    def fmt(key: str, unit: str = "", scale: float = 1.0, digits: int = 3) -> str:
+        value = metrics.get(key)
+        if value is None:
+            return "n/a"
+        return f"{value * scale:.{digits}f}{unit}"
+
+    lines = [f"  {e.t_s:7.2f} s  {e.text}" for e in result.events if e.source == "timeline"]
+    met, reason = metrics.goal_met, metrics.goal_reason
+    lines += [
+        f"scenario {metrics['scenario']} (seed {metrics['seed']})",
+        f"  outcome            : {outcome_text(metrics)}",
+        f"  goal               : {metrics.goal}: {'met' if met else 'NOT MET'} ({reason})",
+    ]
+    notable = notable_events(result.events)
+    if notable:
+        lines.append(f"  went wrong         : {len(notable)} event(s)")
+        lines += [f"    {e.t_s:7.2f} s  {kind:8s} {e.source}: {e.text}" for kind, e in notable]
+    else:
+        lines.append("  went wrong         : nothing (no abort, retry, timeout, failsafe or "
+                     "refusal)")
+    attempts = metrics.get("landing_attempts")
+    lines += [
+        f"  touchdown error    : {fmt('touchdown_error_m', ' m')}   "
+        f"yaw error {fmt('touchdown_yaw_error_rad', ' deg', 57.29577951308232, 2)}   "
+        f"robot speed {fmt('robot_speed_at_touchdown_m_s', ' m/s', 1.0, 2)}",
+        f"  follow error       : RMS {fmt('follow_rms_error_m', ' m')}   "
+        f"max {fmt('follow_max_error_m', ' m')}",
+        f"  detection          : {fmt('detection_fraction', ' %', 100.0, 1)} of frames   "
+        f"longest loss {fmt('longest_loss_s', ' s', 1.0, 2)}   (up to the Land command)",
+        f"  landing            : {attempts} attempt(s)   detection "
+        f"{fmt('landing_detection_fraction', ' %', 100.0, 1)}   longest loss "
+        f"{fmt('landing_longest_loss_s', ' s', 1.0, 2)}",
+        f"  time to land       : {fmt('time_to_land_s', ' s', 1.0, 1)}",
+        f"  simulated          : {fmt('sim_time_s', ' s', 1.0, 1)} in "
+        f"{fmt('wall_time_s', ' s', 1.0, 1)} ({fmt('realtime_factor', 'x real time', 1.0, 1)})",
+    ]
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------- figure
 
 
 def plot_figure(result: SimResult, path: Path) -> None:
-    """The paper's figure 12 for this run: speed set-points (top) and the estimated
-    (dots) and true (lines) relative pose ``T_p_s`` with the set-point (dashed,
-    bottom), the timeline's phases marked by vertical lines and their labels."""
+    """The paper's figure 12 for this run: speed set-points (top left) and the estimated
+    (dots, drawn over the truth) and true (lines) relative pose ``T_p_s`` with the
+    set-point (dashed, bottom left), the timeline's phases marked by dotted vertical
+    lines and their labels, every landing abort and retry by a red dashed one
+    (:func:`notable_events`); on the right the top view of the UAV's and the robot's
+    ground tracks in ``w`` (figures 12, 15 and 17), start and touchdown marked."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -168,29 +266,35 @@ def plot_figure(result: SimResult, path: Path) -> None:
 
     log, frames = result.log, result.frames
     t = log["t_s"]
-    fig, (top, bottom) = plt.subplots(2, 1, figsize=(12.5, 7.5), sharex=True,
-                                      constrained_layout=True)
+    fig = plt.figure(figsize=(16.0, 7.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=(2.6, 1.0))
+    top = fig.add_subplot(grid[0, 0])
+    bottom = fig.add_subplot(grid[1, 0], sharex=top)
+    plan = fig.add_subplot(grid[:, 1])
     names = (("sp_vx_m_s", "$v_x$ (m/s)"), ("sp_vy_m_s", "$v_y$ (m/s)"),
              ("sp_vz_m_s", "$v_z$ (m/s)"), ("sp_wz_rad_s", r"$\omega_z$ (rad/s)"))
     colors = ("tab:blue", "tab:orange", "tab:green", "tab:red")
     for (name, label), color in zip(names, colors, strict=True):
         top.plot(t, log[name], color=color, lw=1.2, label=label)
     top.set_ylabel("speed set-point (s frame)")
-    top.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    top.legend(loc="lower left", fontsize=7, ncol=4)
     top.grid(alpha=0.3)
+    top.tick_params(labelbottom=False)
     axes = (("x", "x (m)"), ("y", "y (m)"), ("z", "z (m)"), ("yaw", "yaw (rad)"))
     detected = frames["detected"] > 0.5 if len(frames) else np.zeros(0, bool)
     for (axis, label), color in zip(axes, colors, strict=True):
         suffix = "rad" if axis == "yaw" else "m"
-        bottom.plot(t, log[f"true_{axis}_{suffix}"], color=color, lw=1.2, label=f"{label} true")
+        bottom.plot(t, log[f"true_{axis}_{suffix}"], color=color, lw=1.0, alpha=0.8,
+                    zorder=1, label=f"{label} true")
         bottom.plot(t, log[f"cmd_{axis}_{suffix}"], color=color, lw=0.8, ls="--", alpha=0.7,
-                    label=f"{label} set-point")
+                    zorder=1, label=f"{label} set-point")
         if np.any(detected):
             bottom.plot(frames["t_capture_s"][detected], frames[f"est_{axis}_{suffix}"][detected],
-                        ".", color=color, ms=2.0, alpha=0.6, label=f"{label} estimated")
+                        "o", color=color, ms=2.2, mec="black", mew=0.2, alpha=0.9, zorder=3,
+                        label=f"{label} estimated")
     bottom.set_ylabel("UAV in the pattern frame $^p p_s$")
     bottom.set_xlabel("time (s)")
-    bottom.legend(loc="upper left", bbox_to_anchor=(1.0, 1.0), fontsize=8)
+    bottom.legend(loc="upper left", fontsize=7, ncol=4)
     bottom.grid(alpha=0.3)
     for phase in result.phases:
         if not phase.label:
@@ -199,12 +303,46 @@ def plot_figure(result: SimResult, path: Path) -> None:
             ax.axvline(phase.t_s, color="0.4", lw=0.8, ls=":")
         top.annotate(f"({phase.label})", (phase.t_s, 1.0), xycoords=("data", "axes fraction"),
                      xytext=(2, -12), textcoords="offset points", fontsize=9)
+    for kind, event in notable_events(result.events):
+        if kind not in ("abort", "retry"):
+            continue
+        for ax in (top, bottom):
+            ax.axvline(event.t_s, color="tab:red", lw=1.0, ls="--", alpha=0.8)
+        bottom.annotate(kind, (event.t_s, 0.0), xycoords=("data", "axes fraction"),
+                        xytext=(2, 4), textcoords="offset points", fontsize=8,
+                        color="tab:red", rotation=90)
+    _plot_ground_tracks(plan, result)
     m = result.metrics
-    top.set_title(f"perch sim: {result.scenario.name}, seed {result.seed}  "
-                  f"(touchdown error {_fmt(m.get('touchdown_error_m'), 'm')}, "
+    top.set_title(f"perch sim: {result.scenario.name}, seed {result.seed}: "
+                  f"{outcome_text(m)} (touchdown error {_fmt(m.get('touchdown_error_m'), 'm')}, "
                   f"follow RMS {_fmt(m.get('follow_rms_error_m'), 'm')})", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _plot_ground_tracks(ax: Any, result: SimResult) -> None:
+    """Top view in ``w`` (ENU, m): the UAV's and the robot's tracks, their starts
+    (circles) and the UAV's touchdown (a cross), equal axes."""
+    log = result.log
+    ax.plot(log["robot_x_w_m"], log["robot_y_w_m"], color="0.35", lw=2.0, label="robot")
+    ax.plot(log["uav_x_w_m"], log["uav_y_w_m"], color="tab:purple", lw=1.0, label="UAV")
+    if len(log):
+        ax.plot(log["robot_x_w_m"][0], log["robot_y_w_m"][0], "o", color="0.35", ms=6,
+                label="robot start")
+        ax.plot(log["uav_x_w_m"][0], log["uav_y_w_m"][0], "o", color="tab:purple", ms=4,
+                mfc="none", label="UAV start")
+        landed = np.array([mode == "landed" for mode in log["flight_mode"]], dtype=bool)
+        starts = np.flatnonzero(landed & ~np.concatenate([[True], landed[:-1]]))
+        if result.metrics.get("landed") and len(starts):  # the row of the last touchdown
+            i = int(starts[-1])
+            ax.plot(log["uav_x_w_m"][i], log["uav_y_w_m"][i], "x", color="black", ms=8,
+                    mew=1.5, label="touchdown")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("east, x (m, world)")
+    ax.set_ylabel("north, y (m, world)")
+    ax.set_title("ground tracks (top view)", fontsize=10)
+    ax.legend(loc="best", fontsize=7)
+    ax.grid(alpha=0.3)
 
 
 def _fmt(value: Any, unit: str) -> str:
@@ -239,7 +377,8 @@ def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     files["metrics"] = out_dir / "metrics.json"
-    files["metrics"].write_text(json.dumps(result.metrics, indent=2) + "\n", encoding="utf-8")
+    files["metrics"].write_text(json.dumps(result.metrics.to_dict(), indent=2) + "\n",
+                                encoding="utf-8")
     files["log"] = out_dir / "log.csv"
     write_table(result.log, files["log"])
     files["frames"] = out_dir / "frames.csv"

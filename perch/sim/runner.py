@@ -56,6 +56,7 @@ from perch.mission.types import Action as ControllerAction
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.ground import default_ground
+from perch.sim.metrics import SimMetrics, landing_attempts, longest_gap_s
 from perch.sim.multirotor import FlightMode
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot
@@ -197,7 +198,7 @@ class SimResult:
     frames: Table
     events: tuple[SimEvent, ...]
     phases: tuple[Phase, ...]
-    metrics: dict[str, Any]
+    metrics: SimMetrics
     wall_time_s: float
     sim_time_s: float
     landing_yaw_rad: float | None = None
@@ -443,6 +444,8 @@ class _Loop:
         self.reached_since: float | None = None
         self.flown = sc.vehicle.airborne
         self.end_armed_at: float | None = None
+        #: The scenario's end condition held (the run ended by it).
+        self.end_reached = False
         # Records.
         self.rows: list[tuple[Any, ...]] = []
         self.frame_rows: list[tuple[Any, ...]] = []
@@ -678,6 +681,7 @@ class _Loop:
         if end is None or self.next_entry < len(self.scenario.timeline):
             return False
         fire, self.end_armed_at = self.trigger_holds(end, t, status, self.end_armed_at)
+        self.end_reached = self.end_reached or fire
         return fire
 
     # -- control -----------------------------------------------------------------------------------
@@ -768,7 +772,8 @@ class _Loop:
 
         world, link = self.world, self.link
         n_max = round(self.scenario.duration_s * self.physics_hz)
-        bar = tqdm(total=round(self.scenario.duration_s), unit="sim s", disable=not progress,
+        total = round(self.scenario.duration_s)
+        bar = tqdm(total=total, unit="sim s", disable=not progress,
                    leave=False, desc=self.scenario.name, dynamic_ncols=True)
         shown = 0
         ended = False
@@ -795,6 +800,8 @@ class _Loop:
                 if progress and int(t) > shown:
                     bar.update(int(t) - shown)
                     shown = int(t)
+            if progress and shown < total:  # ended early (landed): the bar ends full
+                bar.update(total - shown)
         finally:
             bar.close()
             if link is not None:
@@ -807,17 +814,45 @@ class _Loop:
 # --------------------------------------------------------------------------- metrics
 
 
-def _longest_gap(times: NDArray[np.float64], start: float, end: float) -> float:
-    points = np.concatenate([[start], np.sort(times[(times >= start) & (times <= end)]), [end]])
-    return float(np.max(np.diff(points))) if len(points) > 1 else 0.0
+def _landing_window(loop: _Loop, frames: Table, touchdown_t_s: float | None
+                    ) -> tuple[float | None, float | None]:
+    """(detection fraction, longest loss in s) of the frames captured from the Land
+    command to touchdown (or to the end of the run): (None, None) without a Land
+    command or without frames then."""
+    land_t = loop.land_command_t
+    if land_t is None or not len(frames):
+        return None, None
+    end_t = touchdown_t_s if touchdown_t_s is not None and touchdown_t_s >= land_t \
+        else loop.now_s()
+    t = frames["t_capture_s"]
+    inside = (t >= land_t) & (t <= end_t)
+    if not np.any(inside):
+        return None, None
+    detected = frames["detected"][inside] > 0.5
+    return float(np.mean(detected)), longest_gap_s(t[inside][detected], land_t, end_t)
+
+
+def _robot_speed_at(log: Table, t_s: float | None) -> float | None:
+    """The robot's speed (m/s, magnitude) in the last log row at or before ``t_s``."""
+    if t_s is None or not len(log):
+        return None
+    i = int(np.searchsorted(log["t_s"], t_s, side="right")) - 1
+    return None if i < 0 else float(abs(log["robot_speed_m_s"][i]))
 
 
 def compute_metrics(loop: _Loop, sim_time_s: float, wall_time_s: float,
-                    log: Table, frames: Table) -> dict[str, Any]:
-    """The metrics of ``docs/simulator.md`` (SI units; None where not applicable)."""
+                    log: Table, frames: Table, *,
+                    touchdown_t_s: float | None = None) -> SimMetrics:
+    """The metrics of ``docs/simulator.md`` (SI units; None where not applicable).
+
+    touchdown_t_s : the touchdown time on the loop's clock when the simulated vehicle
+        is not what touched down (the external vehicle's, from its reported pose);
+        default: the simulated vehicle's touchdown."""
     world = loop.world
     landed = world.vehicle.landed and world.vehicle.touchdown is not None and loop.flown
     touchdown = world.vehicle.touchdown if landed else None
+    if touchdown_t_s is None and touchdown is not None:
+        touchdown_t_s = touchdown.t_s
     on_platform = bool(landed and world.landed_on_platform)
     td_error = world.touchdown_error_m() if landed else None
     yaw_error = None
@@ -837,7 +872,7 @@ def compute_metrics(loop: _Loop, sim_time_s: float, wall_time_s: float,
         detected = frames["detected"][in_window] > 0.5
         detection_fraction = float(np.mean(detected))
         times = frames["t_capture_s"][in_window][detected]
-        longest_loss = _longest_gap(times, loop.window_start, loop.window_end)
+        longest_loss = longest_gap_s(times, loop.window_start, loop.window_end)
     time_to_land = None
     if touchdown is not None and loop.land_command_t is not None \
             and touchdown.t_s >= loop.land_command_t:
@@ -850,29 +885,37 @@ def compute_metrics(loop: _Loop, sim_time_s: float, wall_time_s: float,
         est_err = float(np.sqrt(np.mean(e ** 2)))
     latency = (frames["t_delivered_s"] - frames["t_capture_s"]) if len(frames) else np.zeros(0)
     span = sim_time_s
-    return {
-        "scenario": loop.scenario.name,
-        "seed": loop.seed,
-        "landed": bool(landed),
-        "landed_on_platform": on_platform,
-        "touchdown_error_m": None if td_error is None else float(td_error),
-        "touchdown_yaw_error_rad": None if yaw_error is None else float(yaw_error),
-        "touchdown_vertical_speed_m_s": None if touchdown is None
+    landing_fraction, landing_loss = _landing_window(loop, frames, touchdown_t_s)
+    return SimMetrics(
+        scenario=loop.scenario.name,
+        seed=loop.seed,
+        landed=bool(landed),
+        landed_on_platform=on_platform,
+        touchdown_error_m=None if td_error is None else float(td_error),
+        touchdown_yaw_error_rad=None if yaw_error is None else float(yaw_error),
+        touchdown_vertical_speed_m_s=None if touchdown is None
         else float(touchdown.vertical_speed_m_s),
-        "follow_rms_error_m": follow_rms,
-        "follow_max_error_m": follow_max,
-        "detection_fraction": detection_fraction,
-        "longest_loss_s": longest_loss,
-        "time_to_land_s": time_to_land,
-        "estimate_rms_error_m": est_err,
-        "estimator_frames": len(frames),
-        "estimator_rate_hz": float(len(frames) / span) if span > 0 else None,
-        "estimate_latency_mean_s": float(np.mean(latency)) if len(latency) else None,
-        "sim_time_s": float(sim_time_s),
-        "wall_time_s": float(wall_time_s),
-        "setup_time_s": float(loop.setup_time_s),
-        "realtime_factor": float(sim_time_s / wall_time_s) if wall_time_s > 0 else None,
-    }
+        follow_rms_error_m=follow_rms,
+        follow_max_error_m=follow_max,
+        detection_fraction=detection_fraction,
+        longest_loss_s=longest_loss,
+        time_to_land_s=time_to_land,
+        estimate_rms_error_m=est_err,
+        estimator_frames=len(frames),
+        estimator_rate_hz=float(len(frames) / span) if span > 0 else None,
+        estimate_latency_mean_s=float(np.mean(latency)) if len(latency) else None,
+        sim_time_s=float(sim_time_s),
+        wall_time_s=float(wall_time_s),
+        setup_time_s=float(loop.setup_time_s),
+        realtime_factor=float(sim_time_s / wall_time_s) if wall_time_s > 0 else None,
+        landing_detection_fraction=landing_fraction,
+        landing_longest_loss_s=landing_loss,
+        robot_speed_at_touchdown_m_s=_robot_speed_at(log, touchdown_t_s),
+        landing_attempts=landing_attempts((e.source, e.text) for e in loop.events),
+        end_condition_held=None if loop.scenario.end is None else loop.end_reached,
+        goal_spec=loop.scenario.expected_goal,
+        duration_s=float(loop.scenario.duration_s),
+    )
 
 
 # --------------------------------------------------------------------------- entry point

@@ -34,6 +34,7 @@ documents every field)::
       - {label: d, when: reached, action: start_robot}
       - {label: g, when: reached, command: land}
     end: {when: landed, delay_s: 1}
+    goal: land               # land | follow | none, or {type: follow, max_error_m: 0.5}
 
 Timeline entries fire one after the other, each once the previous one has fired
 and its own trigger holds (at most
@@ -46,6 +47,13 @@ never) until accepted. An entry sends a ``command`` to the high-level
 controller (as a ground station would), does an ``action`` on the world
 (``start_robot``: the robot begins its segments; without such an entry it
 starts at t = 0), or only marks a phase (its ``label`` is drawn on the figure).
+
+The ``goal`` says what a successful run is (``perch sim`` exits 3 when it is not
+met; :class:`Goal`): ``land``, landed on the platform (the default when the
+timeline has a Land command); ``follow``, no landing expected, the follow error
+stays within ``max_error_m`` (default 0.5 m); ``none``, nothing but the end
+condition (the default without a Land). With any goal, an ``end`` condition that
+does not hold by ``duration_s`` is a goal not met.
 """
 
 from __future__ import annotations
@@ -94,6 +102,8 @@ __all__ = [
     "CameraSettings",
     "Condition",
     "EstimatorSettings",
+    "Goal",
+    "GoalKind",
     "ReachSettings",
     "RobotSettings",
     "Scenario",
@@ -139,6 +149,41 @@ class Action(enum.Enum):
     START_ROBOT = "start_robot"
 
 
+#: How a timeline entry that only marks a phase reads in the events and on the figure,
+#: by what it waited for (``e: robot stopped`` rather than ``e: mark``).
+_MARK_WORDS = {Condition.REACHED: "reached", Condition.LANDED: "landed",
+               Condition.ROBOT_DONE: "robot stopped"}
+#: How an action reads in the events.
+_ACTION_WORDS = {Action.START_ROBOT: "robot starts"}
+
+
+class GoalKind(enum.Enum):
+    """What a scenario's run must achieve (``goal:``; ``docs/simulator.md``).
+
+    LAND : landed on the platform (within its tolerance: the touchdown point on the
+        platform's surface).
+    FOLLOW : no landing expected; the follow error (horizontal, while following the
+        moving robot) stays within :attr:`Goal.follow_max_error_m`.
+    NONE : nothing but the end condition.
+    """
+
+    LAND = "land"
+    FOLLOW = "follow"
+    NONE = "none"
+
+
+#: The follow error bound of ``goal: follow`` unless the scenario gives one (m).
+DEFAULT_FOLLOW_MAX_ERROR_M = 0.5
+
+
+@dataclass(frozen=True)
+class Goal:
+    """A scenario's goal: its kind and, for FOLLOW, the follow error bound (m)."""
+
+    kind: GoalKind
+    follow_max_error_m: float = DEFAULT_FOLLOW_MAX_ERROR_M
+
+
 @dataclass(frozen=True)
 class Trigger:
     """When an entry fires: at ``at_s``, or once ``when`` holds, or right after the
@@ -170,7 +215,11 @@ class TimelineEntry:
         if self.command is not None:
             what = describe_command(self.command)
         elif self.action is not None:
-            what = self.action.value
+            what = _ACTION_WORDS[self.action]
+        elif self.trigger.when is not None:
+            what = _MARK_WORDS[self.trigger.when]
+        elif self.trigger.at_s is not None:
+            what = f"at {self.trigger.at_s:g} s"
         else:
             what = "mark"
         return f"{self.label}: {what}" if self.label else what
@@ -270,11 +319,22 @@ class Scenario:
     mission: MissionConfig = field(default_factory=MissionConfig)
     reach: ReachSettings = field(default_factory=ReachSettings)
     end: Trigger | None = None
+    #: What a successful run is (None: from the timeline, :attr:`expected_goal`).
+    goal: Goal | None = None
     source: str = "<dict>"
 
     @property
     def starts_robot_on_timeline(self) -> bool:
         return any(e.action is Action.START_ROBOT for e in self.timeline)
+
+    @property
+    def expected_goal(self) -> Goal:
+        """The goal the run is judged by: :attr:`goal` if the scenario gives one, else
+        LAND when the timeline sends a Land command and NONE otherwise."""
+        if self.goal is not None:
+            return self.goal
+        lands = any(isinstance(e.command, Land) for e in self.timeline)
+        return Goal(GoalKind.LAND if lands else GoalKind.NONE)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -548,8 +608,29 @@ def _reach(data: Any) -> ReachSettings:
         dwell_s=_number("reach.dwell_s", d.get("dwell_s", 1.0), minimum=0.0))
 
 
+def _goal(data: Any) -> Goal:
+    """``land`` | ``follow`` | ``none``, or ``{type: follow, max_error_m: 0.5}``."""
+    known = ", ".join(k.value for k in GoalKind)
+    if isinstance(data, str):
+        data = {"type": data}
+    if not isinstance(data, Mapping) or "type" not in data:
+        raise ScenarioError(f"goal: expected one of {known}, or a mapping with 'type', "
+                            f"got {data!r}")
+    try:
+        kind = GoalKind(data["type"])
+    except ValueError:
+        raise ScenarioError(f"goal: unknown goal {data['type']!r}; known: {known}") from None
+    if kind is not GoalKind.FOLLOW:
+        _keys(f"goal ({kind.value})", data, ("type",))
+        return Goal(kind)
+    _keys("goal (follow)", data, ("type", "max_error_m"))
+    return Goal(kind, _number("goal.max_error_m",
+                              data.get("max_error_m", DEFAULT_FOLLOW_MAX_ERROR_M),
+                              minimum=0.0, strict=True))
+
+
 _TOP = ("name", "description", "seed", "duration_s", "robot", "vehicle", "wind", "camera",
-        "estimator", "control", "mission", "reach", "timeline", "end")
+        "estimator", "control", "mission", "reach", "timeline", "end", "goal")
 
 
 def scenario_from_dict(data: Any, source: str = "<dict>") -> Scenario:
@@ -604,6 +685,7 @@ def _scenario(data: Any, source: str) -> Scenario:
         reach=_reach(d.get("reach", {}) or {}),
         timeline=_timeline(d["timeline"], mission),
         end=end,
+        goal=None if d.get("goal") is None else _goal(d["goal"]),
         source=source,
     )
 
