@@ -9,8 +9,10 @@ checked before the first trial (an earlier campaign there is refused unless
 ``--overwrite``: :mod:`perch.commands.outputs`); each finished trial is appended
 to ``trials.jsonl`` at once; Ctrl-C or SIGTERM stops the workers and writes the
 report of the finished trials, marked partial. Exit status: 0 when the campaign
-ran (whatever its success rate), 2 for a bad option, scenario or output folder,
-130 (Ctrl-C) or 143 (SIGTERM) when stopped early, with the partial report written.
+ran (and its success rate is at least ``--min-success``, if given); 3 when it ran
+and its success rate is below ``--min-success`` (for CI); 2 for a bad option,
+scenario or output folder; 130 (Ctrl-C) or 143 (SIGTERM) when stopped early, with
+the partial report written.
 """
 
 from __future__ import annotations
@@ -25,13 +27,19 @@ from typing import Any
 from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
 from perch.commands.outputs import OutputError, prepare_output_folder
 
+#: Exit status of a campaign whose success rate is below ``--min-success``.
+EXIT_BELOW_MIN_SUCCESS = 3
+
 
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "campaign", help="Monte Carlo: many randomized simulator runs and a report",
         description="Fly N randomized trials of a scenario in parallel and report the "
                     "success rate (Wilson 95 %% interval), touchdown error percentiles, "
-                    "following error, time to land and the worst trials' seeds.")
+                    "following error, time to land and the worst trials' seeds.",
+        epilog="exit status: 0 the campaign ran (success rate >= --min-success, if given); "
+               "3 its success rate is below --min-success; 2 bad option, scenario or "
+               "output folder; 130/143 stopped by Ctrl-C/SIGTERM (partial report written)")
     p.add_argument("--trials", type=int, default=200, metavar="N", help="trials (default 200)")
     p.add_argument("--workers", type=int, default=None, metavar="W",
                    help="worker processes (default: all cores)")
@@ -50,6 +58,9 @@ def register(subparsers: Any) -> None:
                    help="highest mean wind speed drawn, m/s (default 5)")
     p.add_argument("--max-error", type=float, default=0.10, metavar="M",
                    help="success: touchdown error below this, m (default 0.10)")
+    p.add_argument("--min-success", type=float, default=None, metavar="RATE",
+                   help="for CI: exit 3 when the success rate (0..1) is below RATE "
+                        "(default: exit 0 whatever the rate)")
     p.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="process pool on this machine (default) or a Ray cluster "
                         "(pip install 'perch[ray]'; RAY_ADDRESS names the cluster)")
@@ -74,6 +85,10 @@ def run(args: argparse.Namespace) -> int:
     )
     from perch.sim.scenario import ScenarioError
 
+    if args.min_success is not None and not 0.0 <= args.min_success <= 1.0:
+        print(f"perch campaign: --min-success must be a success rate within 0..1, got "
+              f"{args.min_success}", file=sys.stderr)
+        return 2
     try:
         randomization = Randomization(wind_speed_m_s=(0.0, args.max_wind), method=args.method)
         config = CampaignConfig(scenario=args.scenario, trials=args.trials, seed=args.seed,
@@ -143,4 +158,10 @@ def run(args: argparse.Namespace) -> int:
     for w in failures[:5]:
         print(f"  seed {w['seed']}: {w['reason']}")
     print(f"report in {out}/ (replay a trial: {report['replay']})")
-    return 0 if interrupted is None else exit_status(interrupted)
+    if interrupted is not None:
+        return exit_status(interrupted)
+    if args.min_success is not None and report["success_rate"] < args.min_success:
+        print(f"perch campaign: success rate {100 * report['success_rate']:.1f} % is below "
+              f"--min-success {100 * args.min_success:g} %", file=sys.stderr)
+        return EXIT_BELOW_MIN_SUCCESS
+    return 0

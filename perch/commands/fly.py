@@ -22,7 +22,8 @@ recorded: the camera is named by :func:`perch.sources.redact_credentials`.
 Exit status: 0 the flight ended as asked (Ctrl-C or SIGTERM, ``--max-time``,
 the end of a recorded camera source); 1 it ended because of a failure (the
 camera failed or was lost: the reason is printed); 2 it did not start (bad
-input, see above); 130 a second Ctrl-C.
+input, see above); 3 ``--commands`` holds a Land and the vehicle was not landed
+when the flight ended (the goal not met: the reason is printed); 130 a second Ctrl-C.
 """
 
 from __future__ import annotations
@@ -39,11 +40,13 @@ from typing import Any
 
 from perch.autopilot.base import AutopilotError
 
-__all__ = ["EXIT_FAILED", "EXIT_REFUSED", "FlyError", "register", "run"]
+__all__ = ["EXIT_FAILED", "EXIT_GOAL_NOT_MET", "EXIT_REFUSED", "FlyError", "register", "run"]
 
 #: Exit status of a flight ended by a failure (the camera lost), and of a refusal to start.
 EXIT_FAILED = 1
 EXIT_REFUSED = 2
+#: Exit status of a flight whose commands held a Land that did not end landed.
+EXIT_GOAL_NOT_MET = 3
 
 
 class FlyError(ValueError):
@@ -60,7 +63,8 @@ def register(subparsers: Any) -> None:
                     "and leaves the vehicle safe.",
         epilog="exit status: 0 ended as asked (Ctrl-C, SIGTERM, --max-time, end of a "
                "recorded camera); 1 ended by a failure (camera lost); 2 did not start "
-               "(bad input: the reason is printed)")
+               "(bad input: the reason is printed); 3 --commands held a Land and the "
+               "vehicle was not landed at the end (goal not met)")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection: /dev/ttyACM0:921600, udp:0.0.0.0:14550, "
                         "tcp:127.0.0.1:5760, ...")
@@ -344,7 +348,24 @@ def _fly(args: argparse.Namespace) -> int:
             _close(item)
     print(f"perch fly: {why}; {loop.steps} control steps, {loop.frames_processed} frames, "
           f"{loop.estimates} estimates" + (f"; log {recorder.writer.path}" if recorder else ""))
-    return _warnings(loop, recorder)
+    status = _warnings(loop, recorder)
+    if status == 0:
+        missed = _landing_missed(loaded["commands"], controller.state)
+        if missed:
+            print(f"perch fly: goal not met: {missed}", file=sys.stderr)
+            return EXIT_GOAL_NOT_MET
+    return status
+
+
+def _landing_missed(commands: Any, state: str) -> str:
+    """Why a flight whose scheduled ``commands`` hold a Land did not meet that goal (the
+    controller's ``state`` at the end is not ``landed``); "" when it did or holds none."""
+    from perch.mission.commands import Land
+
+    if not any(isinstance(c.command, Land) for c in commands) or state == "landed":
+        return ""
+    return f"--commands held a Land but the vehicle was not landed at the end " \
+           f"(controller state {state})"
 
 
 def _warnings(loop: Any, recorder: Any) -> int:

@@ -412,7 +412,7 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
         result = run_scenario(scenario, spec.seed)
     except Exception as exc:  # a crash is a failed trial, reported with its seed
         return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
-    return TrialOutcome(spec.index, spec.seed, dict(result.metrics), None, params)
+    return TrialOutcome(spec.index, spec.seed, result.metrics.to_dict(), None, params)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -603,6 +603,9 @@ def failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
     m = outcome.metrics
     if outcome.error is not None:
         return f"error: {outcome.error}"
+    if m.get("goal", "land") != "land":  # a scenario that expects no landing: its own goal
+        return None if m.get("goal_met") else f"goal {m['goal']} not met: " \
+            f"{m.get('goal_reason')}"
     if not m.get("landed"):
         return "did not land within the scenario's duration"
     if not m.get("landed_on_platform"):
