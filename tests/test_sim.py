@@ -322,7 +322,8 @@ def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert cli_main(["sim", "--scenario", "smoke", "--seed", "1", "--out", str(out),
                      "--no-video", "--quiet"]) == 0
     printed = capsys.readouterr().out
-    assert "landed on platform : yes" in printed and "touchdown error" in printed
+    assert "outcome            : landed on the platform (" in printed
+    assert "goal               : land: met" in printed and "touchdown error" in printed
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["seed"] == 1 and metrics["landed_on_platform"] is True
     assert not (out / "camera.mp4").exists()

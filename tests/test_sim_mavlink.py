@@ -25,7 +25,7 @@ def test_smoke_scenario_lands_over_mavlink(tmp_path: Path,
     out = tmp_path / "run"
     assert cli_main(["sim", "--scenario", "smoke", "--autopilot", "mavlink", "--out", str(out),
                      "--no-video", "--quiet"]) == 0
-    assert "landed on platform : yes" in capsys.readouterr().out
+    assert "outcome            : landed on the platform (" in capsys.readouterr().out
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["landed_on_platform"] is True
     assert metrics["touchdown_error_m"] < 0.05
