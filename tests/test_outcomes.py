@@ -18,7 +18,7 @@ from perch.commands.fly import _landing_missed
 from perch.flight.onboard import ScheduledCommand
 from perch.mission.commands import Hold, Land
 from perch.sim.metrics import evaluate_goal, landing_attempts, longest_gap_s
-from perch.sim.runner import SimEvent, Table, _landing_window, run_scenario
+from perch.sim.runner import Table, _landing_window, run_scenario
 from perch.sim.scenario import Goal, GoalKind, ScenarioError, scenario_from_dict
 
 #: Land sent at once (refused: no estimate yet, resent after 1 s), too late to finish by
