@@ -645,7 +645,8 @@ def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst
         worst_list.append({
             "seed": o.seed, "index": o.index,
             "reason": reasons[i] if reasons[i] is not None
-            else f"success, touchdown error {e:.3f} m",
+            else f"success, touchdown error {e:.3f} m" if e is not None
+            else f"success: {o.metrics.get('goal_reason')}",
             "touchdown_error_m": e,
         })
     low, high = wilson_interval(successes, n)
