@@ -233,7 +233,8 @@ def test_metrics_are_typed_and_read_as_the_mapping_they_were() -> None:
 def test_perch_fly_goal_is_the_land_in_its_commands() -> None:
     land = [ScheduledCommand(1.0, Hold()), ScheduledCommand(5.0, Land())]
     assert _landing_missed(land, "landed") == ""
-    assert "held a Land but the vehicle was not landed" in _landing_missed(land, "hold")
+    assert "Land of --commands was sent but the vehicle was not landed" in \
+        _landing_missed(land, "hold")
     assert _landing_missed([ScheduledCommand(1.0, Hold())], "hold") == ""
     assert _landing_missed([], "goto") == ""
 

@@ -22,8 +22,10 @@ recorded: the camera is named by :func:`perch.sources.redact_credentials`.
 Exit status: 0 the flight ended as asked (Ctrl-C or SIGTERM, ``--max-time``,
 the end of a recorded camera source); 1 it ended because of a failure (the
 camera failed or was lost: the reason is printed); 2 it did not start (bad
-input, see above); 3 ``--commands`` holds a Land and the vehicle was not landed
-when the flight ended (the goal not met: the reason is printed); 130 a second Ctrl-C.
+input, see above); 3 a Land of ``--commands`` was sent and the vehicle was not
+landed when the flight ended (the goal not met: the reason is printed; a flight
+ended as asked before its Land was due is 0, the unsent Land said); 130 a second
+Ctrl-C.
 """
 
 from __future__ import annotations
@@ -63,8 +65,8 @@ def register(subparsers: Any) -> None:
                     "and leaves the vehicle safe.",
         epilog="exit status: 0 ended as asked (Ctrl-C, SIGTERM, --max-time, end of a "
                "recorded camera); 1 ended by a failure (camera lost); 2 did not start "
-               "(bad input: the reason is printed); 3 --commands held a Land and the "
-               "vehicle was not landed at the end (goal not met)")
+               "(bad input: the reason is printed); 3 a Land of --commands was sent and "
+               "the vehicle was not landed at the end (goal not met)")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="MAVLink connection: /dev/ttyACM0:921600, udp:0.0.0.0:14550, "
                         "tcp:127.0.0.1:5760, ...")
@@ -350,7 +352,8 @@ def _fly(args: argparse.Namespace) -> int:
           f"{loop.estimates} estimates" + (f"; log {recorder.writer.path}" if recorder else ""))
     status = _warnings(loop, recorder)
     if status == 0:
-        missed = _landing_missed(loaded["commands"], controller.state)
+        sent = [c for c in loaded["commands"] if c not in loop.unsent]
+        missed = _landing_missed(sent, controller.state)
         if missed:
             print(f"perch fly: goal not met: {missed}", file=sys.stderr)
             return EXIT_GOAL_NOT_MET
@@ -358,13 +361,13 @@ def _fly(args: argparse.Namespace) -> int:
 
 
 def _landing_missed(commands: Any, state: str) -> str:
-    """Why a flight whose scheduled ``commands`` hold a Land did not meet that goal (the
-    controller's ``state`` at the end is not ``landed``); "" when it did or holds none."""
+    """Why a flight whose scheduled ``commands`` sent a Land did not meet that goal (the
+    controller's ``state`` at the end is not ``landed``); "" when it did or sent none."""
     from perch.mission.commands import Land
 
     if not any(isinstance(c.command, Land) for c in commands) or state == "landed":
         return ""
-    return f"--commands held a Land but the vehicle was not landed at the end " \
+    return f"a Land of --commands was sent but the vehicle was not landed at the end " \
            f"(controller state {state})"
 
 
