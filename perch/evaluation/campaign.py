@@ -411,7 +411,7 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
         result = run_scenario(scenario, spec.seed)
     except Exception as exc:  # a crash is a failed trial, reported with its seed
         return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
-    return TrialOutcome(spec.index, spec.seed, dict(result.metrics), None, params)
+    return TrialOutcome(spec.index, spec.seed, result.metrics.to_dict(), None, params)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -602,6 +602,9 @@ def failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
     m = outcome.metrics
     if outcome.error is not None:
         return f"error: {outcome.error}"
+    if m.get("goal", "land") != "land":  # a scenario that expects no landing: its own goal
+        return None if m.get("goal_met") else f"goal {m['goal']} not met: " \
+            f"{m.get('goal_reason')}"
     if not m.get("landed"):
         return "did not land within the scenario's duration"
     if not m.get("landed_on_platform"):
@@ -641,7 +644,8 @@ def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst
         worst_list.append({
             "seed": o.seed, "index": o.index,
             "reason": reasons[i] if reasons[i] is not None
-            else f"success, touchdown error {e:.3f} m",
+            else f"success, touchdown error {e:.3f} m" if e is not None
+            else f"success: {o.metrics.get('goal_reason')}",
             "touchdown_error_m": e,
         })
     low, high = wilson_interval(successes, n)
