@@ -30,7 +30,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "campaign", help="Monte Carlo: many randomized simulator runs and a report",
         description="Fly N randomized trials of a scenario in parallel and report the "
-                    "success rate (Wilson 95 %% interval), touchdown error percentiles, "
+                    "success rate (Wilson 95 % interval), touchdown error percentiles, "
                     "following error, time to land and the worst trials' seeds.")
     p.add_argument("--trials", type=int, default=200, metavar="N", help="trials (default 200)")
     p.add_argument("--workers", type=int, default=None, metavar="W",

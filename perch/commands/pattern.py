@@ -26,7 +26,7 @@ def register(subparsers: Any) -> None:
                     "y axes), a 10 cm scale bar and a caption. Both FILE.pdf (vector, page = "
                     "physical size) and FILE.png (at --dpi, DPI in the metadata) are written, "
                     "whatever extension FILE has (.pdf or .png is replaced, any other is kept). "
-                    "Print at 100 %% and check the scale bar.",
+                    "Print at 100 % and check the scale bar.",
     )
     parser.add_argument("--out", required=True, metavar="FILE",
                         help="output name; FILE.pdf and FILE.png are both written (not a "
