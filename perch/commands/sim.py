@@ -22,7 +22,7 @@ from typing import Any
 
 from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
 from perch.commands.outputs import OutputError, prepare_output_folder
-from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario
+from perch.sim.scenario import ScenarioError, format_scenario_list, load_scenario
 
 
 def register(subparsers: Any) -> None:
@@ -112,8 +112,7 @@ def _vehicle_refusal(args: argparse.Namespace) -> str:
 
 def run(args: argparse.Namespace) -> int:
     if args.list:
-        for name, description in list_scenarios():
-            print(f"{name:16s} {description}")
+        print(format_scenario_list())
         return 0
     try:
         scenario = load_scenario(args.scenario)

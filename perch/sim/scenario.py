@@ -52,7 +52,10 @@ from __future__ import annotations
 
 import enum
 import math
+import shutil
+import textwrap
 import tomllib
+import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
@@ -98,13 +101,17 @@ __all__ = [
     "RobotSettings",
     "Scenario",
     "ScenarioError",
+    "ScenarioText",
+    "ScenarioWarning",
     "TimelineEntry",
     "Trigger",
     "VehicleSettings",
     "describe_command",
+    "format_scenario_list",
     "list_scenarios",
     "load_scenario",
     "parse_command",
+    "read_scenario_text",
     "scenario_from_dict",
 ]
 
@@ -115,6 +122,10 @@ _SUFFIXES = (".yaml", ".yml", ".toml")
 
 class ScenarioError(ValueError):
     """A scenario file or entry is invalid; the message names the file and the entry."""
+
+
+class ScenarioWarning(UserWarning):
+    """A scenario name could also mean a file; the message says which one was taken."""
 
 
 class Condition(enum.Enum):
@@ -631,37 +642,103 @@ def _shipped() -> dict[str, Any]:
 
 
 def list_scenarios() -> list[tuple[str, str]]:
-    """The shipped scenarios: ``(name, first line of the description)``, sorted by name."""
+    """The shipped scenarios: ``(name, description)``, sorted by name; the description
+    whole, its lines joined into one paragraph."""
     out = []
     for name, item in sorted(_shipped().items()):
         scenario = scenario_from_dict(_parse_text(item.read_text(encoding="utf-8"),
                                                   Path(item.name).suffix, item.name), item.name)
-        out.append((name, scenario.description.splitlines()[0] if scenario.description else ""))
+        out.append((name, " ".join(scenario.description.split())))
     return out
 
 
-def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A shipped scenario by name (``paper``), or a scenario file (``.yaml``, ``.yml``,
-    ``.toml``). Raises :class:`ScenarioError` for an unknown name, an unreadable or
-    unparsable file, or an invalid entry."""
+def format_scenario_list(width: int | None = None) -> str:
+    """``perch sim --list``: each shipped scenario's name and its whole description,
+    wrapped to ``width`` columns (default: the terminal's) and indented under the
+    description's first column; one scenario per paragraph."""
+    if width is None:
+        width = shutil.get_terminal_size().columns
+    scenarios = list_scenarios()
+    indent = max(len(name) for name, _ in scenarios) + 2
+    width = max(int(width), indent + 30)  # a very narrow terminal still gets readable lines
+    return "\n".join(
+        textwrap.fill(description or "(no description)", width=width,
+                      initial_indent=f"{name:<{indent}}", subsequent_indent=" " * indent,
+                      break_on_hyphens=False)
+        for name, description in scenarios)
+
+
+@dataclass(frozen=True)
+class ScenarioText:
+    """A scenario's text before parsing (:func:`read_scenario_text`).
+
+    text : the file's content.
+    suffix : its format, ``.yaml``, ``.yml`` or ``.toml``.
+    source : where it came from, for messages: the file's path, or ``scenario 'paper'``.
+    """
+
+    text: str
+    suffix: str
+    source: str
+
+
+def read_scenario_text(name_or_path: str | Path) -> ScenarioText:
+    """The text of a shipped scenario by name (``paper``) or of a scenario file.
+
+    A scenario file is an existing *file* named ``.yaml``, ``.yml`` or ``.toml``; a
+    folder never is one, so a name that is a shipped scenario and not an existing file
+    is the shipped one (a ``paper/`` run folder does not hide ``paper``). When a file
+    could also be meant (``paper.yaml`` here while ``paper`` is asked for, or a file
+    named ``paper`` without a scenario suffix), the shipped scenario is taken and a
+    :class:`ScenarioWarning` names the file that was not. Raises
+    :class:`ScenarioError` for an unknown name, a missing or unreadable file, a folder
+    or an unknown format."""
     text_name = str(name_or_path)
     path = Path(name_or_path)
     shipped = _shipped()
-    if path.suffix in _SUFFIXES or path.exists():
-        if not path.is_file():
-            raise ScenarioError(f"{path}: no such scenario file")
-        if path.suffix not in _SUFFIXES:
-            raise ScenarioError(f"{path}: unknown scenario format {path.suffix!r}; use "
-                                f"{', '.join(_SUFFIXES)}")
+    if path.is_file() and path.suffix in _SUFFIXES:
         try:
             text = read_text(path, ScenarioError)
         except OSError as exc:
             raise ScenarioError(f"{path}: cannot read: {exc}") from None
-        return scenario_from_dict(_parse_text(text, path.suffix, str(path)), str(path))
+        return ScenarioText(text, path.suffix, str(path))
     if text_name in shipped:
+        shadows = [candidate for candidate in
+                   (path, *(Path(text_name + suffix) for suffix in _SUFFIXES))
+                   if candidate.is_file()]
+        if shadows:
+            warnings.warn(ScenarioWarning(
+                f"took the shipped scenario {text_name!r}, not the file {shadows[0]} "
+                f"(a scenario file is named with its suffix: {_file_hint(shadows[0])})"),
+                stacklevel=3)
         item = shipped[text_name]
-        return scenario_from_dict(_parse_text(item.read_text(encoding="utf-8"),
-                                              Path(item.name).suffix, item.name),
-                                  f"scenario {text_name!r}")
+        return ScenarioText(item.read_text(encoding="utf-8"), Path(item.name).suffix,
+                            f"scenario {text_name!r}")
+    if path.is_dir():
+        raise ScenarioError(f"{path}: is a folder, not a scenario file (nor one of the "
+                            f"shipped scenarios: {', '.join(sorted(shipped))})")
+    if path.exists() and not path.is_file():
+        raise ScenarioError(f"{path}: not a regular file")
+    if path.is_file():
+        raise ScenarioError(f"{path}: unknown scenario format {path.suffix!r}; use "
+                            f"{', '.join(_SUFFIXES)}")
+    if path.suffix in _SUFFIXES:
+        raise ScenarioError(f"{path}: no such scenario file")
     raise ScenarioError(f"unknown scenario {text_name!r}: not a file, and not one of the "
                         f"shipped scenarios ({', '.join(sorted(shipped))})")
+
+
+def _file_hint(path: Path) -> str:
+    """How to ask for the file ``path`` (relative to the working folder) instead."""
+    if path.suffix in _SUFFIXES:
+        return f"give ./{path} to load it"
+    return f"rename it {path.name}.yaml and give ./{path}.yaml to load it"
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A shipped scenario by name (``paper``), or a scenario file (``.yaml``, ``.yml``,
+    ``.toml``), found as :func:`read_scenario_text` says. Raises :class:`ScenarioError`
+    for an unknown name, an unreadable or unparsable file, or an invalid entry."""
+    found = read_scenario_text(name_or_path)
+    return scenario_from_dict(_parse_text(found.text, found.suffix, found.source),
+                              found.source)
