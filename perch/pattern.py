@@ -33,8 +33,9 @@ from __future__ import annotations
 import csv
 import json
 import math
+import textwrap
 import warnings
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -56,13 +57,17 @@ __all__ = [
     "MIN_MARKER_GAP_M",
     "MIN_MARKER_SIDE_M",
     "PAPER_PATTERN",
+    "PAPER_SIZES_M",
     "Marker",
     "Pattern",
     "PatternError",
     "PatternWarning",
     "PrintSheet",
+    "Tile",
+    "TiledSheet",
     "load_pattern",
     "print_sheet",
+    "tile_sheet",
 ]
 
 
@@ -397,6 +402,12 @@ class PrintSheet:
     figure: Figure
     extent_m: tuple[float, float, float, float]
     dpi: int
+    #: Draws the sheet's content (markers, red axes, scale bar, caption) onto any matplotlib
+    #: axes whose data coordinates are metres of ``p`` (:func:`tile_sheet` uses it).
+    draw_content: Callable[[Any], None] | None = None
+    #: Rectangles ``(x_min, y_min, x_max, y_max)`` in ``p`` (m) that carry ink: each marker
+    #: and the scale bar and caption band (where an alignment cross must not go).
+    ink_m: tuple[tuple[float, float, float, float], ...] = ()
 
     @property
     def width_m(self) -> float:
@@ -512,15 +523,21 @@ def print_sheet(pattern: Pattern, dpi: int = 300, margin_m: float = 0.01) -> Pri
 
     dictionary = pattern.aruco_dictionary()
     cells = pattern.marker_bits + 2
-    for m in pattern.markers:
-        ax.add_patch(PathPatch(_marker_path(m, dictionary, cells), facecolor="black",
-                               edgecolor="none", linewidth=0.0, snap=False))
 
-    # Red axes through the origin, interrupted around the markers.
-    if origin_shown:
-        _draw_axes(ax, pattern, (x0, y0, x1, y1), by0, margin_m)
-    _draw_scale_and_caption(ax, x0 + inset, bar_y0, caption_top, lines)
-    return PrintSheet(figure=figure, extent_m=(x0, y0, x1, y1), dpi=dpi)
+    def draw_content(target: Any) -> None:
+        for m in pattern.markers:
+            target.add_patch(PathPatch(_marker_path(m, dictionary, cells), facecolor="black",
+                                       edgecolor="none", linewidth=0.0, snap=False))
+        # Red axes through the origin, interrupted around the markers.
+        if origin_shown:
+            _draw_axes(target, pattern, (x0, y0, x1, y1), by0, margin_m)
+        _draw_scale_and_caption(target, x0 + inset, bar_y0, caption_top, lines)
+
+    draw_content(ax)
+    ink = (*((m.x_m - m.side_m / 2, m.y_m - m.side_m / 2, m.x_m + m.side_m / 2,
+              m.y_m + m.side_m / 2) for m in pattern.markers), (x0, y0, x1, band_top))
+    return PrintSheet(figure=figure, extent_m=(x0, y0, x1, y1), dpi=dpi,
+                      draw_content=draw_content, ink_m=ink)
 
 
 def _draw_axes(ax: Any, pattern: Pattern, extent_m: tuple[float, float, float, float],
@@ -565,3 +582,309 @@ def _draw_scale_and_caption(ax: Any, sx0: float, bar_y0: float, caption_top: flo
     for n, text in enumerate(lines):
         ax.text(sx0, caption_top - n * _LINE_M, text, ha="left", va="top",
                 fontsize=_CAPTION_PT)
+
+
+# --- the sheet tiled over ordinary paper --------------------------------------
+
+#: Paper sizes, ``(width, height)`` in metres, portrait (ISO 216 and US Letter).
+PAPER_SIZES_M: dict[str, tuple[float, float]] = {
+    "a4": (0.210, 0.297),
+    "letter": (0.2159, 0.2794),
+    "a3": (0.297, 0.420),
+}
+_PRINTER_MARGIN_M = 7 * _MM   # left unprinted on every page edge (most printers need ~5 mm)
+_FOOTER_M = 12 * _MM          # band under the tile: page label and the 10 cm scale bar
+_FRAME_M = 13 * _MM           # blank band tiled around the sheet: every seam ends in white
+_CROSS_ARM_M = 4 * _MM        # an alignment cross is 8 mm across, with a 2.5 mm circle
+_CROSS_CIRCLE_M = 2.5 * _MM
+_CROSS_WIDTH_M = 0.25 * _MM
+_CROSS_COLOR = (0.0, 0.2, 0.9)
+_CROSS_STEP_M = 1 * _MM       # candidate cross positions along a seam
+_MIN_OVERLAP_M = 2 * (_CROSS_ARM_M + _MM)
+_MAX_OVERLAP_M = 50 * _MM
+
+
+@dataclass(frozen=True, eq=False)
+class Tile:
+    """One page of a :class:`TiledSheet`.
+
+    row, col : 0-based place in the grid, row 0 at the top, col 0 at the left (the page
+        label says ``row row + 1, col col + 1``).
+    window_m : ``(x_min, y_min, x_max, y_max)`` in ``p`` (m): the part of the sheet the
+        page shows at true scale, in its content box.
+    crosses_m : alignment cross centres ``(x, y)`` in ``p`` (m) drawn on this page; each
+        is also on the neighbour it aligns with, centred on the seam's cut line.
+    figure : the page, exactly the paper's size.
+    """
+
+    row: int
+    col: int
+    window_m: tuple[float, float, float, float]
+    crosses_m: tuple[tuple[float, float], ...]
+    figure: Figure
+
+
+@dataclass(frozen=True, eq=False)
+class TiledSheet:
+    """A :class:`PrintSheet` tiled over pages of ordinary paper (see :func:`tile_sheet`).
+
+    page_size_m : ``(width, height)`` of every page (m), in the orientation used.
+    content_box_m : ``(left, bottom, width, height)`` on the page (m from its lower-left
+        corner) where each tile's window is drawn at true scale; the same on every page.
+    overlap_m : the strip of the sheet two neighbouring pages both show (m); the cut line
+        runs down its middle, through the alignment crosses.
+    """
+
+    sheet: PrintSheet
+    paper: str
+    page_size_m: tuple[float, float]
+    content_box_m: tuple[float, float, float, float]
+    overlap_m: float
+    rows: int
+    cols: int
+    tiles: tuple[Tile, ...]
+    guide: Figure
+
+    @property
+    def page_count(self) -> int:
+        """Pages in the PDF: the assembly guide, then the tiles row by row."""
+        return 1 + len(self.tiles)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the guide and the tiles, one page each, to the PDF ``path``."""
+        from matplotlib.backends.backend_pdf import PdfPages
+
+        path = Path(path)
+        with PdfPages(path, metadata={"Creator": "perch pattern"}) as pdf:
+            for figure in (self.guide, *(tile.figure for tile in self.tiles)):
+                pdf.savefig(figure)
+        return path
+
+
+def _grid(length_m: float, window_m: float, overlap_m: float) -> int:
+    """How many windows of ``window_m``, overlapping by ``overlap_m``, cover ``length_m``."""
+    if length_m <= window_m:
+        return 1
+    return math.ceil((length_m - overlap_m) / (window_m - overlap_m) - 1e-9)
+
+
+def _clear(x: float, y: float, ink: Sequence[tuple[float, float, float, float]]) -> bool:
+    """True when a cross centred at ``(x, y)`` keeps 3 mm from every ink rectangle."""
+    r = _CROSS_ARM_M + _CROSS_CLEARANCE_M
+    return all(x + r <= a or x - r >= c or y + r <= b or y - r >= d for a, b, c, d in ink)
+
+
+def _seam_crosses(along: tuple[float, float], at: float, vertical: bool,
+                  ink: Sequence[tuple[float, float, float, float]]) -> list[tuple[float, float]]:
+    """The two clear cross centres farthest apart on a seam's cut line (``x = at`` for a
+    vertical seam, ``y = at`` for a horizontal one) between ``along`` (m), fully on both
+    pages; one if only one spot is clear, none if none is."""
+    lo, hi = along[0] + _CROSS_ARM_M + _MM, along[1] - _CROSS_ARM_M - _MM
+    steps = max(0, math.floor((hi - lo) / _CROSS_STEP_M))
+    points = [(at, lo + k * _CROSS_STEP_M) if vertical else (lo + k * _CROSS_STEP_M, at)
+              for k in range(steps + 1)]
+    clear = [pt for pt in points if _clear(pt[0], pt[1], ink)]
+    return clear[:1] + clear[-1:] if len(clear) > 1 else clear
+
+
+def tile_sheet(sheet: PrintSheet, paper: str, overlap_m: float = 0.015) -> TiledSheet:
+    """Tile a print sheet over pages of ``paper`` (``a4``, ``letter``, ``a3``) at true scale.
+
+    The sheet, with a 13 mm blank frame around it, is cut into a grid of windows that
+    overlap their neighbours by ``overlap_m``; the orientation giving fewer pages is used
+    (portrait on a tie). Each page shows its window in a content box 7 mm inside the paper
+    edge, blue alignment crosses on the middle line of every overlap it shares (the cut
+    line: cut the right or lower page along it and lay it on its neighbour, crosses on
+    crosses), cut ticks in the paper margin at the ends of those lines, and in a footer
+    its label ``row r, col c`` and a 10 cm scale bar. The first page is an assembly guide:
+    an overview of the tiles on the sheet and the steps. Crosses sit only where the sheet
+    is white (3 mm from every marker and from the caption); a seam inside one big marker
+    gets none (its pages are aligned by their other seams and the marker's edges). Raises
+    ``ValueError`` for an unknown paper, an overlap outside 10 to 50 mm, a sheet without
+    its content drawer, or a page left with no white spot for a cross (naming it).
+    """
+    if paper not in PAPER_SIZES_M:
+        raise ValueError(f"paper must be one of {', '.join(PAPER_SIZES_M)}, got {paper!r}")
+    if not (math.isfinite(overlap_m) and _MIN_OVERLAP_M <= overlap_m <= _MAX_OVERLAP_M):
+        raise ValueError(f"overlap must be from {_MIN_OVERLAP_M / _MM:.0f} to "
+                         f"{_MAX_OVERLAP_M / _MM:.0f} mm, got {overlap_m / _MM:g} mm")
+    if sheet.draw_content is None:
+        raise ValueError("the sheet has no content drawer; make it with print_sheet()")
+    sx0, sy0, sx1, sy1 = sheet.extent_m
+    cx0, cy0, cx1, cy1 = sx0 - _FRAME_M, sy0 - _FRAME_M, sx1 + _FRAME_M, sy1 + _FRAME_M
+    width, height = PAPER_SIZES_M[paper]
+    layouts = []
+    for page_w, page_h in ((width, height), (height, width)):
+        box_w = page_w - 2 * _PRINTER_MARGIN_M
+        box_h = page_h - 2 * _PRINTER_MARGIN_M - _FOOTER_M
+        cols, rows = _grid(cx1 - cx0, box_w, overlap_m), _grid(cy1 - cy0, box_h, overlap_m)
+        layouts.append((rows * cols, (page_w, page_h), box_w, box_h, rows, cols))
+    _, (page_w, page_h), box_w, box_h, rows, cols = min(layouts, key=lambda item: item[0])
+    step_x, step_y = box_w - overlap_m, box_h - overlap_m
+    left = cx0 - (cols * box_w - (cols - 1) * overlap_m - (cx1 - cx0)) / 2
+    top = cy1 + (rows * box_h - (rows - 1) * overlap_m - (cy1 - cy0)) / 2
+    windows = {(r, c): (left + c * step_x, top - r * step_y - box_h,
+                        left + c * step_x + box_w, top - r * step_y)
+               for r in range(rows) for c in range(cols)}
+    crosses: dict[tuple[int, int], list[tuple[float, float]]] = {key: [] for key in windows}
+    for (r, c), (wx0, wy0, wx1, wy1) in windows.items():
+        for neighbour, vertical in (((r, c + 1), True), ((r + 1, c), False)):
+            if neighbour not in windows:
+                continue
+            at = wx1 - overlap_m / 2 if vertical else wy0 + overlap_m / 2
+            # A seam with no white spot (inside one big marker) is aligned on the marker's
+            # edges; the pages' other seams, which end in the frame, carry their crosses.
+            found = _seam_crosses((wy0, wy1) if vertical else (wx0, wx1), at, vertical,
+                                  sheet.ink_m)
+            crosses[(r, c)] += found
+            crosses[neighbour] += found
+    if len(windows) > 1:
+        for (r, c), found in sorted(crosses.items()):
+            if not found:
+                raise ValueError(f"no white spot for an alignment cross on the page of row "
+                                 f"{r + 1}, col {c + 1}; use a larger paper")
+    content_box = (_PRINTER_MARGIN_M, _PRINTER_MARGIN_M + _FOOTER_M, box_w, box_h)
+    tiles = []
+    for (r, c), window in windows.items():
+        detail = (f"{rows} x {cols} pages of {_paper_name(paper)}, overlap "
+                  f"{overlap_m / _MM:g} mm; page {2 + r * cols + c} of {rows * cols + 1}")
+        figure = _tile_page(sheet, (page_w, page_h), content_box, window, crosses[(r, c)],
+                            overlap_m, f"row {r + 1}, col {c + 1}", detail,
+                            (c > 0, c < cols - 1, r > 0, r < rows - 1))
+        tiles.append(Tile(r, c, window, tuple(crosses[(r, c)]), figure))
+    guide = _guide_page(sheet, (width, height), paper, windows, rows, cols, overlap_m)
+    return TiledSheet(sheet=sheet, paper=paper, page_size_m=(page_w, page_h),
+                      content_box_m=content_box, overlap_m=overlap_m, rows=rows, cols=cols,
+                      tiles=tuple(tiles), guide=guide)
+
+
+def _paper_name(paper: str) -> str:
+    return "Letter" if paper == "letter" else paper.upper()
+
+
+def _page_figure(page_m: tuple[float, float]) -> tuple[Figure, Any]:
+    """A blank page of ``page_m`` with one axes over all of it in metres from its
+    lower-left corner."""
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(page_m[0] / _INCH_M, page_m[1] / _INCH_M), facecolor="white")
+    ax = figure.add_axes((0.0, 0.0, 1.0, 1.0))
+    ax.set_xlim(0.0, page_m[0])
+    ax.set_ylim(0.0, page_m[1])
+    ax.set_axis_off()
+    return figure, ax
+
+
+def _draw_cross(ax: Any, x: float, y: float) -> None:
+    from matplotlib.patches import Circle
+
+    style: dict[str, Any] = {"color": _CROSS_COLOR, "linewidth": _CROSS_WIDTH_M / _PT_M,
+                             "solid_capstyle": "butt"}
+    ax.plot([x - _CROSS_ARM_M, x + _CROSS_ARM_M], [y, y], **style)
+    ax.plot([x, x], [y - _CROSS_ARM_M, y + _CROSS_ARM_M], **style)
+    ax.add_patch(Circle((x, y), _CROSS_CIRCLE_M, fill=False, edgecolor=_CROSS_COLOR,
+                        linewidth=_CROSS_WIDTH_M / _PT_M))
+
+
+def _tile_page(sheet: PrintSheet, page_m: tuple[float, float],
+               box: tuple[float, float, float, float],
+               window: tuple[float, float, float, float], crosses: Sequence[tuple[float, float]],
+               overlap_m: float, label: str, detail: str,
+               seams: tuple[bool, bool, bool, bool]) -> Figure:
+    """One tile page: the window at true scale, its crosses, cut ticks at the seams it
+    shares (``seams``: left, right, top, bottom) and the footer."""
+    assert sheet.draw_content is not None
+    figure, page = _page_figure(page_m)
+    bx, by, bw, bh = box
+    ax = figure.add_axes((bx / page_m[0], by / page_m[1], bw / page_m[0], bh / page_m[1]))
+    ax.set_xlim(window[0], window[2])
+    ax.set_ylim(window[1], window[3])
+    ax.set_axis_off()
+    sheet.draw_content(ax)
+    for text in ax.texts:
+        text.set_clip_on(True)  # the caption stops at the window edge, as the markers do
+    for x, y in crosses:
+        _draw_cross(ax, x, y)
+    # Cut ticks in the paper margin at both ends of every cut line this page shares.
+    tick: dict[str, Any] = {"color": "0.35", "linewidth": _CROSS_WIDTH_M / _PT_M}
+    gap = 1 * _MM
+    left, right, top, bottom = seams
+    for x_m in [bx + overlap_m / 2] * left + [bx + bw - overlap_m / 2] * right:
+        page.plot([x_m, x_m], [by + bh + gap, page_m[1] - gap], **tick)
+        page.plot([x_m, x_m], [by - gap, by - 3 * _MM], **tick)
+    for y_m in [by + bh - overlap_m / 2] * top + [by + overlap_m / 2] * bottom:
+        page.plot([gap, bx - gap], [y_m, y_m], **tick)
+        page.plot([bx + bw + gap, page_m[0] - gap], [y_m, y_m], **tick)
+    cuts = [side for side, cut in (("left", left), ("top", top)) if cut]
+    how = (f"Cut along the {' and '.join(cuts)} tick line{'s' if len(cuts) > 1 else ''} and "
+           f"lay this page on the page{'s' if len(cuts) > 1 else ''} it overlaps, crosses on "
+           f"crosses." if cuts else "The first page: the others are laid on it.")
+    text_x = bx + _SCALE_BAR_M + 8 * _MM
+    columns = max(20, int((bx + bw - text_x) / (1.1 * _MM)))
+    _draw_scale_and_caption(page, bx, _PRINTER_MARGIN_M + 1.5 * _MM,
+                            _PRINTER_MARGIN_M + 1.5 * _MM, [])
+    page.text(text_x, _PRINTER_MARGIN_M + 6.5 * _MM, label, fontsize=10, weight="bold",
+              va="bottom")
+    page.text(text_x, _PRINTER_MARGIN_M + 6 * _MM,
+              "\n".join(textwrap.wrap(f"{detail}. {how}", columns)), fontsize=6, va="top",
+              linespacing=1.3)
+    return figure
+
+
+def _guide_page(sheet: PrintSheet, page_m: tuple[float, float], paper: str,
+                windows: dict[tuple[int, int], tuple[float, float, float, float]],
+                rows: int, cols: int, overlap_m: float) -> Figure:
+    """The assembly guide: the tiles over a small picture of the sheet, and the steps."""
+    from matplotlib.patches import Rectangle
+
+    assert sheet.draw_content is not None
+    figure, page = _page_figure(page_m)
+    margin = 15 * _MM
+    x0 = min(w[0] for w in windows.values())
+    y0 = min(w[1] for w in windows.values())
+    x1 = max(w[2] for w in windows.values())
+    y1 = max(w[3] for w in windows.values())
+    area_w, area_h = page_m[0] - 2 * margin, page_m[1] * 0.6
+    scale = min(area_w / (x1 - x0), area_h / (y1 - y0))
+    ow, oh = (x1 - x0) * scale, (y1 - y0) * scale
+    ox, oy = (page_m[0] - ow) / 2, page_m[1] - margin - 18 * _MM - oh
+    ax = figure.add_axes((ox / page_m[0], oy / page_m[1], ow / page_m[0], oh / page_m[1]))
+    ax.set_xlim(x0, x1)
+    ax.set_ylim(y0, y1)
+    ax.set_axis_off()
+    sheet.draw_content(ax)
+    for text in list(ax.texts):
+        text.remove()  # the caption is for the full-size sheet
+    sx0, sy0, sx1, sy1 = sheet.extent_m
+    ax.add_patch(Rectangle((sx0, sy0), sx1 - sx0, sy1 - sy0, fill=False, edgecolor="0.6",
+                           linewidth=0.5))
+    for (r, c), (wx0, wy0, wx1, wy1) in sorted(windows.items()):
+        colour = ("tab:blue", "tab:orange", "tab:green", "tab:red")[(r + c) % 2 + 2 * (r % 2)]
+        ax.add_patch(Rectangle((wx0, wy0), wx1 - wx0, wy1 - wy0, fill=False,
+                               edgecolor=colour, linewidth=1.2, linestyle="--"))
+        ax.text((wx0 + wx1) / 2, (wy0 + wy1) / 2, f"row {r + 1}, col {c + 1}", color=colour,
+                ha="center", va="center", fontsize=11, weight="bold",
+                bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.8})
+    name = _paper_name(paper)
+    page.text(margin, page_m[1] - margin,
+              f"perch marker pattern: assembly guide ({rows} x {cols} pages of {name})",
+              fontsize=13, weight="bold", va="top")
+    page.text(margin, page_m[1] - margin - 7 * _MM,
+              f"Sheet {(sx1 - sx0) / _MM:.1f} x {(sy1 - sy0) / _MM:.1f} mm at true scale; "
+              f"neighbouring pages overlap by {overlap_m / _MM:g} mm.", fontsize=9, va="top")
+    steps = [
+        f"1. Print pages 2 to {rows * cols + 1} at 100 % (\"actual size\", no \"fit to "
+        f"page\"). On every page",
+        "   the scale bar must measure 10 cm; if it does not, fix the printer setting first.",
+        "2. Lay the pages out as above. Start with row 1, col 1.",
+        "3. Each other page has cut ticks in its margin: cut it along the line joining the",
+        "   ticks on its left side (col > 1) and top side (row > 1). The line runs through",
+        "   the centres of the blue crosses.",
+        "4. Lay the cut page on its left and upper neighbours so that each half cross",
+        "   completes the cross beneath it; tape it from the back.",
+        "5. Glue the sheet flat on the platform, +y (red axis) towards the robot's front,",
+        "   and measure one marker: its side must be as the caption says.",
+    ]
+    page.text(margin, oy - 10 * _MM, "\n".join(steps), fontsize=9, va="top",
+              linespacing=1.5, family="monospace")
+    return figure

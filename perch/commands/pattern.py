@@ -1,8 +1,11 @@
 """``perch pattern``: write the marker pattern as a print-ready PDF and PNG at true scale.
 
 ``--out FILE`` names both files (FILE.pdf and FILE.png); an existing one is not replaced
-without ``--overwrite`` and a folder is refused (:mod:`perch.commands.outputs`). Exit
-status: 0, 1 for a pattern file that cannot be read, 2 for a bad option or output name.
+without ``--overwrite`` and a folder is refused (:mod:`perch.commands.outputs`). FILE.pdf
+is one page of the sheet's size (for a plotter), or with ``--paper a4|letter|a3`` the
+sheet tiled over pages of that paper with an assembly guide first
+(:func:`perch.pattern.tile_sheet`); FILE.png is always the whole sheet. Exit status: 0,
+1 for a file that cannot be written, 2 for a bad option, pattern file or output name.
 """
 
 from __future__ import annotations
@@ -15,7 +18,14 @@ from pathlib import Path
 from typing import Any
 
 from perch.commands.outputs import OutputError, prepare_output_files
-from perch.pattern import PAPER_PATTERN, PatternError, load_pattern, print_sheet
+from perch.pattern import (
+    PAPER_PATTERN,
+    PAPER_SIZES_M,
+    PatternError,
+    load_pattern,
+    print_sheet,
+    tile_sheet,
+)
 
 
 def register(subparsers: Any) -> None:
@@ -26,7 +36,9 @@ def register(subparsers: Any) -> None:
                     "y axes), a 10 cm scale bar and a caption. Both FILE.pdf (vector, page = "
                     "physical size) and FILE.png (at --dpi, DPI in the metadata) are written, "
                     "whatever extension FILE has (.pdf or .png is replaced, any other is kept). "
-                    "Print at 100 % and check the scale bar.",
+                    "Print at 100 % and check the scale bar. The sheet fits no common "
+                    "paper: --paper tiles it over A4, Letter or A3 pages that overlap, with "
+                    "alignment crosses, a scale bar on every page and an assembly guide.",
     )
     parser.add_argument("--out", required=True, metavar="FILE",
                         help="output name; FILE.pdf and FILE.png are both written (not a "
@@ -40,6 +52,13 @@ def register(subparsers: Any) -> None:
                         help="resolution of the PNG in dots per inch (default: 300)")
     parser.add_argument("--margin-mm", type=float, default=10.0, metavar="M",
                         help="white margin around the markers in millimetres (default: 10)")
+    parser.add_argument("--paper", choices=tuple(PAPER_SIZES_M), default=None,
+                        help="tile the sheet over pages of this paper (FILE.pdf: an assembly "
+                             "guide, then the tiles); default: one page of the sheet's own "
+                             "size, for a plotter")
+    parser.add_argument("--overlap-mm", type=float, default=None, metavar="MM",
+                        help="with --paper: how much neighbouring pages overlap, 10 to 50 "
+                             "(default: 15)")
     parser.set_defaults(func=run)
 
 
@@ -57,6 +76,10 @@ def _output_paths(out: str) -> tuple[Path, Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.overlap_mm is not None and args.paper is None:
+        print("perch pattern: --overlap-mm is for tiled pages; give --paper a4, letter or a3",
+              file=sys.stderr)
+        return 2
     try:
         paths = _output_paths(args.out)
         prepare_output_files(paths, overwrite=args.overwrite)
@@ -78,15 +101,31 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"perch pattern: --{exc}", file=sys.stderr)
         return 2
+    tiled = None
+    if args.paper is not None:
+        overlap_mm = 15.0 if args.overlap_mm is None else float(args.overlap_mm)
+        try:
+            tiled = tile_sheet(sheet, args.paper, overlap_m=overlap_mm / 1000.0)
+        except ValueError as exc:
+            option = "--overlap-mm" if str(exc).startswith("overlap") else "--paper"
+            print(f"perch pattern: {option}: {exc}", file=sys.stderr)
+            return 2
     try:
         pdf_path, png_path = sheet.save(paths[0])
+        if tiled is not None:
+            tiled.save(pdf_path)  # replaces the single page just written
     except OSError as exc:
         print(f"perch pattern: cannot write {exc.filename or args.out}: {exc.strerror or exc}",
               file=sys.stderr)
         return 1
     width_px, height_px = sheet.size_px
-    print(f"wrote {pdf_path} and {png_path}: {sheet.width_m * 1000:.1f} x "
-          f"{sheet.height_m * 1000:.1f} mm, PNG {width_px} x {height_px} px at {sheet.dpi} dpi, "
-          f"markers {', '.join(str(i) for i in pattern.ids)} of {pattern.dictionary}. "
-          f"Print at 100 % and check that the scale bar is 10 cm.")
+    if tiled is None:
+        pdf_what = f"{sheet.width_m * 1000:.1f} x {sheet.height_m * 1000:.1f} mm"
+    else:
+        pdf_what = (f"an assembly guide and {len(tiled.tiles)} tiles on {args.paper} "
+                    f"({tiled.rows} rows x {tiled.cols} cols, overlap {overlap_mm:g} mm) of "
+                    f"the {sheet.width_m * 1000:.1f} x {sheet.height_m * 1000:.1f} mm sheet")
+    print(f"wrote {pdf_path} and {png_path}: {pdf_what}, PNG {width_px} x {height_px} px at "
+          f"{sheet.dpi} dpi, markers {', '.join(str(i) for i in pattern.ids)} of "
+          f"{pattern.dictionary}. Print at 100 % and check that the scale bar is 10 cm.")
     return 0
