@@ -49,7 +49,9 @@ def register(subparsers: Any) -> None:
                    help="pattern file (default: the paper's Table 1 pattern)")
     p.add_argument("--method", choices=("board", "paper"), default="board",
                    help="fusion: gravity-aided joint fit (board, default) or the paper's eq. 2-4")
-    p.add_argument("--json", action="store_true", help="one JSON object per image and line")
+    p.add_argument("--json", action="store_true",
+                   help="one JSON object per image and line (every key, its frame and unit: "
+                        "docs/estimator.md)")
     p.set_defaults(func=run)
 
 
