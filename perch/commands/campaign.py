@@ -35,7 +35,7 @@ def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "campaign", help="Monte Carlo: many randomized simulator runs and a report",
         description="Fly N randomized trials of a scenario in parallel and report the "
-                    "success rate (Wilson 95 %% interval), touchdown error percentiles, "
+                    "success rate (Wilson 95 % interval), touchdown error percentiles, "
                     "following error, time to land and the worst trials' seeds.",
         epilog="exit status: 0 the campaign ran (success rate >= --min-success, if given); "
                "3 its success rate is below --min-success; 2 bad option, scenario or "
