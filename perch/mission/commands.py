@@ -26,6 +26,7 @@ __all__ = [
     "TakeOff",
     "Teleop",
     "limit_reason",
+    "setpoint_limit_reason",
 ]
 
 #: Most entries of a scheduled mission (a scenario's timeline, ``perch fly
@@ -118,16 +119,24 @@ def limit_reason(command: Command, config: MissionConfig) -> str | None:
                     f"(min_height_m, max_height_m)")
         return None
     if isinstance(command, GoTo):
-        sp = command.setpoint
-        values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
-        for key, value in values.items():
-            if not is_finite_number(value):
-                return f"setpoint.{key} must be a finite number, got {value!r}"
-        for key in ("x_m", "y_m"):
-            if abs(values[key]) > cfg.max_xy_m:
-                return f"|setpoint.{key}| {values[key]!r} > max_xy_m {cfg.max_xy_m} m"
-        if not cfg.min_height_m <= sp.z_m <= cfg.marker_max_height_m:
-            return (f"setpoint.z_m {sp.z_m!r} outside [{cfg.min_height_m}, "
-                    f"{cfg.marker_max_height_m}] m (min_height_m, marker_max_height_m: "
-                    f"the markers are not seen higher)")
+        return setpoint_limit_reason(command.setpoint, cfg)
+    return None
+
+
+def setpoint_limit_reason(sp: RelativePose, config: MissionConfig) -> str | None:
+    """Why a GoTo set-point is outside the mission's limits, or None: finite, with
+    ``|x|, |y| <= max_xy_m`` and its height within ``[min_height_m,
+    marker_max_height_m]`` (the controller's own check, and :func:`limit_reason`'s)."""
+    cfg = config
+    values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
+    for key, value in values.items():
+        if not is_finite_number(value):
+            return f"setpoint.{key} must be a finite number, got {value!r}"
+    for key in ("x_m", "y_m"):
+        if abs(values[key]) > cfg.max_xy_m:
+            return f"|setpoint.{key}| {values[key]!r} > max_xy_m {cfg.max_xy_m} m"
+    if not cfg.min_height_m <= sp.z_m <= cfg.marker_max_height_m:
+        return (f"setpoint.z_m {sp.z_m!r} outside [{cfg.min_height_m}, "
+                f"{cfg.marker_max_height_m}] m (min_height_m, marker_max_height_m: "
+                f"the markers are not seen higher)")
     return None

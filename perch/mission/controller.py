@@ -141,6 +141,7 @@ from perch.mission.commands import (
     SetMode,
     TakeOff,
     Teleop,
+    setpoint_limit_reason,
 )
 from perch.mission.config import Failsafe, MissionConfig
 from perch.mission.guards import Facts, TransitionError, check_entry
@@ -494,18 +495,7 @@ class HighLevelController:
         cfg = self._cfg
         if not isinstance(sp, RelativePose):
             return f"setpoint must be a RelativePose, got {sp!r}"
-        values = {"x_m": sp.x_m, "y_m": sp.y_m, "z_m": sp.z_m, "yaw_rad": sp.yaw_rad}
-        for key, value in values.items():
-            if not is_finite_number(value):
-                return f"setpoint.{key} must be a finite number, got {value!r}"
-        for key in ("x_m", "y_m"):
-            if abs(values[key]) > cfg.max_xy_m:
-                return f"|setpoint.{key}| {values[key]!r} > max_xy_m {cfg.max_xy_m} m"
-        if not cfg.min_height_m <= sp.z_m <= cfg.marker_max_height_m:
-            return (f"setpoint.z_m {sp.z_m!r} outside [{cfg.min_height_m}, "
-                    f"{cfg.marker_max_height_m}] m (min_height_m, marker_max_height_m: "
-                    f"the markers are not seen higher)")
-        return None
+        return setpoint_limit_reason(sp, cfg)
 
     def _cmd_goto(self, cmd: GoTo, t_s: float) -> CommandResult:
         reason = self._check_setpoint(cmd.setpoint) or self._require_autonomous_airborne()
