@@ -9,10 +9,10 @@ from __future__ import annotations
 import warnings
 
 import pytest
+from test_groundstation import FakeClock, flying
 
 from perch.groundstation import ControllerSession
 from perch.groundstation.server import create_app, generate_token
-from perch.messages import Attitude, VehicleStatus
 from perch.mission import HighLevelController, Land, Teleop
 
 with warnings.catch_warnings():  # recent Starlette would rather have httpx2 than httpx
@@ -21,19 +21,6 @@ with warnings.catch_warnings():  # recent Starlette would rather have httpx2 tha
     from starlette.testclient import WebSocketTestSession
 
 WS = "ws://127.0.0.1/ws/control"
-
-
-class FakeClock:
-    def __init__(self) -> None:
-        self.now = 100.0
-
-    def __call__(self) -> float:
-        return self.now
-
-
-def flying(t_s: float) -> VehicleStatus:
-    return VehicleStatus(t_s, True, True, False, True, (0.0, 0.0, 0.0), 0.0, 2.0,
-                         Attitude.level(t_s))
 
 
 def airborne(session: ControllerSession) -> None:
