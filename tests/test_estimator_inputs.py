@@ -128,10 +128,37 @@ def test_a_nonfinite_ippe_solution_is_dropped_and_the_finite_one_kept():
     x0, y0, w = 423.5, 100.0, 100.0
     h = w * fy / fx
     corners = np.array([[x0, y0 + h], [x0, y0], [x0 + w, y0], [x0 + w, y0 + h]])
-    assert _ippe(946, corners) == [False, True]  # OpenCV's NaN "success"
+    if _ippe(946, corners) != [False, True]:  # OpenCV 4.x's NaN "success"
+        pytest.skip(f"OpenCV {cv2.__version__}'s IPPE_SQUARE gives two finite solutions "
+                    "for this exactly square marker (the NaN is OpenCV 4's); "
+                    "test_a_nan_first_solution_is_dropped_on_any_opencv covers the rule")
     sol = solve_marker(PAPER_PATTERN.by_id[946], corners, CAMERA, T_S_C_LEVEL)
     assert sol is not None
     assert np.isfinite(sol.T_s_p).all() and math.isfinite(sol.tilt_rad)
+
+
+def test_a_nan_first_solution_is_dropped_on_any_opencv(monkeypatch: pytest.MonkeyPatch) -> None:
+    """What OpenCV 4.x's IPPE_SQUARE returns for an exactly square, axis-aligned marker
+    (a NaN first solution with success), fed to solve_marker on any OpenCV version: the
+    NaN one is dropped and the finite one kept."""
+    fx, fy = CAMERA.camera_matrix[0, 0], CAMERA.camera_matrix[1, 1]
+    x0, y0, w = 423.5, 100.0, 100.0
+    h = w * fy / fx
+    corners = np.array([[x0, y0 + h], [x0, y0], [x0 + w, y0], [x0 + w, y0 + h]])
+    real = cv2.solvePnPGeneric
+
+    def nan_first(*args: object, **kwargs: object) -> tuple[object, ...]:
+        n, rvecs, tvecs, errors = real(*args, **kwargs)
+        return (n, (np.full((3, 1), np.nan), *rvecs[1:]), (np.full((3, 1), np.nan), *tvecs[1:]),
+                errors)
+
+    monkeypatch.setattr(cv2, "solvePnPGeneric", nan_first)
+    sol = solve_marker(PAPER_PATTERN.by_id[946], corners, CAMERA, T_S_C_LEVEL)
+    assert sol is not None
+    assert np.isfinite(sol.T_s_p).all() and math.isfinite(sol.tilt_rad)
+    monkeypatch.setattr(cv2, "solvePnPGeneric", lambda *a, **k: (
+        2, (np.full((3, 1), np.nan),) * 2, (np.full((3, 1), np.nan),) * 2, None))
+    assert solve_marker(PAPER_PATTERN.by_id[946], corners, CAMERA, T_S_C_LEVEL) is None
 
 
 def test_a_marker_with_no_finite_ippe_solution_is_none():
@@ -147,6 +174,10 @@ def test_a_rendered_frame_with_one_nonfinite_marker_keeps_the_others():
     IPPE returns NaN; the frame used to die with 'SVD did not converge'."""
     view = render_view(2.2)
     result = PoseEstimator(CAMERA).process(view.image, view.attitude)
+    if not result.unsolved_ids:
+        assert result.estimate is not None and _position_error_m(view, result.estimate) < 0.02
+        pytest.skip(f"OpenCV {cv2.__version__}'s IPPE_SQUARE solves this square marker "
+                    "(the NaN is OpenCV 4's): the frame's pose checked, the drop not exercised")
     assert result.unsolved_ids == (946,)
     assert result.estimate is not None, result.reason
     assert 946 not in result.estimate.marker_ids
