@@ -187,12 +187,14 @@ def test_cli_refuses_incompatible_options(argv: list[str], message: str,
 def test_prearm_bit_mirrors_arducopter() -> None:
     """SYS_STATUS: PREARM_CHECK present and enabled; healthy once ready (or armed)."""
     with MavlinkSimEndpoint(_vehicle(), "tcpin:127.0.0.1:0",
-                            EndpointConfig(prearm_ready_after_s=0.5)) as endpoint:
+                            EndpointConfig(prearm_ready_after_s=3.0)) as endpoint:
+        # ready 1.5 s (wall) after start: long enough for the adapter to connect and see
+        # the not-ready bit first on a loaded machine (0.5 s raced it)
         endpoint.start(speedup=SPEEDUP)
         with MavlinkAutopilot(endpoint.connect_url) as ap:
             ap.set_message_interval(mavlink.MAVLINK_MSG_ID_SYS_STATUS, 20.0)
             states = []
-            deadline = time.monotonic() + 5.0
+            deadline = time.monotonic() + 10.0
             while time.monotonic() < deadline and True not in states:
                 states.append(ap.prearm_ok)
                 time.sleep(0.01)
