@@ -16,8 +16,11 @@ Clocks: :meth:`MavlinkAutopilot.time_s` is this computer's ``time.monotonic()``
 (``clock="companion"``, for real flights) or the vehicle's own ``time_boot_ms``
 (``clock="vehicle"``, for SITL run faster than real time with ``--speedup``).
 Each ``ATTITUDE`` sample keeps the autopilot's ``time_boot_ms``; the offset from
-boot time to ours is the smallest ``arrival - time_boot`` seen (the sample with
-the least transport delay), allowed to drift up by 100 ppm (crystal drift) and
+boot time to ours comes from MAVLink ``TIMESYNC`` round trips where the autopilot
+answers them (ArduPilot and PX4 do; :mod:`perch.autopilot.timesync`: the
+smallest-round-trip sample of the last 10, one request a second), else from a filter
+over message timestamps: the smallest ``arrival - time_boot`` seen (the sample with
+the least transport delay), allowed to drift up by 100 ppm (crystal drift). Both
 reset when the autopilot reboots. :meth:`MavlinkAutopilot.attitude_at` interpolates
 the history at an image's capture time.
 
@@ -112,6 +115,7 @@ from perch.autopilot.link import (
     open_link,
     parse_connection,
 )
+from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncReply
 from perch.checks import positive, whole_number
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
@@ -130,6 +134,7 @@ __all__ = [
     "AutopilotEvent",
     "AutopilotKind",
     "BadConnectionString",
+    "ClockSyncInfo",
     "CommandRefused",
     "ConnectionFailed",
     "ConnectionSpec",
@@ -163,6 +168,7 @@ _MULTIROTOR_TYPES = frozenset({
 _CLOCK_DRIFT = 1e-4  # s/s the boot-to-local offset may rise (crystal drift, 100 ppm)
 _REBOOT_JUMP_S = 1.0  # s a boot time must go back by to be a reboot candidate
 _REBOOT_CONFIRM = 3  # reboot candidates in a row (a running new clock) that confirm it
+_TIMESYNC_PERIOD_S = 1.0  # s between TIMESYNC requests (clock="companion" only)
 
 
 #: Every counter of :meth:`MavlinkAutopilot.counters`: received messages dropped, by why.
@@ -171,7 +177,8 @@ COUNTERS: tuple[str, ...] = (
     "dropped_out_of_range",       # finite but impossible (an angle > 2 pi, 5 km/s, ...)
     "dropped_foreign_system",     # from another MAVLink system
     "dropped_foreign_component",  # from another component of the autopilot's system
-    "dropped_not_for_us",         # a COMMAND_ACK addressed to another system/component
+    "dropped_not_for_us",         # a COMMAND_ACK addressed to another system/component,
+                                  # or a TIMESYNC reply to another's request
     "dropped_before_heartbeat",   # before the autopilot's first HEARTBEAT
     "dropped_out_of_order",       # time_boot_ms not newer than the last one taken
     "dropped_stale",              # time_boot_ms far in the past, not a confirmed reboot
@@ -180,7 +187,7 @@ COUNTERS: tuple[str, ...] = (
 )
 #: Messages perch reads (besides HEARTBEAT); others are not perch's business.
 _CONSUMED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE",
-                       "COMMAND_ACK", "STATUSTEXT"})
+                       "COMMAND_ACK", "STATUSTEXT", "TIMESYNC"})
 _ANGLE_MAX_RAD = 2.0 * math.pi + 1e-3  # MAVLink angles are -pi..pi (some send 0..2 pi)
 _RATE_MAX_RAD_S = 100.0
 _POSITION_MAX_M = 1e6
@@ -582,6 +589,7 @@ class MavlinkAutopilot:
         self._mode_name = "UNKNOWN"
         self._landed_state: int | None = None
         self._clock = _ClockSync()
+        self._timesync = TimesyncEstimator()
         self._boot_s: list[float] = []
         self._attitudes: list[Attitude] = []  # t_s = autopilot boot time (s)
         self._latest_boot_s: float | None = None
@@ -696,6 +704,7 @@ class MavlinkAutopilot:
     def _run(self) -> None:
         period = 1.0 / self.config.heartbeat_rate_hz
         next_hb = self._monotonic()
+        next_timesync = next_hb
         while not self._stop.is_set():
             if self._eof:
                 self._stop.wait(0.02)
@@ -717,6 +726,10 @@ class MavlinkAutopilot:
                 next_hb = max(next_hb + period, now)
                 self._send(self._conn.mav.heartbeat_send, mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                            mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
+            if (now >= next_timesync and self.config.clock == "companion"
+                    and self._heartbeat_seen.is_set()):
+                next_timesync = max(next_timesync + _TIMESYNC_PERIOD_S, now)
+                self._send_timesync()
             self._check_link(now)
             if (self._px4_stream and now - self._last_sp_local > self.config.px4_keepalive_s):
                 self._send_setpoint(VelocitySetpoint.zero(self.time_s()))
@@ -727,6 +740,25 @@ class MavlinkAutopilot:
                 fn(*args)
             except OSError as exc:
                 _log.debug("send failed: %s", exc)
+
+    def _send_timesync(self) -> None:
+        """A TIMESYNC request (``tc1 = 0``, ``ts1`` = now in ns on our clock)."""
+        with self._lock:
+            ts1 = self._timesync.request(self._monotonic())
+        self._send(self._conn.mav.timesync_send, 0, ts1)
+
+    def _on_timesync(self, msg: Any) -> None:
+        """A TIMESYNC from the autopilot: its own request (``tc1 = 0``: not answered,
+        perch's clock is not the reference) or its reply to one of ours."""
+        tc1, ts1 = int(msg.tc1), int(msg.ts1)
+        if tc1 == 0:
+            return
+        with self._lock:
+            taken = self._timesync.reply(tc1, ts1, self._monotonic())
+        if taken is TimesyncReply.NOT_OURS:
+            self._count("dropped_not_for_us")
+        elif taken is TimesyncReply.BAD:
+            self._count("dropped_out_of_range")
 
     def _check_link(self, now: float) -> None:
         with self._lock:
@@ -821,6 +853,8 @@ class MavlinkAutopilot:
                 self._arrived[kind] = self._monotonic()
         elif kind == "COMMAND_ACK":
             self._on_command_ack(msg)
+        elif kind == "TIMESYNC":
+            self._on_timesync(msg)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(
                 errors="replace")
@@ -919,6 +953,7 @@ class MavlinkAutopilot:
                 return
             if verdict is ClockVerdict.REBOOTED:
                 self._counters["reboots"] += 1
+                self._timesync.reset()
                 self._boot_s.clear()
                 self._attitudes.clear()
                 self._local_boot_s = None  # the position's clock restarted too
@@ -947,16 +982,31 @@ class MavlinkAutopilot:
             return self._latest_boot_s if self._latest_boot_s is not None else 0.0
         return self._monotonic()
 
+    def clock_sync(self) -> ClockSyncInfo:
+        """Where the boot-to-local clock offset comes from now, and its value."""
+        with self._lock:
+            if self.config.clock == "vehicle":
+                return ClockSyncInfo("none", None, None)
+            best = self._timesync.best(self._monotonic())
+            if best is not None:
+                return ClockSyncInfo("timesync", best.offset_s, best.rtt_s)
+            offset = self._clock.offset_s
+            return ClockSyncInfo("none" if offset is None else "timestamps", offset, None)
+
+    def _offset_s(self) -> float | None:
+        """``local = boot + offset`` (s): TIMESYNC where answered, else the filter."""
+        return self.clock_sync().offset_s
+
     def _boot_from_local(self, t_s: float) -> float | None:
         if self.config.clock == "vehicle":
             return t_s
-        offset = self._clock.offset_s
+        offset = self._offset_s()
         return None if offset is None else t_s - offset
 
     def _local_from_boot(self, boot_s: float) -> float:
         if self.config.clock == "vehicle":
             return boot_s
-        return boot_s + (self._clock.offset_s or 0.0)
+        return boot_s + (self._offset_s() or 0.0)
 
     def attitude_at(self, t_s: float) -> Attitude | None:
         """Roll and pitch (FLU) at ``t_s`` (adapter clock), linear between the two

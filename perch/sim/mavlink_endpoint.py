@@ -37,6 +37,9 @@ Commands in Guided Mode"; see ``docs/mavlink.md``):
   present and enabled, healthy once armed or past ``prearm_ready_after_s`` (the
   other sensor bits are not simulated: AHRS, gyro, accelerometer, barometer and
   GPS are reported present, enabled and healthy).
+- ``TIMESYNC`` requests (``tc1 = 0``) answered as ArduPilot's ``handle_timesync``:
+  ``tc1`` = the boot clock (``time_boot_ms``'s) in ns when the request is handled,
+  ``ts1`` echoed; ``EndpointConfig.answer_timesync = False`` never answers.
 - ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
 
 A misbehaving vehicle, for tests of perch's robustness:
@@ -136,6 +139,9 @@ class EndpointConfig:
     look_ahead_gain_1_s : yaw rate per radian of heading error when turning to it.
     heartbeat_rate_hz : rate of the vehicle's HEARTBEAT.
     mav_type : the ``MAV_TYPE`` the HEARTBEAT reports (to test refusals of other vehicles).
+    answer_timesync : answer ``TIMESYNC`` requests as ArduPilot does
+        (``GCS_MAVLINK::handle_timesync``: ``tc1`` = boot time in ns when the request
+        arrived, ``ts1`` echoed); False = never answer (an autopilot without TIMESYNC).
     """
 
     system_id: int = 1
@@ -146,6 +152,7 @@ class EndpointConfig:
     look_ahead_gain_1_s: float = 2.0
     heartbeat_rate_hz: float = 1.0
     mav_type: int = 2  # MAV_TYPE_QUADROTOR
+    answer_timesync: bool = True
 
     def __post_init__(self) -> None:
         for name in ("prearm_ready_after_s",):
@@ -227,6 +234,8 @@ class MavlinkSimEndpoint:
         #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
         self.accepted_targets: list[tuple[float, int, int, tuple[float, float, float]]] = []
         self.gcs_heartbeats = 0
+        #: TIMESYNC requests received (answered or not).
+        self.timesync_requests = 0
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -416,6 +425,9 @@ class MavlinkSimEndpoint:
         if kind == "HEARTBEAT":
             self.gcs_heartbeats += 1
             return
+        if kind == "TIMESYNC":
+            self._timesync(msg)
+            return
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.config.system_id):
             return
@@ -434,6 +446,17 @@ class MavlinkSimEndpoint:
             self._position_target(msg)
         elif kind == "LANDING_TARGET":
             self.landing_targets.append(msg)
+
+    def _timesync(self, msg: Any) -> None:
+        """ArduPilot's ``handle_timesync``: a request (``tc1 == 0``) is answered with
+        ``tc1`` = its boot clock in ns and ``ts1`` echoed; a reply is ignored (the endpoint
+        sends no requests)."""
+        if int(msg.tc1) != 0:
+            return
+        self.timesync_requests += 1
+        if self.config.answer_timesync:
+            boot_ns = round((self.vehicle.t_s - self._t0_s) * 1e9)
+            self._send(self._conn.mav.timesync_send, boot_ns, int(msg.ts1))
 
     def _command(self, msg: Any) -> int:
         cmd = int(msg.command)
