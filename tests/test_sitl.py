@@ -1,0 +1,212 @@
+"""perch against ArduPilot's own ArduCopter SITL, not perch's endpoint playing it.
+
+Every other MAVLink test flies perch's ArduCopter-like endpoint, so a misreading of
+ArduPilot shared by the adapter and the endpoint would pass them all. These tests start
+the user's ``arducopter`` SITL binary (``PERCH_SITL_BINARY``; defaults file
+``PERCH_SITL_DEFAULTS``, ArduPilot's ``Tools/autotest/default_params/copter.parm``;
+``PERCH_SITL_SPEEDUP``, default 1) once per test, each on its own instance number
+(``-I k``: MAVLink on TCP 5760 + 10 k) in its own temporary working directory (a fresh
+``eeprom.bin``), and fly shipped scenarios through ``perch sim --vehicle external``'s
+code path (the CLI, or :func:`perch.sim.external.run_external`). They assert what the
+built-in simulator's tests assert: landed on the platform, touchdown under 5 cm, follow
+RMS under 15 cm where the scenario follows. Without ``PERCH_SITL_BINARY`` they are
+skipped, with one reason. Slow: SITL needs about 42 s of vehicle time before it can arm
+in GUIDED (an EKF position), and the scenarios fly in vehicle time.
+
+perch never builds or ships ArduPilot: the user points these tests at their own SITL
+(docs/mavlink.md, "perch's SITL tests").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from perch.autopilot.mavlink import MavlinkAutopilot
+from perch.cli import main as cli_main
+from perch.sim.external import run_external
+from perch.sim.scenario import load_scenario
+
+BINARY_ENV = "PERCH_SITL_BINARY"
+DEFAULTS_ENV = "PERCH_SITL_DEFAULTS"
+SPEEDUP_ENV = "PERCH_SITL_SPEEDUP"
+SKIP_REASON = f"SITL tests skipped: set {BINARY_ENV}=/path/to/arducopter (docs/mavlink.md)"
+#: ArduPilot's usual SITL home (CMAC, Canberra): lat, lon, altitude (m), heading (deg).
+HOME = "-35.363261,149.165230,584,0"
+#: Instances tried (ports 5760 + 10 k); low ones are left to a user's own SITL.
+INSTANCES = range(3, 40)
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow,
+              pytest.mark.skipif(not os.environ.get(BINARY_ENV), reason=SKIP_REASON)]
+
+
+@dataclass(frozen=True)
+class Sitl:
+    """One running ArduCopter SITL. url : perch's ``--connect``; speedup : its
+    ``--speedup``; workdir : its working directory (eeprom.bin, logs)."""
+
+    url: str
+    instance: int
+    speedup: float
+    workdir: Path
+    log: Path
+
+
+def _listening_tcp_ports() -> set[int]:
+    """Local TCP ports in LISTEN state (Linux /proc/net/tcp{,6})."""
+    ports: set[int] = set()
+    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            if len(fields) > 3 and fields[3] == "0A":
+                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+_taken: set[int] = set()
+
+
+def _free_instance() -> int:
+    busy = _listening_tcp_ports()
+    for k in INSTANCES:
+        if k not in _taken and not any(5760 + 10 * k + i in busy for i in range(4)):
+            _taken.add(k)
+            return k
+    raise RuntimeError(f"no free SITL instance in {INSTANCES} (TCP 5760 + 10 k all in use)")
+
+
+def _defaults(binary: Path) -> Path:
+    named = os.environ.get(DEFAULTS_ENV)
+    if named:
+        path = Path(named)
+    else:  # the binary's own tree: ardupilot/build/sitl/bin/arducopter
+        path = binary.resolve().parents[3] / "Tools/autotest/default_params/copter.parm"
+    if not path.is_file():
+        pytest.fail(f"{DEFAULTS_ENV}: no such file {str(path)!r} (set it to "
+                                f"ArduPilot's Tools/autotest/default_params/copter.parm)")
+    return path
+
+
+def _speedup() -> float:
+    text = os.environ.get(SPEEDUP_ENV, "1")
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= 10:
+        pytest.fail(f"{SPEEDUP_ENV} must be a number in (0, 10], got {text!r}")
+    return value
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[Sitl]:
+    """A fresh ArduCopter SITL (``--model +``), its MAVLink port listening; always killed."""
+    binary = Path(os.environ[BINARY_ENV])
+    if not os.access(binary, os.X_OK):
+        pytest.fail(f"{BINARY_ENV}: {str(binary)!r} is not an executable file")
+    defaults = _defaults(binary)
+    speedup = _speedup()
+    instance = _free_instance()
+    port = 5760 + 10 * instance
+    workdir = tmp_path / f"sitl-{instance}"
+    workdir.mkdir()
+    log_path = workdir / "arducopter.log"
+    cmd = [str(binary), "--model", "+", "--speedup", f"{speedup:g}", "--defaults",
+           str(defaults), "-I", str(instance), "--home", HOME]
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while port not in _listening_tcp_ports():
+            if proc.poll() is not None:
+                pytest.fail(f"SITL exited ({proc.returncode}) before listening on {port}: "
+                            f"{log_path.read_text(errors='replace')[-500:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"SITL not listening on TCP {port} within 30 s ({log_path})")
+            time.sleep(0.1)
+        yield Sitl(url=f"tcp:127.0.0.1:{port}", instance=instance, speedup=speedup,
+                   workdir=workdir, log=log_path)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        _taken.discard(instance)
+
+
+def _landed_well(metrics: dict[str, object]) -> None:
+    assert metrics["vehicle"] == "external"
+    assert metrics["landed_on_platform"] is True
+    touchdown = metrics["touchdown_error_m"]
+    assert isinstance(touchdown, float) and touchdown < 0.05
+
+
+def test_sitl_land_static_through_the_cli(sitl: Sitl, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "land-static", "--vehicle", "external",
+                     "--connect", sitl.url, "--out", str(out), "--no-video",
+                     "--quiet"]) == 0
+    err = capsys.readouterr().err
+    # SITL's own readiness: the pre-arm bit (STABILIZE) first, then the EKF position.
+    assert "pre-arm checks failing" in err and "the vehicle is ready to arm" in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    _landed_well(metrics)
+    assert metrics["follow_rms_error_m"] is None  # the robot never moved
+
+
+def test_sitl_paper_scenario_follows_the_circle_and_lands(sitl: Sitl) -> None:
+    # Take-off, approach p_a, p_f over the robot's front, a 4 m circle at 0.5 m/s, land.
+    result = run_external(load_scenario("paper"), sitl.url)
+    _landed_well(result.metrics)
+    rms = result.metrics["follow_rms_error_m"]
+    assert isinstance(rms, float) and rms < 0.15
+
+
+def test_sitl_follow_circle_at_1_m_s(sitl: Sitl) -> None:
+    result = run_external(load_scenario("follow-circle"), sitl.url)
+    _landed_well(result.metrics)
+    rms = result.metrics["follow_rms_error_m"]
+    assert isinstance(rms, float) and rms < 0.15
+
+
+def test_sitl_real_land_from_an_airborne_start(sitl: Sitl) -> None:
+    # SITL cannot start in the air: perch arms and takes off to 2 m first, off-centre.
+    result = run_external(load_scenario("real-land"), sitl.url)
+    _landed_well(result.metrics)
+
+
+def test_sitl_answers_timesync_and_perch_uses_it(sitl: Sitl) -> None:
+    if sitl.speedup != 1:
+        pytest.skip("TIMESYNC against the companion clock needs SITL in real time "
+                    f"(--speedup 1, {SPEEDUP_ENV}=1)")
+    with MavlinkAutopilot(sitl.url) as ap:  # clock="companion": it sends TIMESYNC
+        deadline = time.monotonic() + 10.0
+        while ap.clock_sync().source != "timesync" and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(2.5)  # a few round trips, and ATTITUDE for the filter
+        sync = ap.clock_sync()
+        filtered = ap._clock.offset_s
+        counters = ap.counters()
+    assert sync.source == "timesync", "ArduCopter SITL did not answer TIMESYNC"
+    assert sync.rtt_s is not None and 0 <= sync.rtt_s < 0.05
+    # Both estimates relate the same clocks: they agree within a few ms (SITL's clock
+    # follows the wall clock in steps of its 400 Hz loop; measured: the filter 4.6 ms
+    # below the round trips, RTT 2.8 ms).
+    assert sync.offset_s is not None and filtered is not None
+    assert abs(filtered - sync.offset_s) < 0.02, (filtered - sync.offset_s, sync)
+    assert counters["dropped_not_for_us"] == 0
