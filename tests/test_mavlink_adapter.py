@@ -414,3 +414,25 @@ def test_streams_that_stop_make_the_status_fields_missing_then_come_back() -> No
         assert st.ages_s["velocity_s"] > 0.4 and st.ages_s["armed"] < config.link_timeout_s
         ep.resume_streams()
         assert wait_for(lambda: ap.status().velocity_s is not None, 2.0)
+
+
+def test_clock_sync_uses_timesync_where_the_autopilot_answers() -> None:
+    # The endpoint answers TIMESYNC as ArduPilot's handle_timesync (tc1 = boot ns).
+    with linked(speedup=1.0) as (ep, ap):
+        assert wait_for(lambda: ap.clock_sync().source == "timesync", 3.0)
+        sync = ap.clock_sync()
+        assert sync.rtt_s is not None and sync.rtt_s < 0.1
+        assert ep.timesync_requests >= 1 and ap.counters()["dropped_not_for_us"] == 0
+        # The same two clocks as the filter relates (that one carries ATTITUDE's delay).
+        assert wait_for(lambda: ap._clock.offset_s is not None, 2.0)
+        assert sync.offset_s is not None
+        assert abs(ap._clock.offset_s - sync.offset_s) < 0.1
+
+
+def test_clock_sync_falls_back_to_the_filter_without_timesync_replies() -> None:
+    # An autopilot that never answers: perch keeps asking and uses the filter.
+    with linked(EndpointConfig(answer_timesync=False), speedup=1.0) as (ep, ap):
+        assert wait_for(lambda: ep.timesync_requests >= 1 and ap._clock.offset_s is not None)
+        time.sleep(0.2)
+        sync = ap.clock_sync()
+        assert sync.source == "timestamps" and sync.offset_s == ap._clock.offset_s

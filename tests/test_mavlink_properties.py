@@ -366,3 +366,103 @@ def test_the_staleness_limit_defaults_by_clock() -> None:
     assert MavlinkConfig(clock="vehicle").stale_limit_s == 5.0
     assert MavlinkConfig(clock="vehicle", link_timeout_s=8.0).stale_limit_s == 8.0
     assert MavlinkConfig(clock="vehicle", stale_after_s=0.7).stale_limit_s == 0.7
+
+
+# ---------------------------------------------------------------- 5: TIMESYNC round trips
+
+
+def timesync(tc1_ns: int, ts1_ns: int) -> Any:
+    return mavlink.MAVLink_timesync_message(tc1_ns, ts1_ns)
+
+
+def round_trip(ap: MavlinkAutopilot, clock: Clock, offset_s: float, out_s: float,
+               back_s: float) -> None:
+    """One TIMESYNC request at ``clock`` and its reply as ArduPilot's handle_timesync
+    gives it (tc1 = boot ns at arrival, ts1 echoed), ``out_s``/``back_s`` on each leg."""
+    ts1 = ap._timesync.request(clock.t_s)
+    boot_at_vehicle = clock.t_s + out_s - offset_s
+    clock.t_s += out_s + back_s
+    ap._handle(sent(timesync(round(boot_at_vehicle * 1e9), ts1)))
+
+
+def test_timesync_takes_the_smallest_round_trip_and_beats_the_filter() -> None:
+    ap, clock = adapter()
+    true_offset = 100.0 - 5.0  # local = boot + 95 s
+    # ATTITUDE stamped 30 ms before it arrives (sensing, queueing): the filter's offset
+    # carries those 30 ms; it is all that is known before a TIMESYNC reply.
+    for k in range(5):
+        ap._handle(sent(attitude(round((clock.t_s - true_offset - 0.030) * 1000))))
+        clock.t_s += 0.02
+    assert ap.clock_sync().source == "timestamps"
+    assert ap.clock_sync().offset_s == pytest.approx(true_offset + 0.030, abs=1e-3)
+    # Round trips with asymmetric legs; the 2 ms one bounds the error by 1 ms.
+    for out_s, back_s in ((0.040, 0.010), (0.001, 0.001), (0.030, 0.002), (0.0, 0.2)):
+        round_trip(ap, clock, true_offset, out_s, back_s)
+        clock.t_s += 1.0
+    sync = ap.clock_sync()
+    assert sync.source == "timesync" and sync.rtt_s == pytest.approx(0.002, abs=1e-9)
+    assert sync.offset_s == pytest.approx(true_offset, abs=1e-6)
+    # attitude_at maps an image's time with it: the sample stamped at boot b is at b + 95.
+    boot = ap._boot_s[-1]
+    assert ap.attitude_at(boot + true_offset) is not None
+    assert ap._boot_from_local(boot + true_offset) == pytest.approx(boot, abs=1e-6)
+
+
+def test_timesync_replies_not_ours_or_impossible_are_dropped_and_counted() -> None:
+    ap, clock = adapter()
+    ap._handle(sent(timesync(5_000_000_000, 123)))  # a reply to another's request
+    assert ap.counters()["dropped_not_for_us"] == 1
+    ts1 = ap._timesync.request(clock.t_s)
+    clock.t_s += 2.0  # a 2 s round trip: a reply out of a queue, refused
+    ap._handle(sent(timesync(5_000_000_000, ts1)))
+    assert ap.counters()["dropped_out_of_range"] == 1
+    ap._handle(sent(timesync(0, 77)))  # the autopilot's own request: not a reply
+    ap._handle(sent(timesync(5_000_000_000, ts1 + 1), component=GIMBAL))  # not the autopilot
+    assert ap.counters()["dropped_foreign_component"] == 1
+    assert ap.clock_sync().source == "none"  # no attitude either: nothing to relate
+
+
+def test_without_replies_for_a_while_the_filter_takes_over_again() -> None:
+    ap, clock = adapter()
+    round_trip(ap, clock, 95.0, 0.001, 0.001)
+    ap._handle(sent(attitude(round((clock.t_s - 95.0 - 0.010) * 1000))))
+    assert ap.clock_sync().source == "timesync"
+    clock.t_s += 31.0  # the last reply is older than the 30 s window
+    assert ap.clock_sync().source == "timestamps"
+    assert ap.clock_sync().offset_s == pytest.approx(95.010, abs=1e-3)
+
+
+def test_a_reboot_forgets_the_timesync_samples() -> None:
+    ap, clock = adapter()
+    flying(ap, clock, boot_ms=60_000, n=5)
+    round_trip(ap, clock, clock.t_s - 60.2, 0.001, 0.001)
+    assert ap.clock_sync().source == "timesync"
+    for k in range(3):
+        ap._handle(sent(attitude(100 + 20 * k)))
+        clock.t_s += 0.02
+    assert ap.counters()["reboots"] == 1
+    assert ap.clock_sync().source == "timestamps"
+
+
+def test_vehicle_clock_needs_no_offset() -> None:
+    clock = Clock()
+    ap = MavlinkAutopilot._detached(MavlinkConfig(clock="vehicle"), monotonic=clock)
+    ap._handle(sent(heartbeat()))
+    round_trip(ap, clock, 95.0, 0.001, 0.001)
+    assert ap.clock_sync().source == "none" and ap._boot_from_local(3.0) == 3.0
+
+
+@settings(derandomize=True, deadline=None, max_examples=60)
+@given(offset_s=st.floats(-1e5, 99.0), legs=st.lists(
+    st.tuples(st.floats(0.0, 0.3), st.floats(0.0, 0.3)), min_size=1, max_size=12))
+def test_timesync_error_is_at_most_half_the_chosen_round_trip(
+        offset_s: float, legs: list[tuple[float, float]]) -> None:
+    ap, clock = adapter()
+    for out_s, back_s in legs:
+        round_trip(ap, clock, offset_s, out_s, back_s)
+        clock.t_s += 0.5
+    sync = ap.clock_sync()
+    assert sync.source == "timesync" and sync.offset_s is not None and sync.rtt_s is not None
+    kept = legs[-10:]  # the window
+    assert sync.rtt_s == pytest.approx(min(a + b for a, b in kept), abs=1e-6)
+    assert abs(sync.offset_s - offset_s) <= sync.rtt_s / 2 + 1e-6

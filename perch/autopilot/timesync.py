@@ -97,8 +97,9 @@ class TimesyncEstimator:
         self._pending.remove(ts1_ns)
         t1 = ts1_ns * 1e-9
         rtt = local_s - t1
-        if tc1_ns <= 0 or not (0.0 <= rtt <= self.max_rtt_s):
+        if tc1_ns <= 0 or not (-1e-6 <= rtt <= self.max_rtt_s):  # ts1 is rounded to 1 ns
             return TimesyncReply.BAD
+        rtt = max(rtt, 0.0)
         offset = 0.5 * (t1 + local_s) - tc1_ns * 1e-9
         self._samples.append(TimesyncSample(offset_s=offset, rtt_s=rtt, local_s=local_s))
         return TimesyncReply.TAKEN
