@@ -390,7 +390,7 @@ def test_timesync_takes_the_smallest_round_trip_and_beats_the_filter() -> None:
     true_offset = 100.0 - 5.0  # local = boot + 95 s
     # ATTITUDE stamped 30 ms before it arrives (sensing, queueing): the filter's offset
     # carries those 30 ms; it is all that is known before a TIMESYNC reply.
-    for k in range(5):
+    for _ in range(5):
         ap._handle(sent(attitude(round((clock.t_s - true_offset - 0.030) * 1000))))
         clock.t_s += 0.02
     assert ap.clock_sync().source == "timestamps"
