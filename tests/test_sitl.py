@@ -43,8 +43,10 @@ HOME = "-35.363261,149.165230,584,0"
 #: Instances tried (ports 5760 + 10 k); low ones are left to a user's own SITL.
 INSTANCES = range(3, 40)
 
-pytestmark = [pytest.mark.sitl, pytest.mark.slow,
-              pytest.mark.skipif(not os.environ.get(BINARY_ENV), reason=SKIP_REASON)]
+if not os.environ.get(BINARY_ENV):
+    pytest.skip(SKIP_REASON, allow_module_level=True)  # one line in the summary, not five
+
+pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 
 @dataclass(frozen=True)
