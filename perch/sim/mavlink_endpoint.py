@@ -134,6 +134,10 @@ class EndpointConfig:
         None = the multirotor's ``guided_timeout_s``.
     prearm_ready_after_s : vehicle time (s) before arming is accepted (SITL waits
         for GPS and EKF); 0 = at once.
+    position_ready_after_s : vehicle time (s) before the EKF has a position: no
+        ``LOCAL_POSITION_NED`` before it, and arming in GUIDED refused ("PreArm: Need
+        Position Estimate"), as ArduCopter SITL (its pre-arm bit, judged in STABILIZE,
+        comes up at ~23 s, the position at ~42 s); 0 = at once.
     look_ahead_min_speed_m_s : horizontal speed above which the nose turns to the
         direction of travel when no yaw or yaw rate is sent (``YAW_LOOK_AHEAD_MIN_SPEED``).
     look_ahead_gain_1_s : yaw rate per radian of heading error when turning to it.
@@ -148,6 +152,7 @@ class EndpointConfig:
     component_id: int = 1
     guid_timeout_s: float | None = None
     prearm_ready_after_s: float = 0.0
+    position_ready_after_s: float = 0.0
     look_ahead_min_speed_m_s: float = 1.0
     look_ahead_gain_1_s: float = 2.0
     heartbeat_rate_hz: float = 1.0
@@ -155,7 +160,7 @@ class EndpointConfig:
     answer_timesync: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("prearm_ready_after_s",):
+        for name in ("prearm_ready_after_s", "position_ready_after_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"EndpointConfig.{name} must be >= 0, got {value!r}")
@@ -471,6 +476,10 @@ class MavlinkSimEndpoint:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                      "PreArm: EKF/GPS not ready (simulated)")
                     return mavlink.MAV_RESULT_FAILED
+                if self._mode == "GUIDED" and self.t_s < self.config.position_ready_after_s:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                     "PreArm: Need Position Estimate")
+                    return mavlink.MAV_RESULT_FAILED
                 if self._mode not in _ARMABLE:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                     return mavlink.MAV_RESULT_FAILED
@@ -674,6 +683,8 @@ class MavlinkSimEndpoint:
                        -att.pitch_rad, yaw_ned_from_enu(st.yaw_rad), st.roll_rate_rad_s,
                        -st.pitch_rate_rad_s, yaw_rate_ned_from_flu(st.yaw_rate_rad_s))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self.t_s < self.config.position_ready_after_s:
+                return  # no EKF origin yet: ArduCopter sends no local position
             st = v.state
             x, y, z = st.position_w
             ox, oy, oz = self._origin_w
