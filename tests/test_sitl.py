@@ -150,7 +150,9 @@ def sitl(tmp_path: Path) -> Iterator[Sitl]:
         _taken.discard(instance)
 
 
-def _landed_well(metrics: dict[str, object]) -> None:
+def _landed_well(metrics: dict[str, object], sitl: Sitl | None = None) -> None:
+    if sitl is not None:  # kept for the measurements table (docs/mavlink.md)
+        (sitl.workdir / "metrics.json").write_text(json.dumps(metrics, indent=1))
     assert metrics["vehicle"] == "external"
     assert metrics["landed_on_platform"] is True
     touchdown = metrics["touchdown_error_m"]
@@ -174,14 +176,14 @@ def test_sitl_land_static_through_the_cli(sitl: Sitl, tmp_path: Path,
 def test_sitl_paper_scenario_follows_the_circle_and_lands(sitl: Sitl) -> None:
     # Take-off, approach p_a, p_f over the robot's front, a 4 m circle at 0.5 m/s, land.
     result = run_external(load_scenario("paper"), sitl.url)
-    _landed_well(result.metrics)
+    _landed_well(result.metrics, sitl)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
 
 def test_sitl_follow_circle_at_1_m_s(sitl: Sitl) -> None:
     result = run_external(load_scenario("follow-circle"), sitl.url)
-    _landed_well(result.metrics)
+    _landed_well(result.metrics, sitl)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
@@ -189,7 +191,7 @@ def test_sitl_follow_circle_at_1_m_s(sitl: Sitl) -> None:
 def test_sitl_real_land_from_an_airborne_start(sitl: Sitl) -> None:
     # SITL cannot start in the air: perch arms and takes off to 2 m first, off-centre.
     result = run_external(load_scenario("real-land"), sitl.url)
-    _landed_well(result.metrics)
+    _landed_well(result.metrics, sitl)
 
 
 def test_sitl_answers_timesync_and_perch_uses_it(sitl: Sitl) -> None:
