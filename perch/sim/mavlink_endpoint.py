@@ -37,6 +37,9 @@ Commands in Guided Mode"; see ``docs/mavlink.md``):
   present and enabled, healthy once armed or past ``prearm_ready_after_s`` (the
   other sensor bits are not simulated: AHRS, gyro, accelerometer, barometer and
   GPS are reported present, enabled and healthy).
+- ``TIMESYNC`` requests (``tc1 = 0``) answered as ArduPilot's ``handle_timesync``:
+  ``tc1`` = the boot clock (``time_boot_ms``'s) in ns when the request is handled,
+  ``ts1`` echoed; ``EndpointConfig.answer_timesync = False`` never answers.
 - ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
 
 A misbehaving vehicle, for tests of perch's robustness:
@@ -131,24 +134,33 @@ class EndpointConfig:
         None = the multirotor's ``guided_timeout_s``.
     prearm_ready_after_s : vehicle time (s) before arming is accepted (SITL waits
         for GPS and EKF); 0 = at once.
+    position_ready_after_s : vehicle time (s) before the EKF has a position: no
+        ``LOCAL_POSITION_NED`` before it, and arming in GUIDED refused ("PreArm: Need
+        Position Estimate"), as ArduCopter SITL (its pre-arm bit, judged in STABILIZE,
+        comes up at ~23 s, the position at ~42 s); 0 = at once.
     look_ahead_min_speed_m_s : horizontal speed above which the nose turns to the
         direction of travel when no yaw or yaw rate is sent (``YAW_LOOK_AHEAD_MIN_SPEED``).
     look_ahead_gain_1_s : yaw rate per radian of heading error when turning to it.
     heartbeat_rate_hz : rate of the vehicle's HEARTBEAT.
     mav_type : the ``MAV_TYPE`` the HEARTBEAT reports (to test refusals of other vehicles).
+    answer_timesync : answer ``TIMESYNC`` requests as ArduPilot does
+        (``GCS_MAVLINK::handle_timesync``: ``tc1`` = boot time in ns when the request
+        arrived, ``ts1`` echoed); False = never answer (an autopilot without TIMESYNC).
     """
 
     system_id: int = 1
     component_id: int = 1
     guid_timeout_s: float | None = None
     prearm_ready_after_s: float = 0.0
+    position_ready_after_s: float = 0.0
     look_ahead_min_speed_m_s: float = 1.0
     look_ahead_gain_1_s: float = 2.0
     heartbeat_rate_hz: float = 1.0
     mav_type: int = 2  # MAV_TYPE_QUADROTOR
+    answer_timesync: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("prearm_ready_after_s",):
+        for name in ("prearm_ready_after_s", "position_ready_after_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"EndpointConfig.{name} must be >= 0, got {value!r}")
@@ -227,6 +239,8 @@ class MavlinkSimEndpoint:
         #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
         self.accepted_targets: list[tuple[float, int, int, tuple[float, float, float]]] = []
         self.gcs_heartbeats = 0
+        #: TIMESYNC requests received (answered or not).
+        self.timesync_requests = 0
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -416,6 +430,9 @@ class MavlinkSimEndpoint:
         if kind == "HEARTBEAT":
             self.gcs_heartbeats += 1
             return
+        if kind == "TIMESYNC":
+            self._timesync(msg)
+            return
         target = getattr(msg, "target_system", None)
         if target not in (None, 0, self.config.system_id):
             return
@@ -435,6 +452,17 @@ class MavlinkSimEndpoint:
         elif kind == "LANDING_TARGET":
             self.landing_targets.append(msg)
 
+    def _timesync(self, msg: Any) -> None:
+        """ArduPilot's ``handle_timesync``: a request (``tc1 == 0``) is answered with
+        ``tc1`` = its boot clock in ns and ``ts1`` echoed; a reply is ignored (the endpoint
+        sends no requests)."""
+        if int(msg.tc1) != 0:
+            return
+        self.timesync_requests += 1
+        if self.config.answer_timesync:
+            boot_ns = round((self.vehicle.t_s - self._t0_s) * 1e9)
+            self._send(self._conn.mav.timesync_send, boot_ns, int(msg.ts1))
+
     def _command(self, msg: Any) -> int:
         cmd = int(msg.command)
         if cmd in self._forced:
@@ -447,6 +475,10 @@ class MavlinkSimEndpoint:
                 if self.t_s < self.config.prearm_ready_after_s:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                      "PreArm: EKF/GPS not ready (simulated)")
+                    return mavlink.MAV_RESULT_FAILED
+                if self._mode == "GUIDED" and self.t_s < self.config.position_ready_after_s:
+                    self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                                     "PreArm: Need Position Estimate")
                     return mavlink.MAV_RESULT_FAILED
                 if self._mode not in _ARMABLE:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
@@ -651,6 +683,8 @@ class MavlinkSimEndpoint:
                        -att.pitch_rad, yaw_ned_from_enu(st.yaw_rad), st.roll_rate_rad_s,
                        -st.pitch_rate_rad_s, yaw_rate_ned_from_flu(st.yaw_rate_rad_s))
         elif msg_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            if self.t_s < self.config.position_ready_after_s:
+                return  # no EKF origin yet: ArduCopter sends no local position
             st = v.state
             x, y, z = st.position_w
             ox, oy, oz = self._origin_w
