@@ -23,7 +23,7 @@ import json
 import os
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -150,9 +150,11 @@ def sitl(tmp_path: Path) -> Iterator[Sitl]:
         _taken.discard(instance)
 
 
-def _landed_well(metrics: dict[str, object], sitl: Sitl | None = None) -> None:
+def _landed_well(metrics: Mapping[str, object], sitl: Sitl | None = None) -> None:
+    """``metrics``: metrics.json's dict, or a run's typed SimMetrics (read as a mapping)."""
     if sitl is not None:  # kept for the measurements table (docs/mavlink.md)
-        (sitl.workdir / "metrics.json").write_text(json.dumps(metrics, indent=1))
+        (sitl.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
+        print(f"SITL metrics: {sitl.workdir / 'metrics.json'}")
     assert metrics["vehicle"] == "external"
     assert metrics["landed_on_platform"] is True
     touchdown = metrics["touchdown_error_m"]
