@@ -15,9 +15,10 @@ binary, MAVLink on ``tcp:127.0.0.1:5760``). perch
    vehicle's position when it is ready is where the scenario puts the vehicle at
    the start, its heading then is the scenario's start heading, and its ground is
    the platform's top (see "Placement");
-3. runs the runner's loop (:class:`perch.sim.runner._Loop`, the same timeline,
-   estimator timing model, controller and records as ``perch sim``) paced by the
-   vehicle's clock: the robot is stepped, frames are captured, estimates delivered
+3. runs the simulation loop every mode shares (:class:`perch.sim.loop.SimulationLoop`:
+   the same timeline, estimator timing model, controller and records as ``perch sim``)
+   with this module's :class:`ExternalVehicle` as its vehicle, paced by the
+   vehicle's clock (:class:`perch.sim.clock.VehicleClock`): the robot is stepped, frames are captured, estimates delivered
    and the controller stepped at the physics-step times the vehicle's clock has
    passed, so SITL's ``--speedup`` speeds the whole run up and a slow perch falls
    behind (said as an event) rather than bending time;
@@ -69,7 +70,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from perch.autopilot.base import AutopilotError
+from perch.autopilot.base import Autopilot, AutopilotError
 from perch.autopilot.mavlink import (
     AutopilotEvent,
     CommandRefused,
@@ -82,32 +83,25 @@ from perch.autopilot.mavlink import (
 )
 from perch.camera import CameraModel
 from perch.checks import positive
-from perch.flight.loop import FlightLoop
 from perch.flight.record import FlightRecorder
 from perch.geometry import pattern_yaw_from_robot_heading, rotate_planar_inverse, wrap_angle
 from perch.messages import RelativePose, VehicleStatus
-from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
-from perch.sim.metrics import SimMetrics
+from perch.sim.clock import VehicleClock
+from perch.sim.loop import RunSeeds, SimulationLoop, build_world
+from perch.sim.pipeline import image_motion_px
+from perch.sim.poses import T_w_b_from_attitude
+from perch.sim.records import Touchdown, VehicleRow
+from perch.sim.results import FrameRecord, SimResult
 from perch.sim.robot import Robot
-from perch.sim.runner import (
-    _EPS_S,
-    FRAME_COLUMNS,
-    LOG_COLUMNS,
-    FrameRecord,
-    SimResult,
-    Table,
-    _Loop,
-    _T_w_b,
-    compute_metrics,
-    image_motion_px,
-)
-from perch.sim.scenario import Scenario, Trigger
+from perch.sim.scenario import Scenario
+from perch.sim.world import World
 
 __all__ = [
     "EXTERNAL_MAVLINK_CONFIG",
     "Anchor",
     "ExternalConfig",
+    "ExternalVehicle",
     "ExternalVehicleError",
     "WorldPose",
     "anchor_for",
@@ -311,65 +305,73 @@ def wait_until_armable(ap: MavlinkAutopilot, config: ExternalConfig | None = Non
 # --------------------------------------------------------------------------- the loop
 
 
-class _ExternalLoop(_Loop):
-    """The runner's loop with the vehicle outside: robot, camera, estimator, controller
-    and records as in ``perch sim``; the pose from the autopilot's telemetry."""
+class ExternalVehicle:
+    """The vehicle part (:class:`~perch.sim.vehicle.SimVehicle`) of an external vehicle:
+    the flight loop commands ``ap`` (take-off and LAND on a worker); only the robot is
+    simulated (stepped with the scenario's physics step); frames are rendered from, and
+    scored against, the reported pose (see the module docstring).
 
-    def __init__(self, scenario: Scenario, seed: int, pattern: Pattern, camera: CameraModel,
-                 render: bool, on_frame: Callable[[FrameRecord], None] | None,
-                 recorder: FlightRecorder | None, ap: MavlinkAutopilot,
-                 config: ExternalConfig) -> None:
-        super().__init__(scenario, seed, pattern, camera, render, on_frame, recorder, "sim")
+    ap : the adapter connected to the vehicle (``clock="vehicle"``).
+    world : its robot is stepped (its vehicle is not used).
+    camera : the camera model (its mounting, for the motion blur).
+    gear_height_m : the body origin's height above the landing gear (m).
+    on_event : called with ``("world", text)`` at touchdown.
+    """
+
+    background_commands = True
+
+    def __init__(self, ap: MavlinkAutopilot, world: World, camera: CameraModel,
+                 gear_height_m: float,
+                 on_event: Callable[[str, str], None] | None = None) -> None:
         self.ap = ap
-        self.cfg = config
-        #: The flight loop commands the external vehicle (take-off and LAND on a worker).
-        self.flight = FlightLoop(self.controller, ap, self.estimator, background_commands=True,
-                                 on_event=self._flight_event)
-        self._t = 0.0
+        self.autopilot: Autopilot = ap
+        self.world = world
+        self.camera = camera
+        self.on_event = on_event
+        self.dt_s = world.dt_s
         self.t0_s = 0.0
         self.anchor: Anchor | None = None
+        self._t = 0.0
         self._pose_t: list[float] = []
         self._poses: list[LocalPose] = []
-        self.max_lag_s = 0.0
-        self._lag_said = False
         #: (t_s, UAV in p, descent speed m/s, over the platform) at touchdown.
-        self.touchdown: tuple[float, RelativePose, float, bool] | None = None
-        self.loop_wall_s = 0.0
-        self._gear_m = scenario.vehicle.config.gear_height_m
+        self.touchdown_at: tuple[float, RelativePose, float, bool] | None = None
+        self._gear_m = gear_height_m
 
-    # -- clock, placement ------------------------------------------------------------------------
+    def begin(self, t0_s: float, anchor: Anchor) -> None:
+        """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``."""
+        self._t = self.t0_s = t0_s
+        self.anchor = anchor
+
+    # -- the SimVehicle part -----------------------------------------------------------------------
 
     def now_s(self) -> float:
         return self._t
 
-    def climbed(self) -> bool:
-        return self.ap.in_control and self.flight.pending == ""
+    def start(self) -> None:
+        pass
 
-    def begin(self, t0_s: float, anchor: Anchor) -> None:
-        """Start the scenario's time at ``t0_s`` (vehicle clock): the robot there, the
-        timeline's ``at_s`` counted from it."""
-        rs = self.scenario.robot
-        self._t = self.t0_s = t0_s
-        self.anchor = anchor
-        self.world.robot = Robot(rs.config, self.dt_s,
-                                 rs.segments if self._robot_started else (), rs.x_m, rs.y_m,
-                                 rs.heading_rad, t_s=t0_s)
-        sc = self.scenario
+    def step(self, n: int) -> float:
+        """Step the robot to ``n * dt`` (the clock waited for the vehicle to pass it) and
+        keep the pose reported meanwhile."""
+        self._t = n * self.dt_s
+        self.world.robot.step()
+        self.poll_pose()
+        return self._t
 
-        def shift(trigger: Trigger) -> Trigger:
-            return trigger if trigger.at_s is None else replace(trigger,
-                                                                at_s=trigger.at_s + t0_s)
+    def sync(self) -> None:
+        self.poll_pose()
 
-        self.scenario = replace(sc, timeline=tuple(replace(e, trigger=shift(e.trigger))
-                                                   for e in sc.timeline),
-                                end=None if sc.end is None else shift(sc.end))
-        if self.window_start is not None:
-            self.window_start = t0_s
-        self.last_fired_t = t0_s
+    def climbed(self, pending: str) -> bool:
+        return self.ap.in_control and pending == ""
+
+    def close(self) -> None:
+        pass  # run_external owns the adapter
 
     # -- the reported pose -----------------------------------------------------------------------
 
     def poll_pose(self) -> None:
+        """Keep the newest reported pose, if new (5 s of history)."""
         pose = self.ap.local_pose()
         if pose is None or (self._pose_t and pose.t_s <= self._pose_t[-1]):
             return
@@ -408,142 +410,61 @@ class _ExternalLoop(_Loop):
         pose = self.pose_at(t_s)
         att = self.ap.attitude_at(t_s) or self.ap.latest_attitude()
         roll, pitch = (att.roll_rad, att.pitch_rad) if att is not None else (0.0, 0.0)
-        return _T_w_b(pose.yaw_rad, pitch, roll, (pose.x_m, pose.y_m, pose.z_m)), pose
+        return T_w_b_from_attitude(pose.yaw_rad, pitch, roll,
+                                   (pose.x_m, pose.y_m, pose.z_m)), pose
 
     # -- camera ----------------------------------------------------------------------------------
 
-    def camera_pose(self, t: float) -> tuple[NDArray[np.float64], RelativePose]:
-        """Frames are rendered from the reported pose at ``t`` (and scored against it)."""
-        T_w_b, pose = self._T_w_b_at(t)
+    def camera_pose(self, t_s: float) -> tuple[NDArray[np.float64], RelativePose]:
+        """Frames are rendered from the reported pose at ``t_s`` (and scored against it)."""
+        T_w_b, pose = self._T_w_b_at(t_s)
         return T_w_b, _in_pattern(self.world.robot, pose)
 
-    def blur_px(self, t: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
+    def blur_px(self, t_s: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                 exposure_s: float) -> tuple[float, float]:
         """Image motion (px) over the exposure of the pattern centre (or the ground under
         the camera), from the reported poses at ``t - exposure`` and ``t``."""
-        T_w_b_then, _ = self._T_w_b_at(t - exposure_s)
+        T_w_b_then, _ = self._T_w_b_at(t_s - exposure_s)
         return image_motion_px(self.camera, self.world.robot, T_w_b, T_w_b_then, T_w_p,
                                exposure_s)
 
     # -- records ---------------------------------------------------------------------------------
 
-    def record(self, t: float, out: ControllerOutput, status: VehicleStatus) -> None:
+    def log_state(self, t_s: float, status: VehicleStatus, *, landing: bool,
+                  flown: bool) -> VehicleRow:
+        """The reported pose's log columns (no wind); the touchdown is detected here."""
+        t = t_s
         pose = self.pose_at(t)
         robot = self.world.robot
         truth = _in_pattern(robot, pose)
         height = pose.z_m - robot.config.platform_height_m - self._gear_m
-        down = not status.in_air or (height <= _CONTACT_M and self.land_command_t is not None)
-        if self.touchdown is None and self.flown and down:
+        down = not status.in_air or (height <= _CONTACT_M and landing)
+        if self.touchdown_at is None and flown and down:
             recent = [p.vz_u_m_s for p in self._poses if t - 0.3 <= p.t_s <= t]
             descent = max(0.0, -min(recent)) if recent else max(0.0, -pose.vz_m_s)
-            self.touchdown = (t, truth, descent, robot.platform_contains(pose.x_m, pose.y_m))
-            self.event("world", f"touchdown at {truth.x_m:+.3f}, {truth.y_m:+.3f} m from the "
-                                f"pattern origin (the autopilot's estimate), "
-                                f"{'on' if self.touchdown[3] else 'off'} the platform")
+            self.touchdown_at = (t, truth, descent, robot.platform_contains(pose.x_m, pose.y_m))
+            if self.on_event is not None:
+                self.on_event("world", f"touchdown at {truth.x_m:+.3f}, {truth.y_m:+.3f} m "
+                                       f"from the pattern origin (the autopilot's estimate), "
+                                       f"{'on' if self.touchdown_at[3] else 'off'} the platform")
         att = status.attitude
-        self.append_row(t, out, status, truth, self.ap.mode,
-                        (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s,
-                         pose.vz_m_s, None if att is None else att.roll_rad,
-                         None if att is None else att.pitch_rad),
-                        (None, None, None))
+        return VehicleRow(truth, self.ap.mode,
+                          (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s,
+                           pose.vz_m_s, None if att is None else att.roll_rad,
+                           None if att is None else att.pitch_rad),
+                          (None, None, None))
 
-    # -- run -------------------------------------------------------------------------------------
-
-    def run(self, progress: bool) -> tuple[float, bool]:
-        """Run to the end on the vehicle's clock; returns (vehicle time, ended by the
-        scenario's end trigger)."""
-        from tqdm import tqdm
-
-        ap, hz, dt = self.ap, self.physics_hz, self.dt_s
-        n0 = round(self.t0_s * hz)
-        n_max = n0 + round(self.scenario.duration_s * hz)
-        bar = tqdm(total=round(self.scenario.duration_s), unit="vehicle s",
-                   disable=not progress, leave=False, desc=self.scenario.name,
-                   dynamic_ncols=True)
-        shown, ended, n = 0, False, n0
-        wall0 = time.monotonic()
-        clock_seen, clock_wall = ap.time_s(), wall0
-        try:
-            self.poll_pose()
-            self.control(self._t)
-            while n < n_max:
-                vehicle_t = ap.time_s()
-                wall = time.monotonic()
-                if vehicle_t > clock_seen:
-                    clock_seen, clock_wall = vehicle_t, wall
-                if (n + 1) * dt > vehicle_t + _EPS_S:  # the vehicle is not there yet
-                    if not ap.link_ok:
-                        self.event("world", "the link to the vehicle is lost: the run ends")
-                        break
-                    if wall - clock_wall > self.cfg.stall_timeout_s:
-                        self.event("world", f"the vehicle's clock stood still for "
-                                            f"{self.cfg.stall_timeout_s:g} s: the run ends")
-                        break
-                    time.sleep(0.001)
-                    continue
-                n += 1
-                t = n * dt
-                self._t = t
-                lag = vehicle_t - t
-                self.max_lag_s = max(self.max_lag_s, lag)
-                if lag > self.cfg.lag_warning_s and not self._lag_said:
-                    self._lag_said = True
-                    self.event("world", f"perch is {lag:.1f} s behind the vehicle's clock "
-                                        f"(rendering and estimating slower than the vehicle "
-                                        f"runs; lower SITL's --speedup)")
-                self.world.robot.step()
-                if n % self.camera_steps == 0:
-                    self.poll_pose()
-                    self.capture(t)
-                if self.jobs and self.jobs[0][0] <= t + _EPS_S:
-                    self.deliver(t)
-                if n % self.control_steps == 0:
-                    self.poll_pose()
-                    self.control(t)
-                    if self.finished(t, self.flight.status()):
-                        ended = True
-                        break
-                elapsed = int(t - self.t0_s)
-                if progress and elapsed > shown:
-                    bar.update(elapsed - shown)
-                    shown = elapsed
-        finally:
-            bar.close()
-            self.loop_wall_s = time.monotonic() - wall0
-        if self.window_open:
-            self.window_end = self._t
-        return self._t, ended
-
-
-def _metrics(loop: _ExternalLoop, sim_time_s: float, wall_time_s: float, log: Table,
-             frames: Table) -> SimMetrics:
-    """The runner's metrics, the touchdown ones from the reported pose (see the module doc)."""
-    td = loop.touchdown
-    m = compute_metrics(loop, sim_time_s, wall_time_s, log, frames,
-                        touchdown_t_s=None if td is None else td[0])
-    landed = td is not None
-    yaw_error = None
-    if td is not None and loop.landing_yaw is not None:
-        yaw_error = abs(float(wrap_angle(td[1].yaw_rad - loop.landing_yaw)))
-    time_to_land = None
-    if td is not None and loop.land_command_t is not None and td[0] >= loop.land_command_t:
-        time_to_land = float(td[0] - loop.land_command_t)
-    return m.replace(
-        landed=landed,
-        landed_on_platform=bool(td is not None and td[3]),
-        touchdown_error_m=None if td is None else float(math.hypot(td[1].x_m, td[1].y_m)),
-        touchdown_yaw_error_rad=yaw_error,
-        touchdown_vertical_speed_m_s=None if td is None else float(td[2]),
-        time_to_land_s=time_to_land,
-        extra={
-            "vehicle": "external",
-            "connect": loop.ap.url,
-            "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
-                           "not ground truth",
-            "t0_s": float(loop.t0_s),
-            "max_lag_s": float(loop.max_lag_s),
-            "loop_wall_time_s": float(loop.loop_wall_s),
-        })
+    def touchdown(self, landing_yaw_rad: float | None, flown: bool) -> Touchdown | None:
+        """From the reported pose at the touchdown detected by :meth:`log_state`."""
+        td = self.touchdown_at
+        if td is None:
+            return None
+        yaw_error = None
+        if landing_yaw_rad is not None:
+            yaw_error = abs(float(wrap_angle(td[1].yaw_rad - landing_yaw_rad)))
+        return Touchdown(t_s=td[0], on_platform=bool(td[3]),
+                         error_m=float(math.hypot(td[1].x_m, td[1].y_m)),
+                         yaw_error_rad=yaw_error, vertical_speed_m_s=float(td[2]))
 
 
 # --------------------------------------------------------------------------- entry point
@@ -584,7 +505,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
     wall0 = time.perf_counter()
     say(f"connecting to {url} ...")
     ap = MavlinkAutopilot(url, mavlink_config)
-    loop: _ExternalLoop | None = None
+    loop: SimulationLoop | None = None
     early: list[AutopilotEvent] = []
     try:
         status = ap.status()
@@ -594,11 +515,18 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                 f"the ground (land and disarm it, or restart SITL)")
         say(f"connected: {ap.kind.value if ap.kind else '?'} in {ap.mode}")
         wait_until_armable(ap, cfg, say, early)
-        loop = _ExternalLoop(scenario, seed, pattern, camera, render, on_frame, recorder, ap,
-                             cfg)
+        world = build_world(scenario, RunSeeds.from_seed(seed))
+        vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
+        clock = VehicleClock(ap.time_s, lambda: ap.link_ok,
+                             stall_timeout_s=cfg.stall_timeout_s,
+                             lag_warning_s=cfg.lag_warning_s)
+        loop = SimulationLoop(scenario, seed, world=world, vehicle=vehicle, clock=clock,
+                              camera=camera, pattern=pattern, render=render,
+                              on_frame=on_frame, flight_log=recorder)
+        vehicle.on_event = clock.on_event = loop.event
         pose = ap.local_pose()
         assert pose is not None  # wait_until_armable saw one
-        anchor = anchor_for(scenario, loop.world.robot, pose)
+        anchor = anchor_for(scenario, world.robot, pose)
         if scenario.vehicle.airborne:
             # The scenario's height is the body's above the pattern; SITL's take-off
             # altitude is above its EKF origin, the body standing on the platform plane.
@@ -609,13 +537,25 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
             ap.arm_and_takeoff(height)
         early.extend(ap.events())
         t0 = math.ceil(ap.time_s() * loop.physics_hz) / loop.physics_hz
-        loop.begin(t0, anchor)
+        # The scenario's time starts at t0 (vehicle clock): the robot there, the
+        # timeline's at_s counted from it.
+        rs = scenario.robot
+        world.robot = Robot(rs.config, world.dt_s,
+                            () if scenario.starts_robot_on_timeline else rs.segments,
+                            rs.x_m, rs.y_m, rs.heading_rad, t_s=t0)
+        vehicle.begin(t0, anchor)
+        loop.begin(t0)
         for e in early:
             kind = e.kind.value
             loop.event("autopilot", f"{kind}: {e.message}")
         loop.setup_time_s = time.perf_counter() - wall0
         say(f"flying {scenario.name} from vehicle time {t0:.1f} s")
-        sim_end, ended = loop.run(progress)
+        loop_wall0 = time.monotonic()
+        try:
+            ended = loop.run(progress=progress)
+        finally:
+            loop_wall_s = time.monotonic() - loop_wall0
+        sim_end = loop.now_s()
     finally:
         if loop is not None:
             done = loop.flight.shutdown(loop.now_s())
@@ -629,19 +569,12 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         ap.close()
     assert loop is not None  # otherwise the exception above propagates
     wall = time.perf_counter() - wall0
-    log = Table.from_rows(LOG_COLUMNS, loop.rows)
-    frames = Table.from_rows(FRAME_COLUMNS, loop.frame_rows)
-    if not len(frames):
-        frames = Table({name: np.zeros(0) for name in FRAME_COLUMNS})
-    metrics = _metrics(loop, sim_end - loop.t0_s, wall, log, frames)
-    if not ended and scenario.end is not None:
-        loop.event("world", f"the scenario's end condition did not hold by duration_s = "
-                            f"{scenario.duration_s:g} s")
-    timing = dict(loop.timing)
-    timing["setup"] = loop.setup_time_s
-    timing["other"] = wall - sum(timing.values())
-    return SimResult(scenario=scenario, seed=seed, log=log, frames=frames,
-                     events=tuple(loop.events), phases=tuple(loop.phases), metrics=metrics,
-                     wall_time_s=wall, sim_time_s=sim_end - loop.t0_s,
-                     landing_yaw_rad=loop.landing_yaw, extra={"timing_s": timing})
-
+    return loop.result(scenario, ended, sim_end - t0, wall, metrics_extra={
+        "vehicle": "external",
+        "connect": ap.url,
+        "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
+                       "not ground truth",
+        "t0_s": float(t0),
+        "max_lag_s": float(clock.max_lag_s),
+        "loop_wall_time_s": float(loop_wall_s),
+    })

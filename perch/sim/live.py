@@ -1,9 +1,10 @@
 """The closed-loop simulator in real time, directed from the web ground station.
 
-:class:`LiveSimulation` flies a scenario with the runner's own lockstep loop
-(:mod:`perch.sim.runner`: the same physics, camera, modelled estimator and
-high-level controller), paced to the wall clock (``speedup`` times faster if
-asked), and publishes to a :class:`~perch.groundstation.session.ControllerSession`:
+:class:`LiveSimulation` flies a scenario on the simulation loop every mode shares
+(:class:`perch.sim.loop.SimulationLoop`: the same physics, camera, modelled estimator
+and high-level controller as :func:`~perch.sim.runner.run_scenario`), the built-in
+vehicle paced to the wall clock (:class:`~perch.sim.clock.WallClock`, ``speedup``
+times faster if asked), and publishes to a :class:`~perch.groundstation.session.ControllerSession`:
 
 - every frame the estimator consumed, annotated as in the run's video (markers,
   pattern axes, caption: :func:`perch.sim.outputs.annotate_frame`);
@@ -31,16 +32,18 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import Any, TextIO
+from typing import TextIO
 
 from perch.camera import CameraModel
 from perch.groundstation.session import DEFAULT_DEADMAN_S, ControllerSession
-from perch.mission.commands import Command, GoTo, Land, TakeOff
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
+from perch.sim.clock import WallClock
+from perch.sim.loop import RunSeeds, SimulationLoop, build_world
 from perch.sim.outputs import annotate_frame
-from perch.sim.runner import FrameRecord, _Loop
+from perch.sim.results import FrameRecord, SimEvent
 from perch.sim.scenario import Scenario
+from perch.sim.vehicle import BuiltinVehicle
 
 __all__ = ["LiveSimulation", "serve_live"]
 
@@ -48,59 +51,6 @@ __all__ = ["LiveSimulation", "serve_live"]
 _KEEP_ROWS = 2000
 #: Running behind the wall clock by more than this (s) restarts the pacing (no catch-up rush).
 _MAX_LAG_S = 0.5
-
-
-class _LiveLoop(_Loop):
-    """The runner's loop, stepped under a session's lock and publishing to it."""
-
-    session: ControllerSession | None = None
-    follow_timeline = True
-    _out: ControllerOutput | None = None
-
-    # -- publishing --------------------------------------------------------------------------------
-    def event(self, source: str, text: str) -> None:
-        super().event(source, text)
-        if self.session is not None:
-            self.session.add_event(self.world.t_s, source, text)
-        if len(self.events) > 2 * _KEEP_ROWS:
-            del self.events[:_KEEP_ROWS]
-
-    def apply(self, out: ControllerOutput) -> None:
-        self._out = out
-        super().apply(out)
-
-    def record(self, *args: Any) -> None:
-        super().record(*args)
-        for rows in (self.rows, self.frame_rows, self.phases):
-            if len(rows) > 2 * _KEEP_ROWS:
-                del rows[:_KEEP_ROWS]
-
-    def control(self, t: float) -> None:
-        session = self.session
-        if session is None:
-            super().control(t)
-            return
-        with session.lock:
-            session.set_time(t)
-            session.check_deadman()
-            super().control(t)
-            if self._out is not None:
-                session.record_step(self._out, self.newest, events=False)
-
-    def run_timeline(self, t: float, status: Any) -> None:
-        if self.follow_timeline:
-            super().run_timeline(t, status)
-
-    def ground_command(self, command: Command, t: float) -> None:
-        """Bookkeeping of an accepted ground station command (as the timeline's ``fire``)."""
-        self.last_command = command
-        if isinstance(command, TakeOff | GoTo):
-            self.target = command
-            self.reached_since = None
-        if isinstance(command, GoTo):
-            self.landing_yaw = command.setpoint.yaw_rad
-        if isinstance(command, Land):
-            self.land_command_t = t
 
 
 class LiveSimulation:
@@ -114,6 +64,9 @@ class LiveSimulation:
     frame_scale : size of the published camera image relative to the camera's.
     deadman_s : the ground station's dead-man time (wall clock, s).
     render : False publishes no camera images and gives no estimates (tests of the plumbing).
+
+    The run is :class:`perch.sim.loop.SimulationLoop` with the built-in vehicle and a
+    :class:`~perch.sim.clock.WallClock`; every control step holds the session's lock.
     """
 
     def __init__(self, scenario: Scenario, seed: int | None = None, *, speedup: float = 1.0,
@@ -133,76 +86,61 @@ class LiveSimulation:
         self.speedup = float(speedup)
         self.stop_at_end = stop_at_end
         self.frame_scale = float(frame_scale)
-        self._clock = wall_clock
+        self._stop = threading.Event()
         camera = camera if camera is not None else CameraModel.paper_default()
-        loop = _LiveLoop(scenario, seed, pattern, camera, render, self._on_frame)
-        loop.follow_timeline = timeline
+        world = build_world(scenario, RunSeeds.from_seed(seed))
+        self._clock = WallClock(self.speedup, wall_clock, self._stop.wait, _MAX_LAG_S)
+        loop = SimulationLoop(scenario, seed, world=world,
+                              vehicle=BuiltinVehicle(world, camera), clock=self._clock,
+                              camera=camera, pattern=pattern, render=render,
+                              on_frame=self._on_frame, keep_records=_KEEP_ROWS)
+        loop.timeline.enabled = timeline
+        self._clock.on_event = loop.event
         self._loop = loop
         self.session = ControllerSession(
-            loop.controller, deadman_s=deadman_s, on_accepted=loop.ground_command,
+            loop.controller, deadman_s=deadman_s, on_accepted=loop.timeline.command_accepted,
             wall_clock=wall_clock,
             info={"flight": "simulator", "scenario": scenario.name, "seed": seed,
                   "speedup": self.speedup, "timeline": timeline})
-        loop.session = self.session
-        self._stop = threading.Event()
+        loop.records.add_listener(self._publish_event)
+        loop.around_control = self._control_step
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
-        self._stepped = False
-        self._n = 0  # physics steps so far
-        #: Times the run fell more than 0.5 s behind the wall clock (the machine is too slow).
-        self.lag_restarts = 0
 
     @property
     def t_s(self) -> float:
         """Simulated time of the last control step (s)."""
         return self.session.t_s
 
+    @property
+    def lag_restarts(self) -> int:
+        """Times the run fell more than 0.5 s behind the wall clock (the machine is too slow)."""
+        return self._clock.lag_restarts
+
     def _on_frame(self, record: FrameRecord) -> None:
         self.session.publish_frame(annotate_frame(record, self.frame_scale))
+
+    def _publish_event(self, event: SimEvent) -> None:
+        self.session.add_event(event.t_s, event.source, event.text)
+
+    def _control_step(self, t: float, step: Callable[[], ControllerOutput]) -> None:
+        """One control step under the session's lock (the ground station's commands are
+        applied between steps under it too), published to the session."""
+        session = self.session
+        with session.lock:
+            session.set_time(t)
+            session.check_deadman()
+            out = step()
+            session.record_step(out, self._loop.newest, events=False)
 
     # -- running ----------------------------------------------------------------------------------
     def run(self, max_time_s: float | None = None) -> float:
         """Fly until :meth:`stop` (or ``max_time_s`` simulated, or the scenario's end if
         ``stop_at_end``), paced to the wall clock; returns the simulated time reached.
         A later call goes on from there."""
-        loop = self._loop
-        world, ap = loop.world, loop.autopilot
-        n_end = round(self.scenario.duration_s * loop.physics_hz) if self.stop_at_end else None
-        if not self._stepped:  # t = 0: the controller's first step (once: run() resumes)
-            loop.control(world.t_s)
-            self._stepped = True
-        wall0, sim0 = self._clock(), world.t_s
-        while not self._stop.is_set():
-            self._n += 1
-            n = self._n
-            world.step()
-            ap.poll()
-            t = world.t_s
-            if n % loop.camera_steps == 0:
-                loop.capture(t)
-            if loop.jobs:
-                loop.deliver(t)
-            if n % loop.control_steps:
-                continue
-            loop.control(t)
-            if self.stop_at_end and (loop.finished(t, ap.status())
-                                     or (n_end is not None and n >= n_end)):
-                break
-            if max_time_s is not None and t >= max_time_s - 1e-9:
-                break
-            if math.isinf(self.speedup):
-                continue
-            ahead_s = (t - sim0) / self.speedup - (self._clock() - wall0)
-            if ahead_s > 0:
-                self._stop.wait(ahead_s)
-            elif ahead_s < -_MAX_LAG_S:
-                self.lag_restarts += 1
-                if self.lag_restarts == 1:
-                    loop.event("world", f"the simulation runs behind the wall clock by more "
-                                        f"than {_MAX_LAG_S} s (speedup {self.speedup:g}): "
-                                        f"pacing restarted")
-                wall0, sim0 = self._clock(), t
-        return world.t_s
+        self._loop.run(until_s=max_time_s, to_end=self.stop_at_end,
+                       should_stop=self._stop.is_set)
+        return self._loop.now_s()
 
     def start(self, max_time_s: float | None = None) -> LiveSimulation:
         """Run in a daemon thread (:meth:`stop` ends it; :attr:`error` tells if it failed)."""
