@@ -330,7 +330,9 @@ def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 
 def test_logged_truth_is_the_world_ground_truth() -> None:
-    from perch.sim.runner import _T_w_b, _T_w_p, _uav_in_pattern
+    from perch.sim.poses import T_w_b_from_attitude as _T_w_b
+    from perch.sim.poses import T_w_p_from_robot as _T_w_p
+    from perch.sim.poses import uav_in_pattern_from_world as _uav_in_pattern
 
     cfg = MultirotorConfig.default()
     robot = Robot(RobotConfig(), cfg.dt_s, segments_from_dicts(
