@@ -16,7 +16,7 @@ from perch.pattern import PAPER_PATTERN
 from perch.sim.clock import LockstepClock, VehicleClock, WallClock
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
 from perch.sim.runner import run_scenario
-from perch.sim.scenario import load_scenario, scenario_from_dict
+from perch.sim.scenario import Trigger, load_scenario, scenario_from_dict
 from perch.sim.vehicle import BuiltinVehicle
 
 SIM_DIR = Path(perch.sim.__file__).parent
@@ -116,6 +116,10 @@ def test_the_time_origin_shifts_the_timeline_and_the_end() -> None:
     loop = _loop()
     loop.begin(5.0)
     assert loop.n_end == round(8.0 * loop.physics_hz)
+    status = loop.flight.status()
+    at = Trigger(at_s=0.2)
+    assert loop.timeline.trigger_holds(at, 0.2, status, None) == (False, None)
+    assert loop.timeline.trigger_holds(at, 5.2, status, None) == (True, 5.2)
     with pytest.raises(RuntimeError, match="before the run starts"):
         loop.start()
         loop.begin(1.0)

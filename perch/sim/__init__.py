@@ -4,8 +4,10 @@ World, robot, multirotor, wind (``world``, ``robot``, ``multirotor``, ``wind``),
 camera renderer and its ground textures (``render``, ``ground``) and the simulated
 camera source (``source``), the simulated autopilot (``autopilot``), MAVLink
 loopback (``mavlink_endpoint``, ``loopback``), an external vehicle such as SITL
-(``external``), scenarios and the closed-loop runner (``scenario``, ``runner``) and
-the live session the ground station drives (``live``). Nothing outside ``sim``,
+(``external``), scenarios and the closed-loop runner (``scenario``, ``runner``), the
+simulation loop every mode shares and its parts (``loop``, ``vehicle``, ``clock``,
+``pipeline``, ``timeline``, ``records``, ``results``, ``poses``) and the live session the
+ground station drives (``live``). Nothing outside ``sim``,
 ``evaluation`` and the command line imports this package (``docs/architecture.md``).
 """
 

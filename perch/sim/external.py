@@ -18,10 +18,11 @@ binary, MAVLink on ``tcp:127.0.0.1:5760``). perch
 3. runs the simulation loop every mode shares (:class:`perch.sim.loop.SimulationLoop`:
    the same timeline, estimator timing model, controller and records as ``perch sim``)
    with this module's :class:`ExternalVehicle` as its vehicle, paced by the
-   vehicle's clock (:class:`perch.sim.clock.VehicleClock`): the robot is stepped, frames are captured, estimates delivered
-   and the controller stepped at the physics-step times the vehicle's clock has
-   passed, so SITL's ``--speedup`` speeds the whole run up and a slow perch falls
-   behind (said as an event) rather than bending time;
+   vehicle's clock (:class:`perch.sim.clock.VehicleClock`): the robot is stepped,
+   frames are captured, estimates delivered and the controller stepped at the
+   physics-step times the vehicle's clock has passed, so SITL's ``--speedup``
+   speeds the whole run up and a slow perch falls behind (said as an event)
+   rather than bending time;
 4. renders each frame from the vehicle's reported pose at the capture time
    (``LOCAL_POSITION_NED`` position and heading interpolated,
    :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`; roll and pitch
