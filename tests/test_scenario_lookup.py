@@ -29,6 +29,17 @@ def test_a_run_folder_named_like_a_shipped_scenario_does_not_hide_it(tmp_path, m
     assert scenario.name == "paper" and scenario.source == "scenario 'paper'"
 
 
+def test_a_campaign_finds_the_shipped_scenario_beside_a_folder_of_its_name(tmp_path,
+                                                                           monkeypatch):
+    """perch campaign looks scenarios up as perch sim does (it had its own copy of the
+    old lookup, which took a `paper/` run folder for a missing scenario file)."""
+    from perch.evaluation.campaign import load_scenario_data
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "paper").mkdir()
+    data, source = load_scenario_data("paper")
+    assert source == "scenario 'paper'" and data["name"] == "paper"
+
 def test_the_cli_takes_the_shipped_scenario_beside_a_folder_of_its_name(tmp_path, monkeypatch,
                                                                         capsys):
     monkeypatch.chdir(tmp_path)

@@ -36,7 +36,6 @@ import signal
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import IO, Any
 
@@ -45,7 +44,11 @@ import yaml
 
 from perch.checks import whole_number
 from perch.errors import ConfigError
-from perch.sim.scenario import SHIPPED_DIR, Scenario, ScenarioError, scenario_from_dict
+from perch.sim.scenario import (
+    Scenario,
+    load_scenario_text_data,
+    scenario_from_dict,
+)
 
 __all__ = [
     "REPORT_NAMES",
@@ -214,32 +217,14 @@ def trial_seed(campaign_seed: int, index: int) -> int:
 
 
 def load_scenario_data(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
-    """The plain data of a scenario (shipped name or file) and where it came from.
+    """The plain data of a scenario (shipped name or file, found as ``perch sim`` finds
+    it: :func:`perch.sim.scenario.read_scenario_text`, so a run folder named like a
+    shipped scenario does not hide it) and where it came from.
 
     Raises :class:`perch.sim.scenario.ScenarioError` for an unknown name, an
     unreadable file or an invalid scenario (validated once here).
     """
-    import tomllib
-
-    path = Path(name_or_path)
-    if path.suffix in _SUFFIXES or path.exists():
-        if not path.is_file():
-            raise ScenarioError(f"{path}: no such scenario file")
-        text, suffix, source = path.read_text(encoding="utf-8"), path.suffix, str(path)
-    else:
-        folder = resources.files("perch").joinpath(*SHIPPED_DIR)
-        items = {Path(i.name).stem: i for i in folder.iterdir()
-                 if Path(i.name).suffix in _SUFFIXES}
-        item = items.get(str(name_or_path))
-        if item is None:
-            raise ScenarioError(f"unknown scenario {str(name_or_path)!r}: not a file, and not "
-                                f"one of the shipped scenarios ({', '.join(sorted(items))})")
-        text, suffix, source = (item.read_text(encoding="utf-8"), Path(item.name).suffix,
-                                f"scenario {str(name_or_path)!r}")
-    try:
-        data = tomllib.loads(text) if suffix == ".toml" else yaml.safe_load(text)
-    except (yaml.YAMLError, tomllib.TOMLDecodeError) as exc:
-        raise ScenarioError(f"{source}: cannot parse: {exc}") from None
+    data, source = load_scenario_text_data(name_or_path)
     scenario_from_dict(data, source)  # validate the base before randomizing it
     return dict(data), source
 

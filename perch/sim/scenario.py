@@ -114,6 +114,7 @@ __all__ = [
     "format_scenario_list",
     "list_scenarios",
     "load_scenario",
+    "load_scenario_text_data",
     "parse_command",
     "read_scenario_text",
     "scenario_from_dict",
@@ -703,10 +704,17 @@ def _file_hint(path: Path) -> str:
     return f"rename it {path.name}.yaml and give ./{path}.yaml to load it"
 
 
+def load_scenario_text_data(name_or_path: str | Path) -> tuple[Any, str]:
+    """The parsed plain data of a scenario (found as :func:`read_scenario_text` says,
+    parsed as every perch config file: YAML 1.2 numbers, no duplicate keys) and where it
+    came from; not yet validated. Raises :class:`ScenarioError`."""
+    found = read_scenario_text(name_or_path)
+    return _parse_text(found.text, found.suffix, found.source), found.source
+
+
 def load_scenario(name_or_path: str | Path) -> Scenario:
     """A shipped scenario by name (``paper``), or a scenario file (``.yaml``, ``.yml``,
     ``.toml``), found as :func:`read_scenario_text` says. Raises :class:`ScenarioError`
     for an unknown name, an unreadable or unparsable file, or an invalid entry."""
-    found = read_scenario_text(name_or_path)
-    return scenario_from_dict(_parse_text(found.text, found.suffix, found.source),
-                              found.source)
+    data, source = load_scenario_text_data(name_or_path)
+    return scenario_from_dict(data, source)
