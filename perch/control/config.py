@@ -77,8 +77,12 @@ class AxisConfig:
     - ``max_accel``: acceleration of the profile, m/s^2 (rad/s^2), > 0.
     - ``kp_per_s``: proportional gain, speed per unit of error, 1/s, >= 0.
     - ``ki_per_s2``: integral gain on the time integral of the error, 1/s^2, >= 0.
-    - ``max_setpoint``: saturation of the total speed set-point sent, |v| <=, > 0;
-      at least ``max_speed`` so that the planned profile itself is never clipped.
+    - ``max_setpoint``: saturation of the correction the axis adds on top of the
+      target-motion feed-forward (trajectory speed + PI), ``|v - v_t| <=``, > 0
+      (without a feed-forward: of the speed set-point itself); at least
+      ``max_speed`` so that the planned profile itself is never clipped. The
+      set-point can so exceed the robot's speed by up to this, within
+      :attr:`ControlConfig.max_speed_xy_m_s`.
     - ``max_integral``: anti-windup clamp on the integral term ``|ki * c|``, same
       unit as the speed, >= 0.
     """
@@ -141,7 +145,8 @@ class TargetConfig:
       loss: the filter restarts from the newer one, > 0.
     - ``ready_speed_std_m_s``, ``ready_yaw_rate_std_rad_s``: feed-forward is
       applied only once the velocity's and yaw rate's 1-sigma are below these, > 0.
-    - ``max_speed_m_s``: the horizontal feed-forward (m/s, norm) is clipped to this, > 0.
+    - ``max_speed_m_s``: the horizontal feed-forward (m/s, norm) is clipped to this, > 0;
+      default 2.5 m/s: a Jackal's 2 m/s top speed plus the estimate's noise.
     - ``max_yaw_rate_rad_s``: the yaw-rate feed-forward (rad/s) is clipped to this, > 0.
     - ``lead_s``: time constant (s, >= 0) of the vehicle's velocity response to
       a set-point; the feed-forward leads the turning velocity by it so the
@@ -166,7 +171,7 @@ class TargetConfig:
     max_gap_s: float = 0.5
     ready_speed_std_m_s: float = 0.4
     ready_yaw_rate_std_rad_s: float = 0.2
-    max_speed_m_s: float = 2.0
+    max_speed_m_s: float = 2.5
     max_yaw_rate_rad_s: float = 1.0
     lead_s: float = 0.5
     integral_band_m: float = 0.1
@@ -223,8 +228,17 @@ class ControlConfig:
       integral need not learn it (``docs/control.md``).
     - ``target``: the target-motion estimator and the feed-forward's limits
       (:class:`TargetConfig`).
-    - Saturation speeds in ``AxisConfig`` must let the UAV keep up with the
-      target; the defaults (2 m/s horizontal) cover a Jackal's top speed.
+    - ``max_speed_xy_m_s``: the vehicle's horizontal speed limit, m/s, > 0: the
+      norm of every set-point's (vx, vy) is capped to it (direction kept). The
+      set-point is the robot's velocity (feed-forward, up to
+      ``target.max_speed_m_s``) plus a correction bounded per axis by
+      ``max_setpoint``, so it can exceed the robot's speed to catch up with it.
+      Default 5 m/s: twice a Jackal's 2 m/s top speed plus a full correction;
+      a real airframe may be slower (ArduCopter's guided ``WPNAV_SPEED`` default
+      10 m/s, PX4's ``MPC_XY_VEL_MAX`` 12 m/s). Must be >= ``target.max_speed_m_s``.
+      Acceleration is the autopilot's (``WPNAV_ACCEL`` 2.5 m/s^2, PX4
+      ``MPC_ACC_HOR`` 3 m/s^2): it must exceed the robot's (a Jackal: 1 m/s^2)
+      for the UAV to keep up; perch's own profiles accelerate at ``max_accel``.
     """
 
     x: AxisConfig = field(default_factory=_default_xy)
@@ -236,6 +250,7 @@ class ControlConfig:
     estimate_timeout_s: float = 0.5
     target_feedforward: bool = True
     target: TargetConfig = field(default_factory=TargetConfig)
+    max_speed_xy_m_s: float = 5.0
 
     def __post_init__(self) -> None:
         for axis in AXES:
@@ -243,7 +258,7 @@ class ControlConfig:
             if not isinstance(cfg, AxisConfig):
                 raise ControlConfigError(f"{axis} must be an AxisConfig, got {cfg!r}")
             cfg.check(axis)
-        for name in ("dt_s", "estimate_timeout_s"):
+        for name in ("dt_s", "estimate_timeout_s", "max_speed_xy_m_s"):
             positive(name, getattr(self, name), ControlConfigError)
         for name in ("latency_compensation", "target_feedforward"):
             if not isinstance(getattr(self, name), bool):
@@ -251,6 +266,11 @@ class ControlConfig:
                     f"{name} must be true or false, got {getattr(self, name)!r}")
         if not isinstance(self.target, TargetConfig):
             raise ControlConfigError(f"target must be a TargetConfig, got {self.target!r}")
+        if self.max_speed_xy_m_s < self.target.max_speed_m_s:
+            raise ControlConfigError(
+                f"max_speed_xy_m_s ({self.max_speed_xy_m_s!r}) must be >= "
+                f"target.max_speed_m_s ({self.target.max_speed_m_s!r}), or the robot's own "
+                f"motion could not be followed")
         if self.estimate_timeout_s < self.dt_s:
             raise ControlConfigError(
                 f"estimate_timeout_s ({self.estimate_timeout_s!r}) must be >= dt_s "

@@ -19,8 +19,10 @@ desired one, the error is ``e_p = p_d - p_hat`` (yaw: ``wrap(yaw_d - yaw_hat)``)
 rotated into ``s`` by the estimated yaw: ``e_s = R_z(-yaw_hat) e_p``. A positive
 error along an ``s`` axis thus gives a positive speed set-point along it (the
 DESIGN.md erratum on eq. 6: the paper's ``p_d - T_s_p`` has the opposite sign).
-The set-point is ``v_s = R_z(-yaw_hat) v_d + v_t + kp e_s + ki c_s``, saturated
-per axis. ``v_t`` is the target-motion feed-forward (``target_feedforward``,
+The set-point is ``v_s = v_t + clip(R_z(-yaw_hat) v_d + kp e_s + ki c_s, +-max_setpoint)``
+(per axis: the limit bounds the correction on top of the robot's motion, so the
+UAV can fly faster than the robot to catch up with it), its horizontal norm then
+capped to ``max_speed_xy_m_s`` (the vehicle's limit). ``v_t`` is the target-motion feed-forward (``target_feedforward``,
 :mod:`perch.control.target`): the velocity in ``s`` of the point of the moving
 pattern under the UAV (the robot's velocity plus its yaw rate times the
 offset) and the robot's yaw rate, once its estimate is ready; zero otherwise.
@@ -145,6 +147,17 @@ def _s_to_p(yaw_hat: float, v4: NDArray[np.float64]) -> NDArray[np.float64]:
     out = v4.copy()
     out[:2] = _rot2(yaw_hat, v4[:2])
     return out
+
+
+def _cap_speed_xy(v: NDArray[np.float64], limit_m_s: float) -> tuple[NDArray[np.float64], bool]:
+    """``v`` (x, y, z, yaw) with its horizontal norm capped to ``limit_m_s`` (direction
+    kept), and whether it was; unchanged (the same array) when under the limit."""
+    speed = math.hypot(float(v[0]), float(v[1]))
+    if speed <= limit_m_s:
+        return v, False
+    out = v.copy()
+    out[:2] *= limit_m_s / speed
+    return out, True
 
 
 class SetpointGenerator:
@@ -324,14 +337,14 @@ class SetpointGenerator:
                               band.integral_band_rad])
             integrand = np.clip(e_s, -limit, limit)
         step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand,
-                             elapsed_s=elapsed_s)
-        v = step.output
+                             elapsed_s=elapsed_s, center=ff_s)
+        v, capped = _cap_speed_xy(step.output, self._config.max_speed_xy_m_s)
         setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))
         self._sent.add(setpoint)
         self._last_sent = setpoint
         status = (GeneratorStatus.TRACKING if t_s < self._trajectory.t_end_s
                   else GeneratorStatus.HOLDING)
-        sat = tuple(bool(b) for b in step.saturated)
+        sat = tuple(bool(b) for b in step.saturated | np.array([capped, capped, False, False]))
         return GeneratorOutput(
             t_s, status, setpoint, d, p_hat,
             RelativePose(float(e_s[0]), float(e_s[1]), float(e_s[2]), float(e_s[3])),

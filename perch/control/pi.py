@@ -6,11 +6,14 @@ output) and a feed-forward ``ff(k)``::
 
     c(k)   = c(k-1) + e(k) * h(k)                    # explicit step (eq. 6 erratum)
     u(k)   = ff(k) + kp * e(k) + ki * c(k)           # eq. 5
-    out(k) = clip(u(k), -output_limit, output_limit)
+    out(k) = clip(u(k), center(k) - output_limit, center(k) + output_limit)
 
-Anti-windup, per axis: (1) conditional integration: when the output of an
-axis saturates and its error pushes further into the saturation, ``c`` of
-that axis is not updated this step; (2) the integral term is clamped,
+``center`` is 0 unless the caller gives one (the set-point generator gives the
+target's motion: the limit then bounds the correction on top of it).
+
+Anti-windup, per axis: (1) conditional integration: when the output of an axis
+saturates and its error pushes further into the saturation (``u - center``),
+``c`` of that axis is not updated this step; (2) the integral term is clamped,
 ``|ki * c| <= integral_limit``. The integral starts at zero.
 
 The step ``h(k)`` is ``dt_s`` unless the caller passes the time that really
@@ -168,27 +171,35 @@ class DiscretePI:
         return min(float(elapsed_s), MAX_STEP_FACTOR * self._dt_s)
 
     def step(self, error: ArrayLike, feedforward: ArrayLike = 0.0,
-             integrand: ArrayLike | None = None, elapsed_s: float | None = None) -> PIStep:
+             integrand: ArrayLike | None = None, elapsed_s: float | None = None,
+             center: ArrayLike = 0.0) -> PIStep:
         """Advance one step: ``error`` (desired - measured), ``feedforward``, shape (n,).
 
         ``integrand``: what ``c`` accumulates instead of ``error`` (shape (n,),
         e.g. the error clipped to a band so a large transient cannot wind it up);
         default ``error``. ``elapsed_s``: the time since the previous step (s);
         None: ``dt_s``. What is integrated is :meth:`integration_step_s`.
+        ``center``: shape (n,), the output is limited to ``center +- output_limit``
+        (and the anti-windup judges ``u - center``); default 0: ``+-output_limit``.
+        The set-point generator centres it on the target's motion, so the limit
+        bounds the correction on top of the robot's velocity, not the total.
         """
         h = self.integration_step_s(elapsed_s)
         e = np.asarray(error, dtype=float).reshape(self.size)
         ff = np.broadcast_to(np.asarray(feedforward, dtype=float), (self.size,))
+        c0 = np.broadcast_to(np.asarray(center, dtype=float), (self.size,))
         g = e if integrand is None else np.asarray(integrand, dtype=float).reshape(self.size)
-        if not (np.all(np.isfinite(e)) and np.all(np.isfinite(ff)) and np.all(np.isfinite(g))):
-            raise ValueError(f"error, feedforward and integrand must be finite, got "
-                             f"{e.tolist()}, {ff.tolist()}, {g.tolist()}")
+        if not (np.all(np.isfinite(e)) and np.all(np.isfinite(ff)) and np.all(np.isfinite(g))
+                and np.all(np.isfinite(c0))):
+            raise ValueError(f"error, feedforward, integrand and center must be finite, got "
+                             f"{e.tolist()}, {ff.tolist()}, {g.tolist()}, {c0.tolist()}")
         p_term = self._kp * e
         c_new = self._clamp(self._c + g * h)
         u = ff + p_term + self._ki * c_new
-        winding = (np.abs(u) > self._limit) & (np.sign(e) == np.sign(u))
+        winding = (np.abs(u - c0) > self._limit) & (np.sign(e) == np.sign(u - c0))
         self._c = np.where(winding, self._c, c_new)
         i_term = self._ki * self._c
         u = ff + p_term + i_term
-        out = np.clip(u, -self._limit, self._limit)
-        return PIStep(output=out, p_term=p_term, i_term=i_term, saturated=np.abs(u) > self._limit)
+        out = np.clip(u, c0 - self._limit, c0 + self._limit)
+        return PIStep(output=out, p_term=p_term, i_term=i_term,
+                      saturated=np.abs(u - c0) > self._limit)
