@@ -407,7 +407,15 @@ class HighLevelController:
     def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
         robot_v = self._robot_fit.velocity_s(self._u_s) if self._est is not None else None
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
-                                                    self._u_s, self._wz))
+                                                    self._u_s, self._wz, self._robot_yaw_rate(t_s)))
+
+    def _robot_yaw_rate(self, t_s: float) -> float:
+        """The robot's yaw rate (rad/s) from the generator's target filter if it is ready
+        and fresh (within ``target.max_gap_s``), else 0 (the track is taken straight)."""
+        m = self._gen.target_motion
+        if m is None or not m.ready or t_s - m.t_s > self._ccfg.target.max_gap_s:
+            return 0.0
+        return m.wz_rad_s
 
     # -- commands -----------------------------------------------------------------------
     def command(self, cmd: Command, t_s: float) -> CommandResult:

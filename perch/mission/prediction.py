@@ -17,21 +17,31 @@ class Prediction:
     ``r_s``: a point of the pattern (its origin while searching, the landing point
     while descending blind) relative to the UAV, (x, y) m. ``v_s``: the robot's
     velocity over ground, (x, y) m/s, in the current ``s`` axes. ``height_m``:
-    the UAV's height above the pattern.
+    the UAV's height above the pattern. ``w_rad_s``: the robot's yaw rate (rad/s,
+    CCW +; 0: straight on): its velocity turns with it, so the prediction follows
+    the robot's estimated track (an arc on a circle), not the tangent it was last
+    seen on.
     """
 
     r_s: np.ndarray
     v_s: np.ndarray
     height_m: float
+    w_rad_s: float = 0.0
 
     def advance(self, dt_s: float, u_s: np.ndarray, wz_rad_s: float) -> None:
         """Move on by ``dt_s`` with the UAV's own velocity ``u_s`` (x, y, z) and yaw rate."""
         self.r_s = self.r_s + (self.v_s - u_s[:2]) * dt_s
         self.height_m += float(u_s[2]) * dt_s
-        c, s = math.cos(-wz_rad_s * dt_s), math.sin(-wz_rad_s * dt_s)
-        rot = np.array([[c, -s], [s, c]])
+        rot = _rotation(-wz_rad_s * dt_s)
         self.r_s = rot @ self.r_s
         self.v_s = rot @ self.v_s
+        if self.w_rad_s != 0.0:  # the robot turns its velocity over ground
+            self.v_s = _rotation(self.w_rad_s * dt_s) @ self.v_s
+
+
+def _rotation(angle_rad: float) -> np.ndarray:
+    c, s = math.cos(angle_rad), math.sin(angle_rad)
+    return np.array([[c, -s], [s, c]])
 
 
 def norm_capped(v: np.ndarray, limit: float) -> np.ndarray:

@@ -73,10 +73,14 @@ class TargetLossPolicy:
         self._prediction: Prediction | None = None
 
     def start(self, t_s: float, resume: State, estimate: PoseEstimate | None,
-              robot_v_s: np.ndarray | None, u_s: np.ndarray, wz_rad_s: float) -> Decision:
+              robot_v_s: np.ndarray | None, u_s: np.ndarray, wz_rad_s: float,
+              robot_wz_rad_s: float = 0.0) -> Decision:
         """The pattern is lost at ``t_s`` in ``resume``: coast. The newest ``estimate``,
         moved on by its age with the robot's velocity ``robot_v_s`` ((x, y) m/s in
-        ``s``) and the UAV's ``u_s``, ``wz_rad_s``, predicts where the robot is."""
+        ``s``) turning at its yaw rate ``robot_wz_rad_s`` (rad/s, CCW +: the
+        generator's target filter; 0: straight on) and the UAV's ``u_s``,
+        ``wz_rad_s``, predicts where the robot is: on its estimated track, not where
+        it was last seen."""
         self.resume = resume
         self._lost_t0 = t_s
         self._prediction = None
@@ -84,7 +88,7 @@ class TargetLossPolicy:
             assert robot_v_s is not None
             p = estimate.pattern_in_stabilized
             self._prediction = Prediction(np.array([p.x_m, p.y_m]), robot_v_s,
-                                          estimate.uav_in_pattern.z_m)
+                                          estimate.uav_in_pattern.z_m, robot_wz_rad_s)
             self._prediction.advance(max(t_s - estimate.t_s, 0.0), u_s, wz_rad_s)
             seen_ago = f"last seen {max(t_s - estimate.t_s, 0.0):.2f} s ago"
         else:  # pragma: no cover - GoTo/Land need an estimate
@@ -97,6 +101,11 @@ class TargetLossPolicy:
         """Move the prediction on by one step (called in the lost states only)."""
         if self._prediction is not None:
             self._prediction.advance(dt_s, u_s, wz_rad_s)
+
+    @property
+    def prediction(self) -> Prediction | None:
+        """Where the robot is predicted now (None outside a loss); read-only use."""
+        return self._prediction
 
     def forget(self) -> None:
         """Drop the prediction (the failsafe took over)."""

@@ -1,0 +1,19 @@
+name: land-moving-circle
+description: |
+  Land on the robot while it drives a 6 m circle at 1.5 m/s: take off from it to 3 m, follow it
+  from straight above, (0, 0, 3 m, 90 deg), approach p_a = (0, 0, 1.5 m, 0) and land, the robot
+  still driving.
+seed: 0
+duration_s: 150
+robot:
+  segments:
+    - {type: circle, speed_m_s: 1.5, radius_m: 6.0, laps: 4}
+timeline:
+  - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
+  - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}
+  - {label: above, delay_s: 0.5, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 3.0, yaw_deg: 90}}
+  - {label: robot, when: reached, delay_s: 1.0, action: start_robot}
+  - {label: follow, delay_s: 10.0, command: {type: goto, x_m: 0.0, y_m: 0.0, z_m: 1.5, yaw_deg: 0}}
+  - {label: land, when: reached, delay_s: 1.0, command: land}
+  - {label: landed, when: landed}
+end: {when: landed, delay_s: 1.0}
