@@ -54,7 +54,7 @@ def test_the_correction_is_bounded_on_top_of_the_feedforward():
 
 
 def test_vehicle_speed_limit_below_the_feedforward_limit_is_refused():
-    with pytest.raises(ControlConfigError, match="max_speed_xy_m_s.*target.max_speed_m_s"):
+    with pytest.raises(ControlConfigError, match=r"max_speed_xy_m_s.*target\.max_speed_m_s"):
         ControlConfig(max_speed_xy_m_s=2.0, target=TargetConfig(max_speed_m_s=2.5))
     with pytest.raises(ControlConfigError, match="max_speed_xy_m_s"):
         ControlConfig.from_dict({"max_speed_xy_m_s": float("nan")})

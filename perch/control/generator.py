@@ -22,10 +22,11 @@ DESIGN.md erratum on eq. 6: the paper's ``p_d - T_s_p`` has the opposite sign).
 The set-point is ``v_s = v_t + clip(R_z(-yaw_hat) v_d + kp e_s + ki c_s, +-max_setpoint)``
 (per axis: the limit bounds the correction on top of the robot's motion, so the
 UAV can fly faster than the robot to catch up with it), its horizontal norm then
-capped to ``max_speed_xy_m_s`` (the vehicle's limit). ``v_t`` is the target-motion feed-forward (``target_feedforward``,
-:mod:`perch.control.target`): the velocity in ``s`` of the point of the moving
-pattern under the UAV (the robot's velocity plus its yaw rate times the
-offset) and the robot's yaw rate, once its estimate is ready; zero otherwise.
+capped to ``max_speed_xy_m_s`` (the vehicle's limit). ``v_t`` is the target-motion
+feed-forward (``target_feedforward``, :mod:`perch.control.target`): the
+velocity in ``s`` of the point of the moving pattern under the UAV (the robot's
+velocity plus its yaw rate times the offset) and the robot's yaw rate, once its
+estimate is ready; zero otherwise.
 It applies during trajectories too: they are planned relative to the pattern,
 so ``v_d`` is a velocity relative to it and ``v_t`` carries the UAV along. The
 accumulated error ``c`` is kept in pattern axes (rotated into ``s`` with the
