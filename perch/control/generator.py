@@ -118,6 +118,10 @@ class GeneratorOutput:
     - ``feedforward_s``: the target-motion feed-forward included in
       ``setpoint`` (same frame and fields; zero while not applied), or None
       when no set-point was produced.
+    - ``carried_s``: the velocity (s, FLU) the moving pattern carries the UAV's
+      point of it at: the feed-forward without its lead (``target.lead_s``), i.e.
+      the robot's motion under the UAV; zero while the feed-forward is not
+      applied, None when no set-point was produced.
     """
 
     t_s: float
@@ -130,6 +134,7 @@ class GeneratorOutput:
     saturated: tuple[bool, bool, bool, bool] = (False, False, False, False)
     target_motion: TargetMotion | None = None
     feedforward_s: VelocitySetpoint | None = None
+    carried_s: VelocitySetpoint | None = None
 
 
 def _rot2(yaw_rad: float, xy: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -320,6 +325,8 @@ class SetpointGenerator:
             self._pi.integral = _p_to_s(yaw_hat, _s_to_p(self._last_yaw, self._pi.integral))
         self._last_yaw = yaw_hat
         ff_s = np.zeros(4) if usable is None else self._feedforward_s(usable, p_hat)
+        carried_s = (np.zeros(4) if usable is None
+                     else self._feedforward_s(usable, p_hat, lead=False))
         self._hand_over(yaw_hat, ff_s if usable is not None else None)
 
         if self._needs_plan:
@@ -352,6 +359,7 @@ class SetpointGenerator:
             age, (sat[0], sat[1], sat[2], sat[3]), motion,
             VelocitySetpoint(t_s, float(ff_s[0]), float(ff_s[1]), float(ff_s[2]),
                              float(ff_s[3])),
+            VelocitySetpoint(t_s, *map(float, carried_s)),
         )
 
     # -- internals -----------------------------------------------------------------

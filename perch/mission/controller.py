@@ -629,7 +629,9 @@ class HighLevelController:
         seen = fresh and g.setpoint is not None
         if g.setpoint is not None:
             self._last_gen_sp = g.setpoint
-            ff = g.feedforward_s
+            # the robot's motion under the UAV: the feed-forward without its lead (on a
+            # turn the lead is sideways, ~lead_s w v, and no velocity of the robot)
+            ff = g.carried_s
             carried = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
             a = dt / (self._cfg.robot_velocity_window_s + dt)  # low-pass: the filter's
             self._carried_s += a * (carried - self._carried_s)  # per-sample noise is ~0.1 m/s
