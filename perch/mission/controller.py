@@ -92,9 +92,10 @@ What each state sends:
 - ``land_abort``: the generator's speeds up to ``abort_height_m`` over the landing point.
 - ``autopilot_land``: a single ``Action.LAND``, then nothing.
 - ``lost_coast``: the last generator speeds, height held.
-- ``lost_search``: towards the robot's predicted position (last seen, moved by
-  its estimated velocity, corrected for the UAV's own motion), at the robot's
-  velocity plus up to ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
+- ``lost_search``: towards the robot's predicted position (last seen, moved along
+  its estimated track: its fitted velocity turning at the target filter's yaw
+  rate, corrected for the UAV's own motion), at the robot's velocity plus up to
+  ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
 - ``failsafe``: ``Action.HOLD``; waits for a command.
 
 Estimates: an estimate captured more than ``estimate_max_age_s`` before the
