@@ -8,6 +8,12 @@ duration_s: 150
 robot:
   segments:
     - {type: circle, speed_m_s: 1.5, radius_m: 6.0, laps: 4}
+# Stiffer horizontal PI than Table 2 (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz), as
+# follow-circle and gusty: with Table 2 the UAV lags ~1 m while the robot accelerates and the
+# pattern leaves the 3 m view (docs/evaluation.md, "Landing on a moving robot").
+control:
+  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
+  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
 timeline:
   - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
   - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}

@@ -16,6 +16,12 @@ wind:
   gusts:
     - {start_s: 20, duration_s: 3.0, peak_m_s: 3.0, direction_deg: 60}
     - {start_s: 34, duration_s: 4.0, peak_m_s: 4.0, direction_deg: 0}
+# Stiffer horizontal PI than Table 2 (kp 0.4 /s, ki 0.01 per sample = 0.14 /s^2 at 14 Hz), as
+# follow-circle and gusty: with Table 2 the UAV lags ~1 m while the robot accelerates and the
+# pattern leaves the 3 m view (docs/evaluation.md, "Landing on a moving robot").
+control:
+  x: {kp_per_s: 1.0, ki_per_s2: 0.5}
+  y: {kp_per_s: 1.0, ki_per_s2: 0.5}
 timeline:
   - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
   - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}
