@@ -60,3 +60,14 @@ def test_carried_velocity_is_the_feedforward_without_its_lead_on_a_turn() -> Non
     lead = 0.5 * (1.5 / 6.0) * 1.5  # lead_s w v, across the travel
     assert abs(float(np.linalg.norm(ff - carried)) - lead) < 0.05
     assert math.hypot(*carried) == pytest.approx(math.hypot(1.5, 0.25 * 0.5), abs=0.1)  # v + w x r
+
+
+def test_a_vehicle_speed_limit_under_the_feedforward_limit_is_exit_2(tmp_path: Path,
+                                                                      capsys) -> None:
+    text = (Path(__file__).parents[1] / "perch/data/scenarios/land-moving.yaml").read_text()
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace("timeline:", "control: {max_speed_xy_m_s: 1.0}\ntimeline:", 1))
+    assert cli_main(["sim", "--scenario", str(bad), "--no-video"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml: control: max_speed_xy_m_s (1.0) must be >= target.max_speed_m_s" in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
