@@ -19,11 +19,14 @@ desired one, the error is ``e_p = p_d - p_hat`` (yaw: ``wrap(yaw_d - yaw_hat)``)
 rotated into ``s`` by the estimated yaw: ``e_s = R_z(-yaw_hat) e_p``. A positive
 error along an ``s`` axis thus gives a positive speed set-point along it (the
 DESIGN.md erratum on eq. 6: the paper's ``p_d - T_s_p`` has the opposite sign).
-The set-point is ``v_s = R_z(-yaw_hat) v_d + v_t + kp e_s + ki c_s``, saturated
-per axis. ``v_t`` is the target-motion feed-forward (``target_feedforward``,
-:mod:`perch.control.target`): the velocity in ``s`` of the point of the moving
-pattern under the UAV (the robot's velocity plus its yaw rate times the
-offset) and the robot's yaw rate, once its estimate is ready; zero otherwise.
+The set-point is ``v_s = v_t + clip(R_z(-yaw_hat) v_d + kp e_s + ki c_s, +-max_setpoint)``
+(per axis: the limit bounds the correction on top of the robot's motion, so the
+UAV can fly faster than the robot to catch up with it), its horizontal norm then
+capped to ``max_speed_xy_m_s`` (the vehicle's limit). ``v_t`` is the target-motion
+feed-forward (``target_feedforward``, :mod:`perch.control.target`): the
+velocity in ``s`` of the point of the moving pattern under the UAV (the robot's
+velocity plus its yaw rate times the offset) and the robot's yaw rate, once its
+estimate is ready; zero otherwise.
 It applies during trajectories too: they are planned relative to the pattern,
 so ``v_d`` is a velocity relative to it and ``v_t`` carries the UAV along. The
 accumulated error ``c`` is kept in pattern axes (rotated into ``s`` with the
@@ -115,6 +118,10 @@ class GeneratorOutput:
     - ``feedforward_s``: the target-motion feed-forward included in
       ``setpoint`` (same frame and fields; zero while not applied), or None
       when no set-point was produced.
+    - ``carried_s``: the velocity (s, FLU) the moving pattern carries the UAV's
+      point of it at: the feed-forward without its lead (``target.lead_s``), i.e.
+      the robot's motion under the UAV; zero while the feed-forward is not
+      applied, None when no set-point was produced.
     """
 
     t_s: float
@@ -127,6 +134,7 @@ class GeneratorOutput:
     saturated: tuple[bool, bool, bool, bool] = (False, False, False, False)
     target_motion: TargetMotion | None = None
     feedforward_s: VelocitySetpoint | None = None
+    carried_s: VelocitySetpoint | None = None
 
 
 def _rot2(yaw_rad: float, xy: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -145,6 +153,17 @@ def _s_to_p(yaw_hat: float, v4: NDArray[np.float64]) -> NDArray[np.float64]:
     out = v4.copy()
     out[:2] = _rot2(yaw_hat, v4[:2])
     return out
+
+
+def _cap_speed_xy(v: NDArray[np.float64], limit_m_s: float) -> tuple[NDArray[np.float64], bool]:
+    """``v`` (x, y, z, yaw) with its horizontal norm capped to ``limit_m_s`` (direction
+    kept), and whether it was; unchanged (the same array) when under the limit."""
+    speed = math.hypot(float(v[0]), float(v[1]))
+    if speed <= limit_m_s:
+        return v, False
+    out = v.copy()
+    out[:2] *= limit_m_s / speed
+    return out, True
 
 
 class SetpointGenerator:
@@ -306,6 +325,8 @@ class SetpointGenerator:
             self._pi.integral = _p_to_s(yaw_hat, _s_to_p(self._last_yaw, self._pi.integral))
         self._last_yaw = yaw_hat
         ff_s = np.zeros(4) if usable is None else self._feedforward_s(usable, p_hat)
+        carried_s = (np.zeros(4) if usable is None
+                     else self._feedforward_s(usable, p_hat, lead=False))
         self._hand_over(yaw_hat, ff_s if usable is not None else None)
 
         if self._needs_plan:
@@ -324,20 +345,21 @@ class SetpointGenerator:
                               band.integral_band_rad])
             integrand = np.clip(e_s, -limit, limit)
         step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand,
-                             elapsed_s=elapsed_s)
-        v = step.output
+                             elapsed_s=elapsed_s, center=ff_s)
+        v, capped = _cap_speed_xy(step.output, self._config.max_speed_xy_m_s)
         setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))
         self._sent.add(setpoint)
         self._last_sent = setpoint
         status = (GeneratorStatus.TRACKING if t_s < self._trajectory.t_end_s
                   else GeneratorStatus.HOLDING)
-        sat = tuple(bool(b) for b in step.saturated)
+        sat = tuple(bool(b) for b in step.saturated | np.array([capped, capped, False, False]))
         return GeneratorOutput(
             t_s, status, setpoint, d, p_hat,
             RelativePose(float(e_s[0]), float(e_s[1]), float(e_s[2]), float(e_s[3])),
             age, (sat[0], sat[1], sat[2], sat[3]), motion,
             VelocitySetpoint(t_s, float(ff_s[0]), float(ff_s[1]), float(ff_s[2]),
                              float(ff_s[3])),
+            VelocitySetpoint(t_s, *map(float, carried_s)),
         )
 
     # -- internals -----------------------------------------------------------------

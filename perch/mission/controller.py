@@ -92,9 +92,10 @@ What each state sends:
 - ``land_abort``: the generator's speeds up to ``abort_height_m`` over the landing point.
 - ``autopilot_land``: a single ``Action.LAND``, then nothing.
 - ``lost_coast``: the last generator speeds, height held.
-- ``lost_search``: towards the robot's predicted position (last seen, moved by
-  its estimated velocity, corrected for the UAV's own motion), at the robot's
-  velocity plus up to ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
+- ``lost_search``: towards the robot's predicted position (last seen, moved along
+  its estimated track: its fitted velocity turning at the target filter's yaw
+  rate, corrected for the UAV's own motion), at the robot's velocity plus up to
+  ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
 - ``failsafe``: ``Action.HOLD``; waits for a command.
 
 Estimates: an estimate captured more than ``estimate_max_age_s`` before the
@@ -408,7 +409,15 @@ class HighLevelController:
     def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
         robot_v = self._robot_fit.velocity_s(self._u_s) if self._est is not None else None
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
-                                                    self._u_s, self._wz))
+                                                    self._u_s, self._wz, self._robot_yaw_rate(t_s)))
+
+    def _robot_yaw_rate(self, t_s: float) -> float:
+        """The robot's yaw rate (rad/s) from the generator's target filter if it is ready
+        and fresh (within ``target.max_gap_s``), else 0 (the track is taken straight)."""
+        m = self._gen.target_motion
+        if m is None or not m.ready or t_s - m.t_s > self._ccfg.target.max_gap_s:
+            return 0.0
+        return m.wz_rad_s
 
     # -- commands -----------------------------------------------------------------------
     def command(self, cmd: Command, t_s: float) -> CommandResult:
@@ -611,7 +620,9 @@ class HighLevelController:
         seen = fresh and g.setpoint is not None
         if g.setpoint is not None:
             self._last_gen_sp = g.setpoint
-            ff = g.feedforward_s
+            # the robot's motion under the UAV: the feed-forward without its lead (on a
+            # turn the lead is sideways, ~lead_s w v, and no velocity of the robot)
+            ff = g.carried_s
             carried = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
             a = dt / (self._cfg.robot_velocity_window_s + dt)  # low-pass: the filter's
             self._carried_s += a * (carried - self._carried_s)  # per-sample noise is ~0.1 m/s
