@@ -111,3 +111,48 @@ def test_camera_video_plays_in_real_time(tmp_path: Path) -> None:
     assert len(times) == len(kept) == video.frames_written
     assert times[1:] == pytest.approx(kept[1:], abs=1e-3)  # the first is shown from 0 s
     assert duration_s == pytest.approx(end_s, abs=1e-3)
+
+
+@pytest.mark.slow
+def test_the_camera_video_plays_in_chromium(tmp_path: Path) -> None:
+    """The tool users open it with: Debian's chromium (headless, through Playwright) loads
+    camera.mp4 from a local HTTP server, reports its duration and size, and plays it."""
+    import functools
+    import http.server
+    import threading
+
+    from test_groundstation_e2e import ARGS, CHROMIUM, _chromium_or_skip
+
+    _chromium_or_skip()
+    from playwright.sync_api import sync_playwright
+
+    path = tmp_path / "camera.mp4"
+    with VideoWriter(path) as video:
+        for image, t in zip(_frames((240, 424)), TIMES_S, strict=True):
+            video.write(image, t)
+        video.close(end_s=3.0)
+    handler = functools.partial(http.server.SimpleHTTPRequestHandler, directory=str(tmp_path))
+    server = http.server.ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    url = f"http://127.0.0.1:{server.server_address[1]}/camera.mp4"
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=CHROMIUM, args=[
+                *ARGS, "--autoplay-policy=no-user-gesture-required"])
+            page = browser.new_page()
+            page.set_content(f'<video id="v" src="{url}" muted preload="auto"></video>')
+            page.wait_for_function("document.getElementById('v').readyState >= 2",
+                                   timeout=15_000)
+            page.evaluate("document.getElementById('v').play()")
+            page.wait_for_function("document.getElementById('v').currentTime > 0.3",
+                                   timeout=15_000)
+            seen = page.evaluate("""(() => { const v = document.getElementById('v');
+                return {duration: v.duration, width: v.videoWidth, height: v.videoHeight,
+                        error: v.error ? v.error.code : null,
+                        mp4: v.canPlayType('video/mp4; codecs="avc1.64001E"')}; })()""")
+            browser.close()
+    finally:
+        server.shutdown()
+    assert seen["error"] is None and seen["mp4"] in ("probably", "maybe"), seen
+    assert (seen["width"], seen["height"]) == (424, 240)
+    assert seen["duration"] == pytest.approx(3.0, abs=0.05)
