@@ -9,7 +9,9 @@ angles are intrinsic z-y'-x'' (yaw, pitch, roll), as ROS ``getRPY``.
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import deque
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -17,10 +19,12 @@ from numpy.typing import ArrayLike, NDArray
 from perch.messages import Attitude, RelativePose
 
 __all__ = [
+    "ATTITUDE_EDGE_TOLERANCE_S",
     "R_B_C_DOWNWARD",
     "average_quaternions",
     "check_rotation_matrix",
     "check_transform",
+    "interpolate_attitude",
     "invert_transform",
     "pattern_yaw_from_robot_heading",
     "relative_pose_from_transform",
@@ -200,3 +204,33 @@ def pattern_yaw_from_robot_heading(heading_rad: float) -> float:
     the same x axis): ``heading_rad - pi/2``, since pattern +y is the robot's forward
     direction (``docs/conventions.md``). Not wrapped."""
     return heading_rad - 0.5 * math.pi
+
+
+#: Two times closer than this (s) are the same sample time.
+ATTITUDE_EDGE_TOLERANCE_S = 1e-9
+
+
+def interpolate_attitude(times_s: list[float], history: list[Attitude] | deque[Attitude],
+                         t_s: float) -> Attitude | None:
+    """Roll and pitch at ``t_s``, linear between the two samples around it.
+
+    times_s : increasing sample times (s), ``times_s[i] == history[i].t_s`` (any one
+        clock: the simulator's, or an autopilot's boot clock).
+    Returns None if ``t_s`` is not finite or lies outside
+    ``[times_s[0], times_s[-1]]``. The result's ``t_s`` is ``t_s``.
+    """
+    if not times_s or not math.isfinite(t_s):
+        return None
+    tolerance = ATTITUDE_EDGE_TOLERANCE_S
+    if t_s < times_s[0] - tolerance or t_s > times_s[-1] + tolerance:
+        return None
+    i = bisect.bisect_left(times_s, t_s)
+    if i >= len(times_s):
+        i = len(times_s) - 1
+    if i == 0 or abs(times_s[i] - t_s) <= ATTITUDE_EDGE_TOLERANCE_S:
+        a = history[i]
+        return Attitude(t_s=t_s, roll_rad=a.roll_rad, pitch_rad=a.pitch_rad)
+    a, b = history[i - 1], history[i]
+    u = (t_s - a.t_s) / (b.t_s - a.t_s)
+    return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
+                    pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))

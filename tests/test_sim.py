@@ -13,9 +13,10 @@ import pytest
 
 from perch.autopilot.base import Autopilot, AutopilotError
 from perch.cli import main as cli_main
+from perch.geometry import interpolate_attitude
 from perch.messages import Attitude, RelativePose, VelocitySetpoint
 from perch.mission.commands import GoTo
-from perch.sim.autopilot import SimAutopilot, interpolate_attitude
+from perch.sim.autopilot import SimAutopilot
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.outputs import CameraVideo, annotate_frame, write_outputs
 from perch.sim.robot import Robot, RobotConfig, segments_from_dicts

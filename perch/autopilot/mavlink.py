@@ -88,7 +88,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import Enum
 from typing import Any
 
@@ -117,6 +117,7 @@ from perch.autopilot.link import (
 )
 from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncReply
 from perch.checks import positive, whole_number
+from perch.geometry import interpolate_attitude
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
@@ -1013,19 +1014,11 @@ class MavlinkAutopilot:
         ATTITUDE samples around it; None outside the received history."""
         with self._lock:
             boot = self._boot_from_local(t_s)
-            times = self._boot_s
-            if boot is None or not times or not math.isfinite(boot):
+            if boot is None:
                 return None
-            if boot < times[0] - 1e-9 or boot > times[-1] + 1e-9:
-                return None
-            i = min(bisect.bisect_left(times, boot), len(times) - 1)
-            b = self._attitudes[i]
-            if i == 0 or abs(times[i] - boot) <= 1e-9:
-                return Attitude(t_s=t_s, roll_rad=b.roll_rad, pitch_rad=b.pitch_rad)
-            a = self._attitudes[i - 1]
-            u = (boot - a.t_s) / (b.t_s - a.t_s)
-            return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
-                            pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))
+            # the history is on the autopilot's boot clock; the answer is stamped t_s
+            found = interpolate_attitude(self._boot_s, self._attitudes, boot)
+            return None if found is None else replace(found, t_s=t_s)
 
     def latest_attitude(self) -> Attitude | None:
         """The newest ATTITUDE sample, its ``t_s`` on the adapter clock."""

@@ -23,41 +23,16 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import deque
 
 from perch.autopilot.base import AutopilotError
+from perch.geometry import ATTITUDE_EDGE_TOLERANCE_S, interpolate_attitude
 from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
 from perch.sim.world import World
 
-__all__ = ["SimAutopilot", "interpolate_attitude"]
+__all__ = ["SimAutopilot"]
 
 #: Times this close (s) to the ends of the attitude history count as inside it.
-_EDGE_TOLERANCE_S = 1e-9
-
-
-def interpolate_attitude(times_s: list[float], history: list[Attitude] | deque[Attitude],
-                         t_s: float) -> Attitude | None:
-    """Roll and pitch at ``t_s``, linear between the two samples around it.
-
-    times_s : increasing sample times (s), ``times_s[i] == history[i].t_s``.
-    Returns None if ``t_s`` is not finite or lies outside
-    ``[times_s[0], times_s[-1]]``. The result's ``t_s`` is ``t_s``.
-    """
-    if not times_s or not math.isfinite(t_s):
-        return None
-    if t_s < times_s[0] - _EDGE_TOLERANCE_S or t_s > times_s[-1] + _EDGE_TOLERANCE_S:
-        return None
-    i = bisect.bisect_left(times_s, t_s)
-    if i >= len(times_s):
-        i = len(times_s) - 1
-    if i == 0 or abs(times_s[i] - t_s) <= _EDGE_TOLERANCE_S:
-        a = history[i]
-        return Attitude(t_s=t_s, roll_rad=a.roll_rad, pitch_rad=a.pitch_rad)
-    a, b = history[i - 1], history[i]
-    u = (t_s - a.t_s) / (b.t_s - a.t_s)
-    return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
-                    pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))
 
 
 class SimAutopilot:
@@ -93,7 +68,7 @@ class SimAutopilot:
         """Take in the attitude sample that has arrived by now, if it is new, and
         drop samples older than ``history_s``. Call after every physics step."""
         report = self._vehicle.reported_attitude()
-        if not self._times or report.t_s > self._times[-1] + _EDGE_TOLERANCE_S:
+        if not self._times or report.t_s > self._times[-1] + ATTITUDE_EDGE_TOLERANCE_S:
             self._times.append(report.t_s)
             self._samples.append(report)
             horizon = report.t_s - self._history_s
