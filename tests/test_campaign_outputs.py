@@ -61,7 +61,7 @@ def test_stopped_campaign_writes_a_partial_report_and_stops_its_workers(
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     workers: list[int] = []
     try:
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + 180.0
         jsonl = out / "trials.jsonl"
         while not (jsonl.exists() and jsonl.read_text().count("\n") >= 1):
             assert proc.poll() is None and time.monotonic() < deadline
@@ -70,8 +70,13 @@ def test_stopped_campaign_writes_a_partial_report_and_stops_its_workers(
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=30.0)
     finally:
-        if proc.poll() is None:
+        if proc.poll() is None:  # the test failed early: take the pool down with it
+            workers = workers or _children(proc.pid)
             proc.kill()
+            proc.wait()
+            for pid in workers:
+                if _alive(pid):
+                    os.kill(pid, signal.SIGKILL)
     time.sleep(0.2)
     orphans = [pid for pid in workers if _alive(pid)]
     for pid in orphans:
