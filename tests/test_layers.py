@@ -21,6 +21,7 @@ PERCH = Path(__file__).resolve().parents[1] / "perch"
 LAYERS: tuple[str, ...] = (
     # foundations: plain data and checks, no pipeline stage
     "errors", "checks", "perch", "messages", "configfile", "geometry", "pattern", "camera",
+    "pattern_design",
     # the pipeline's stages
     "vision", "control", "mission",
     # adapters to the outside world (real vehicles, real cameras, logs)

@@ -6,6 +6,13 @@ is one page of the sheet's size (for a plotter), or with ``--paper a4|letter|a3`
 sheet tiled over pages of that paper with an assembly guide first
 (:func:`perch.pattern.tile_sheet`); FILE.png is always the whole sheet. Exit status: 0,
 1 for a file that cannot be written, 2 for a bad option, pattern file or output name.
+
+``--design K`` designs K patterns that cannot be confused instead (disjoint ids far apart,
+sized for ``--min-altitude``/``--max-altitude`` on ``--platform``,
+:mod:`perch.pattern_design`), writes them as pattern files ``FILE-1.yaml`` ...
+``FILE-K.yaml`` and prints each one's measured detection range and the height at which
+its closest markers merge (:mod:`perch.evaluation.pattern_range`; ``--no-measure`` skips
+it), beside Table 1's. Each file prints with ``perch pattern --pattern FILE-1.yaml``.
 """
 
 from __future__ import annotations
@@ -26,6 +33,10 @@ from perch.pattern import (
     print_sheet,
     tile_sheet,
 )
+
+#: The options of ``--design`` only (argparse dests).
+DESIGN_OPTIONS = ("min_altitude", "max_altitude", "platform", "markers", "dictionary",
+                  "min_hamming", "gap_px", "no_measure")
 
 
 def register(subparsers: Any) -> None:
@@ -48,9 +59,9 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--pattern", type=Path, metavar="FILE",
                         help="pattern file (YAML, JSON or CSV: id, side_m, x_m, y_m); "
                              "default: the paper's Table 1")
-    parser.add_argument("--dpi", type=int, default=300,
+    parser.add_argument("--dpi", type=int, default=None,
                         help="resolution of the PNG in dots per inch (default: 300)")
-    parser.add_argument("--margin-mm", type=float, default=10.0, metavar="M",
+    parser.add_argument("--margin-mm", type=float, default=None, metavar="M",
                         help="white margin around the markers in millimetres (default: 10)")
     parser.add_argument("--paper", choices=tuple(PAPER_SIZES_M), default=None,
                         help="tile the sheet over pages of this paper (FILE.pdf: an assembly "
@@ -59,6 +70,32 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--overlap-mm", type=float, default=None, metavar="MM",
                         help="with --paper: how much neighbouring pages overlap, 10 to 50 "
                              "(default: 15)")
+    design = parser.add_argument_group(
+        "designing patterns (--design K writes FILE-1.yaml ... FILE-K.yaml, no sheet)")
+    design.add_argument("--design", type=int, default=None, metavar="K",
+                        help="design K patterns with disjoint marker ids, at least "
+                             "--min-hamming bits apart, for one robot each")
+    design.add_argument("--min-altitude", type=float, default=None, metavar="M",
+                        help="lowest height above the platform with a pose, m (default: 0.5)")
+    design.add_argument("--max-altitude", type=float, default=None, metavar="M",
+                        help="highest height above the platform with a pose and no two "
+                             "markers merged, m (default: 6)")
+    design.add_argument("--platform", type=float, nargs=2, default=None,
+                        metavar=("X", "Y"),
+                        help="platform size along pattern x and y (y: the robot's forward), m "
+                             "(default: 0.50 0.56, the paper's)")
+    design.add_argument("--markers", type=int, default=None, metavar="N",
+                        help="markers per pattern (default: 4)")
+    design.add_argument("--dictionary", default=None, metavar="NAME",
+                        help="ArUco dictionary (default: DICT_4X4_1000)")
+    design.add_argument("--min-hamming", type=int, default=None, metavar="BITS",
+                        help="smallest distance between any two ids of all patterns, bits, "
+                             "over rotations (default: 3)")
+    design.add_argument("--gap-px", type=float, default=None, metavar="PX",
+                        help="smallest white gap between markers in the image at "
+                             "--max-altitude, pixels (default: 2; under 1 they merge)")
+    design.add_argument("--no-measure", action="store_true",
+                        help="do not render and measure the designed patterns")
     parser.set_defaults(func=run)
 
 
@@ -76,6 +113,19 @@ def _output_paths(out: str) -> tuple[Path, Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.design is not None:
+        from perch.commands.pattern_design import run_design
+
+        return run_design(args)
+    stray = [f"--{name.replace('_', '-')}" for name in DESIGN_OPTIONS
+             if getattr(args, name) not in (None, False)]
+    if stray:
+        print(f"perch pattern: {', '.join(stray)}: only with --design K", file=sys.stderr)
+        return 2
+    if args.dpi is None:
+        args.dpi = 300
+    if args.margin_mm is None:
+        args.margin_mm = 10.0
     if args.overlap_mm is not None and args.paper is None:
         print("perch pattern: --overlap-mm is for tiled pages; give --paper a4, letter or a3",
               file=sys.stderr)
