@@ -33,6 +33,7 @@ frame (top of the platform, z up) in the world. See ``docs/renderer.md``.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -519,13 +520,21 @@ class Renderer:
 
     # -- rendering ----------------------------------------------------------
 
-    def render_clean(self, T_w_c: ArrayLike, T_w_p: ArrayLike | None) -> NDArray[np.uint8]:
+    def render_clean(self, T_w_c: ArrayLike, T_w_p: ArrayLike | None, *,
+                     others: Sequence[tuple[Renderer, ArrayLike]] = ()) -> NDArray[np.uint8]:
         """The noise-free image (H, W) uint8, before blur and exposure; ``T_w_p=None``
-        draws the ground only."""
+        draws the ground only. ``others``: more platforms in the scene (several robots),
+        each ``(renderer of its pattern, its T_w_p)``, drawn before this one; their
+        renderers must have this camera (RenderError otherwise)."""
         T_w_c = check_transform(T_w_c)
         width, height = self._ideal_size
         image = np.empty((height, width), np.uint8)
         self._draw_ground(image, T_w_c)
+        for k, (other, T_w_q) in enumerate(others):
+            if other._ideal_size != self._ideal_size or not np.array_equal(
+                    other._K_ideal, self._K_ideal):
+                raise RenderError(f"others[{k}]: its renderer has another camera")
+            other._draw_platform(image, T_w_c, check_transform(T_w_q))
         if T_w_p is not None:
             self._draw_platform(image, T_w_c, check_transform(T_w_p))
         if self._remap is not None:
@@ -537,7 +546,8 @@ class Renderer:
     def render(self, T_w_c: ArrayLike, T_w_p: ArrayLike | None, *,
                rng: np.random.Generator | None = None, noise_sigma: float = 0.0,
                motion_blur_px: tuple[float, float] = (0.0, 0.0), exposure_gain: float = 1.0,
-               exposure_offset: float = 0.0) -> NDArray[np.uint8]:
+               exposure_offset: float = 0.0,
+               others: Sequence[tuple[Renderer, ArrayLike]] = ()) -> NDArray[np.uint8]:
         """The grayscale camera image, shape (height_px, width_px), uint8.
 
         T_w_c : (4, 4) camera pose in the world (ENU, ground at z_w = 0), camera
@@ -551,9 +561,10 @@ class Renderer:
         noise_sigma : standard deviation (gray levels) of additive Gaussian
             sensor noise, drawn from ``rng`` (required when > 0); the result
             saturates at 0 and 255.
+        others : more platforms in the scene (:meth:`render_clean`).
         The same inputs and the same generator state give the same image.
         """
-        image = self.render_clean(T_w_c, T_w_p)
+        image = self.render_clean(T_w_c, T_w_p, others=others)
         return self.apply_effects(image, rng=rng, noise_sigma=noise_sigma,
                                   motion_blur_px=motion_blur_px, exposure_gain=exposure_gain,
                                   exposure_offset=exposure_offset)
@@ -562,13 +573,14 @@ class Renderer:
                          rng: np.random.Generator | None = None, noise_sigma: float = 0.0,
                          motion_blur_px: tuple[float, float] = (0.0, 0.0),
                          exposure_gain: float = 1.0, exposure_offset: float = 0.0,
+                         others: Sequence[tuple[Renderer, ArrayLike]] = (),
                          ) -> NDArray[np.uint8]:
         """:meth:`render` from the UAV body pose ``T_w_b`` (FLU) through the camera's
         mounting ``T_b_c``."""
         T_w_c = check_transform(T_w_b) @ self.camera.T_b_c
         return self.render(T_w_c, T_w_p, rng=rng, noise_sigma=noise_sigma,
                            motion_blur_px=motion_blur_px, exposure_gain=exposure_gain,
-                           exposure_offset=exposure_offset)
+                           exposure_offset=exposure_offset, others=others)
 
     def apply_effects(self, image: NDArray[np.uint8], *, rng: np.random.Generator | None = None,
                       noise_sigma: float = 0.0,

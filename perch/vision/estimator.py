@@ -12,12 +12,19 @@ Pipeline per frame:
 4. fuse: ``method="board"`` (default) fits position and yaw jointly to all
    corners with gravity known; ``method="paper"`` is eq. 2-4 of the paper.
 
+With several robots (issue 16) each UAV's estimator knows its own robot's pattern and
+the others' (``foreign``, disjoint ids of the same dictionary,
+:func:`perch.pattern_design.design_patterns`): a detected id of another pattern is
+reported in :attr:`FrameResult.foreign_ids` and never used; the pose is always of the
+own pattern, also when another robot's pattern shares the view.
+
 See ``docs/estimator.md`` for the figures measured.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -126,6 +133,8 @@ class FrameResult:
     duplicates : the pattern ids found more than once and how each was resolved.
     unsolved_ids : markers dropped because their per-marker pose (IPPE) had no
         finite solution in front of the camera; the frame goes on without them.
+    foreign_ids : ids detected that belong to another robot's pattern (the estimator's
+        ``foreign``), never used; also in ``detections.unknown_ids``.
     """
 
     t_s: float
@@ -134,6 +143,7 @@ class FrameResult:
     reason: str | None = None
     duplicates: tuple[DuplicateMarker, ...] = ()
     unsolved_ids: tuple[int, ...] = ()
+    foreign_ids: tuple[int, ...] = ()
 
 
 @dataclass
@@ -142,6 +152,24 @@ class _Diagnostics:
 
     duplicates: list[DuplicateMarker] = field(default_factory=list)
     unsolved_ids: set[int] = field(default_factory=set)
+
+
+def _foreign_ids(own: Pattern, foreign: Sequence[Pattern]) -> frozenset[int]:
+    """The ids of the ``foreign`` patterns; ValueError naming the id or dictionary when
+    one cannot be told from ``own``."""
+    ids: set[int] = set()
+    for k, other in enumerate(foreign):
+        if not isinstance(other, Pattern):
+            raise ValueError(f"foreign[{k}] must be a Pattern, got {type(other).__name__}")
+        if other.dictionary != own.dictionary:
+            raise ValueError(f"foreign[{k}] uses {other.dictionary}, the own pattern "
+                             f"{own.dictionary}: its markers could not be told")
+        shared = sorted(set(other.ids) & set(own.ids))
+        if shared:
+            raise ValueError(f"foreign[{k}] shares marker ids {shared} with the own pattern: "
+                             f"use disjoint ids (perch pattern --design)")
+        ids |= set(other.ids)
+    return frozenset(ids)
 
 
 def _as_gray(image: NDArray[Any]) -> NDArray[np.uint8]:
@@ -169,13 +197,19 @@ class PoseEstimator:
 
     Keeps the last pose to track the pattern (:meth:`reset` forgets it).
     Not thread-safe; one instance per camera.
+
+    foreign : the other robots' patterns: their ids are reported as foreign
+        (:attr:`FrameResult.foreign_ids`), never used. ValueError when one shares an id
+        with ``pattern`` or uses another dictionary (its markers could not be told).
     """
 
     def __init__(self, camera: CameraModel, pattern: Pattern = PAPER_PATTERN,
-                 config: EstimatorConfig | None = None) -> None:
+                 config: EstimatorConfig | None = None, *,
+                 foreign: Sequence[Pattern] = ()) -> None:
         self.camera = camera
         self.pattern = pattern
         self.config = config or EstimatorConfig()
+        self.foreign_ids = _foreign_ids(pattern, foreign)
         self.detector = MarkerDetector(pattern, self.config.detector)
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
         self._corners_p_by_id = {m.marker_id: self._corners_p[k]
@@ -217,6 +251,11 @@ class PoseEstimator:
         detections = self.detector.detect(gray, prediction, recent)
         diagnostics = _Diagnostics()
         estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
+        foreign = tuple(i for i in detections.unknown_ids if i in self.foreign_ids)
+        if foreign and estimate is None and not detections.markers \
+                and not detections.duplicates:
+            reason = (f"only other robots' pattern markers (foreign, not used): "
+                      f"{list(foreign)}")
         self._last = estimate
         if estimate is not None:
             self._recent_side_px = math.sqrt(max(estimate.marker_areas_px))
@@ -225,7 +264,8 @@ class PoseEstimator:
             self._lost_frames += 1
         return FrameResult(t_s=t, estimate=estimate, detections=detections, reason=reason,
                            duplicates=tuple(diagnostics.duplicates),
-                           unsolved_ids=tuple(sorted(diagnostics.unsolved_ids)))
+                           unsolved_ids=tuple(sorted(diagnostics.unsolved_ids)),
+                           foreign_ids=foreign)
 
     # -- fusion -------------------------------------------------------------------------------
 
