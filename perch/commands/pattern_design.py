@@ -94,11 +94,12 @@ def run_design(args: argparse.Namespace) -> int:
         print(f"perch pattern: {exc}", file=sys.stderr)
         return 2
     others = ", ".join(str(p) for p in paths)
+    names = ", ".join(p.name for p in paths)
     try:
         for k, (pattern, path) in enumerate(zip(design.patterns, paths, strict=True)):
             write_pattern(pattern, path, comment=(
                 f"perch pattern --design {request.count}: pattern {k + 1} of "
-                f"{request.count} ({others})\n"
+                f"{request.count} ({names})\n"
                 f"{request.min_altitude_m:g} to {request.max_altitude_m:g} m on a "
                 f"{request.platform_m[0]:g} x {request.platform_m[1]:g} m platform; ids "
                 f"disjoint from the others', any two at least {design.min_hamming} bits "

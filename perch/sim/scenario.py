@@ -537,6 +537,9 @@ def scenario_from_dict(data: Any, source: str = "<dict>") -> Scenario:
 
     Raises :class:`ScenarioError` naming ``source`` and the bad entry.
     """
+    if isinstance(data, dict) and "fleet" in data:
+        raise ScenarioError(f"{source}: a fleet scenario (several UAVs and robots, "
+                            f"perch.sim.fleet_scenario): perch sim flies it; this flies one UAV")
     try:
         return _scenario(data, source)
     except ScenarioError as exc:
@@ -615,9 +618,12 @@ def list_scenarios() -> list[tuple[str, str]]:
     whole, its lines joined into one paragraph."""
     out = []
     for name, item in sorted(_shipped().items()):
-        scenario = scenario_from_dict(_parse_text(item.read_text(encoding="utf-8"),
-                                                  Path(item.name).suffix, item.name), item.name)
-        out.append((name, " ".join(scenario.description.split())))
+        data = _parse_text(item.read_text(encoding="utf-8"), Path(item.name).suffix, item.name)
+        if isinstance(data, dict) and "fleet" in data:  # perch.sim.fleet_scenario validates it
+            description = str(data.get("description", ""))
+        else:
+            description = scenario_from_dict(data, item.name).description
+        out.append((name, " ".join(description.split())))
     return out
 
 

@@ -76,6 +76,10 @@ class World:
         self.vehicle = Multirotor(vehicle_config, vehicle_rng, surface=self,
                                   position_w=vehicle_position_w, yaw_rad=vehicle_yaw_rad,
                                   airborne=airborne, t_s=robot.t_s)
+        #: The other robots of a fleet (:mod:`perch.sim.fleet`): their platforms are
+        #: surfaces too (``"other platform"``: touching down there is not landing on the
+        #: own robot, and the vehicle is not carried).
+        self.other_robots: tuple[Robot, ...] = ()
         self._touchdown_in_pattern: RelativePose | None = None
         self._seen_touchdown: Touchdown | None = self.vehicle.touchdown
         # A vehicle landed on the platform is held rigidly at (x, y, yaw) in p.
@@ -86,12 +90,19 @@ class World:
     # ------------------------------------------------------------------ Surface
 
     def surface_at(self, x_m: float, y_m: float) -> SurfaceSample:
-        """The platform under (x, y) of w if there is one, else the ground (z = 0)."""
+        """The platform under (x, y) of w if there is one (the own robot's first, then
+        :attr:`other_robots`'), else the ground (z = 0)."""
         robot = self.robot
         if robot.platform_contains(x_m, y_m):
             vx, vy = robot.point_velocity_w(x_m, y_m)
             return SurfaceSample(height_m=robot.config.platform_height_m, vx_m_s=vx, vy_m_s=vy,
                                  wz_rad_s=robot.yaw_rate_rad_s, name="platform")
+        for other in self.other_robots:
+            if other.platform_contains(x_m, y_m):
+                vx, vy = other.point_velocity_w(x_m, y_m)
+                return SurfaceSample(height_m=other.config.platform_height_m, vx_m_s=vx,
+                                     vy_m_s=vy, wz_rad_s=other.yaw_rate_rad_s,
+                                     name="other platform")
         return _GROUND
 
     # ------------------------------------------------------------------ stepping

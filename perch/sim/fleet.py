@@ -1,0 +1,250 @@
+"""Several UAVs and robots in one simulated world (issue 16): ``perch sim --scenario fleet-*``.
+
+Each UAV is flown exactly as a single one is: its own
+:class:`~perch.sim.loop.SimulationLoop` of the same parts (its
+:class:`~perch.sim.vehicle.BuiltinVehicle` in its :class:`~perch.sim.world.World`, its
+estimator pipeline, controller, generator, timeline and records). What makes them one
+world:
+
+- one wind (every world's wind is drawn from the fleet's one wind seed, so all feel the
+  same gusts) and one ground (the same ground seed: every camera sees the same field);
+- every world knows the other robots (:attr:`World.other_robots`): their platforms are
+  surfaces a UAV can touch down on (``"other platform"``: not its own robot);
+- every camera draws every robot's platform with its pattern
+  (:meth:`perch.sim.render.Renderer.render_from_body` ``others``);
+- every UAV's estimator knows the other patterns as foreign
+  (:class:`perch.vision.estimator.PoseEstimator` ``foreign``): it never takes another
+  robot's markers for its own robot's.
+
+The loops are stepped in lockstep, physics step by physics step, in the order of
+:meth:`SimulationLoop.run`: first every world steps (so every robot is where it is at
+that time before any camera renders it), then, UAV by UAV, the camera, the estimates
+due and the control step. The run ends when every UAV's scenario end has held, or at the
+fleet's ``duration_s``.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from perch.camera import CameraModel
+from perch.sim.clock import LockstepClock
+from perch.sim.fleet_scenario import FleetScenario
+from perch.sim.loop import RunSeeds, SimulationLoop, build_world
+from perch.sim.poses import T_w_p_from_robot
+from perch.sim.render import Renderer
+from perch.sim.results import FrameRecord, SimResult
+from perch.sim.robot import Robot
+from perch.sim.vehicle import BuiltinVehicle
+from perch.vision import EstimatorConfig, PoseEstimator
+
+__all__ = ["FleetResult", "fleet_metrics", "run_fleet"]
+
+
+class _FleetRenderer:
+    """One UAV's camera in the fleet's world: its robot's platform and every other one."""
+
+    def __init__(self, own: Renderer, others: list[tuple[Renderer, Robot]]) -> None:
+        self.own = own
+        self.others = others
+
+    def render_from_body(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
+                         **kwargs: Any) -> NDArray[np.uint8]:
+        others = [(renderer, T_w_p_from_robot(robot)) for renderer, robot in self.others]
+        return self.own.render_from_body(T_w_b, T_w_p, others=others, **kwargs)
+
+
+@dataclass
+class _Member:
+    name: str
+    loop: SimulationLoop
+    foreign_frames: int = 0
+    ended_t_s: float | None = None
+
+
+@dataclass(frozen=True)
+class FleetResult:
+    """A fleet run: each UAV's own :class:`SimResult` (by name, in the fleet's order),
+    and the fleet's figures (:func:`fleet_metrics`)."""
+
+    fleet: FleetScenario
+    seed: int
+    results: dict[str, SimResult]
+    robots: dict[str, str]
+    foreign_frames: dict[str, int]
+    touchdown_t_s: dict[str, float | None]
+    min_separation_m: float
+    min_separation_t_s: float | None
+    sim_time_s: float
+    wall_time_s: float
+    metrics: dict[str, Any] = field(default_factory=dict)
+
+
+def _member_seeds(seed: int, k: int) -> RunSeeds:
+    """UAV ``k``'s seeds: the fleet's one wind and one ground (shared world), its own
+    vehicle and image streams."""
+    shared = RunSeeds.from_seed(seed)
+    vehicle, image = np.random.SeedSequence([seed, k + 1]).spawn(2)
+    return RunSeeds(wind=shared.wind, vehicle=vehicle, image=image, ground=shared.ground)
+
+
+def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool = False,
+              camera: CameraModel | None = None,
+              on_frame: Callable[[str, FrameRecord], None] | None = None) -> FleetResult:
+    """Fly every UAV of ``fleet`` in one world (module docstring); ``seed`` defaults to
+    the fleet's. ``on_frame(name, record)`` is called with every frame a UAV's estimator
+    consumed."""
+    from tqdm import tqdm
+
+    seed = fleet.seed if seed is None else int(seed)
+    if seed < 0:
+        raise ValueError(f"seed must be >= 0, got {seed!r}")
+    camera = camera if camera is not None else CameraModel.paper_default()
+    wall0 = time.perf_counter()
+    worlds = [build_world(m.scenario, _member_seeds(seed, k))
+              for k, m in enumerate(fleet.members)]
+    for k, world in enumerate(worlds):
+        world.other_robots = tuple(w.robot for j, w in enumerate(worlds) if j != k)
+    members: list[_Member] = []
+    for k, (m, world) in enumerate(zip(fleet.members, worlds, strict=True)):
+        member = _Member(m.name, None)  # type: ignore[arg-type]
+
+        def frame(record: FrameRecord, member: _Member = member) -> None:
+            if record.result is not None and record.result.foreign_ids:
+                member.foreign_frames += 1
+            if on_frame is not None:
+                on_frame(member.name, record)
+
+        loop = SimulationLoop(m.scenario, seed, world=world,
+                              vehicle=BuiltinVehicle(world, camera), clock=LockstepClock(),
+                              camera=camera, pattern=m.pattern, on_frame=frame)
+        foreign = [o.pattern for j, o in enumerate(fleet.members) if j != k]
+        loop.flight.estimator = PoseEstimator(
+            camera, m.pattern, EstimatorConfig(method=m.scenario.estimator.method),  # type: ignore[arg-type]
+            foreign=foreign)
+        member.loop = loop
+        members.append(member)
+    renderers = [mb.loop.pipeline.renderer for mb in members]
+    for k, mb in enumerate(members):
+        own = renderers[k]
+        if own is not None:
+            mb.loop.pipeline.renderer = _FleetRenderer(  # type: ignore[assignment]
+                own, [(r, worlds[j].robot) for j, r in enumerate(renderers)
+                      if j != k and r is not None])
+    setup_s = time.perf_counter() - wall0
+    for mb in members:
+        mb.loop.setup_time_s = setup_s / len(members)
+        mb.loop.start()
+    first = members[0].loop
+    dt = first.dt_s
+    control_steps, camera_steps = first.control_steps, first.camera_steps
+    for mb in members[1:]:
+        if (mb.loop.dt_s, mb.loop.control_steps, mb.loop.camera_steps) != (
+                dt, control_steps, camera_steps):
+            raise ValueError(f"{mb.name}: its physics, control or camera rate differs from "
+                             f"{members[0].name}'s: a fleet runs one schedule")
+    n_end = round(fleet.duration_s * first.physics_hz)
+    min_sep, min_sep_t = math.inf, None
+    bar = tqdm(total=round(fleet.duration_s), unit="sim s", disable=not progress, leave=False,
+               desc=fleet.name, dynamic_ncols=True)
+    shown = 0
+    n = first.n
+    try:
+        while n < n_end and any(mb.ended_t_s is None for mb in members):
+            n += 1
+            times = []
+            for mb in members:
+                mb.loop.n = n
+                times.append(mb.loop.vehicle.step(n))
+            for mb, t in zip(members, times, strict=True):
+                loop = mb.loop
+                if n % camera_steps == 0:
+                    loop.pipeline.capture(t)
+                if loop.pipeline.due(t):
+                    loop.pipeline.deliver(t)
+                if n % control_steps == 0:
+                    loop.control(t)
+                    if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
+                        mb.ended_t_s = t
+            if n % control_steps == 0:
+                sep = _min_separation_m(worlds)
+                if sep < min_sep:
+                    min_sep, min_sep_t = sep, times[0]
+            if progress and int(times[0]) > shown:
+                bar.update(int(times[0]) - shown)
+                shown = int(times[0])
+    finally:
+        bar.close()
+        for mb in members:
+            mb.loop.vehicle.close()
+    wall = time.perf_counter() - wall0
+    sim_time = first.now_s()
+    results = {mb.name: mb.loop.result(mb.loop.scenario, mb.ended_t_s is not None, sim_time,
+                                       wall / len(members)) for mb in members}
+    robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
+    out = FleetResult(fleet=fleet, seed=seed, results=results, robots=robots,
+                      foreign_frames={mb.name: mb.foreign_frames for mb in members},
+                      touchdown_t_s={mb.name: _touchdown_t_s(mb.loop) for mb in members},
+                      min_separation_m=min_sep, min_separation_t_s=min_sep_t,
+                      sim_time_s=sim_time, wall_time_s=wall)
+    out.metrics.update(fleet_metrics(out))
+    return out
+
+
+def _touchdown_t_s(loop: SimulationLoop) -> float | None:
+    """When the UAV touched down after flying (s; None: it did not)."""
+    vehicle = loop.world.vehicle
+    td = vehicle.touchdown
+    return float(td.t_s) if vehicle.landed and td is not None and loop.timeline.flown else None
+
+
+def _min_separation_m(worlds: list[Any]) -> float:
+    """The smallest distance between two UAVs now (m; inf for one UAV)."""
+    positions = [np.asarray(w.vehicle.position_w, dtype=float) for w in worlds]
+    return min((float(np.linalg.norm(a - b)) for a, b in itertools.combinations(positions, 2)),
+               default=math.inf)
+
+
+def fleet_metrics(result: FleetResult) -> dict[str, Any]:
+    """``metrics.json`` of a fleet run: each UAV's single-run metrics in ``vehicles`` (a
+    list, with its ``id`` and ``robot``, in the fleet's order), and
+    ``all_landed_on_own_robot`` (every UAV touched down on its own robot's platform),
+    ``min_separation_m`` (closest approach of two UAVs, body origins, at the control
+    rate), ``time_to_land_all_s`` (the last UAV's touchdown; null unless all landed on
+    their own), ``realtime_factor`` (simulated over wall seconds)."""
+    vehicles = []
+    touchdowns = []
+    all_own = True
+    for name, res in result.results.items():
+        metrics = res.metrics.to_dict()
+        vehicles.append({"id": name, "robot": result.robots[name],
+                         "foreign_frames": result.foreign_frames[name], **metrics})
+        own = bool(metrics.get("landed_on_platform"))
+        all_own = all_own and own
+        touchdown_t = result.touchdown_t_s[name]
+        if own and touchdown_t is not None:
+            touchdowns.append(float(touchdown_t))
+    everyone = all_own and len(touchdowns) == len(result.results)
+    return {
+        "scenario": result.fleet.name,
+        "seed": result.seed,
+        "vehicles": vehicles,
+        "all_landed_on_own_robot": all_own,
+        "min_separation_m": (None if not math.isfinite(result.min_separation_m)
+                             else round(result.min_separation_m, 4)),
+        "min_separation_t_s": (None if result.min_separation_t_s is None
+                               else round(result.min_separation_t_s, 4)),
+        "time_to_land_all_s": round(max(touchdowns), 4) if everyone and touchdowns else None,
+        "realtime_factor": round(result.sim_time_s / result.wall_time_s, 3)
+        if result.wall_time_s > 0 else None,
+        "sim_time_s": round(result.sim_time_s, 4),
+        "wall_time_s": round(result.wall_time_s, 3),
+    }
