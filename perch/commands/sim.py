@@ -27,6 +27,7 @@ from typing import Any
 
 from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
 from perch.commands.outputs import OutputError, prepare_output_folder
+from perch.sim.fleet_scenario import is_fleet_scenario
 from perch.sim.scenario import ScenarioError, format_scenario_list, load_scenario
 
 __all__ = ["EXIT_GOAL_NOT_MET", "EXIT_STATUS", "register", "run"]
@@ -150,6 +151,10 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         print(format_scenario_list())
         return 0
+    if is_fleet_scenario(args.scenario):  # several UAVs and robots: perch.sim.fleet
+        from perch.commands.sim_fleet import run_fleet_command
+
+        return run_fleet_command(args)
     try:
         scenario = load_scenario(args.scenario)
     except ScenarioError as exc:

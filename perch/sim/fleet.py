@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.camera import CameraModel
+from perch.geometry import invert_transform
 from perch.sim.clock import LockstepClock
 from perch.sim.fleet_scenario import FleetScenario
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
@@ -50,15 +51,27 @@ __all__ = ["FleetResult", "fleet_metrics", "run_fleet"]
 
 
 class _FleetRenderer:
-    """One UAV's camera in the fleet's world: its robot's platform and every other one."""
+    """One UAV's camera in the fleet's world: its robot's platform and every other one.
+    Counts the frames in which another robot's pattern origin is in the image
+    (:attr:`shared_view_frames`)."""
 
     def __init__(self, own: Renderer, others: list[tuple[Renderer, Robot]]) -> None:
         self.own = own
         self.others = others
+        self.shared_view_frames = 0
 
     def render_from_body(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                          **kwargs: Any) -> NDArray[np.uint8]:
         others = [(renderer, T_w_p_from_robot(robot)) for renderer, robot in self.others]
+        camera = self.own.camera
+        T_c_w = invert_transform(T_w_b @ camera.T_b_c)
+        for _, T_w_q in others:
+            origin_c = T_c_w[:3, :3] @ T_w_q[:3, 3] + T_c_w[:3, 3]
+            if origin_c[2] > 0.05:
+                u, v = camera.project(origin_c.reshape(1, 3))[0]
+                if 0 <= u < camera.width_px and 0 <= v < camera.height_px:
+                    self.shared_view_frames += 1
+                    break
         return self.own.render_from_body(T_w_b, T_w_p, others=others, **kwargs)
 
 
@@ -80,6 +93,7 @@ class FleetResult:
     results: dict[str, SimResult]
     robots: dict[str, str]
     foreign_frames: dict[str, int]
+    shared_view_frames: dict[str, int]
     touchdown_t_s: dict[str, float | None]
     min_separation_m: float
     min_separation_t_s: float | None
@@ -89,11 +103,16 @@ class FleetResult:
 
 
 def _member_seeds(seed: int, k: int) -> RunSeeds:
-    """UAV ``k``'s seeds: the fleet's one wind and one ground (shared world), its own
-    vehicle and image streams."""
+    """UAV ``k``'s world seeds: the fleet's one wind (shared world) and its own vehicle
+    noise; UAV 0's are exactly a single run's (a one-UAV fleet flies as ``perch sim``
+    does). Every UAV's loop gets the fleet's ``seed``: the same ground texture for all,
+    and the same sequence of sensor-noise draws (a camera's noise is its own image's)."""
     shared = RunSeeds.from_seed(seed)
-    vehicle, image = np.random.SeedSequence([seed, k + 1]).spawn(2)
-    return RunSeeds(wind=shared.wind, vehicle=vehicle, image=image, ground=shared.ground)
+    if k == 0:
+        return shared
+    (vehicle,) = np.random.SeedSequence([seed, k]).spawn(1)
+    return RunSeeds(wind=shared.wind, vehicle=vehicle, image=shared.image,
+                    ground=shared.ground)
 
 
 def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool = False,
@@ -192,6 +211,9 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
     out = FleetResult(fleet=fleet, seed=seed, results=results, robots=robots,
                       foreign_frames={mb.name: mb.foreign_frames for mb in members},
+                      shared_view_frames={
+                          mb.name: getattr(mb.loop.pipeline.renderer, "shared_view_frames", 0)
+                          for mb in members},
                       touchdown_t_s={mb.name: _touchdown_t_s(mb.loop) for mb in members},
                       min_separation_m=min_sep, min_separation_t_s=min_sep_t,
                       sim_time_s=sim_time, wall_time_s=wall)
@@ -215,34 +237,49 @@ def _min_separation_m(worlds: list[Any]) -> float:
 
 def fleet_metrics(result: FleetResult) -> dict[str, Any]:
     """``metrics.json`` of a fleet run: each UAV's single-run metrics in ``vehicles`` (a
-    list, with its ``id`` and ``robot``, in the fleet's order), and
-    ``all_landed_on_own_robot`` (every UAV touched down on its own robot's platform),
-    ``min_separation_m`` (closest approach of two UAVs, body origins, at the control
-    rate), ``time_to_land_all_s`` (the last UAV's touchdown; null unless all landed on
-    their own), ``realtime_factor`` (simulated over wall seconds)."""
+    list in the fleet's order, each with its ``id``, ``robot`` (its pattern file),
+    ``foreign_frames`` (frames whose estimate named another robot's markers as foreign)
+    and ``shared_view_frames`` (frames with another robot's pattern origin in the
+    image)), and:
+
+    - ``all_landed_on_own_robot``: every UAV whose goal is to land touched down on its
+      own robot's platform, and no UAV touched down anywhere else (null: no UAV is to
+      land);
+    - ``min_separation_m``: closest approach of two UAVs (body origins, sampled at the
+      control rate), with its time ``min_separation_t_s``;
+    - ``time_to_land_all_s``: the last of the landing UAVs' touchdowns (s; null unless
+      ``all_landed_on_own_robot``);
+    - ``goal_met``: every UAV met its own goal;
+    - ``realtime_factor``: simulated over wall seconds for the whole fleet."""
     vehicles = []
     touchdowns = []
+    landers = 0
     all_own = True
     for name, res in result.results.items():
         metrics = res.metrics.to_dict()
         vehicles.append({"id": name, "robot": result.robots[name],
-                         "foreign_frames": result.foreign_frames[name], **metrics})
+                         "foreign_frames": result.foreign_frames[name],
+                         "shared_view_frames": result.shared_view_frames[name], **metrics})
         own = bool(metrics.get("landed_on_platform"))
-        all_own = all_own and own
         touchdown_t = result.touchdown_t_s[name]
-        if own and touchdown_t is not None:
-            touchdowns.append(float(touchdown_t))
-    everyone = all_own and len(touchdowns) == len(result.results)
+        if res.metrics.goal == "land":
+            landers += 1
+            all_own = all_own and own and touchdown_t is not None
+            if touchdown_t is not None:
+                touchdowns.append(float(touchdown_t))
+        elif touchdown_t is not None and not own:
+            all_own = False  # touched down elsewhere (the ground, another robot)
     return {
         "scenario": result.fleet.name,
         "seed": result.seed,
         "vehicles": vehicles,
-        "all_landed_on_own_robot": all_own,
+        "all_landed_on_own_robot": all_own if landers else None,
+        "goal_met": all(res.metrics.goal_met for res in result.results.values()),
         "min_separation_m": (None if not math.isfinite(result.min_separation_m)
                              else round(result.min_separation_m, 4)),
         "min_separation_t_s": (None if result.min_separation_t_s is None
                                else round(result.min_separation_t_s, 4)),
-        "time_to_land_all_s": round(max(touchdowns), 4) if everyone and touchdowns else None,
+        "time_to_land_all_s": round(max(touchdowns), 4) if landers and all_own else None,
         "realtime_factor": round(result.sim_time_s / result.wall_time_s, 3)
         if result.wall_time_s > 0 else None,
         "sim_time_s": round(result.sim_time_s, 4),

@@ -46,8 +46,14 @@ from perch.sim.scenario import (
     scenario_from_dict,
 )
 
-__all__ = ["FleetMember", "FleetScenario", "PATTERNS_DIR", "fleet_from_dict",
-           "is_fleet_scenario", "load_fleet_scenario"]
+__all__ = [
+    "PATTERNS_DIR",
+    "FleetMember",
+    "FleetScenario",
+    "fleet_from_dict",
+    "is_fleet_scenario",
+    "load_fleet_scenario",
+]
 
 #: Package folder of the shipped patterns (inside ``perch``).
 PATTERNS_DIR = ("data", "patterns")
