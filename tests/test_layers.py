@@ -24,6 +24,8 @@ LAYERS: tuple[str, ...] = (
     "pattern_design",
     # the pipeline's stages
     "vision", "control", "mission",
+    # coordination of several UAVs and robots (plain functions, no adapter)
+    "fleet",
     # adapters to the outside world (real vehicles, real cameras, logs)
     "autopilot", "sources", "logs",
     # the onboard loop shared by real flight and the simulator, the ground station

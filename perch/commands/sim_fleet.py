@@ -5,8 +5,9 @@ world, :mod:`perch.sim.fleet`) and write its outputs.
 (:func:`perch.sim.fleet.fleet_metrics`) and one folder per UAV with that UAV's
 ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and ``figure.png``, as a
 single run writes them. A fleet run writes no camera video and no MCAP flight log (it
-says so unless ``--no-video --no-log``); it runs in perch's own simulator only. Exit status as ``perch
-sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or option.
+says so unless ``--no-video --no-log``); it runs in perch's own simulator only. Exit
+status as ``perch sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or
+option.
 """
 
 from __future__ import annotations

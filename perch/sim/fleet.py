@@ -25,7 +25,6 @@ fleet's ``duration_s``.
 
 from __future__ import annotations
 
-import itertools
 import math
 import time
 from collections.abc import Callable
@@ -36,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.camera import CameraModel
+from perch.fleet import SeparationMonitor, SeparationViolation
 from perch.geometry import invert_transform
 from perch.sim.clock import LockstepClock
 from perch.sim.fleet_scenario import FleetScenario
@@ -47,7 +47,10 @@ from perch.sim.robot import Robot
 from perch.sim.vehicle import BuiltinVehicle
 from perch.vision import EstimatorConfig, PoseEstimator
 
-__all__ = ["FleetResult", "fleet_metrics", "run_fleet"]
+__all__ = ["MIN_SEPARATION_M", "FleetResult", "fleet_metrics", "run_fleet"]
+
+#: The separation the fleet's rule keeps (perch.fleet.separation), m: closer is recorded.
+MIN_SEPARATION_M = 2.0
 
 
 class _FleetRenderer:
@@ -97,6 +100,7 @@ class FleetResult:
     touchdown_t_s: dict[str, float | None]
     min_separation_m: float
     min_separation_t_s: float | None
+    separation_violations: tuple[SeparationViolation, ...]
     sim_time_s: float
     wall_time_s: float
     metrics: dict[str, Any] = field(default_factory=dict)
@@ -171,7 +175,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             raise ValueError(f"{mb.name}: its physics, control or camera rate differs from "
                              f"{members[0].name}'s: a fleet runs one schedule")
     n_end = round(fleet.duration_s * first.physics_hz)
-    min_sep, min_sep_t = math.inf, None
+    monitor = SeparationMonitor(min_separation_m=MIN_SEPARATION_M)
+    open_spans: set[tuple[int, int]] = set()
     bar = tqdm(total=round(fleet.duration_s), unit="sim s", disable=not progress, leave=False,
                desc=fleet.name, dynamic_ncols=True)
     shown = 0
@@ -194,9 +199,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                     if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
                         mb.ended_t_s = t
             if n % control_steps == 0:
-                sep = _min_separation_m(worlds)
-                if sep < min_sep:
-                    min_sep, min_sep_t = sep, times[0]
+                monitor.update(times[0], [w.vehicle.position_w for w in worlds])
+                _say_separation(monitor, open_spans, members)
             if progress and int(times[0]) > shown:
                 bar.update(int(times[0]) - shown)
                 shown = int(times[0])
@@ -215,7 +219,9 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                           mb.name: getattr(mb.loop.pipeline.renderer, "shared_view_frames", 0)
                           for mb in members},
                       touchdown_t_s={mb.name: _touchdown_t_s(mb.loop) for mb in members},
-                      min_separation_m=min_sep, min_separation_t_s=min_sep_t,
+                      min_separation_m=monitor.closest_m,
+                      min_separation_t_s=monitor.closest_t_s,
+                      separation_violations=tuple(monitor.all_violations()),
                       sim_time_s=sim_time, wall_time_s=wall)
     out.metrics.update(fleet_metrics(out))
     return out
@@ -228,11 +234,21 @@ def _touchdown_t_s(loop: SimulationLoop) -> float | None:
     return float(td.t_s) if vehicle.landed and td is not None and loop.timeline.flown else None
 
 
-def _min_separation_m(worlds: list[Any]) -> float:
-    """The smallest distance between two UAVs now (m; inf for one UAV)."""
-    positions = [np.asarray(w.vehicle.position_w, dtype=float) for w in worlds]
-    return min((float(np.linalg.norm(a - b)) for a, b in itertools.combinations(positions, 2)),
-               default=math.inf)
+def _say_separation(monitor: SeparationMonitor, open_spans: set[tuple[int, int]],
+                    members: list[_Member]) -> None:
+    """An event in both UAVs' records when two come closer than the minimum, and when
+    they are apart again."""
+    now = {(v.a, v.b) for v in monitor.all_violations() if v.t_end_s is None}
+    for a, b in sorted(now - open_spans):
+        for me, other in ((a, b), (b, a)):
+            members[me].loop.event("fleet", f"closer than {monitor.min_separation_m:g} m to "
+                                            f"{members[other].name}")
+    for a, b in sorted(open_spans - now):
+        for me, other in ((a, b), (b, a)):
+            members[me].loop.event("fleet", f"{monitor.min_separation_m:g} m from "
+                                            f"{members[other].name} again")
+    open_spans.clear()
+    open_spans.update(now)
 
 
 def fleet_metrics(result: FleetResult) -> dict[str, Any]:
@@ -251,6 +267,7 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
       ``all_landed_on_own_robot``);
     - ``goal_met``: every UAV met its own goal;
     - ``realtime_factor``: simulated over wall seconds for the whole fleet."""
+    names = list(result.results)
     vehicles = []
     touchdowns = []
     landers = 0
@@ -279,6 +296,11 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
                              else round(result.min_separation_m, 4)),
         "min_separation_t_s": (None if result.min_separation_t_s is None
                                else round(result.min_separation_t_s, 4)),
+        "separation_rule_m": MIN_SEPARATION_M,
+        "separation_violations": [
+            {"uavs": [names[v.a], names[v.b]], "t_start_s": round(v.t_start_s, 4),
+             "t_end_s": None if v.t_end_s is None else round(v.t_end_s, 4),
+             "min_m": round(v.min_m, 4)} for v in result.separation_violations],
         "time_to_land_all_s": round(max(touchdowns), 4) if landers and all_own else None,
         "realtime_factor": round(result.sim_time_s / result.wall_time_s, 3)
         if result.wall_time_s > 0 else None,
