@@ -2,8 +2,8 @@ name: fleet-follow
 description: |
   Three UAVs follow three robots driving crossing paths (issue 16): each takes off from its
   robot to its own altitude layer (2.5, 4.5 and 6.5 m: 2 m apart, docs/fleet.md) and follows
-  it from straight above; the robots cross near the origin, each camera sees the others'
-  patterns pass underneath (foreign markers, never used).
+  it from straight above; the robots cross near the origin, under the other UAVs'
+  cameras, and no UAV takes another robot's markers for its own.
 seed: 0
 duration_s: 75
 mission: {marker_max_height_m: 8.0}

@@ -2,9 +2,9 @@ name: fleet-swap
 description: |
   A UAV whose robot stops must not land on another robot passing underneath (issue 16):
   uav-1 follows its robot at 2.5 m; the robot stops after 8 m and uav-1 comes down and lands
-  on it while robot 2, followed by uav-2 in the 4.5 m layer, drives past 0.8 m beside it,
-  through uav-1's view. uav-1's estimator sees robot 2's markers as foreign and lands on
-  its own robot.
+  on it; robot 2, followed by uav-2 in the 4.5 m layer, drives past 0.7 m beside it
+  while uav-1 waits at p_a = 1.5 m to land, through uav-1's view. uav-1 lands on its own
+  robot, never taking robot 2's markers for its own.
 seed: 0
 duration_s: 70
 mission: {marker_max_height_m: 8.0}
@@ -29,8 +29,8 @@ fleet:
   - name: uav-2
     pattern: fleet-2.yaml
     robot:
-      x_m: 0.8
-      y_m: -22.0
+      x_m: 0.7
+      y_m: -18.0
       heading_rad: 1.5707963267948966
       segments: [{type: straight, speed_m_s: 1.0, distance_m: 36.0}]
     control:
