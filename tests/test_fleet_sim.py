@@ -139,3 +139,36 @@ def test_perch_sim_writes_a_fleet_run(tmp_path, capsys):
     for name in ("uav-1", "uav-2"):
         assert (out / name / "log.csv").exists() and (out / name / "metrics.json").exists()
     assert "fleet tiny (seed 0)" in capsys.readouterr().out
+
+
+def test_other_robots_are_the_worlds_robots_now_also_after_start_robot():
+    # A timeline's start_robot replaces its world's robot: the other worlds' surfaces and
+    # cameras must see the new one (a stale robot stays at its start position).
+    from types import SimpleNamespace
+
+    from perch.camera import CameraModel
+    from perch.sim.fleet import _FleetRenderer, _link_robots
+    from perch.sim.poses import T_w_b_from_attitude
+
+    class Robot:
+        heading_rad = 0.0
+
+        def __init__(self, x_m):
+            self.x_m = x_m
+
+        def pattern_origin_w(self):
+            return (self.x_m, 0.0, 0.4)
+
+    worlds = [SimpleNamespace(robot=Robot(0.0), other_robots=()),
+              SimpleNamespace(robot=Robot(30.0), other_robots=())]
+    camera = CameraModel.paper_default()
+    own = SimpleNamespace(camera=camera, render_from_body=lambda *a, **k: None)
+    view = _FleetRenderer(own, [(None, worlds[1])])
+    T_w_b = T_w_b_from_attitude(0.0, 0.0, 0.0, (0.0, 0.0, 2.4))
+    view.render_from_body(T_w_b, np.eye(4))
+    assert view.shared_view_frames == 0  # robot 2 far away
+    worlds[1].robot = Robot(0.7)  # started: a new robot object, now beside robot 1
+    _link_robots(worlds)
+    assert worlds[0].other_robots == (worlds[1].robot,)
+    view.render_from_body(T_w_b, np.eye(4))
+    assert view.shared_view_frames == 1

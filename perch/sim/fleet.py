@@ -43,8 +43,8 @@ from perch.sim.loop import RunSeeds, SimulationLoop, build_world
 from perch.sim.poses import T_w_p_from_robot
 from perch.sim.render import Renderer
 from perch.sim.results import FrameRecord, SimResult
-from perch.sim.robot import Robot
 from perch.sim.vehicle import BuiltinVehicle
+from perch.sim.world import World
 from perch.vision import EstimatorConfig, PoseEstimator
 
 __all__ = ["MIN_SEPARATION_M", "FleetResult", "fleet_metrics", "run_fleet"]
@@ -58,14 +58,15 @@ class _FleetRenderer:
     Counts the frames in which another robot's pattern origin is in the image
     (:attr:`shared_view_frames`)."""
 
-    def __init__(self, own: Renderer, others: list[tuple[Renderer, Robot]]) -> None:
+    def __init__(self, own: Renderer, others: list[tuple[Renderer, World]]) -> None:
         self.own = own
         self.others = others
         self.shared_view_frames = 0
 
     def render_from_body(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                          **kwargs: Any) -> NDArray[np.uint8]:
-        others = [(renderer, T_w_p_from_robot(robot)) for renderer, robot in self.others]
+        # world.robot, read now: the timeline replaces a robot when it starts it.
+        others = [(renderer, T_w_p_from_robot(world.robot)) for renderer, world in self.others]
         camera = self.own.camera
         T_c_w = invert_transform(T_w_b @ camera.T_b_c)
         for _, T_w_q in others:
@@ -134,8 +135,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     wall0 = time.perf_counter()
     worlds = [build_world(m.scenario, _member_seeds(seed, k))
               for k, m in enumerate(fleet.members)]
-    for k, world in enumerate(worlds):
-        world.other_robots = tuple(w.robot for j, w in enumerate(worlds) if j != k)
+    _link_robots(worlds)
     members: list[_Member] = []
     for k, (m, world) in enumerate(zip(fleet.members, worlds, strict=True)):
         member = _Member(m.name, None)  # type: ignore[arg-type]
@@ -160,7 +160,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
         own = renderers[k]
         if own is not None:
             mb.loop.pipeline.renderer = _FleetRenderer(  # type: ignore[assignment]
-                own, [(r, worlds[j].robot) for j, r in enumerate(renderers)
+                own, [(r, worlds[j]) for j, r in enumerate(renderers)
                       if j != k and r is not None])
     setup_s = time.perf_counter() - wall0
     for mb in members:
@@ -184,6 +184,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     try:
         while n < n_end and any(mb.ended_t_s is None for mb in members):
             n += 1
+            _link_robots(worlds)  # a timeline's start_robot replaces its world's robot
             times = []
             for mb in members:
                 mb.loop.n = n
@@ -225,6 +226,12 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                       sim_time_s=sim_time, wall_time_s=wall)
     out.metrics.update(fleet_metrics(out))
     return out
+
+
+def _link_robots(worlds: list[World]) -> None:
+    """Every world's other robots are the other worlds' robots now."""
+    for k, world in enumerate(worlds):
+        world.other_robots = tuple(w.robot for j, w in enumerate(worlds) if j != k)
 
 
 def _touchdown_t_s(loop: SimulationLoop) -> float | None:
