@@ -21,8 +21,11 @@ PERCH = Path(__file__).resolve().parents[1] / "perch"
 LAYERS: tuple[str, ...] = (
     # foundations: plain data and checks, no pipeline stage
     "errors", "checks", "perch", "messages", "configfile", "geometry", "pattern", "camera",
+    "pattern_design",
     # the pipeline's stages
     "vision", "control", "mission",
+    # coordination of several UAVs and robots (plain functions, no adapter)
+    "fleet",
     # adapters to the outside world (real vehicles, real cameras, logs)
     "autopilot", "sources", "logs",
     # the onboard loop shared by real flight and the simulator, the ground station
