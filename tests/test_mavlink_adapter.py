@@ -28,6 +28,7 @@ from perch.autopilot.mavlink import (
     mavutil,
 )
 from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
+from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
 
@@ -87,7 +88,7 @@ def test_flight_arm_takeoff_each_direction_yaw_and_land() -> None:
         ap.arm_and_takeoff(1.5)
         st = ap.status()
         assert st.armed and st.in_air and st.guided
-        assert st.altitude_m is not None and st.altitude_m >= 1.4
+        assert takeoff_reached(st, 1.5)  # the controller's notion (perch.mission.takeoff)
         assert ep.state().position_w[2] == pytest.approx(1.5, abs=0.25)
         assert ep.mode == "GUIDED"
 

@@ -52,6 +52,8 @@ __all__ = [
     "MAV_FRAME_BODY_OFFSET_NED",
     "MAV_FRAME_LOCAL_NED",
     "MAV_FRAME_LOCAL_OFFSET_NED",
+    "TYPE_MASK_POSITION_VELOCITY_YAW",
+    "TYPE_MASK_POSITION_YAW",
     "TYPE_MASK_VELOCITY_YAW_RATE",
     "BodyNedVelocity",
     "attitude_from_mavlink",
@@ -83,6 +85,14 @@ MAV_FRAME_BODY_FRD = 12
 #: own "rotate at a yaw rate with a velocity" example. Never drop the yaw rate (0x0DC7):
 #: ArduCopter then yaws by ``WP_YAW_BEHAVIOR`` (default: face the direction of travel).
 TYPE_MASK_VELOCITY_YAW_RATE = 0x05C7
+#: PX4's position hold in ``MAV_FRAME_LOCAL_NED``: position x, y, z and yaw angle used;
+#: velocity (0x038), acceleration (0x1C0) and yaw rate (0x800) ignored. PX4's
+#: ``handle_message_set_position_target_local_ned`` turns each ignored field into NaN and
+#: flies a position set-point (``offboard_control_mode.position``).
+TYPE_MASK_POSITION_YAW = 0x09F8
+#: PX4's take-off ramp in ``MAV_FRAME_LOCAL_NED``: position, velocity (feed-forward) and
+#: yaw angle used; acceleration (0x1C0) and yaw rate (0x800) ignored.
+TYPE_MASK_POSITION_VELOCITY_YAW = 0x09C0
 
 
 @dataclass(frozen=True)

@@ -97,6 +97,8 @@ from perch.autopilot.frames import (
     MAV_FRAME_BODY_FRD,
     MAV_FRAME_BODY_NED,
     MAV_FRAME_LOCAL_NED,
+    TYPE_MASK_POSITION_VELOCITY_YAW,
+    TYPE_MASK_POSITION_YAW,
     TYPE_MASK_VELOCITY_YAW_RATE,
     attitude_from_mavlink,
     body_ned_velocity_from_setpoint,
@@ -119,6 +121,7 @@ from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncR
 from perch.checks import positive, whole_number
 from perch.geometry import interpolate_attitude
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
+from perch.mission.takeoff import TAKEOFF_TOLERANCE_M, takeoff_reached
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
 # variable when its dialect is loaded; it would switch to 2 itself on the first v2 frame).
@@ -148,6 +151,7 @@ __all__ = [
     "UnsupportedVehicle",
     "landing_target_message",
     "parse_connection",
+    "position_target_message",
     "px4_custom_mode",
     "px4_mode_name",
     "set_mode_params",
@@ -170,6 +174,8 @@ _CLOCK_DRIFT = 1e-4  # s/s the boot-to-local offset may rise (crystal drift, 100
 _REBOOT_JUMP_S = 1.0  # s a boot time must go back by to be a reboot candidate
 _REBOOT_CONFIRM = 3  # reboot candidates in a row (a running new clock) that confirm it
 _TIMESYNC_PERIOD_S = 1.0  # s between TIMESYNC requests (clock="companion" only)
+_PX4_KEEPALIVE_MAX_S = 0.5  # s: PX4 wants OFFBOARD set-points at > 2 Hz
+_PX4_SETPOINT_PERIOD_S = 0.05  # s between set-points of PX4's take-off climb
 
 
 #: Every counter of :meth:`MavlinkAutopilot.counters`: received messages dropped, by why.
@@ -342,8 +348,18 @@ class MavlinkConfig:
     arm_timeout_s : keep retrying to arm (SITL and a real vehicle refuse until GPS and
         EKF are ready) this long, reporting each refusal as progress.
     takeoff_timeout_s : the climb must reach the height within this.
-    px4_keepalive_s : PX4 only: resend a zero set-point after this much silence.
+    takeoff_tolerance_m : the take-off is complete (and :meth:`MavlinkAutopilot.arm_and_takeoff`
+        returns) in the air within this below the height: the controller's own notion
+        (:func:`perch.mission.takeoff.takeoff_reached`, default
+        :data:`~perch.mission.takeoff.TAKEOFF_TOLERANCE_M`).
+    px4_keepalive_s : PX4 only: after this much silence from the flight code the receive
+        thread resends the hold (a position set-point, see :meth:`MavlinkAutopilot.hold`).
+        Below 0.5 s: PX4 needs set-points at more than 2 Hz, and after ``COM_OF_LOSS_T``
+        (default 1 s) without one it leaves OFFBOARD (position mode; with no RC it lands).
     px4_takeoff_speed_m_s : PX4 only: climb rate of the OFFBOARD take-off.
+    px4_mode_timeout_s : PX4 only: how long (s) :meth:`MavlinkAutopilot.set_mode` waits for
+        the HEARTBEAT to show the mode after PX4 accepted it (PX4 acknowledges OFFBOARD
+        ``ACCEPTED`` even when it stays where it is).
     stale_after_s : a status field whose message is older than this (s, this computer's
         clock) is reported as missing (None); see ``docs/mavlink.md``, Freshness. None
         (default): 1.5 s with ``clock="companion"``; with ``clock="vehicle"`` (SITL or a
@@ -368,6 +384,8 @@ class MavlinkConfig:
     takeoff_timeout_s: float = 60.0
     px4_keepalive_s: float = 0.25
     px4_takeoff_speed_m_s: float = 1.0
+    px4_mode_timeout_s: float = 3.0
+    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     stale_after_s: float | None = None
 
     @property
@@ -388,11 +406,17 @@ class MavlinkConfig:
         for name in ("connect_timeout_s", "link_timeout_s", "command_timeout_s",
                      "attitude_rate_hz", "position_rate_hz", "state_rate_hz",
                      "heartbeat_rate_hz", "history_s", "arm_timeout_s", "takeoff_timeout_s",
-                     "px4_keepalive_s", "px4_takeoff_speed_m_s", "stale_after_s"):
+                     "px4_keepalive_s", "px4_takeoff_speed_m_s", "px4_mode_timeout_s",
+                     "takeoff_tolerance_m", "stale_after_s"):
             value = getattr(self, name)
             if name == "stale_after_s" and value is None:
                 continue
             positive(f"MavlinkConfig.{name}", value)
+        if self.px4_keepalive_s >= _PX4_KEEPALIVE_MAX_S:
+            raise ValueError(f"MavlinkConfig.px4_keepalive_s must be below "
+                             f"{_PX4_KEEPALIVE_MAX_S:g} s (PX4 needs OFFBOARD set-points at "
+                             f"more than 2 Hz and fails over after COM_OF_LOSS_T, 1 s), got "
+                             f"{self.px4_keepalive_s!r}")
 
 
 def _stale_limit_s(config: MavlinkConfig) -> float:
@@ -433,6 +457,22 @@ def velocity_target_message(mav: Any, setpoint: VelocitySetpoint, time_boot_ms: 
         time_boot_ms, target_system, target_component, MAV_FRAME_BODY_NED,
         TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s, v.down_m_s,
         0.0, 0.0, 0.0, 0.0, v.yaw_rate_rad_s)
+
+
+def position_target_message(mav: Any, north_m: float, east_m: float, down_m: float,
+                            yaw_ned_rad: float, time_boot_ms: int, target_system: int,
+                            target_component: int, down_speed_m_s: float | None = None) -> Any:
+    """PX4's ``SET_POSITION_TARGET_LOCAL_NED`` holding a point: ``MAV_FRAME_LOCAL_NED``
+    (1), position ``(north, east, down)`` m of the EKF origin and heading ``yaw_ned_rad``
+    (clockwise from north), ``type_mask = 0x09F8`` (position and yaw used). With
+    ``down_speed_m_s`` (the take-off climb: a moving point) the velocity is a feed-forward
+    ``(0, 0, down_speed)`` m/s, ``type_mask = 0x09C0``."""
+    mask = TYPE_MASK_POSITION_YAW if down_speed_m_s is None else TYPE_MASK_POSITION_VELOCITY_YAW
+    vd = 0.0 if down_speed_m_s is None else float(down_speed_m_s)
+    return mav.set_position_target_local_ned_encode(
+        time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, mask,
+        float(north_m), float(east_m), float(down_m), 0.0, 0.0, vd, 0.0, 0.0, 0.0,
+        float(yaw_ned_rad), 0.0)
 
 
 def landing_target_message(mav: Any, kind: AutopilotKind, estimate: PoseEstimate,
@@ -609,7 +649,11 @@ class MavlinkAutopilot:
         self._in_control = False
         self._overridden = False
         self._px4_stream = False
+        #: PX4: the point held (north, east, down m; yaw NED rad) while perch wants the
+        #: vehicle still; None while it flies velocity set-points.
+        self._px4_hold: tuple[float, float, float, float] | None = None
         self._last_sp_local = -math.inf
+        self._last_sp_clock = -math.inf  # the same, on the adapter's clock
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
         self.setpoints_sent = 0
         self.setpoints_dropped = 0
@@ -732,8 +776,17 @@ class MavlinkAutopilot:
                 next_timesync = max(next_timesync + _TIMESYNC_PERIOD_S, now)
                 self._send_timesync()
             self._check_link(now)
-            if (self._px4_stream and now - self._last_sp_local > self.config.px4_keepalive_s):
-                self._send_setpoint(VelocitySetpoint.zero(self.time_s()))
+            if self._px4_stream and self._px4_silent(now):
+                self._px4_send_hold()  # silent flight code: hold where it is, not drift
+
+    def _px4_silent(self, now: float) -> bool:
+        """No set-point for ``px4_keepalive_s`` on this computer's clock, or on the
+        vehicle's (``clock="vehicle"``: SITL with ``--speedup 5`` passes PX4's 1 s
+        ``COM_OF_LOSS_T`` in 0.2 s of ours)."""
+        keep = self.config.px4_keepalive_s
+        return (now - self._last_sp_local > keep
+                or (self.config.clock == "vehicle"
+                    and self.time_s() - self._last_sp_clock > keep))
 
     def _send(self, fn: Callable[..., None], *args: Any) -> None:
         with self._send_lock:
@@ -1191,9 +1244,36 @@ class MavlinkAutopilot:
 
     def set_mode(self, name: str) -> None:
         """Switch the flight mode by name (ArduCopter: ``GUIDED``, ``LOITER``, ``LAND``, ...;
-        PX4: ``OFFBOARD``, ``LOITER``, ``LAND``, ``POSCTL``, ...); waits for the ACK."""
+        PX4: ``OFFBOARD``, ``LOITER``, ``LAND``, ``POSCTL``, ...); waits for the ACK.
+
+        PX4 also: returns only once the HEARTBEAT's ``custom_mode`` shows the mode (PX4
+        acknowledges OFFBOARD ``ACCEPTED`` and stays where it is when no set-point stream
+        runs); :class:`AutopilotError` naming both modes after ``px4_mode_timeout_s``."""
         kind = self.kind if self.kind is not None else AutopilotKind.ARDUPILOT
-        self._command(mavlink.MAV_CMD_DO_SET_MODE, *set_mode_params(kind, name))
+        params = set_mode_params(kind, name)
+        self._command(mavlink.MAV_CMD_DO_SET_MODE, *params)
+        if kind is AutopilotKind.PX4:
+            self._px4_wait_mode(name.upper(), px4_custom_mode(int(params[1]), int(params[2])))
+
+    def _px4_wait_mode(self, name: str, custom_mode: int) -> None:
+        """Wait for PX4's HEARTBEAT to show ``custom_mode`` (main and sub mode)."""
+        timeout = self.config.px4_mode_timeout_s
+        deadline = time.monotonic() + timeout
+        while True:
+            with self._lock:
+                now_mode, now_name = self._custom_mode, self._mode_name
+            if now_mode is not None and now_mode & 0xFFFF0000 == custom_mode:
+                return
+            self._raise_if_link_lost(f"switch to {name}")
+            if time.monotonic() > deadline:
+                why = (" (OFFBOARD needs a stream of set-points first)"
+                       if name == "OFFBOARD" else "")
+                error = AutopilotError(f"PX4 accepted {name} but its HEARTBEAT still shows "
+                                       f"{now_name} after {timeout:g} s: the mode did not "
+                                       f"change{why}")
+                self._event(EventKind.COMMAND_REFUSED, str(error))
+                raise error
+            time.sleep(0.01)
 
     def _wait(self, what: str, condition: Callable[[], bool], timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
@@ -1210,7 +1290,9 @@ class MavlinkAutopilot:
         with self._lock:
             self._want_control = True
         if self.kind is AutopilotKind.PX4:
-            self._px4_stream = True
+            with self._lock:
+                self._px4_hold = None  # latched anew where the vehicle is now
+                self._px4_stream = True
             time.sleep(1.1)  # PX4: more than a second of set-points before OFFBOARD
         try:
             self.set_mode(guided)
@@ -1248,45 +1330,98 @@ class MavlinkAutopilot:
         with self._lock:
             if self._local_ned is not None:
                 self._home_down_m = self._local_ned[2]
-        target = float(height_m) - max(0.1, 0.05 * float(height_m))
+        height = float(height_m)
 
         def reached() -> bool:
-            alt = self.status().altitude_m
             if self.overridden:
                 raise AutopilotError("take-off interrupted: the pilot took over")
-            return alt is not None and alt >= target
+            return takeoff_reached(self.status(), height, self.config.takeoff_tolerance_m)
 
         if self.kind is AutopilotKind.PX4:
-            with self._lock:
-                self._px4_stream = True
-            self._arm()
-            self.take_control()
-            climb = VelocitySetpoint(t_s=0.0, vx_m_s=0.0, vy_m_s=0.0,
-                                     vz_m_s=self.config.px4_takeoff_speed_m_s, wz_rad_s=0.0)
-            deadline = time.monotonic() + self.config.takeoff_timeout_s
-            while not reached():
-                if time.monotonic() > deadline:
-                    raise AutopilotError(f"take-off: not at {height_m:g} m within "
-                                         f"{self.config.takeoff_timeout_s:g} s")
-                self.send_velocity(climb)
-                time.sleep(0.05)
-            self.hold()
+            self._px4_takeoff(height, reached)
             return
         self.take_control()
         self._arm()
         self._command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, 0, 0, float(height_m))
         self._wait(f"take-off to {height_m:g} m", reached, self.config.takeoff_timeout_s)
 
-    def _send_setpoint(self, setpoint: VelocitySetpoint) -> None:
-        boot_ms = int((time.monotonic() - self._t_start) * 1000.0) & 0xFFFFFFFF
-        msg = velocity_target_message(self._conn.mav, setpoint, boot_ms, self._target_system,
-                                      self._target_component)
+    def _px4_takeoff(self, height_m: float, reached: Callable[[], bool]) -> None:
+        """PX4: arm, OFFBOARD, then climb on a point moving up at ``px4_takeoff_speed_m_s``
+        (position + velocity feed-forward, so PX4's position control, not a drifting
+        velocity loop, flies it) until :func:`~perch.mission.takeoff.takeoff_reached`;
+        then hold the take-off height over the take-off point (:meth:`hold`)."""
+        with self._lock:
+            self._px4_hold = None
+            self._px4_stream = True
+        self._arm()
+        self.take_control()
+        with self._lock:
+            start = self._local_ned
+            yaw = self._yaw_ned
+        if start is None or yaw is None or self._home_down_m is None:
+            raise AutopilotError("take-off: PX4 sent no LOCAL_POSITION_NED and ATTITUDE yet")
+        north, east, down0 = start[0], start[1], start[2]
+        goal = self._home_down_m - height_m
+        speed = self.config.px4_takeoff_speed_m_s
+        t0 = self.time_s()  # the ramp runs on the adapter's clock (SITL's with --speedup)
+        deadline = time.monotonic() + self.config.takeoff_timeout_s
+        while not reached():
+            if time.monotonic() > deadline:
+                raise AutopilotError(f"take-off: not at {height_m:g} m within "
+                                     f"{self.config.takeoff_timeout_s:g} s")
+            down = max(down0 - speed * (self.time_s() - t0), goal)
+            with self._lock:
+                if not self._in_control:
+                    raise AutopilotError("take-off interrupted: perch no longer commands "
+                                         f"the vehicle ({self._mode_name})")
+                self._px4_hold = (north, east, goal, yaw)
+            self._send_position(north, east, down, yaw, -speed if down > goal else 0.0)
+            time.sleep(_PX4_SETPOINT_PERIOD_S)
+        self._px4_send_hold()
+
+    def _boot_ms_now(self) -> int:
+        return int((time.monotonic() - self._t_start) * 1000.0) & 0xFFFFFFFF
+
+    def _send_position(self, north_m: float, east_m: float, down_m: float, yaw_ned_rad: float,
+                       down_speed_m_s: float | None = None) -> None:
+        msg = position_target_message(self._conn.mav, north_m, east_m, down_m, yaw_ned_rad,
+                                      self._boot_ms_now(), self._target_system,
+                                      self._target_component, down_speed_m_s)
         self._send(self._conn.mav.send, msg)
         self._last_sp_local = time.monotonic()
+        self._last_sp_clock = self.time_s()
+
+    def _px4_send_hold(self) -> bool:
+        """PX4: send the position hold (latched at the vehicle's position and heading
+        the first time after velocity set-points); a zero velocity without a position
+        yet. True if a position was sent."""
+        with self._lock:
+            if self._px4_hold is None and self._local_ned is not None \
+                    and self._yaw_ned is not None:
+                n, e, d = self._local_ned[:3]
+                self._px4_hold = (n, e, d, self._yaw_ned)
+            hold = self._px4_hold
+        if hold is None:
+            self._send_setpoint(VelocitySetpoint.zero(self.time_s()))
+            return False
+        self._send_position(*hold)
+        return True
+
+    def _send_setpoint(self, setpoint: VelocitySetpoint) -> None:
+        msg = velocity_target_message(self._conn.mav, setpoint, self._boot_ms_now(),
+                                      self._target_system, self._target_component)
+        self._send(self._conn.mav.send, msg)
+        self._last_sp_local = time.monotonic()
+        self._last_sp_clock = self.time_s()
 
     def send_velocity(self, setpoint: VelocitySetpoint) -> None:
         """Send a velocity + yaw-rate set-point in ``s`` (FLU) as
         ``SET_POSITION_TARGET_LOCAL_NED`` (``BODY_NED``, type_mask 0x05C7).
+
+        PX4: a zero set-point (all four speeds exactly 0: the controller's hold, its
+        teleop dead-man, a lost target) is :meth:`hold`, a position hold, because PX4's
+        velocity control does not hold a position (on SIH a zero-velocity stream
+        wandered 2.6 m in height and 6 m sideways in a minute).
 
         Does nothing (counted in ``setpoints_dropped``) while perch does not hold the
         vehicle: before :meth:`take_control`, after :meth:`land`, after a pilot override.
@@ -1297,11 +1432,23 @@ class MavlinkAutopilot:
         if not self._in_control:
             self.setpoints_dropped += 1
             return
+        if self.kind is AutopilotKind.PX4:
+            if (setpoint.vx_m_s, setpoint.vy_m_s, setpoint.vz_m_s, setpoint.wz_rad_s) == \
+                    (0.0, 0.0, 0.0, 0.0):
+                self._px4_send_hold()
+                self.setpoints_sent += 1
+                return
+            with self._lock:
+                self._px4_hold = None
         self._send_setpoint(setpoint)
         self.setpoints_sent += 1
 
     def hold(self) -> None:
-        """Stop and hold: a zero set-point (PX4: streamed until told otherwise)."""
+        """Stop and hold where the vehicle is. ArduPilot: a zero velocity set-point in
+        GUIDED (ArduCopter holds position on it). PX4: an OFFBOARD position set-point
+        (``MAV_FRAME_LOCAL_NED``, :func:`position_target_message`) at the position and
+        heading when the hold began, resent by the receive thread while the flight code
+        is silent (``px4_keepalive_s``), until a non-zero velocity set-point."""
         self.send_velocity(VelocitySetpoint.zero(self.time_s()))
 
     def land(self) -> None:
@@ -1311,6 +1458,7 @@ class MavlinkAutopilot:
             was = (self._want_control, self._in_control)
             self._want_control = self._in_control = False
             self._px4_stream = False
+            self._px4_hold = None
         try:
             self.set_mode("LAND")
         except BaseException:

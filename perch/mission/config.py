@@ -27,6 +27,7 @@ from typing import Any
 from perch.checks import finite_number, whole_number
 from perch.configfile import load_config
 from perch.errors import ConfigError
+from perch.mission.takeoff import TAKEOFF_TOLERANCE_M
 
 __all__ = [
     "Failsafe",
@@ -179,7 +180,7 @@ class MissionConfig:
     teleop_max_vz_m_s: float = 1.0
     teleop_max_wz_rad_s: float = 1.0
     teleop_deadman_s: float = 0.5
-    takeoff_tolerance_m: float = 0.15
+    takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     takeoff_timeout_s: float = 30.0
     estimate_max_age_s: float = 0.5
     marker_min_height_m: float = 0.35

@@ -157,6 +157,7 @@ from perch.mission.states import (
     Fly,
     State,
 )
+from perch.mission.takeoff import takeoff_reached
 from perch.mission.target_loss import RobotMotionFit, TargetLossPolicy
 from perch.mission.types import Action, ControllerOutput
 
@@ -791,9 +792,7 @@ class HighLevelController:
             self._takeoff_sent = True
             return Action.TAKEOFF, None
         cfg = self._cfg
-        alt = vehicle.altitude_m
-        reached = alt is not None and vehicle.in_air and \
-            alt >= self._takeoff_height - cfg.takeoff_tolerance_m
+        reached = takeoff_reached(vehicle, self._takeoff_height, cfg.takeoff_tolerance_m)
         takeoff_s = t_s - self._takeoff_t0
         timed_out = takeoff_s > cfg.takeoff_timeout_s
         if reached or (timed_out and vehicle.in_air):

@@ -58,6 +58,29 @@ simulated multirotor cannot abort a landing: refused ``FAILED``); ArduCopter's
 auto-disarm of an armed vehicle that never takes off; position and acceleration
 targets.
 
+PX4 (``EndpointConfig(autopilot="px4")``): what PX4 SIH showed that matters to perch
+(``docs/mavlink.md``, "PX4"; PX4's ``mavlink_receiver.cpp`` and ``commander``):
+
+- ``HEARTBEAT`` with ``MAV_AUTOPILOT_PX4`` and PX4's ``custom_mode`` (main mode in bits
+  16-23, sub mode in 24-31: ``OFFBOARD`` 393216, ``AUTO.LAND`` 100925440,
+  ``AUTO.LOITER`` 50593792, the boot mode); ``DO_SET_MODE`` with main/sub mode in
+  param2/param3.
+- OFFBOARD is acknowledged ``ACCEPTED`` even without a set-point stream, but the mode
+  changes only if a set-point arrived within ``px4_offboard_loss_s`` (the heartbeat
+  tells); in OFFBOARD, in the air, ``px4_offboard_loss_s`` (``COM_OF_LOSS_T``, 1 s)
+  without one is the offboard-loss failsafe: with no RC, PX4 descends and lands
+  (played as ``AUTO.LAND``).
+- Set-points are taken in any mode (they keep the offboard signal alive) and flown only
+  in OFFBOARD, with no ``GUID_TIMEOUT``: ``BODY_NED`` velocities rotated by the heading
+  (as ArduCopter), ``LOCAL_NED`` positions (a point held by position control, with an
+  optional velocity feed-forward) or velocities; any other frame is refused with a
+  STATUSTEXT and ignored. An armed vehicle on the ground climbs when a set-point asks
+  it to (perch's OFFBOARD take-off; PX4 has no take-off command in OFFBOARD).
+- Velocity control does not hold a position: a velocity set-point is flown with the
+  estimate's drift ``px4_velocity_drift_ned_m_s`` added (SIH: a zero-velocity stream
+  wandered metres in a minute), a position set-point holds the point.
+- ``LOITER`` (AUTO.LOITER) holds where it is.
+
 Driving: :meth:`MavlinkSimEndpoint.step` / :meth:`~MavlinkSimEndpoint.advance` in
 lockstep (the caller owns the clock), or :meth:`~MavlinkSimEndpoint.start` for a
 background thread in real time (optionally sped up). Vehicle time is the
@@ -88,7 +111,12 @@ from perch.autopilot.frames import (
     yaw_ned_from_enu,
     yaw_rate_ned_from_flu,
 )
-from perch.autopilot.mavlink import ARDUCOPTER_MODES, parse_connection
+from perch.autopilot.mavlink import (
+    ARDUCOPTER_MODES,
+    parse_connection,
+    px4_custom_mode,
+    px4_mode_name,
+)
 from perch.geometry import rotate_planar_inverse, wrap_angle
 from perch.messages import VelocitySetpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
@@ -103,6 +131,15 @@ mavlink: Any = mavutil.mavlink
 _HOLD_MODES = frozenset({"LOITER", "BRAKE", "POSHOLD", "ALT_HOLD", "STABILIZE"})
 #: Modes ArduCopter lets you arm in (``Mode::allows_arming``), among the simulated ones.
 _ARMABLE = frozenset({"GUIDED", "LOITER", "POSHOLD", "ALT_HOLD", "STABILIZE"})
+#: PX4 modes simulated (``mavutil.px4_map`` names) and those it arms in.
+_PX4_MODES = frozenset({"OFFBOARD", "LOITER", "LAND", "POSCTL"})
+_PX4_ARMABLE = frozenset({"OFFBOARD", "LOITER", "POSCTL"})
+#: PX4's boot mode on SIH without RC (AUTO.LOITER, "Hold").
+_PX4_BOOT_MODE = "LOITER"
+#: Position control of a PX4 position set-point: gain (1/s) and speed limits (m/s).
+_PX4_POSITION_GAIN_1_S = 1.0
+_PX4_MAX_XY_M_S = 2.0
+_PX4_MAX_Z_M_S = 1.0
 #: Messages the endpoint can stream.
 _STREAMABLE = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: "HEARTBEAT",
@@ -146,6 +183,12 @@ class EndpointConfig:
     answer_timesync : answer ``TIMESYNC`` requests as ArduPilot does
         (``GCS_MAVLINK::handle_timesync``: ``tc1`` = boot time in ns when the request
         arrived, ``ts1`` echoed); False = never answer (an autopilot without TIMESYNC).
+    autopilot : ``"ardupilot"`` (ArduCopter, the default) or ``"px4"`` (PX4's
+        OFFBOARD behaviour, see the module docstring).
+    px4_offboard_loss_s : PX4's ``COM_OF_LOSS_T`` (s, vehicle time): OFFBOARD needs a
+        set-point this recent to engage, and fails over without one in the air.
+    px4_velocity_drift_ned_m_s : PX4: the velocity (north, east, down; m/s) a velocity
+        set-point is flown off by (the estimate's drift; position set-points have none).
     """
 
     system_id: int = 1
@@ -158,8 +201,21 @@ class EndpointConfig:
     heartbeat_rate_hz: float = 1.0
     mav_type: int = 2  # MAV_TYPE_QUADROTOR
     answer_timesync: bool = True
+    autopilot: str = "ardupilot"
+    px4_offboard_loss_s: float = 1.0
+    px4_velocity_drift_ned_m_s: tuple[float, float, float] = (0.1, 0.05, -0.04)
 
     def __post_init__(self) -> None:
+        if self.autopilot not in ("ardupilot", "px4"):
+            raise ValueError(f"EndpointConfig.autopilot must be 'ardupilot' or 'px4', "
+                             f"got {self.autopilot!r}")
+        if not (math.isfinite(self.px4_offboard_loss_s) and self.px4_offboard_loss_s > 0):
+            raise ValueError(f"EndpointConfig.px4_offboard_loss_s must be > 0, "
+                             f"got {self.px4_offboard_loss_s!r}")
+        drift = self.px4_velocity_drift_ned_m_s
+        if len(drift) != 3 or not all(math.isfinite(c) for c in drift):
+            raise ValueError(f"EndpointConfig.px4_velocity_drift_ned_m_s must be 3 finite "
+                             f"numbers (north, east, down m/s), got {drift!r}")
         for name in ("prearm_ready_after_s", "position_ready_after_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -214,7 +270,19 @@ class MavlinkSimEndpoint:
         self._origin_w = (x0, y0, z0)
         self._guid_timeout_s = (self.config.guid_timeout_s if self.config.guid_timeout_s
                                 is not None else v.config.guided_timeout_s)
-        self._mode = "GUIDED" if v.mode is FlightMode.GUIDED else "STABILIZE"
+        self._px4 = self.config.autopilot == "px4"
+        #: The mode in which perch's set-points are flown (ArduCopter GUIDED, PX4 OFFBOARD).
+        self._guided = "OFFBOARD" if self._px4 else "GUIDED"
+        if self._px4:
+            self._guid_timeout_s = math.inf  # PX4 flies the last set-point until failsafe
+        self._mode = self._guided if v.mode is FlightMode.GUIDED else (
+            _PX4_BOOT_MODE if self._px4 else "STABILIZE")
+        # PX4: the newest set-point's time (vehicle s since boot), the point held by
+        # position control (north, east, down m of the origin; yaw NED or None; down
+        # speed feed-forward m/s) and whether the velocity target carries the drift.
+        self._px4_sp_t_s = -math.inf
+        self._px4_point: tuple[float, float, float, float | None, float] | None = None
+        self._px4_drift = False
         self._armed = not v.landed
         self._was_airborne = not v.landed
         # Velocity target (NED, m/s) and yaw handling, ArduCopter guided velocity control.
@@ -445,7 +513,9 @@ class MavlinkSimEndpoint:
             if not (msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, mavlink.MAV_RESULT_DENIED)
                 return
-            name = ARDUCOPTER_MODES.get(int(msg.custom_mode), f"MODE{int(msg.custom_mode)}")
+            custom = int(msg.custom_mode)
+            name = (px4_mode_name(custom) if self._px4 else
+                    ARDUCOPTER_MODES.get(custom, f"MODE{custom}"))
             self._ack(mavlink.MAVLINK_MSG_ID_SET_MODE, self._set_mode(name))
         elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._position_target(msg)
@@ -476,11 +546,12 @@ class MavlinkSimEndpoint:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                      "PreArm: EKF/GPS not ready (simulated)")
                     return mavlink.MAV_RESULT_FAILED
-                if self._mode == "GUIDED" and self.t_s < self.config.position_ready_after_s:
+                if self._mode == self._guided and \
+                        self.t_s < self.config.position_ready_after_s:
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
                                      "PreArm: Need Position Estimate")
                     return mavlink.MAV_RESULT_FAILED
-                if self._mode not in _ARMABLE:
+                if self._mode not in (_PX4_ARMABLE if self._px4 else _ARMABLE):
                     self._statustext(mavlink.MAV_SEVERITY_CRITICAL, "Arm: Mode not armable")
                     return mavlink.MAV_RESULT_FAILED
                 self._armed = True
@@ -501,6 +572,9 @@ class MavlinkSimEndpoint:
         if cmd == mavlink.MAV_CMD_DO_SET_MODE:
             if not (int(msg.param1) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED):
                 return mavlink.MAV_RESULT_DENIED
+            if self._px4:  # param2 = main mode, param3 = sub mode
+                custom = px4_custom_mode(int(msg.param2), int(msg.param3))
+                return self._set_mode(px4_mode_name(custom))
             custom = int(msg.param2)
             return self._set_mode(ARDUCOPTER_MODES.get(custom, f"MODE{custom}"))
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -524,6 +598,8 @@ class MavlinkSimEndpoint:
         return mavlink.MAV_RESULT_UNSUPPORTED
 
     def _set_mode(self, name: str) -> int:
+        if self._px4:
+            return self._set_mode_px4(name)
         v = self.vehicle
         if name == "GUIDED":
             if v.mode is FlightMode.LAND:
@@ -548,6 +624,33 @@ class MavlinkSimEndpoint:
         self._statustext(mavlink.MAV_SEVERITY_WARNING, f"perch sim: {name} not simulated")
         return mavlink.MAV_RESULT_UNSUPPORTED
 
+    def _set_mode_px4(self, name: str) -> int:
+        """PX4's answer to a mode request (see the module docstring)."""
+        v = self.vehicle
+        if name not in _PX4_MODES:
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"perch sim: {name} not simulated")
+            return mavlink.MAV_RESULT_UNSUPPORTED
+        if name == "OFFBOARD":
+            if self.t_s - self._px4_sp_t_s > self.config.px4_offboard_loss_s:
+                return mavlink.MAV_RESULT_ACCEPTED  # PX4: accepted, and nothing changes
+            if self._mode != "OFFBOARD":
+                self._mode = "OFFBOARD"
+                self._px4_point = None
+                self._hold()
+            return mavlink.MAV_RESULT_ACCEPTED
+        if name == "LAND":
+            self._mode = "LAND"
+            self._target_active = False
+            if not v.landed:
+                v.land()
+            return mavlink.MAV_RESULT_ACCEPTED
+        if v.mode is FlightMode.LAND:
+            return mavlink.MAV_RESULT_FAILED
+        self._mode = name
+        self._px4_point = None
+        self._hold()
+        return mavlink.MAV_RESULT_ACCEPTED
+
     def _hold(self) -> None:
         """Stop and hold where it is (zero velocity, keep heading), if flying."""
         self._target_ned = (0.0, 0.0, 0.0)
@@ -555,8 +658,89 @@ class MavlinkSimEndpoint:
         self._yaw_rate_ned = 0.0
         self._target_t_s = self.vehicle.t_s
         self._target_active = self.vehicle.mode is FlightMode.GUIDED
+        self._px4_drift = False
+
+    def _position_target_px4(self, msg: Any) -> None:
+        """PX4's ``handle_message_set_position_target_local_ned``: any mode keeps the
+        offboard signal; OFFBOARD flies it."""
+        frame = int(msg.coordinate_frame)
+        mask = int(msg.type_mask)
+        if frame not in (MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED):
+            self._say_once(f"SET_POSITION_TARGET_LOCAL_NED coordinate frame {frame} "
+                           f"unsupported")
+            return
+        pos = (float(msg.x), float(msg.y), float(msg.z))
+        vel = (float(msg.vx), float(msg.vy), float(msg.vz))
+        use_pos = frame == MAV_FRAME_LOCAL_NED and mask & _MASK_POS != _MASK_POS
+        use_vel = mask & _MASK_VEL != _MASK_VEL
+        if not (use_pos or use_vel) or not all(
+                math.isfinite(c) and abs(c) <= 1e6 for c in (*pos, *vel)):
+            self._say_once("SET_POSITION_TARGET_LOCAL_NED invalid")
+            return
+        self._px4_sp_t_s = self.t_s
+        if self._mode != "OFFBOARD":
+            return
+        v = self.vehicle
+        yaw_ned = yaw_ned_from_enu(v.yaw_rad)
+        if frame == MAV_FRAME_BODY_NED:
+            vel = ned_velocity_from_body_ned(BodyNedVelocity(*vel, 0.0), yaw_ned)
+        yaw_goal = None if mask & _MASK_YAW else float(msg.yaw)
+        if use_pos:
+            self._px4_point = (*pos, yaw_goal, vel[2] if use_vel else 0.0)
+            self._target_ned = (0.0, 0.0, vel[2] if use_vel else 0.0)
+        else:
+            self._px4_point = None
+            self._target_ned = vel
+        if yaw_goal is not None:
+            self._yaw_kind = "angle"
+            self._yaw_goal_ned = yaw_goal
+        elif not mask & _MASK_YAW_RATE:
+            self._yaw_kind = "rate"
+            self._yaw_rate_ned = float(msg.yaw_rate)
+        else:
+            self._yaw_kind = "hold"
+        self._px4_drift = not use_pos
+        self._target_t_s = v.t_s
+        self._target_active = True
+        wants_up = (pos[2] < self._origin_down_now() - 0.05) if use_pos else vel[2] < 0.0
+        if self._armed and v.landed and wants_up:
+            v.takeoff(0.01)  # leaves the ground; the next step flies the set-point
+            self._was_airborne = True
+        self.accepted_targets.append((self.t_s, frame, mask, self._target_ned))
+
+    def _origin_down_now(self) -> float:
+        """The vehicle's local down (m of the origin) now."""
+        return -(self.vehicle.position_w[2] - self._origin_w[2])
+
+    def _px4_point_velocity_ned(self) -> tuple[float, float, float]:
+        """Position control of the held point: NED velocity (m/s), gain and limits."""
+        assert self._px4_point is not None
+        n_t, e_t, d_t, _, vd_ff = self._px4_point
+        x, y, z = self.vehicle.position_w
+        ox, oy, oz = self._origin_w
+        n, e, d = ned_from_enu(x - ox, y - oy, z - oz)
+        k = _PX4_POSITION_GAIN_1_S
+        vn, ve = k * (n_t - n), k * (e_t - e)
+        scale = min(1.0, _PX4_MAX_XY_M_S / max(math.hypot(vn, ve), 1e-9))
+        vd = max(-_PX4_MAX_Z_M_S, min(_PX4_MAX_Z_M_S, vd_ff + k * (d_t - d)))
+        return (vn * scale, ve * scale, vd)
+
+    def _px4_failsafe(self) -> None:
+        """OFFBOARD in the air without a set-point for ``px4_offboard_loss_s``."""
+        v = self.vehicle
+        if (self._mode != "OFFBOARD" or v.landed
+                or self.t_s - self._px4_sp_t_s <= self.config.px4_offboard_loss_s):
+            return
+        self._statustext(mavlink.MAV_SEVERITY_CRITICAL,
+                         "Failsafe: offboard control lost, no RC: landing")
+        self._mode = "LAND"
+        self._target_active = False
+        v.land()
 
     def _position_target(self, msg: Any) -> None:
+        if self._px4:
+            self._position_target_px4(msg)
+            return
         if self._mode != "GUIDED":
             return  # ArduCopter: "exit if vehicle is not in Guided mode"
         frame = int(msg.coordinate_frame)
@@ -603,6 +787,8 @@ class MavlinkSimEndpoint:
 
     def _step_once(self) -> None:
         v = self.vehicle
+        if self._px4:
+            self._px4_failsafe()
         if self._target_active and v.mode in (FlightMode.GUIDED, FlightMode.TAKEOFF):
             self._feed()  # a velocity target during a take-off ends it, as in ArduCopter
         if self._world is not None:
@@ -630,9 +816,15 @@ class MavlinkSimEndpoint:
         if v.t_s - self._target_t_s > self._guid_timeout_s:
             vn = ve = vd = 0.0
             wz = 0.0
+        elif self._px4 and self._px4_point is not None:
+            vn, ve, vd = self._px4_point_velocity_ned()
+            wz = self._yaw_rate_enu(vn, ve, yaw_enu)
         else:
             vn, ve, vd = self._target_ned
             wz = self._yaw_rate_enu(vn, ve, yaw_enu)
+            if self._px4 and self._px4_drift:
+                dn, de, dd = self.config.px4_velocity_drift_ned_m_s
+                vn, ve, vd = vn + dn, ve + de, vd + dd
         # NED -> w (ENU) -> s (heading only); the multirotor rotates s back by the same yaw.
         vx_s, vy_s = rotate_planar_inverse(ve, vn, yaw_enu)
         v.command_velocity(VelocitySetpoint(t_s=v.t_s, vx_m_s=vx_s, vy_m_s=vy_s,
@@ -659,7 +851,15 @@ class MavlinkSimEndpoint:
     def _emit(self, msg_id: int) -> None:
         v = self.vehicle
         mav = self._conn.mav
-        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+        if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self._px4:
+            _, main, sub = mavutil.px4_map[self._mode]
+            base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            if self._armed:
+                base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            status = mavlink.MAV_STATE_STANDBY if v.landed else mavlink.MAV_STATE_ACTIVE
+            self._send(mav.heartbeat_send, self.config.mav_type, mavlink.MAV_AUTOPILOT_PX4,
+                       base, px4_custom_mode(main, sub), status)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             custom = next(k for k, n in ARDUCOPTER_MODES.items() if n == self._mode)
             base = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
                     | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED

@@ -1,0 +1,138 @@
+"""What PX4 SIH showed (issue 17), played by perch's endpoint (``EndpointConfig(autopilot=
+"px4")``) so the fast tests cover the PX4 adapter without PX4 (tests/test_px4.py flies
+PX4 itself): a mode change is confirmed by the HEARTBEAT, not the ACK; the take-off ends
+where the controller says it does; a hold holds a position (PX4's velocity control
+drifts); the keep-alive beats PX4's offboard-loss failsafe, and silence triggers it.
+
+The endpoint runs in real time sped up; every wait has a timeout.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from typing import Any
+
+import numpy as np
+import pytest
+
+from perch.autopilot.base import AutopilotError
+from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
+from perch.messages import VelocitySetpoint
+from perch.mission.takeoff import takeoff_reached
+from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
+from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
+
+mavlink: Any = mavutil.mavlink
+SPEEDUP = 10.0
+PX4 = EndpointConfig(autopilot="px4", heartbeat_rate_hz=4.0)
+FAST = MavlinkConfig(clock="vehicle", connect_timeout_s=5.0, link_timeout_s=2.0,
+                     command_timeout_s=0.5, arm_timeout_s=5.0, takeoff_timeout_s=20.0,
+                     px4_takeoff_speed_m_s=2.0, px4_mode_timeout_s=1.0, position_rate_hz=20.0,
+                     state_rate_hz=10.0)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+@contextmanager
+def linked(endpoint_config: EndpointConfig = PX4, config: MavlinkConfig = FAST,
+           ) -> Iterator[tuple[MavlinkSimEndpoint, MavlinkAutopilot]]:
+    v = Multirotor(MultirotorConfig.default(), np.random.default_rng(0),
+                   position_w=(0.0, 0.0, 0.0), yaw_rad=0.6, airborne=False)
+    with MavlinkSimEndpoint(v, "udpin:127.0.0.1:0", endpoint_config) as ep:
+        ep.start(SPEEDUP)
+        with MavlinkAutopilot(ep.connect_url, config) as ap:
+            assert wait_for(lambda: ap.local_pose() is not None)
+            yield ep, ap
+
+
+def vehicle_s(ep: MavlinkSimEndpoint, duration_s: float) -> None:
+    """Wait until ``duration_s`` of vehicle time has passed."""
+    end = ep.t_s + duration_s
+    assert wait_for(lambda: ep.t_s >= end, duration_s / SPEEDUP * 4 + 2.0)
+
+
+def test_px4_offboard_accepted_without_a_stream_is_not_a_mode_change() -> None:
+    # PX4 ACKs OFFBOARD ACCEPTED with no set-point stream and stays in its mode: the
+    # HEARTBEAT says so, and perch says it instead of believing the ACK.
+    with linked() as (ep, ap):
+        assert ap.mode == "LOITER"
+        with pytest.raises(AutopilotError, match=r"PX4 accepted OFFBOARD but its HEARTBEAT "
+                                                 r"still shows LOITER"):
+            ap.set_mode("OFFBOARD")
+        assert ep.mode == "LOITER"
+        ap.set_mode("LAND")  # a mode PX4 does enter: returns once the HEARTBEAT shows it
+        assert ap.mode == "LAND" and ep.mode == "LAND"
+
+
+@pytest.mark.parametrize("autopilot", ["ardupilot", "px4"])
+def test_takeoff_returns_when_the_controller_calls_it_complete(autopilot: str) -> None:
+    # One notion of "take-off complete" (perch.mission.takeoff): the adapter returns
+    # exactly when the controller's test passes, on both autopilots (the adapter once
+    # stopped at 5 % below the height, the controller at 0.15 m: at 6 m, 0.15 m apart).
+    config = EndpointConfig(autopilot=autopilot, heartbeat_rate_hz=4.0)
+    with linked(config) as (_ep, ap):
+        ap.arm_and_takeoff(6.0)
+        assert takeoff_reached(ap.status(), 6.0), ap.status().altitude_m
+
+
+def test_px4_takeoff_holds_its_height_and_a_hold_holds_its_position() -> None:
+    # PX4's velocity control drifts (SIH: metres in a minute under zero velocity); perch's
+    # take-off ends on a position hold at the height, and hold() holds a position.
+    with linked() as (ep, ap):
+        ap.arm_and_takeoff(2.0)
+        assert ep.mode == "OFFBOARD"
+        vehicle_s(ep, 1.0)
+        p0 = np.array(ep.state().position_w)
+        assert abs(p0[2] - 2.0) < 0.2, p0  # no overshoot past the height
+        ap.send_velocity(VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.0))  # fly a little...
+        vehicle_s(ep, 1.0)
+        for _ in range(10):  # ...then what the controller sends to stop: zero velocity
+            ap.hold()
+            time.sleep(0.05)
+        p1 = np.array(ep.state().position_w)
+        vehicle_s(ep, 6.0)  # hold() said once: the keep-alive holds it meanwhile
+        p2 = np.array(ep.state().position_w)
+        assert np.linalg.norm(p2 - p1) < 0.15, (p1, p2)
+        assert ep.mode == "OFFBOARD"  # the keep-alive beat the offboard-loss failsafe
+
+
+def test_px4_offboard_loss_lands_and_the_adapter_says_the_pilot_took_over() -> None:
+    with linked() as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        ap.close()  # no keep-alive any more: PX4's COM_OF_LOSS_T (1 s) runs out
+        assert wait_for(lambda: ep.mode == "LAND", 3.0)
+        assert wait_for(lambda: ep.vehicle.mode is FlightMode.LANDED, 10.0)
+
+
+def test_px4_set_points_in_other_frames_are_refused_and_not_flown() -> None:
+    with linked() as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        n = len(ep.accepted_targets)
+        ap._conn.mav.set_position_target_local_ned_send(
+            0, ap._target_system, ap._target_component, mavlink.MAV_FRAME_BODY_FRD,
+            0x05C7, 0, 0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0)
+        vehicle_s(ep, 0.5)
+        assert len(ep.accepted_targets) - n < 15  # only the adapter's own holds...
+        assert all(t[1] != mavlink.MAV_FRAME_BODY_FRD for t in ep.accepted_targets)
+
+
+def test_px4_keepalive_slower_than_2_hz_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"px4_keepalive_s must be below 0.5 s.*got 1.0"):
+        MavlinkConfig(px4_keepalive_s=1.0)
+
+
+def test_endpoint_refuses_an_unknown_autopilot() -> None:
+    with pytest.raises(ValueError, match=r"autopilot must be 'ardupilot' or 'px4', got 'px5'"):
+        EndpointConfig(autopilot="px5")
+    with pytest.raises(ValueError, match="px4_velocity_drift_ned_m_s"):
+        EndpointConfig(px4_velocity_drift_ned_m_s=(0.0, math.nan, 0.0))
