@@ -1,0 +1,186 @@
+"""perch against PX4's own SITL with its built-in simulator SIH, not perch's endpoint
+playing PX4.
+
+These tests start the user's PX4 SITL binary (``PERCH_PX4_BINARY``, PX4's
+``build/px4_sitl_default/bin/px4``; its ``etc`` directory ``PERCH_PX4_ETC``, default the
+binary's ``../etc``; the airframe ``PERCH_PX4_AIRFRAME``, default ``10040``, SIH
+quadrotor X ``10040_sihsim_quadx``) once per test, each on its own instance (``-i k``,
+k >= 2: PX4 sends its offboard MAVLink to UDP 14540 + k and listens on 14580 + k; its
+system id is k + 1) in its own temporary working directory (fresh parameters), and fly
+shipped scenarios through ``perch sim --vehicle external``'s code path (the CLI, or
+:func:`perch.sim.external.run_external`) on ``udpin:127.0.0.1:14540+k``. They assert
+what the ArduPilot SITL tests assert (tests/test_sitl.py): landed on the platform,
+touchdown under 5 cm, follow RMS under 15 cm where the scenario follows. Without
+``PERCH_PX4_BINARY`` they are skipped, with one reason. Slow: SIH is ready to arm
+after ~7 s, and the scenarios fly in real time.
+
+perch never builds or ships PX4: the user points these tests at their own build
+(docs/mavlink.md, "PX4").
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+from collections.abc import Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from perch.cli import main as cli_main
+from perch.sim.external import run_external
+from perch.sim.scenario import load_scenario
+
+BINARY_ENV = "PERCH_PX4_BINARY"
+ETC_ENV = "PERCH_PX4_ETC"
+AIRFRAME_ENV = "PERCH_PX4_AIRFRAME"
+SKIP_REASON = (f"PX4 tests skipped: set {BINARY_ENV}=/path/to/PX4-Autopilot/build/"
+               f"px4_sitl_default/bin/px4 (docs/mavlink.md)")
+#: Instances tried (UDP 14540 + k); 0 and 1 are left to a user's own PX4 and QGC habits.
+INSTANCES = range(2, 40)
+
+if not os.environ.get(BINARY_ENV):
+    pytest.skip(SKIP_REASON, allow_module_level=True)  # one line in the summary
+
+pytestmark = [pytest.mark.px4, pytest.mark.slow]
+
+
+@dataclass(frozen=True)
+class Px4:
+    """One running PX4 SIH. url : perch's ``--connect``; workdir : its working directory."""
+
+    url: str
+    instance: int
+    workdir: Path
+    log: Path
+
+
+def _bound_udp_ports() -> set[int]:
+    """Local UDP ports bound by anyone (Linux /proc/net/udp{,6})."""
+    ports: set[int] = set()
+    for name in ("/proc/net/udp", "/proc/net/udp6"):
+        try:
+            lines = Path(name).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            fields = line.split()
+            if len(fields) > 1:
+                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+_taken: set[int] = set()
+
+
+def _free_instance() -> int:
+    busy = _bound_udp_ports()
+    for k in INSTANCES:
+        if k not in _taken and not {14540 + k, 14580 + k, 18570 + k} & busy:
+            _taken.add(k)
+            return k
+    raise RuntimeError(f"no free PX4 instance in {INSTANCES} (UDP 14540 + k all in use)")
+
+
+def _etc(binary: Path) -> Path:
+    named = os.environ.get(ETC_ENV)
+    path = Path(named) if named else binary.resolve().parents[1] / "etc"
+    if not (path / "init.d-posix" / "rcS").is_file():
+        pytest.fail(f"{ETC_ENV}: {str(path)!r} is not PX4's etc directory (no "
+                    f"init.d-posix/rcS; set it to build/px4_sitl_default/etc)")
+    return path
+
+
+def _airframe(etc: Path) -> str:
+    text = os.environ.get(AIRFRAME_ENV, "10040")
+    found = list((etc / "init.d-posix" / "airframes").glob(f"{text}_*"))
+    if not text.isdigit() or not found:
+        pytest.fail(f"{AIRFRAME_ENV} must be the number of an airframe in "
+                    f"{etc / 'init.d-posix' / 'airframes'} (10040: sihsim_quadx), got {text!r}")
+    return text
+
+
+@pytest.fixture
+def px4(tmp_path: Path) -> Iterator[Px4]:
+    """A fresh PX4 SIH quadrotor on its own instance; always stopped."""
+    binary = Path(os.environ[BINARY_ENV])
+    if not os.access(binary, os.X_OK):
+        pytest.fail(f"{BINARY_ENV}: {str(binary)!r} is not an executable file")
+    etc = _etc(binary)
+    airframe = _airframe(etc)
+    instance = _free_instance()
+    workdir = tmp_path / f"px4-{instance}"
+    workdir.mkdir()
+    log_path = workdir / "px4.log"
+    env = dict(os.environ, PX4_SYS_AUTOSTART=airframe, PX4_SIMULATOR="sihsim")
+    cmd = [str(binary), "-d", "-i", str(instance), "-w", str(workdir), str(etc)]
+    with log_path.open("wb") as log:
+        proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30.0
+        while 14580 + instance not in _bound_udp_ports():
+            if proc.poll() is not None:
+                pytest.fail(f"PX4 exited ({proc.returncode}) before its MAVLink started: "
+                            f"{log_path.read_text(errors='replace')[-500:]}")
+            if time.monotonic() > deadline:
+                pytest.fail(f"PX4 not listening on UDP {14580 + instance} within 30 s "
+                            f"({log_path})")
+            time.sleep(0.1)
+        yield Px4(url=f"udpin:127.0.0.1:{14540 + instance}", instance=instance,
+                  workdir=workdir, log=log_path)
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        _taken.discard(instance)
+
+
+def _landed_well(metrics: Mapping[str, object], px4: Px4 | None = None) -> None:
+    """``metrics``: metrics.json's dict, or a run's typed SimMetrics (read as a mapping)."""
+    if px4 is not None:  # kept for the measurements table (docs/mavlink.md)
+        (px4.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
+        print(f"PX4 metrics: {px4.workdir / 'metrics.json'}")
+    assert metrics["vehicle"] == "external"
+    assert metrics["landed_on_platform"] is True
+    touchdown = metrics["touchdown_error_m"]
+    assert isinstance(touchdown, float) and touchdown < 0.05
+
+
+def test_px4_land_static_through_the_cli(px4: Px4, tmp_path: Path,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "land-static", "--vehicle", "external",
+                     "--connect", px4.url, "--out", str(out), "--no-video",
+                     "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert "connected: px4" in err and "the vehicle is ready to arm" in err
+    metrics = json.loads((out / "metrics.json").read_text())
+    _landed_well(metrics, px4)
+    assert metrics["follow_rms_error_m"] is None  # the robot never moved
+
+
+def test_px4_paper_scenario_follows_the_circle_and_lands(px4: Px4) -> None:
+    result = run_external(load_scenario("paper"), px4.url)
+    _landed_well(result.metrics, px4)
+    rms = result.metrics["follow_rms_error_m"]
+    assert isinstance(rms, float) and rms < 0.15
+
+
+def test_px4_follow_circle_at_1_m_s(px4: Px4) -> None:
+    result = run_external(load_scenario("follow-circle"), px4.url)
+    _landed_well(result.metrics, px4)
+    rms = result.metrics["follow_rms_error_m"]
+    assert isinstance(rms, float) and rms < 0.15
+
+
+def test_px4_real_land_from_an_airborne_start(px4: Px4) -> None:
+    # SIH cannot start in the air: perch arms and takes off to 2 m first, off-centre.
+    result = run_external(load_scenario("real-land"), px4.url)
+    _landed_well(result.metrics, px4)
