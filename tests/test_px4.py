@@ -4,7 +4,9 @@ playing PX4.
 These tests start the user's PX4 SITL binary (``PERCH_PX4_BINARY``, PX4's
 ``build/px4_sitl_default/bin/px4``; its ``etc`` directory ``PERCH_PX4_ETC``, default the
 binary's ``../etc``; the airframe ``PERCH_PX4_AIRFRAME``, default ``10040``, SIH
-quadrotor X ``10040_sihsim_quadx``) once per test, each on its own instance (``-i k``,
+quadrotor X ``10040_sihsim_quadx``; SIH's ``PX4_SIM_SPEED_FACTOR`` from
+``PERCH_PX4_SPEED_FACTOR``, default 1, below 1 to give a loaded machine time) once per
+test, each on its own instance (``-i k``,
 k >= 2: PX4 sends its offboard MAVLink to UDP 14540 + k and listens on 14580 + k; its
 system id is k + 1) in its own temporary working directory (fresh parameters), and fly
 shipped scenarios through ``perch sim --vehicle external``'s code path (the CLI, or
@@ -37,6 +39,7 @@ from perch.sim.scenario import load_scenario
 BINARY_ENV = "PERCH_PX4_BINARY"
 ETC_ENV = "PERCH_PX4_ETC"
 AIRFRAME_ENV = "PERCH_PX4_AIRFRAME"
+SPEED_ENV = "PERCH_PX4_SPEED_FACTOR"
 SKIP_REASON = (f"PX4 tests skipped: set {BINARY_ENV}=/path/to/PX4-Autopilot/build/"
                f"px4_sitl_default/bin/px4 (docs/mavlink.md)")
 #: Instances tried (UDP 14540 + k); 0 and 1 are left to a user's own PX4 and QGC habits.
@@ -103,6 +106,17 @@ def _airframe(etc: Path) -> str:
     return text
 
 
+def _speed_factor() -> str:
+    text = os.environ.get(SPEED_ENV, "1")
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0 < value <= 10:
+        pytest.fail(f"{SPEED_ENV} must be a number in (0, 10], got {text!r}")
+    return f"{value:g}"
+
+
 @pytest.fixture
 def px4(tmp_path: Path) -> Iterator[Px4]:
     """A fresh PX4 SIH quadrotor on its own instance; always stopped."""
@@ -115,7 +129,8 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
     workdir = tmp_path / f"px4-{instance}"
     workdir.mkdir()
     log_path = workdir / "px4.log"
-    env = dict(os.environ, PX4_SYS_AUTOSTART=airframe, PX4_SIMULATOR="sihsim")
+    env = dict(os.environ, PX4_SYS_AUTOSTART=airframe, PX4_SIMULATOR="sihsim",
+               PX4_SIM_SPEED_FACTOR=_speed_factor())
     cmd = [str(binary), "-d", "-i", str(instance), "-w", str(workdir), str(etc)]
     with log_path.open("wb") as log:
         proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,

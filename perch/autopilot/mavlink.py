@@ -461,18 +461,19 @@ def velocity_target_message(mav: Any, setpoint: VelocitySetpoint, time_boot_ms: 
 
 def position_target_message(mav: Any, north_m: float, east_m: float, down_m: float,
                             yaw_ned_rad: float, time_boot_ms: int, target_system: int,
-                            target_component: int, down_speed_m_s: float | None = None) -> Any:
-    """PX4's ``SET_POSITION_TARGET_LOCAL_NED`` holding a point: ``MAV_FRAME_LOCAL_NED``
-    (1), position ``(north, east, down)`` m of the EKF origin and heading ``yaw_ned_rad``
-    (clockwise from north), ``type_mask = 0x09F8`` (position and yaw used). With
-    ``down_speed_m_s`` (the take-off climb: a moving point) the velocity is a feed-forward
-    ``(0, 0, down_speed)`` m/s, ``type_mask = 0x09C0``."""
-    mask = TYPE_MASK_POSITION_YAW if down_speed_m_s is None else TYPE_MASK_POSITION_VELOCITY_YAW
-    vd = 0.0 if down_speed_m_s is None else float(down_speed_m_s)
+                            target_component: int,
+                            velocity_ned_m_s: tuple[float, float, float] | None = None) -> Any:
+    """PX4's ``SET_POSITION_TARGET_LOCAL_NED`` for a point: ``MAV_FRAME_LOCAL_NED`` (1),
+    position ``(north, east, down)`` m of the EKF origin and heading ``yaw_ned_rad``
+    (clockwise from north): a hold, ``type_mask = 0x09F8`` (position and yaw used). With
+    ``velocity_ned_m_s`` (a feed-forward, m/s: the take-off's rising point) as well:
+    ``type_mask = 0x09C0``. Acceleration and yaw rate are ignored."""
+    mask = TYPE_MASK_POSITION_YAW if velocity_ned_m_s is None else TYPE_MASK_POSITION_VELOCITY_YAW
+    vel = (0.0, 0.0, 0.0) if velocity_ned_m_s is None else velocity_ned_m_s
     return mav.set_position_target_local_ned_encode(
         time_boot_ms, target_system, target_component, MAV_FRAME_LOCAL_NED, mask,
-        float(north_m), float(east_m), float(down_m), 0.0, 0.0, vd, 0.0, 0.0, 0.0,
-        float(yaw_ned_rad), 0.0)
+        float(north_m), float(east_m), float(down_m), *(float(c) for c in vel), 0.0, 0.0,
+        0.0, float(yaw_ned_rad), 0.0)
 
 
 def landing_target_message(mav: Any, kind: AutopilotKind, estimate: PoseEstimate,
@@ -1375,18 +1376,20 @@ class MavlinkAutopilot:
                     raise AutopilotError("take-off interrupted: perch no longer commands "
                                          f"the vehicle ({self._mode_name})")
                 self._px4_hold = (north, east, goal, yaw)
-            self._send_position(north, east, down, yaw, -speed if down > goal else 0.0)
+            self._send_position(north, east, down, yaw,
+                                velocity_ned_m_s=(0.0, 0.0, -speed if down > goal else 0.0))
             time.sleep(_PX4_SETPOINT_PERIOD_S)
         self._px4_send_hold()
 
     def _boot_ms_now(self) -> int:
         return int((time.monotonic() - self._t_start) * 1000.0) & 0xFFFFFFFF
 
-    def _send_position(self, north_m: float, east_m: float, down_m: float, yaw_ned_rad: float,
-                       down_speed_m_s: float | None = None) -> None:
+    def _send_position(self, north_m: float, east_m: float, down_m: float,
+                       yaw_ned_rad: float,
+                       velocity_ned_m_s: tuple[float, float, float] | None = None) -> None:
         msg = position_target_message(self._conn.mav, north_m, east_m, down_m, yaw_ned_rad,
                                       self._boot_ms_now(), self._target_system,
-                                      self._target_component, down_speed_m_s)
+                                      self._target_component, velocity_ned_m_s)
         self._send(self._conn.mav.send, msg)
         self._last_sp_local = time.monotonic()
         self._last_sp_clock = self.time_s()
@@ -1436,10 +1439,12 @@ class MavlinkAutopilot:
             if (setpoint.vx_m_s, setpoint.vy_m_s, setpoint.vz_m_s, setpoint.wz_rad_s) == \
                     (0.0, 0.0, 0.0, 0.0):
                 self._px4_send_hold()
-                self.setpoints_sent += 1
-                return
-            with self._lock:
-                self._px4_hold = None
+            else:
+                with self._lock:
+                    self._px4_hold = None  # the next hold latches where the vehicle is then
+                self._send_setpoint(setpoint)
+            self.setpoints_sent += 1
+            return
         self._send_setpoint(setpoint)
         self.setpoints_sent += 1
 

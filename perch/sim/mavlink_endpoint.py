@@ -278,10 +278,11 @@ class MavlinkSimEndpoint:
         self._mode = self._guided if v.mode is FlightMode.GUIDED else (
             _PX4_BOOT_MODE if self._px4 else "STABILIZE")
         # PX4: the newest set-point's time (vehicle s since boot), the point held by
-        # position control (north, east, down m of the origin; yaw NED or None; down
-        # speed feed-forward m/s) and whether the velocity target carries the drift.
+        # position control (north, east, down m of the origin; yaw NED or None; the
+        # velocity feed-forward NED m/s) and whether the velocity target carries the drift.
         self._px4_sp_t_s = -math.inf
-        self._px4_point: tuple[float, float, float, float | None, float] | None = None
+        self._px4_point: tuple[float, float, float, float | None,
+                               tuple[float, float, float]] | None = None
         self._px4_drift = False
         self._armed = not v.landed
         self._was_airborne = not v.landed
@@ -686,8 +687,9 @@ class MavlinkSimEndpoint:
             vel = ned_velocity_from_body_ned(BodyNedVelocity(*vel, 0.0), yaw_ned)
         yaw_goal = None if mask & _MASK_YAW else float(msg.yaw)
         if use_pos:
-            self._px4_point = (*pos, yaw_goal, vel[2] if use_vel else 0.0)
-            self._target_ned = (0.0, 0.0, vel[2] if use_vel else 0.0)
+            ff = vel if use_vel else (0.0, 0.0, 0.0)
+            self._px4_point = (*pos, yaw_goal, ff)
+            self._target_ned = ff
         else:
             self._px4_point = None
             self._target_ned = vel
@@ -715,12 +717,12 @@ class MavlinkSimEndpoint:
     def _px4_point_velocity_ned(self) -> tuple[float, float, float]:
         """Position control of the held point: NED velocity (m/s), gain and limits."""
         assert self._px4_point is not None
-        n_t, e_t, d_t, _, vd_ff = self._px4_point
+        n_t, e_t, d_t, _, (vn_ff, ve_ff, vd_ff) = self._px4_point
         x, y, z = self.vehicle.position_w
         ox, oy, oz = self._origin_w
         n, e, d = ned_from_enu(x - ox, y - oy, z - oz)
         k = _PX4_POSITION_GAIN_1_S
-        vn, ve = k * (n_t - n), k * (e_t - e)
+        vn, ve = vn_ff + k * (n_t - n), ve_ff + k * (e_t - e)
         scale = min(1.0, _PX4_MAX_XY_M_S / max(math.hypot(vn, ve), 1e-9))
         vd = max(-_PX4_MAX_Z_M_S, min(_PX4_MAX_Z_M_S, vd_ff + k * (d_t - d)))
         return (vn * scale, ve * scale, vd)
