@@ -60,13 +60,19 @@ documentation or source (the issue observed them on SITL):
    ardupilot.org/dev/docs/mavlink-precision-landing.html: send at >= 1 Hz,
    ``PLND_TYPE = 1``).
 
-PX4 (second autopilot kind, written from PX4's documentation, not yet flown against
-PX4 SITL): OFFBOARD mode with the same ``SET_POSITION_TARGET_LOCAL_NED`` (PX4 supports
-``MAV_FRAME_LOCAL_NED`` and ``MAV_FRAME_BODY_NED``, "Offboard Mode",
-docs.px4.io); set-points must stream at > 2 Hz for more than a second before the mode
-is engaged and all the time in it, so while perch holds an OFFBOARD vehicle the receive
-thread resends a zero set-point whenever the flight code has been silent for
-``px4_keepalive_s``. Take-off is a climb in OFFBOARD; LAND is ``AUTO.LAND``;
+PX4 (flown on PX4's own SITL with SIH, ``docs/mavlink.md``, "PX4"; PX4's
+``mavlink_receiver.cpp``): OFFBOARD mode with the same ``SET_POSITION_TARGET_LOCAL_NED``
+(``MAV_FRAME_BODY_NED`` velocities rotated by the heading only, as ArduCopter);
+set-points must stream at > 2 Hz for more than a second before the mode is engaged and
+all the time in it (``COM_OF_LOSS_T``, 1 s, then a failsafe), so while perch holds an
+OFFBOARD vehicle the receive thread resends the hold whenever the flight code has been
+silent for ``px4_keepalive_s`` (on this computer's clock and on the vehicle's). A mode
+change is confirmed by the HEARTBEAT's ``custom_mode`` (PX4 ACKs OFFBOARD ``ACCEPTED``
+and stays put without a set-point stream). PX4's velocity control does not hold a
+position, so :meth:`MavlinkAutopilot.hold` (and every exactly-zero set-point) is an
+OFFBOARD position set-point where the hold began. Take-off is a climb in OFFBOARD on a
+rising position set-point, ended by :func:`perch.mission.takeoff.takeoff_reached` (the
+controller's own test) and held at the height; LAND is ``AUTO.LAND``;
 ``LANDING_TARGET`` goes in ``MAV_FRAME_LOCAL_NED`` as the target's absolute position
 (``MavlinkReceiver::handle_message_landing_target`` accepts only that frame).
 
