@@ -106,7 +106,7 @@ def test_px4_takeoff_holds_its_height_and_a_hold_holds_its_position() -> None:
         assert ep.mode == "OFFBOARD"  # the keep-alive beat the offboard-loss failsafe
 
 
-def test_px4_offboard_loss_lands_and_the_adapter_says_the_pilot_took_over() -> None:
+def test_px4_offboard_loss_without_the_keepalive_lands() -> None:
     with linked() as (ep, ap):
         ap.arm_and_takeoff(1.5)
         ap.close()  # no keep-alive any more: PX4's COM_OF_LOSS_T (1 s) runs out
