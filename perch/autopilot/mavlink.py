@@ -188,7 +188,7 @@ COUNTERS: tuple[str, ...] = (
 )
 #: Messages perch reads (besides HEARTBEAT); others are not perch's business.
 _CONSUMED = frozenset({"ATTITUDE", "LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE",
-                       "COMMAND_ACK", "STATUSTEXT", "TIMESYNC"})
+                       "COMMAND_ACK", "STATUSTEXT", "TIMESYNC", "PARAM_VALUE"})
 _ANGLE_MAX_RAD = 2.0 * math.pi + 1e-3  # MAVLink angles are -pi..pi (some send 0..2 pi)
 _RATE_MAX_RAD_S = 100.0
 _POSITION_MAX_M = 1e6
@@ -611,6 +611,7 @@ class MavlinkAutopilot:
         self._px4_stream = False
         self._last_sp_local = -math.inf
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
+        self._param_waiters: dict[str, queue.Queue[float]] = {}
         self.setpoints_sent = 0
         self.setpoints_dropped = 0
 
@@ -856,6 +857,8 @@ class MavlinkAutopilot:
             self._on_command_ack(msg)
         elif kind == "TIMESYNC":
             self._on_timesync(msg)
+        elif kind == "PARAM_VALUE":
+            self._on_param_value(msg)
         elif kind == "STATUSTEXT":
             text = msg.text if isinstance(msg.text, str) else bytes(msg.text).decode(
                 errors="replace")
@@ -1353,3 +1356,91 @@ class MavlinkAutopilot:
         msg = landing_target_message(self._conn.mav, kind, estimate, time_usec, attitude,
                                      yaw_ned, None if local_ned is None else local_ned[:3])
         self._send(self._conn.mav.send, msg)
+
+    # ------------------------------------------------------------------ parameters
+
+    def _on_param_value(self, msg: Any) -> None:
+        name = _param_name(msg.param_id)
+        with self._lock:
+            waiter = self._param_waiters.get(name)
+        if waiter is not None:
+            waiter.put(float(msg.param_value))
+
+    def _param_exchange(self, name: str, send: Callable[[], None],
+                        accept: Callable[[float], bool], what: str) -> float:
+        """Send (``send``) until a ``PARAM_VALUE`` for ``name`` that ``accept`` takes
+        arrives; its value. :class:`AutopilotError` after ``command_retries`` tries."""
+        waiter: queue.Queue[float] = queue.Queue()
+        with self._lock:
+            self._param_waiters[name] = waiter
+        try:
+            last: float | None = None
+            for _ in range(self.config.command_retries):
+                self._raise_if_link_lost(what)
+                self._send(send)
+                deadline = time.monotonic() + self.config.command_timeout_s
+                while (remaining := deadline - time.monotonic()) > 0:
+                    try:
+                        value = waiter.get(timeout=remaining)
+                    except queue.Empty:
+                        break
+                    if accept(value):
+                        return value
+                    last = value
+            if last is not None:
+                raise AutopilotError(f"{what}: the autopilot kept {name} = {last:g}")
+            raise AutopilotError(f"{what}: no PARAM_VALUE for {name} after "
+                                 f"{self.config.command_retries} tries of "
+                                 f"{self.config.command_timeout_s:g} s (no such parameter "
+                                 f"on this autopilot?)")
+        finally:
+            with self._lock:
+                if self._param_waiters.get(name) is waiter:
+                    del self._param_waiters[name]
+
+    def send_param(self, name: str, value: float) -> None:
+        """``PARAM_SET`` without waiting for its echo (for values changed in flight, e.g.
+        SITL's wind during a gust); ``ValueError`` for a bad name or a non-finite value."""
+        _check_param_name(name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ValueError(f"parameter {name} must be set to a finite number, got {value!r}")
+        self._send(self._conn.mav.param_set_send, self._target_system,
+                   self._target_component, name.encode(), float(value),
+                   mavlink.MAV_PARAM_TYPE_REAL32)
+
+    def get_param(self, name: str) -> float:
+        """The autopilot's parameter ``name`` (``PARAM_REQUEST_READ`` by name, answered by
+        ``PARAM_VALUE``). Raises :class:`AutopilotError` when no answer comes (an unknown
+        name: ArduPilot does not answer it)."""
+        _check_param_name(name)
+        return self._param_exchange(
+            name, lambda: self._conn.mav.param_request_read_send(
+                self._target_system, self._target_component, name.encode(), -1),
+            lambda _v: True, f"reading {name}")
+
+    def set_param(self, name: str, value: float) -> None:
+        """Set the autopilot's parameter ``name`` to ``value`` (``PARAM_SET``, type
+        ``MAV_PARAM_TYPE_REAL32``; ArduPilot converts it to the parameter's own type) and
+        wait for the ``PARAM_VALUE`` that echoes it (within 1e-4 relative). Raises
+        ``ValueError`` for a non-finite value, :class:`AutopilotError` when the
+        autopilot does not answer or keeps another value."""
+        _check_param_name(name)
+        if not (isinstance(value, (int, float)) and math.isfinite(value)):
+            raise ValueError(f"parameter {name} must be set to a finite number, got {value!r}")
+        want = float(value)
+        self._param_exchange(
+            name, lambda: self._conn.mav.param_set_send(
+                self._target_system, self._target_component, name.encode(), want,
+                mavlink.MAV_PARAM_TYPE_REAL32),
+            lambda v: abs(v - want) <= 1e-4 * max(1.0, abs(want)), f"setting {name} = {want:g}")
+
+
+def _param_name(param_id: Any) -> str:
+    """A ``param_id`` field (str or bytes, NUL-padded to 16) as a name."""
+    text = param_id if isinstance(param_id, str) else bytes(param_id).decode(errors="replace")
+    return text.split("\x00", 1)[0]
+
+
+def _check_param_name(name: str) -> None:
+    if not (isinstance(name, str) and 0 < len(name) <= 16 and name.isascii()):
+        raise ValueError(f"a MAVLink parameter name is 1 to 16 ASCII characters, got {name!r}")

@@ -85,6 +85,13 @@ def register(subparsers: Any) -> None:
                         "renders the camera from its reported pose (docs/mavlink.md)")
     p.add_argument("--connect", default=None, metavar="URL",
                    help="--vehicle external: its MAVLink connection (SITL: tcp:127.0.0.1:5760)")
+    p.add_argument("--guidance", choices=("perch", "precland"), default="perch",
+                   help="--vehicle external: perch lands with its own set-points (default), or "
+                        "precland: perch sends LANDING_TARGET and commands LAND, the "
+                        "autopilot lands itself (needs PLND_ENABLED=1, PLND_TYPE=1 at boot)")
+    p.add_argument("--external-wind", choices=("sitl", "off"), default="sitl",
+                   help="--vehicle external: set the scenario's wind on an ArduPilot SITL "
+                        "(SIM_WIND_*, default), or off: the vehicle flies in its own wind")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     gs = p.add_argument_group("ground station (docs/groundstation.md)")
     gs.add_argument("--ground-station", action="store_true",
@@ -134,7 +141,14 @@ def _log_options(args: argparse.Namespace) -> tuple[float | None, int]:
 def _vehicle_refusal(args: argparse.Namespace) -> str:
     """Why ``--vehicle``/``--connect`` cannot go with the other options ("" if they can)."""
     if args.vehicle != "external":
-        return "--connect is for --vehicle external" if args.connect is not None else ""
+        if args.connect is not None:
+            return "--connect is for --vehicle external"
+        if args.guidance != "perch":
+            return ("--guidance precland is for --vehicle external (an ArduPilot that lands "
+                    "itself); perch's simulated vehicle has no precision landing")
+        if args.external_wind != "sitl":
+            return "--external-wind is for --vehicle external"
+        return ""
     if not args.connect:
         return "--vehicle external needs --connect URL (ArduPilot SITL: tcp:127.0.0.1:5760)"
     if args.ground_station:
@@ -235,6 +249,8 @@ def run(args: argparse.Namespace) -> int:
 
                 result = run_external(scenario, args.connect, seed, progress=not args.quiet,
                                       on_frame=on_frame, camera=camera, recorder=recorder,
+                                      guidance=args.guidance,
+                                      wind=args.external_wind == "sitl",
                                       on_progress=lambda text: print(f"perch sim: {text}",
                                                                      file=sys.stderr,
                                                                      flush=True))

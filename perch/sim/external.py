@@ -48,12 +48,28 @@ Truth
     the pose the camera was rendered from (``metrics["pose_source"]`` says so).
     Touchdown is the first control step after flying at which the autopilot reports
     the vehicle landed, or, once a landing was commanded, its landing gear is 5 cm or
-    less above the platform plane. Wind, if any, is SITL's own (the scenario's
-    ``wind`` is not used); so are the vehicle's dynamics and attitude noise (of the
-    scenario's ``vehicle.config`` only the physics step, with which the robot is
-    stepped, and ``gear_height_m`` are used). The camera is rendered with the
+    less above the platform plane. The vehicle's dynamics and attitude noise are its
+    own (of the scenario's ``vehicle.config`` only the physics step, with which the
+    robot is stepped, and ``gear_height_m`` are used). The camera is rendered with the
     reported roll and pitch, the ones the estimator is given: SITL's attitude error is
     not in the images.
+
+Wind
+    The scenario's ``wind`` reaches an ArduPilot SITL as its ``SIM_WIND_*`` parameters,
+    set by ``PARAM_SET`` (and read back) before take-off, the direction turned into the
+    vehicle's north by the anchor; gusts change ``SIM_WIND_SPD`` / ``SIM_WIND_DIR``
+    while they blow (:mod:`perch.sim.sitl_wind`, which says what SITL models
+    differently; each difference is an event). A vehicle without ``SIM_WIND_SPD`` is not
+    a SITL: a windy scenario is refused there (:class:`ExternalVehicleError`) unless
+    ``wind=False`` (``--external-wind off``), with which the vehicle flies in whatever
+    wind it has. SITL keeps parameters in its eeprom: a calm scenario sets the wind to 0.
+
+Guidance
+    ``guidance="precland"`` (``--guidance precland``): perch follows with its own
+    set-points and, for landing, sends ``LANDING_TARGET`` from its estimates and
+    commands LAND; the autopilot lands itself (:mod:`perch.flight.precland`).
+    ``PLND_ENABLED`` and ``PLND_TYPE`` must be 1 at the vehicle's boot; if not, perch sets
+    them and refuses (restart SITL with them, e.g. in a second ``--defaults`` file).
 
 Times are the vehicle's boot clock (s) throughout: the scenario's ``at_s`` count
 from the start of the run (``t0``, ``metrics["t0_s"]``), the log's ``t_s`` and the
@@ -84,6 +100,7 @@ from perch.autopilot.mavlink import (
 )
 from perch.camera import CameraModel
 from perch.checks import positive
+from perch.flight.precland import GUIDANCE, PrecisionLandingGuidance, check_precland_params
 from perch.flight.record import FlightRecorder
 from perch.geometry import pattern_yaw_from_robot_heading, rotate_planar_inverse, wrap_angle
 from perch.messages import RelativePose, VehicleStatus
@@ -96,6 +113,8 @@ from perch.sim.records import Touchdown, VehicleRow
 from perch.sim.results import FrameRecord, SimResult
 from perch.sim.robot import Robot
 from perch.sim.scenario import Scenario
+from perch.sim.sitl_wind import GustSchedule, sitl_wind_limits, sitl_wind_params
+from perch.sim.wind import WindConfig
 from perch.sim.world import World
 
 __all__ = [
@@ -107,6 +126,7 @@ __all__ = [
     "WorldPose",
     "anchor_for",
     "run_external",
+    "send_sitl_wind",
     "wait_until_armable",
     "world_pose",
 ]
@@ -338,6 +358,8 @@ class ExternalVehicle:
         #: (t_s, UAV in p, descent speed m/s, over the platform) at touchdown.
         self.touchdown_at: tuple[float, RelativePose, float, bool] | None = None
         self._gear_m = gear_height_m
+        #: SITL's wind during the scenario's gusts (set by run_external), or None.
+        self.gusts: GustSchedule | None = None
 
     def begin(self, t0_s: float, anchor: Anchor) -> None:
         """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``."""
@@ -358,6 +380,10 @@ class ExternalVehicle:
         self._t = n * self.dt_s
         self.world.robot.step()
         self.poll_pose()
+        if self.gusts is not None:
+            values = self.gusts.due(self._t - self.t0_s)
+            for name, value in (values or {}).items():
+                self.ap.send_param(name, value)
         return self._t
 
     def sync(self) -> None:
@@ -468,6 +494,37 @@ class ExternalVehicle:
                          yaw_error_rad=yaw_error, vertical_speed_m_s=float(td[2]))
 
 
+# --------------------------------------------------------------------------- wind
+
+
+def send_sitl_wind(ap: MavlinkAutopilot, wind: WindConfig, rotation_rad: float,
+                   say: Callable[[str], None]) -> bool:
+    """Set SITL's ``SIM_WIND_*`` to ``wind`` (:func:`perch.sim.sitl_wind.sitl_wind_params`),
+    each read back; returns False for a vehicle without ``SIM_WIND_SPD`` (not a SITL)
+    when ``wind`` is calm; raises :class:`ExternalVehicleError` for it when windy."""
+    windy = wind.speed_m_s > 0 or wind.turbulence_std_m_s > 0 or bool(wind.gusts)
+    try:
+        ap.get_param("SIM_WIND_SPD")
+    except AutopilotError:
+        if windy:
+            raise ExternalVehicleError(
+                f"the scenario has wind ({wind.speed_m_s:g} m/s, turbulence "
+                f"{wind.turbulence_std_m_s:g} m/s, {len(wind.gusts)} gust(s)) but the vehicle "
+                f"has no SIM_WIND_SPD parameter: it is not an ArduPilot SITL, so perch cannot "
+                f"make its wind; pass --external-wind off to fly in the vehicle's own wind"
+            ) from None
+        say("the vehicle has no SIM_WIND_* parameters (not an ArduPilot SITL); the "
+            "scenario is calm: nothing to set")
+        return False
+    params = sitl_wind_params(wind, rotation_rad)
+    for name, value in params.items():
+        ap.set_param(name, value)
+    say("SITL wind: " + ", ".join(f"{k}={v:g}" for k, v in params.items()))
+    for text in sitl_wind_limits(wind):
+        say(f"SITL wind: {text}")
+    return True
+
+
 # --------------------------------------------------------------------------- entry point
 
 
@@ -478,7 +535,8 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                  pattern: Pattern = PAPER_PATTERN, render: bool = True,
                  config: ExternalConfig | None = None,
                  mavlink_config: MavlinkConfig = EXTERNAL_MAVLINK_CONFIG,
-                 on_progress: Callable[[str], None] | None = None) -> SimResult:
+                 on_progress: Callable[[str], None] | None = None,
+                 guidance: str = "perch", wind: bool = True) -> SimResult:
     """Fly ``scenario`` with the vehicle on ``url`` (ArduPilot SITL: ``tcp:127.0.0.1:5760``)
     and return the labelled result, as :func:`perch.sim.runner.run_scenario` does.
 
@@ -489,11 +547,17 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
     mavlink_config : the adapter's (``clock`` must be ``"vehicle"``).
     on_progress : called with each progress message (connecting, waiting to arm, the
         take-off of an airborne start, the end).
+    guidance : ``"perch"`` (perch lands with its own set-points) or ``"precland"``
+        (the autopilot lands on perch's LANDING_TARGET; see the module docstring).
+    wind : set the scenario's wind on a SITL (``SIM_WIND_*``); False leaves the
+        vehicle's own.
 
     Raises :class:`~perch.autopilot.base.AutopilotError` (no vehicle, an unsupported one,
     a lost link) and :class:`ExternalVehicleError` (already in the air, never ready).
     The vehicle is left holding (then LOITER) if the run ends with it in the air.
     """
+    if guidance not in GUIDANCE:
+        raise ValueError(f"guidance must be one of {GUIDANCE}, got {guidance!r}")
     if mavlink_config.clock != "vehicle":
         raise ValueError(f"run_external paces by the vehicle's clock: MavlinkConfig.clock "
                          f"must be 'vehicle', got {mavlink_config.clock!r}")
@@ -515,6 +579,9 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                 f"the vehicle on {url} is already in the air: perch starts a scenario from "
                 f"the ground (land and disarm it, or restart SITL)")
         say(f"connected: {ap.kind.value if ap.kind else '?'} in {ap.mode}")
+        if guidance == "precland":
+            check_precland_params(ap)
+            say("precision landing: PLND_ENABLED=1, PLND_TYPE=1 on the vehicle")
         wait_until_armable(ap, cfg, say, early)
         world = build_world(scenario, RunSeeds.from_seed(seed))
         vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
@@ -525,9 +592,18 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                               camera=camera, pattern=pattern, render=render,
                               on_frame=on_frame, flight_log=recorder)
         vehicle.on_event = clock.on_event = loop.event
+        if guidance == "precland":
+            loop.flight.controller = PrecisionLandingGuidance(loop.controller,
+                                                              ap.send_landing_target)
         pose = ap.local_pose()
         assert pose is not None  # wait_until_armable saw one
         anchor = anchor_for(scenario, world.robot, pose)
+        wind_notes: list[str] = []
+        if wind and send_sitl_wind(ap, scenario.wind, anchor.rotation_rad,
+                                   wind_notes.append) and scenario.wind.gusts:
+            vehicle.gusts = GustSchedule(scenario.wind, anchor.rotation_rad)
+        for text in wind_notes:
+            say(text)
         if scenario.vehicle.airborne:
             # The scenario's height is the body's above the pattern; SITL's take-off
             # altitude is above its EKF origin, the body standing on the platform plane.
@@ -549,6 +625,11 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         for e in early:
             kind = e.kind.value
             loop.event("autopilot", f"{kind}: {e.message}")
+        for text in wind_notes:
+            loop.event("world", text)
+        if not wind:
+            loop.event("world", "the scenario's wind is not sent (--external-wind off): "
+                                "the vehicle flies in its own")
         loop.setup_time_s = time.perf_counter() - wall0
         say(f"flying {scenario.name} from vehicle time {t0:.1f} s")
         loop_wall0 = time.monotonic()
@@ -578,4 +659,8 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         "t0_s": float(t0),
         "max_lag_s": float(clock.max_lag_s),
         "loop_wall_time_s": float(loop_wall_s),
+        "guidance": guidance,
+        "landing_targets_sent": (loop.flight.controller.targets_sent
+                                 if isinstance(loop.flight.controller,
+                                               PrecisionLandingGuidance) else 0),
     })

@@ -40,7 +40,25 @@ Commands in Guided Mode"; see ``docs/mavlink.md``):
 - ``TIMESYNC`` requests (``tc1 = 0``) answered as ArduPilot's ``handle_timesync``:
   ``tc1`` = the boot clock (``time_boot_ms``'s) in ns when the request is handled,
   ``ts1`` echoed; ``EndpointConfig.answer_timesync = False`` never answers.
-- ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`).
+- ``LANDING_TARGET`` messages are kept (:attr:`MavlinkSimEndpoint.landing_targets`) and,
+  when precision landing was enabled at boot (``PLND_ENABLED = 1``, ``PLND_TYPE = 1`` in
+  ``EndpointConfig.params``: ArduPilot's ``AC_PrecLand::init`` runs once at boot), used
+  as ``AC_PrecLand_MAVLink`` does: frame ``BODY_FRD`` or ``LOCAL_FRD`` only (else one
+  "Plnd: Frame not supported"), ``position_valid = 1`` needs ``distance > 0`` and gives
+  the line of sight ``(x, y, z) / distance``, otherwise ``(-tan angle_y, tan angle_x, 1)``;
+  the target is placed ``distance`` along it (rotated to NED by the attitude when it
+  arrives) and, in LAND, the vehicle descends moving toward it (``pos_p_1_s`` times the
+  horizontal offset, at most ``precland_speed_max_m_s``) while the newest target is at
+  most 1 s old (``AC_PrecLand_MAVLink::update``); else it descends straight down.
+  Not modelled: the target's estimator (``PLND_EST_TYPE``), ``PLND_XY_DIST_MAX`` (the
+  descent never pauses), the retries of ``PLND_STRICT`` / ``PLND_RET_MAX``, ``PLND_LAG``.
+- Parameters: ``PARAM_REQUEST_READ`` (by name) and ``PARAM_SET`` answered with
+  ``PARAM_VALUE`` as ArduPilot's ``GCS_Param.cpp``; an unknown name (or a non-finite
+  value) gets no answer. The table is ArduPilot's defaults for the parameters perch
+  uses (:data:`ARDUPILOT_DEFAULTS`: ``PLND_*``, ``GUID_TIMEOUT`` and, when
+  ``EndpointConfig.sitl``, SITL's ``SIM_WIND_*``) overridden by ``EndpointConfig.params``;
+  values set are kept (:attr:`MavlinkSimEndpoint.params`) but do not change the
+  simulation (the wind is the world's own).
 
 A misbehaving vehicle, for tests of perch's robustness:
 :meth:`~MavlinkSimEndpoint.inject_nan_attitude` (the next ATTITUDEs carry NaN roll,
@@ -70,10 +88,11 @@ import logging
 import math
 import threading
 import time
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 from pymavlink import mavutil  # MAVLink 2: set on importing perch.autopilot.mavlink (below)
 
 from perch.autopilot.frames import (
@@ -94,7 +113,7 @@ from perch.messages import VelocitySetpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
 from perch.sim.world import World
 
-__all__ = ["EndpointConfig", "MavlinkSimEndpoint"]
+__all__ = ["ARDUPILOT_DEFAULTS", "EndpointConfig", "MavlinkSimEndpoint"]
 
 _log = logging.getLogger(__name__)
 mavlink: Any = mavutil.mavlink
@@ -117,6 +136,21 @@ _SENSORS = (mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
             | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mavlink.MAV_SYS_STATUS_SENSOR_GPS)
 #: ``SET_MESSAGE_INTERVAL`` with interval 0 ("default rate"): this rate.
 _DEFAULT_STREAM_HZ = 4.0
+#: ArduPilot's defaults of the parameters perch reads or sets (``AC_PrecLand.cpp``,
+#: ``ArduCopter/Parameters.cpp``; ``SIM_*``: ``libraries/SITL/SITL.cpp``, SITL only).
+ARDUPILOT_DEFAULTS: Mapping[str, float] = {
+    "PLND_ENABLED": 0.0, "PLND_TYPE": 0.0, "PLND_STRICT": 1.0, "PLND_RET_MAX": 4.0,
+    "PLND_TIMEOUT": 4.0, "PLND_LAG": 0.02, "PLND_XY_DIST_MAX": 2.5, "PLND_OPTIONS": 0.0,
+    "GUID_TIMEOUT": 3.0,
+}
+_SITL_DEFAULTS: Mapping[str, float] = {
+    "SIM_WIND_SPD": 0.0, "SIM_WIND_DIR": 180.0, "SIM_WIND_TURB": 0.0, "SIM_WIND_TC": 5.0,
+    "SIM_WIND_T": 0.0, "SIM_WIND_DIR_Z": 0.0,
+}
+#: ``MAV_FRAME_LOCAL_FRD`` and ``MAV_FRAME_BODY_FRD``: the frames AC_PrecLand_MAVLink takes.
+_PLND_FRAMES = (20, 12)
+#: A LANDING_TARGET older than this (vehicle s) is not used (AC_PrecLand_MAVLink::update).
+_PLND_VALID_S = 1.0
 _MASK_POS = 0x007
 _MASK_VEL = 0x038
 _MASK_ACC = 0x1C0
@@ -146,6 +180,13 @@ class EndpointConfig:
     answer_timesync : answer ``TIMESYNC`` requests as ArduPilot does
         (``GCS_MAVLINK::handle_timesync``: ``tc1`` = boot time in ns when the request
         arrived, ``ts1`` echoed); False = never answer (an autopilot without TIMESYNC).
+    params : parameter values at boot over :data:`ARDUPILOT_DEFAULTS` (e.g.
+        ``{"PLND_ENABLED": 1, "PLND_TYPE": 1}``: precision landing on LANDING_TARGET);
+        names must be known.
+    sitl : the vehicle is a SITL: it has the ``SIM_WIND_*`` parameters.
+    precland_speed_max_m_s : horizontal speed limit of the precision landing (m/s).
+    pos_p_1_s : horizontal speed per metre of offset from the target in LAND (1/s,
+        ArduCopter's ``PSC_POSXY_P`` default).
     """
 
     system_id: int = 1
@@ -158,6 +199,10 @@ class EndpointConfig:
     heartbeat_rate_hz: float = 1.0
     mav_type: int = 2  # MAV_TYPE_QUADROTOR
     answer_timesync: bool = True
+    params: Mapping[str, float] = field(default_factory=dict)
+    sitl: bool = True
+    precland_speed_max_m_s: float = 1.0
+    pos_p_1_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("prearm_ready_after_s", "position_ready_after_s"):
@@ -172,6 +217,18 @@ class EndpointConfig:
                 math.isfinite(self.guid_timeout_s) and self.guid_timeout_s > 0):
             raise ValueError(f"EndpointConfig.guid_timeout_s must be > 0 or None, "
                              f"got {self.guid_timeout_s!r}")
+        for name in ("precland_speed_max_m_s", "pos_p_1_s"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"EndpointConfig.{name} must be > 0, got {value!r}")
+        known = {**ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if self.sitl else {})}
+        for name, value in self.params.items():
+            if name not in known:
+                raise ValueError(f"EndpointConfig.params: unknown parameter {name!r}; "
+                                 f"known: {sorted(known)}")
+            if not (isinstance(value, (int, float)) and math.isfinite(value)):
+                raise ValueError(f"EndpointConfig.params[{name!r}] must be a finite number, "
+                                 f"got {value!r}")
 
 
 class MavlinkSimEndpoint:
@@ -236,6 +293,18 @@ class MavlinkSimEndpoint:
         self.impostor_component: int | None = None
         #: Every LANDING_TARGET received, decoded (pymavlink messages), oldest first.
         self.landing_targets: list[Any] = []
+        #: Parameter values now (boot values, then what PARAM_SET changed).
+        self.params: dict[str, float] = {
+            **ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if self.config.sitl else {}),
+            **{k: float(v) for k, v in self.config.params.items()}}
+        #: Precision landing on LANDING_TARGET, as enabled at boot (PLND_ENABLED, PLND_TYPE).
+        self.precland_enabled = (self.params["PLND_ENABLED"] == 1.0
+                                 and self.params["PLND_TYPE"] == 1.0)
+        #: The newest usable landing target: (vehicle t_s, x, y in w, m), or None.
+        self.precland_target_w: tuple[float, float, float] | None = None
+        #: LANDING_TARGETs used by the precision landing, and refused for their frame.
+        self.landing_targets_used = 0
+        self.landing_targets_wrong_frame = 0
         #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
         self.accepted_targets: list[tuple[float, int, int, tuple[float, float, float]]] = []
         self.gcs_heartbeats = 0
@@ -451,6 +520,53 @@ class MavlinkSimEndpoint:
             self._position_target(msg)
         elif kind == "LANDING_TARGET":
             self.landing_targets.append(msg)
+            self._landing_target(msg)
+        elif kind == "PARAM_REQUEST_READ":
+            name = _param_name(msg.param_id)
+            if name in self.params:
+                self._param_value(name)
+        elif kind == "PARAM_SET":
+            name, value = _param_name(msg.param_id), float(msg.param_value)
+            if name in self.params and math.isfinite(value):
+                self.params[name] = value
+                self._param_value(name)
+
+    def _param_value(self, name: str) -> None:
+        names = sorted(self.params)
+        self._send(self._conn.mav.param_value_send, name.encode(), self.params[name],
+                   mavlink.MAV_PARAM_TYPE_REAL32, len(names), names.index(name))
+
+    def _landing_target(self, msg: Any) -> None:
+        """AC_PrecLand_MAVLink::handle_msg, and the target placed in w (module docstring)."""
+        if not self.precland_enabled:
+            return
+        if int(msg.frame) not in _PLND_FRAMES:
+            self.landing_targets_wrong_frame += 1
+            self._say_once("Plnd: Frame not supported")
+            return
+        if int(msg.position_valid) == 1:
+            distance = float(msg.distance)
+            if not distance > 0:
+                return
+            los = np.array([msg.x, msg.y, msg.z], dtype=float) / distance
+        else:
+            los = np.array([-math.tan(msg.angle_y), math.tan(msg.angle_x), 1.0])
+            los /= float(np.linalg.norm(los))
+            distance = max(float(msg.distance), 0.0)
+        if not (np.all(np.isfinite(los)) and distance > 0):
+            return
+        v = self.vehicle
+        st = v.state
+        att = v.reported_attitude()
+        yaw_ned = yaw_ned_from_enu(st.yaw_rad)
+        if int(msg.frame) == 12:  # BODY_FRD: roll, pitch (aerospace), yaw
+            ned = _ned_from_frd(att.roll_rad, -att.pitch_rad, yaw_ned) @ los
+        else:  # LOCAL_FRD: level, turned by the heading
+            ned = _ned_from_frd(0.0, 0.0, yaw_ned) @ los
+        n, e = float(ned[0]) * distance, float(ned[1]) * distance
+        x, y, _ = st.position_w
+        self.precland_target_w = (v.t_s, x + e, y + n)
+        self.landing_targets_used += 1
 
     def _timesync(self, msg: Any) -> None:
         """ArduPilot's ``handle_timesync``: a request (``tc1 == 0``) is answered with
@@ -603,6 +719,8 @@ class MavlinkSimEndpoint:
 
     def _step_once(self) -> None:
         v = self.vehicle
+        if self._mode == "LAND" and self.precland_enabled:
+            self._steer_landing()
         if self._target_active and v.mode in (FlightMode.GUIDED, FlightMode.TAKEOFF):
             self._feed()  # a velocity target during a take-off ends it, as in ArduCopter
         if self._world is not None:
@@ -622,6 +740,22 @@ class MavlinkSimEndpoint:
                     self._emit(msg_id)
                 period = self._intervals_s[msg_id]
                 self._next_due[msg_id] = max(due + period, now - period)
+
+    def _steer_landing(self) -> None:
+        """In LAND: toward the newest landing target (at most 1 s old), else straight down."""
+        v = self.vehicle
+        target = self.precland_target_w
+        if target is None or v.t_s - target[0] > _PLND_VALID_S:
+            v.steer_landing(0.0, 0.0)
+            return
+        x, y, _ = v.state.position_w
+        k = self.config.pos_p_1_s
+        vx, vy = k * (target[1] - x), k * (target[2] - y)
+        speed = math.hypot(vx, vy)
+        limit = self.config.precland_speed_max_m_s
+        if speed > limit:
+            vx, vy = vx * limit / speed, vy * limit / speed
+        v.steer_landing(vx, vy)
 
     def _feed(self) -> None:
         """Give the multirotor this physics step's velocity set-point in s."""
@@ -707,3 +841,18 @@ class MavlinkSimEndpoint:
             health = _SENSORS | (prearm if ready else 0)
             self._send(mav.sys_status_send, present, enabled, health, 0, 12600, -1, -1,
                        0, 0, 0, 0, 0, 0)
+
+
+def _param_name(param_id: Any) -> str:
+    text = param_id if isinstance(param_id, str) else bytes(param_id).decode(errors="replace")
+    return text.split("\x00", 1)[0]
+
+
+def _ned_from_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """``R`` with ``v_ned = R v_frd`` (aerospace Z-Y-X Euler angles)."""
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+                     [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+                     [-sp, cp * sr, cp * cr]])

@@ -403,6 +403,7 @@ class Multirotor:
         self._roll_rate = self._pitch_rate = 0.0
         self._thr_az = 0.0
         self._cmd_vx = self._cmd_vy = self._cmd_vz = self._cmd_wz = 0.0
+        self._land_vx = self._land_vy = 0.0  # LAND's horizontal velocity (w, m/s)
         self._last_sp_t = -math.inf
         self._timed_out = False
         self._z_goal = z
@@ -484,6 +485,20 @@ class Multirotor:
         if self._mode is FlightMode.LANDED:
             return False
         self._mode = FlightMode.LAND
+        self._land_vx = self._land_vy = 0.0
+        return True
+
+    def steer_landing(self, vx_w_m_s: float, vy_w_m_s: float) -> bool:
+        """In LAND, descend with this horizontal velocity (w, m/s) instead of holding
+        position: a precision landing's correction toward its target (ArduPilot's
+        ``AC_PrecLand`` in LAND). Zero (the default after :meth:`land`) holds position.
+        Returns False (and does nothing) outside LAND; raises ``ValueError`` if not finite."""
+        if not (math.isfinite(vx_w_m_s) and math.isfinite(vy_w_m_s)):
+            raise ValueError(f"steer_landing needs finite speeds, got "
+                             f"({vx_w_m_s!r}, {vy_w_m_s!r})")
+        if self._mode is not FlightMode.LAND:
+            return False
+        self._land_vx, self._land_vy = float(vx_w_m_s), float(vy_w_m_s)
         return True
 
     # ------------------------------------------------------------------ stepping
@@ -512,8 +527,8 @@ class Multirotor:
                 cvx, cvy, cvz, cwz = self._cmd_vx, self._cmd_vy, self._cmd_vz, self._cmd_wz
         elif mode is FlightMode.TAKEOFF:
             cvx = cvy = cvz = cwz = 0.0
-        else:  # LAND
-            cvx = cvy = cwz = 0.0
+        else:  # LAND (horizontally: zero, or a precision landing's steer_landing)
+            cvx, cvy, cwz = self._land_vx, self._land_vy, 0.0
             height = self._z - cfg.gear_height_m - self._surface.surface_at(
                 self._x, self._y).height_m
             speed = cfg.land_speed_m_s if height < cfg.land_alt_low_m else cfg.land_speed_high_m_s
