@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import time
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
@@ -31,17 +30,23 @@ import pytest
 
 from perch.autopilot.mavlink import MavlinkAutopilot
 from perch.cli import main as cli_main
+from perch.flight.precland import PRECLAND_PARAMS
 from perch.sim.external import run_external
 from perch.sim.scenario import load_scenario
+from perch.sim.sitl import (
+    SitlError,
+    SitlProcess,
+    default_defaults_file,
+    listening_tcp_ports,
+    sitl_port,
+)
 
 BINARY_ENV = "PERCH_SITL_BINARY"
 DEFAULTS_ENV = "PERCH_SITL_DEFAULTS"
 SPEEDUP_ENV = "PERCH_SITL_SPEEDUP"
 SKIP_REASON = f"SITL tests skipped: set {BINARY_ENV}=/path/to/arducopter (docs/mavlink.md)"
-#: ArduPilot's usual SITL home (CMAC, Canberra): lat, lon, altitude (m), heading (deg).
-HOME = "-35.363261,149.165230,584,0"
 #: Instances tried (ports 5760 + 10 k); low ones are left to a user's own SITL.
-INSTANCES = range(3, 40)
+INSTANCES = range(5, 10)
 
 if not os.environ.get(BINARY_ENV):
     pytest.skip(SKIP_REASON, allow_module_level=True)  # one line in the summary, not five
@@ -61,28 +66,13 @@ class Sitl:
     log: Path
 
 
-def _listening_tcp_ports() -> set[int]:
-    """Local TCP ports in LISTEN state (Linux /proc/net/tcp{,6})."""
-    ports: set[int] = set()
-    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
-        try:
-            lines = Path(name).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            fields = line.split()
-            if len(fields) > 3 and fields[3] == "0A":
-                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
-    return ports
-
-
 _taken: set[int] = set()
 
 
 def _free_instance() -> int:
-    busy = _listening_tcp_ports()
+    busy = listening_tcp_ports()
     for k in INSTANCES:
-        if k not in _taken and not any(5760 + 10 * k + i in busy for i in range(4)):
+        if k not in _taken and not any(sitl_port(k) + i in busy for i in range(4)):
             _taken.add(k)
             return k
     raise RuntimeError(f"no free SITL instance in {INSTANCES} (TCP 5760 + 10 k all in use)")
@@ -90,10 +80,7 @@ def _free_instance() -> int:
 
 def _defaults(binary: Path) -> Path:
     named = os.environ.get(DEFAULTS_ENV)
-    if named:
-        path = Path(named)
-    else:  # the binary's own tree: ardupilot/build/sitl/bin/arducopter
-        path = binary.resolve().parents[3] / "Tools/autotest/default_params/copter.parm"
+    path = Path(named) if named else default_defaults_file(binary)
     if not path.is_file():
         pytest.fail(f"{DEFAULTS_ENV}: no such file {str(path)!r} (set it to "
                                 f"ArduPilot's Tools/autotest/default_params/copter.parm)")
@@ -111,43 +98,36 @@ def _speedup() -> float:
     return value
 
 
-@pytest.fixture
-def sitl(tmp_path: Path) -> Iterator[Sitl]:
-    """A fresh ArduCopter SITL (``--model +``), its MAVLink port listening; always killed."""
+def _start(tmp_path: Path, params: dict[str, float]) -> Iterator[Sitl]:
+    """A fresh ArduCopter SITL (``--model +``), its MAVLink port listening; always stopped."""
     binary = Path(os.environ[BINARY_ENV])
     if not os.access(binary, os.X_OK):
         pytest.fail(f"{BINARY_ENV}: {str(binary)!r} is not an executable file")
-    defaults = _defaults(binary)
-    speedup = _speedup()
     instance = _free_instance()
-    port = 5760 + 10 * instance
     workdir = tmp_path / f"sitl-{instance}"
-    workdir.mkdir()
-    log_path = workdir / "arducopter.log"
-    cmd = [str(binary), "--model", "+", "--speedup", f"{speedup:g}", "--defaults",
-           str(defaults), "-I", str(instance), "--home", HOME]
-    with log_path.open("wb") as log:
-        proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
-                                stdin=subprocess.DEVNULL, start_new_session=True)
+    proc = SitlProcess(binary, workdir, instance, defaults=_defaults(binary),
+                       speedup=_speedup(), params=params)
     try:
-        deadline = time.monotonic() + 30.0
-        while port not in _listening_tcp_ports():
-            if proc.poll() is not None:
-                pytest.fail(f"SITL exited ({proc.returncode}) before listening on {port}: "
-                            f"{log_path.read_text(errors='replace')[-500:]}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"SITL not listening on TCP {port} within 30 s ({log_path})")
-            time.sleep(0.1)
-        yield Sitl(url=f"tcp:127.0.0.1:{port}", instance=instance, speedup=speedup,
-                   workdir=workdir, log=log_path)
-    finally:
-        proc.terminate()
         try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
+            proc.start()
+        except SitlError as exc:
+            pytest.fail(str(exc))
+        yield Sitl(url=proc.url, instance=instance, speedup=proc.speedup, workdir=workdir,
+                   log=proc.log_path)
+    finally:
+        proc.stop()
         _taken.discard(instance)
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator[Sitl]:
+    yield from _start(tmp_path, {})
+
+
+@pytest.fixture
+def sitl_plnd(tmp_path: Path) -> Iterator[Sitl]:
+    """SITL booted with precision landing on LANDING_TARGET (PLND_ENABLED=1, PLND_TYPE=1)."""
+    yield from _start(tmp_path, dict(PRECLAND_PARAMS))
 
 
 def _landed_well(metrics: Mapping[str, object], sitl: Sitl | None = None) -> None:

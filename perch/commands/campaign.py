@@ -64,8 +64,41 @@ def register(subparsers: Any) -> None:
     p.add_argument("--backend", choices=("process", "ray"), default="process",
                    help="process pool on this machine (default) or a Ray cluster "
                         "(pip install 'perch[ray]'; RAY_ADDRESS names the cluster)")
+    sitl = p.add_argument_group("trials on ArduCopter SITL (docs/evaluation.md)")
+    sitl.add_argument("--vehicle", choices=("sim", "external"), default="sim",
+                      help="sim: perch's simulated multirotor (default); external: each trial "
+                           "on its own ArduCopter SITL started from --sitl-binary")
+    sitl.add_argument("--sitl-binary", type=Path, default=None, metavar="PATH",
+                      help="--vehicle external: your arducopter SITL binary")
+    sitl.add_argument("--sitl-defaults", type=Path, default=None, metavar="FILE",
+                      help="its copter.parm (default: Tools/autotest/default_params/"
+                           "copter.parm in the binary's ArduPilot tree)")
+    sitl.add_argument("--speedup", type=float, default=1.0, metavar="X",
+                      help="SITL's --speedup (default 1: real time; faster was unreliable "
+                           "on a loaded machine, docs/mavlink.md)")
+    sitl.add_argument("--sitl-instance", type=int, default=1, metavar="K",
+                      help="worker w runs SITL instance K + w (-I, TCP 5760 + 10 (K + w)); "
+                           "default 1 (0 is left to your own SITL)")
+    sitl.add_argument("--guidance", choices=("perch", "precland"), default="perch",
+                      help="perch lands itself (default) or precland: ArduPilot's precision "
+                           "landing on perch's LANDING_TARGET (SITL booted with PLND_*)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
+
+
+def _sitl_refusal(args: argparse.Namespace) -> str:
+    """Why the SITL options do not go together ("" when they do)."""
+    if args.vehicle == "external":
+        if args.sitl_binary is None:
+            return "--vehicle external needs --sitl-binary PATH (your arducopter SITL)"
+        if args.backend != "process":
+            return "--vehicle external runs SITL on this machine: --backend process"
+        return ""
+    given = [flag for flag, value, default in (
+        ("--sitl-binary", args.sitl_binary, None), ("--sitl-defaults", args.sitl_defaults, None),
+        ("--speedup", args.speedup, 1.0), ("--sitl-instance", args.sitl_instance, 1),
+        ("--guidance", args.guidance, "perch")) if value != default]
+    return f"{', '.join(given)}: for --vehicle external" if given else ""
 
 
 def run(args: argparse.Namespace) -> int:
@@ -74,6 +107,7 @@ def run(args: argparse.Namespace) -> int:
         CampaignConfig,
         CampaignError,
         Randomization,
+        SitlVehicle,
         TrialLog,
         TrialOutcome,
         check_backend,
@@ -89,11 +123,18 @@ def run(args: argparse.Namespace) -> int:
         print(f"perch campaign: --min-success must be a success rate within 0..1, got "
               f"{args.min_success}", file=sys.stderr)
         return 2
+    if refusal := _sitl_refusal(args):
+        print(f"perch campaign: {refusal}", file=sys.stderr)
+        return 2
     try:
         randomization = Randomization(wind_speed_m_s=(0.0, args.max_wind), method=args.method)
+        sitl = None if args.vehicle != "external" else SitlVehicle(
+            str(args.sitl_binary),
+            None if args.sitl_defaults is None else str(args.sitl_defaults),
+            speedup=args.speedup, first_instance=args.sitl_instance, guidance=args.guidance)
         config = CampaignConfig(scenario=args.scenario, trials=args.trials, seed=args.seed,
                                 max_error_m=args.max_error, workers=args.workers,
-                                randomization=randomization)
+                                randomization=randomization, sitl=sitl)
         check_backend(args.backend)
         base, _ = load_scenario_data(args.scenario)
         specs = make_trials(base, config)
@@ -115,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     if note := prepared.note("perch campaign"):
         print(note, file=sys.stderr)
 
-    workers = args.workers or os.cpu_count() or 1
+    workers = args.workers or (1 if args.vehicle == "external" else os.cpu_count() or 1)
     finished: list[TrialOutcome] = []
     interrupted: KeyboardInterrupt | None = None
     t0 = time.perf_counter()

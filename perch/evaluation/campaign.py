@@ -55,6 +55,7 @@ __all__ = [
     "CampaignConfig",
     "CampaignError",
     "Randomization",
+    "SitlVehicle",
     "TrialLog",
     "TrialOutcome",
     "TrialSpec",
@@ -64,6 +65,7 @@ __all__ = [
     "make_trials",
     "randomize_scenario",
     "run_campaign",
+    "run_sitl_trial",
     "run_trial",
     "run_trials",
     "trial_seed",
@@ -174,14 +176,53 @@ class Randomization:
 
 
 @dataclass(frozen=True)
+class SitlVehicle:
+    """Trials flown by the user's ArduCopter SITL instead of perch's simulated vehicle
+    (``perch campaign --vehicle external --sitl-binary PATH``, ``docs/evaluation.md``).
+
+    Each trial starts its own SITL (:class:`perch.sim.sitl.SitlProcess`: a fresh working
+    directory and eeprom, instance ``first_instance + worker``, so the workers never share
+    a port) and flies through :func:`perch.sim.external.run_external`, the scenario's wind
+    as ``SIM_WIND_*``.
+
+    binary : the ``arducopter`` executable; defaults : its copter.parm (None: found
+        beside the binary's tree); speedup : SITL's ``--speedup`` (1: real time, the
+        reliable choice); first_instance : worker 0's ``-I``; guidance : ``perch`` or
+        ``precland`` (then SITL boots with ``PLND_ENABLED = PLND_TYPE = 1``).
+    """
+
+    binary: str
+    defaults: str | None = None
+    speedup: float = 1.0
+    first_instance: int = 1
+    guidance: str = "perch"
+
+    def __post_init__(self) -> None:
+        path = Path(self.binary)
+        if not (path.is_file() and os.access(path, os.X_OK)):
+            raise CampaignError(f"--sitl-binary {self.binary!r} is not an executable file")
+        if self.defaults is not None and not Path(self.defaults).is_file():
+            raise CampaignError(f"--sitl-defaults {self.defaults!r}: no such file")
+        if not (isinstance(self.speedup, (int, float)) and math.isfinite(self.speedup)
+                and 0 < self.speedup <= 10):
+            raise CampaignError(f"--speedup must be in (0, 10], got {self.speedup!r}")
+        whole_number("SitlVehicle.first_instance", self.first_instance, CampaignError,
+                     minimum=0)
+        if self.guidance not in ("perch", "precland"):
+            raise CampaignError(f"guidance must be 'perch' or 'precland', "
+                                f"got {self.guidance!r}")
+
+
+@dataclass(frozen=True)
 class CampaignConfig:
     """A campaign: ``trials`` randomized runs of ``scenario`` (name or file).
 
     seed : campaign seed; trial ``i`` runs with :func:`trial_seed` ``(seed, i)``.
     max_error_m : a trial succeeds when it lands on the platform with a
         horizontal touchdown error below this (m).
-    workers : worker processes (default: all cores).
+    workers : worker processes (default: all cores; with ``sitl``, 1).
     worst : how many of the worst trials the report lists.
+    sitl : fly the trials on ArduCopter SITL (:class:`SitlVehicle`); None: perch's vehicle.
     """
 
     scenario: str = "real-land"
@@ -191,8 +232,13 @@ class CampaignConfig:
     workers: int | None = None
     worst: int = 10
     randomization: Randomization = field(default_factory=Randomization)
+    sitl: SitlVehicle | None = None
 
     def __post_init__(self) -> None:
+        if self.sitl is not None and self.workers is not None and \
+                self.workers > 100 - self.sitl.first_instance:
+            raise CampaignError(f"{self.workers} SITL workers from instance "
+                                f"{self.sitl.first_instance} pass SITL's last instance, 99")
         whole_number("CampaignConfig.trials", self.trials, CampaignError, minimum=1)
         whole_number("CampaignConfig.seed", self.seed, CampaignError, minimum=0)
         if not (math.isfinite(self.max_error_m) and self.max_error_m > 0):
@@ -399,6 +445,43 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     return TrialOutcome(spec.index, spec.seed, result.metrics.to_dict(), None, params)
 
 
+#: This worker process's SITL instance (set by :func:`_init_sitl_worker`).
+_SITL_INSTANCE: int | None = None
+
+
+def _init_sitl_worker(instances: Any) -> None:
+    """A SITL pool worker takes its own instance number from ``instances`` (a queue)."""
+    global _SITL_INSTANCE
+    _init_pool_worker()
+    _SITL_INSTANCE = int(instances.get())
+
+
+def run_sitl_trial(spec: TrialSpec, sitl: SitlVehicle) -> TrialOutcome:
+    """Fly one trial on a fresh ArduCopter SITL (:class:`SitlVehicle`); never raises for a
+    failed run (a SITL that does not start is the trial's error)."""
+    import tempfile
+
+    from perch.flight.precland import PRECLAND_PARAMS
+    from perch.sim.external import run_external
+    from perch.sim.sitl import SitlProcess
+
+    params = _parameters(spec.data)
+    instance = _SITL_INSTANCE if _SITL_INSTANCE is not None else sitl.first_instance
+    try:
+        scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
+        with tempfile.TemporaryDirectory(prefix=f"perch-sitl-{instance}-") as workdir, \
+                SitlProcess(sitl.binary, workdir, instance, defaults=sitl.defaults,
+                            speedup=sitl.speedup,
+                            params=PRECLAND_PARAMS if sitl.guidance == "precland" else None
+                            ) as proc:
+            result = run_external(scenario, proc.url, spec.seed, guidance=sitl.guidance)
+    except Exception as exc:  # a crash is a failed trial, reported with its seed
+        return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
+    metrics = result.metrics.to_dict()
+    metrics["sitl_instance"] = instance
+    return TrialOutcome(spec.index, spec.seed, metrics, None, params)
+
+
 def _error_text(exc: BaseException) -> str:
     """One line: the exception's type (module-qualified unless builtin: OpenCV's is
     ``cv2.error``, not a bare ``error``) and its message, whitespace runs collapsed."""
@@ -459,7 +542,8 @@ OnOutcome = Callable[["TrialOutcome"], None]
 
 def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
               runner: Callable[[TrialSpec], TrialOutcome],
-              on_outcome: OnOutcome | None = None) -> list[TrialOutcome]:
+              on_outcome: OnOutcome | None = None,
+              first_sitl_instance: int | None = None) -> list[TrialOutcome]:
     """Run the trials; ``on_outcome`` gets each as it finishes. Interrupted (Ctrl-C,
     :class:`perch.commands.interrupt.Terminated`), the workers are terminated and the
     interruption raised on."""
@@ -480,7 +564,17 @@ def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
                 done(runner(spec))
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_pool_worker) as pool:
+            initializer: Callable[..., None] = _init_pool_worker
+            initargs: tuple[Any, ...] = ()
+            if first_sitl_instance is not None:  # one SITL instance per worker process
+                import multiprocessing
+
+                instances: Any = multiprocessing.get_context().Queue()
+                for k in range(workers):
+                    instances.put(first_sitl_instance + k)
+                initializer, initargs = _init_sitl_worker, (instances,)
+            with ProcessPoolExecutor(max_workers=workers, initializer=initializer,
+                                     initargs=initargs) as pool:
                 try:
                     futures = [pool.submit(runner, spec) for spec in specs]
                     for future in as_completed(futures):
@@ -552,6 +646,16 @@ def run_trials(specs: Sequence[TrialSpec], config: CampaignConfig, *, progress: 
     on; what finished has been handed to ``on_outcome``.
     """
     check_backend(backend)
+    if config.sitl is not None:
+        if backend != "process":
+            raise CampaignError("SITL trials run on this machine's process pool "
+                                "(--backend process)")
+        import functools
+
+        workers = max(1, min(config.workers or 1, len(specs)))
+        return _run_pool(specs, workers, progress,
+                         functools.partial(run_sitl_trial, sitl=config.sitl), on_outcome,
+                         first_sitl_instance=config.sitl.first_instance)
     if backend == "ray":
         return _run_ray(specs, progress, on_outcome)
     workers = config.workers or os.cpu_count() or 1
@@ -777,6 +881,8 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
         "workers": workers,
         "wall_time_s": wall_time_s,
         "randomization": asdict(config.randomization),
+        "vehicle": "sim" if config.sitl is None else "external (ArduCopter SITL)",
+        "sitl": None if config.sitl is None else asdict(config.sitl),
         "replay": f"perch sim --scenario {outdir}/scenarios/seed-SEED.yaml --seed SEED",
     }
     (outdir / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
