@@ -297,6 +297,8 @@ class MavlinkSimEndpoint:
         self.params: dict[str, float] = {
             **ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if self.config.sitl else {}),
             **{k: float(v) for k, v in self.config.params.items()}}
+        #: Every PARAM_SET taken: (vehicle t_s, name, value), oldest first.
+        self.param_sets: list[tuple[float, str, float]] = []
         #: Precision landing on LANDING_TARGET, as enabled at boot (PLND_ENABLED, PLND_TYPE).
         self.precland_enabled = (self.params["PLND_ENABLED"] == 1.0
                                  and self.params["PLND_TYPE"] == 1.0)
@@ -529,6 +531,7 @@ class MavlinkSimEndpoint:
             name, value = _param_name(msg.param_id), float(msg.param_value)
             if name in self.params and math.isfinite(value):
                 self.params[name] = value
+                self.param_sets.append((self.t_s, name, value))
                 self._param_value(name)
 
     def _param_value(self, name: str) -> None:
