@@ -11,6 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -153,3 +154,33 @@ def test_a_multi_line_trial_error_is_one_line_in_the_report(tmp_path: Path) -> N
     rows = [line for line in (tmp_path / "summary.md").read_text().splitlines()
             if line.startswith("| 7 |")]
     assert rows == ["| 7 | 0 | error: RuntimeError: first line second \\| line |"]
+
+
+def _slow_unless_first(spec: Any) -> Any:
+    """A trial runner for the pool: trial 0 at once, the others take a minute."""
+    from perch.evaluation.campaign import TrialOutcome
+
+    if spec.index != 0:
+        time.sleep(60.0)
+    return TrialOutcome(spec.index, spec.seed, {})
+
+
+def test_an_interrupted_pool_terminates_workers_in_the_middle_of_long_trials() -> None:
+    # Python 3.11's shutdown() forgets the pool's processes: they were never terminated,
+    # and a campaign of minute-long trials (SITL) hung after Ctrl-C until they ended.
+    from perch.evaluation.campaign import TrialSpec, _run_pool
+
+    def stop(_outcome: Any) -> None:
+        raise KeyboardInterrupt
+
+    specs = [TrialSpec(i, i, {}) for i in range(3)]
+    t0 = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        _run_pool(specs, 3, False, _slow_unless_first, stop)
+    assert time.monotonic() - t0 < 20.0
+    import multiprocessing
+
+    alive = multiprocessing.active_children()  # joins the dead ones
+    for process in alive:
+        process.kill()
+    assert alive == []  # terminated, not left sleeping (the interpreter would wait at exit)

@@ -453,7 +453,14 @@ def _init_sitl_worker(instances: Any) -> None:
     """A SITL pool worker takes its own instance number from ``instances`` (a queue)."""
     global _SITL_INSTANCE
     _init_pool_worker()
+    # Terminated mid-trial (the campaign stopped): unwind, so the trial's SITL is stopped
+    # too (it runs in its own session and would outlive a worker killed outright).
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
     _SITL_INSTANCE = int(instances.get())
+
+
+def _exit_on_sigterm(signum: int, frame: Any) -> None:
+    raise SystemExit(128 + signum)
 
 
 def run_sitl_trial(spec: TrialSpec, sitl: SitlVehicle) -> TrialOutcome:
@@ -524,12 +531,13 @@ def _init_pool_worker() -> None:
 
 def _terminate_workers(pool: ProcessPoolExecutor) -> None:
     """Stop the pool's workers now, in the middle of their trials."""
+    # < 3.14: no public way; taken before shutdown(), which sets _processes to None
+    processes = dict(getattr(pool, "_processes", None) or {})
     pool.shutdown(wait=False, cancel_futures=True)
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
         return
-    processes = dict(getattr(pool, "_processes", None) or {})  # < 3.14: no public way
     for process in processes.values():
         if process.is_alive():
             process.terminate()
