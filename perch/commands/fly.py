@@ -96,6 +96,11 @@ def register(subparsers: Any) -> None:
     p.add_argument("--on-exit", choices=("hold", "loiter", "land"), default="hold",
                    help="what the vehicle does when perch stops: hold (zero set-point in "
                         "GUIDED, default), loiter (switch to LOITER) or land")
+    p.add_argument("--guidance", choices=("perch", "precland"), default="perch",
+                   help="perch: perch lands with its own set-points (default); precland: perch "
+                        "sends LANDING_TARGET from its estimates and, on Land, commands LAND: "
+                        "ArduPilot's precision landing lands the vehicle (PLND_ENABLED=1, "
+                        "PLND_TYPE=1 at boot; checked, set if not, then refused: reboot)")
     p.add_argument("--take-control", action="store_true",
                    help="if the vehicle is already flying, switch it to GUIDED (OFFBOARD) "
                         "and command it at once")
@@ -301,8 +306,16 @@ def _fly(args: argparse.Namespace) -> int:
         print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
-        controller = HighLevelController(loaded["mission"], control=loaded["control"],
-                                         strict_transitions=False)  # a defect never ends it
+        controller: Any = HighLevelController(loaded["mission"], control=loaded["control"],
+                                              strict_transitions=False)  # never ends it
+        if args.guidance == "precland":
+            from perch.flight.precland import PrecisionLandingGuidance, check_precland_params
+
+            check_precland_params(autopilot)
+            print("perch fly: --guidance precland: PLND_ENABLED=1, PLND_TYPE=1 on the "
+                  "autopilot; perch sends LANDING_TARGET and hands the landing to LAND",
+                  flush=True)
+            controller = PrecisionLandingGuidance(controller, autopilot.send_landing_target)
         estimator = PoseEstimator(camera, loaded["pattern"])
         config = OnboardConfig(
             control_dt_s=loaded["control"].dt_s,
