@@ -31,6 +31,7 @@ import pytest
 from perch.autopilot.mavlink import MavlinkAutopilot
 from perch.cli import main as cli_main
 from perch.flight.precland import PRECLAND_PARAMS
+from perch.messages import PoseEstimate
 from perch.sim.external import run_external
 from perch.sim.scenario import load_scenario
 from perch.sim.sitl import (
@@ -170,12 +171,6 @@ def test_sitl_follow_circle_at_1_m_s(sitl: Sitl) -> None:
     assert isinstance(rms, float) and rms < 0.15
 
 
-def test_sitl_real_land_from_an_airborne_start(sitl: Sitl) -> None:
-    # SITL cannot start in the air: perch arms and takes off to 2 m first, off-centre.
-    result = run_external(load_scenario("real-land"), sitl.url)
-    _landed_well(result.metrics, sitl)
-
-
 def test_sitl_answers_timesync_and_perch_uses_it(sitl: Sitl) -> None:
     if sitl.speedup != 1:
         pytest.skip("TIMESYNC against the companion clock needs SITL in real time "
@@ -196,3 +191,94 @@ def test_sitl_answers_timesync_and_perch_uses_it(sitl: Sitl) -> None:
     assert sync.offset_s is not None and filtered is not None
     assert abs(filtered - sync.offset_s) < 0.02, (filtered - sync.offset_s, sync)
     assert counters["dropped_not_for_us"] == 0
+
+
+def _sitl_param(url: str, name: str) -> float:
+    with MavlinkAutopilot(url) as ap:
+        return ap.get_param(name)
+
+
+def test_sitl_real_land_flies_in_the_scenarios_wind(sitl: Sitl) -> None:
+    # SITL cannot start in the air: perch arms and takes off to 2 m first, off-centre.
+    # real-land's 2 m/s breeze with 0.3 m/s turbulence, as SIM_WIND_* before take-off.
+    result = run_external(load_scenario("real-land"), sitl.url)
+    _landed_well(result.metrics, sitl)
+    assert any(e.text.startswith("SITL wind: SIM_WIND_SPD=2,") for e in result.events)
+    assert _sitl_param(sitl.url, "SIM_WIND_SPD") == pytest.approx(2.0)
+    assert _sitl_param(sitl.url, "SIM_WIND_TURB") == pytest.approx(0.3)
+
+
+def test_sitl_precland_is_refused_until_plnd_is_enabled_at_boot(
+        sitl: Sitl, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli_main(["sim", "--scenario", "land-static", "--vehicle", "external",
+                     "--connect", sitl.url, "--guidance", "precland", "--out",
+                     str(tmp_path / "run"), "--no-video", "--no-log", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "PLND_ENABLED=0, PLND_TYPE=0" in err and "reboot the autopilot" in err
+    # ArduPilot took both (PLND_TYPE appears once PLND_ENABLED is 1): a reboot is left.
+    assert _sitl_param(sitl.url, "PLND_ENABLED") == 1.0
+    assert _sitl_param(sitl.url, "PLND_TYPE") == 1.0
+
+
+def _landed_precisely(metrics: Mapping[str, object], sitl: Sitl) -> None:
+    """ArduPilot's own precision landing: on the platform, under 10 cm (the campaign's
+    success bound; its LAND descends at LAND_SPEED and corrects as it goes)."""
+    (sitl.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
+    print(f"SITL metrics: {sitl.workdir / 'metrics.json'}")
+    assert metrics["guidance"] == "precland"
+    assert metrics["landed_on_platform"] is True
+    touchdown = metrics["touchdown_error_m"]
+    assert isinstance(touchdown, float) and touchdown < 0.10
+    sent = metrics["landing_targets_sent"]
+    assert isinstance(sent, int) and sent > 50
+
+
+def test_sitl_precland_land_static_through_the_cli(sitl_plnd: Sitl, tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    assert cli_main(["sim", "--scenario", "land-static", "--vehicle", "external",
+                     "--connect", sitl_plnd.url, "--guidance", "precland", "--out", str(out),
+                     "--no-video", "--quiet"]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    _landed_precisely(metrics, sitl_plnd)
+    events = [json.loads(line)["text"] for line in (out / "events.jsonl").open()]
+    assert any("PrecLand: Target Found" in e for e in events)  # ArduPilot took the targets
+    assert any("mode GUIDED -> LAND" in e for e in events)
+
+
+def test_sitl_precland_real_land(sitl_plnd: Sitl) -> None:
+    result = run_external(load_scenario("real-land"), sitl_plnd.url, guidance="precland")
+    _landed_precisely(result.metrics, sitl_plnd)
+
+
+@pytest.fixture
+def sitl_plnd_retry(tmp_path: Path) -> Iterator[Sitl]:
+    """PLND with retries possible without a rangefinder: ArduPilot judges the target "in
+    range" only between PLND_ALT_MIN and PLND_ALT_MAX by rangefinder; both 0 = always."""
+    yield from _start(tmp_path, {**PRECLAND_PARAMS, "PLND_ALT_MIN": 0.0, "PLND_ALT_MAX": 0.0})
+
+
+def test_sitl_precland_retries_when_the_target_stops(
+        sitl_plnd_retry: Sitl, monkeypatch: pytest.MonkeyPatch) -> None:
+    # The LANDING_TARGETs stop for 7 s once LAND began (as when perch loses the pattern):
+    # with PLND_STRICT 1 ArduPilot descends for PLND_TIMEOUT (4 s), then retries: back
+    # over where it last saw the target, 1.5 m higher, then down again; the targets come
+    # back meanwhile and it lands on them.
+    send = MavlinkAutopilot.send_landing_target
+    dropped: list[float] = []
+
+    def intermittent(self: MavlinkAutopilot, estimate: PoseEstimate) -> None:
+        if self.mode == "LAND":
+            start = dropped[0] if dropped else estimate.t_s
+            if estimate.t_s - start < 7.0:
+                dropped.append(estimate.t_s)
+                return
+        send(self, estimate)
+
+    monkeypatch.setattr(MavlinkAutopilot, "send_landing_target", intermittent)
+    result = run_external(load_scenario("land-static"), sitl_plnd_retry.url,
+                          guidance="precland")
+    texts = [e.text for e in result.events]
+    (sitl_plnd_retry.workdir / "events.txt").write_text("\n".join(texts))
+    assert len(dropped) > 50
+    assert any("PrecLand: Retrying" in t for t in texts), texts
+    _landed_precisely(result.metrics, sitl_plnd_retry)
