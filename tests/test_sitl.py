@@ -33,7 +33,7 @@ from perch.cli import main as cli_main
 from perch.flight.precland import PRECLAND_PARAMS
 from perch.messages import PoseEstimate
 from perch.sim.external import run_external
-from perch.sim.scenario import load_scenario
+from perch.sim.scenario import load_scenario, scenario_from_dict
 from perch.sim.sitl import (
     SitlError,
     SitlProcess,
@@ -254,15 +254,31 @@ def test_sitl_precland_real_land(sitl_plnd: Sitl) -> None:
 def sitl_plnd_retry(tmp_path: Path) -> Iterator[Sitl]:
     """PLND with retries possible without a rangefinder: ArduPilot judges the target "in
     range" only between PLND_ALT_MIN and PLND_ALT_MAX by rangefinder; both 0 = always."""
-    yield from _start(tmp_path, {**PRECLAND_PARAMS, "PLND_ALT_MIN": 0.0, "PLND_ALT_MAX": 0.0})
+    yield from _start(tmp_path, {**PRECLAND_PARAMS, "PLND_ALT_MIN": 0.0, "PLND_ALT_MAX": 0.0,
+                                 "PLND_TIMEOUT": 1.0})
+
+
+#: Land from 3 m: LAND at 0.5 m/s takes 6 s, time for ArduPilot to notice the loss
+#: (2 s without a target) and retry (PLND_TIMEOUT, 1 s here) before touching down.
+LAND_FROM_3M = {
+    "name": "land-from-3m", "duration_s": 90,
+    "timeline": [
+        {"at_s": 1.0, "command": {"type": "takeoff", "height_m": 3.0}},
+        {"when": "reached", "delay_s": 1.0, "command": {"type": "set_mode",
+                                                         "mode": "autonomous"}},
+        {"delay_s": 0.5, "command": {"type": "goto", "x_m": 0.0, "y_m": 0.0, "z_m": 3.0,
+                                     "yaw_deg": 0}},
+        {"when": "reached", "delay_s": 1.0, "command": "land"},
+        {"when": "landed"}],
+    "end": {"when": "landed", "delay_s": 1.0}}
 
 
 def test_sitl_precland_retries_when_the_target_stops(
         sitl_plnd_retry: Sitl, monkeypatch: pytest.MonkeyPatch) -> None:
     # The LANDING_TARGETs stop for 7 s once LAND began (as when perch loses the pattern):
-    # with PLND_STRICT 1 ArduPilot descends for PLND_TIMEOUT (4 s), then retries: back
-    # over where it last saw the target, 1.5 m higher, then down again; the targets come
-    # back meanwhile and it lands on them.
+    # with PLND_STRICT 1 ArduPilot descends for PLND_TIMEOUT, then retries: back over
+    # where it last saw the target, 1.5 m higher, then down again; the targets come back
+    # meanwhile and it lands on them.
     send = MavlinkAutopilot.send_landing_target
     dropped: list[float] = []
 
@@ -275,7 +291,7 @@ def test_sitl_precland_retries_when_the_target_stops(
         send(self, estimate)
 
     monkeypatch.setattr(MavlinkAutopilot, "send_landing_target", intermittent)
-    result = run_external(load_scenario("land-static"), sitl_plnd_retry.url,
+    result = run_external(scenario_from_dict(LAND_FROM_3M), sitl_plnd_retry.url,
                           guidance="precland")
     texts = [e.text for e in result.events]
     (sitl_plnd_retry.workdir / "events.txt").write_text("\n".join(texts))

@@ -453,14 +453,22 @@ def _init_sitl_worker(instances: Any) -> None:
     """A SITL pool worker takes its own instance number from ``instances`` (a queue)."""
     global _SITL_INSTANCE
     _init_pool_worker()
-    # Terminated mid-trial (the campaign stopped): unwind, so the trial's SITL is stopped
-    # too (it runs in its own session and would outlive a worker killed outright).
+    # Terminated mid-trial (the campaign stopped): stop the trial's SITL (it runs in its
+    # own session and would outlive the worker), then exit at once. Not SystemExit: the
+    # pool's worker loop catches BaseException and would go on to the next trial.
     signal.signal(signal.SIGTERM, _exit_on_sigterm)
     _SITL_INSTANCE = int(instances.get())
 
 
+#: The SITL of the trial this worker runs now (stopped on SIGTERM).
+_RUNNING_SITL: Any = None
+
+
 def _exit_on_sigterm(signum: int, frame: Any) -> None:
-    raise SystemExit(128 + signum)
+    sitl = _RUNNING_SITL
+    if sitl is not None:
+        sitl.stop()
+    os._exit(128 + signum)
 
 
 def run_sitl_trial(spec: TrialSpec, sitl: SitlVehicle) -> TrialOutcome:
@@ -472,16 +480,22 @@ def run_sitl_trial(spec: TrialSpec, sitl: SitlVehicle) -> TrialOutcome:
     from perch.sim.external import run_external
     from perch.sim.sitl import SitlProcess
 
+    global _RUNNING_SITL
     params = _parameters(spec.data)
     instance = _SITL_INSTANCE if _SITL_INSTANCE is not None else sitl.first_instance
     try:
         scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
-        with tempfile.TemporaryDirectory(prefix=f"perch-sitl-{instance}-") as workdir, \
-                SitlProcess(sitl.binary, workdir, instance, defaults=sitl.defaults,
-                            speedup=sitl.speedup,
-                            params=PRECLAND_PARAMS if sitl.guidance == "precland" else None
-                            ) as proc:
-            result = run_external(scenario, proc.url, spec.seed, guidance=sitl.guidance)
+        with tempfile.TemporaryDirectory(prefix=f"perch-sitl-{instance}-") as workdir:
+            proc = SitlProcess(sitl.binary, workdir, instance, defaults=sitl.defaults,
+                               speedup=sitl.speedup,
+                               params=PRECLAND_PARAMS if sitl.guidance == "precland" else None)
+            _RUNNING_SITL = proc
+            try:
+                proc.start()
+                result = run_external(scenario, proc.url, spec.seed, guidance=sitl.guidance)
+            finally:
+                proc.stop()
+                _RUNNING_SITL = None
     except Exception as exc:  # a crash is a failed trial, reported with its seed
         return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
     metrics = result.metrics.to_dict()
