@@ -130,3 +130,41 @@ def test_campaign_sitl_options_refused_with_one_line(
     assert cli_main(["campaign", "--trials", "1", "--out", str(tmp_path / "c"), *argv]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and message in err, err
+
+
+@pytest.mark.skipif(not Path("/proc/net/tcp").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_sitl_campaigns_workers_and_their_sitls(
+        fake_sitl: Path, tmp_path: Path) -> None:
+    # The pool's worker loop catches BaseException: a worker that only raised SystemExit
+    # on SIGTERM went on to the next trial (and its SITL with it), and the campaign hung.
+    import signal
+    import subprocess
+    import time
+
+    from perch.sim.sitl import listening_tcp_ports
+
+    scenario = tmp_path / "hop.yaml"
+    scenario.write_text(yaml.safe_dump({**HOP, "duration_s": 600}))
+    first = FIRST + 4
+    ports = {sitl_port(first), sitl_port(first + 1)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "perch", "campaign", "--scenario", str(scenario), "--trials",
+         "6", "--workers", "2", "--vehicle", "external", "--sitl-binary", str(fake_sitl),
+         "--sitl-defaults", str(tmp_path / "copter.parm"), "--sitl-instance", str(first),
+         "--max-wind", "0", "--out", str(tmp_path / "camp"), "--quiet"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90.0
+        while not ports <= listening_tcp_ports():  # both workers' SITLs are up
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr
+            time.sleep(0.1)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=40.0)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 143, err
+    assert "interrupted by SIGTERM" in err
+    time.sleep(0.5)
+    assert not ports & listening_tcp_ports()  # no SITL left behind
