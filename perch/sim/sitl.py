@@ -22,6 +22,8 @@ from collections.abc import Mapping
 from pathlib import Path
 from types import TracebackType
 
+from perch.errors import PerchError
+
 __all__ = ["DEFAULT_HOME", "SitlError", "SitlProcess", "default_defaults_file",
            "listening_tcp_ports", "sitl_port"]
 
@@ -29,7 +31,7 @@ __all__ = ["DEFAULT_HOME", "SitlError", "SitlProcess", "default_defaults_file",
 DEFAULT_HOME = "-35.363261,149.165230,584,0"
 
 
-class SitlError(RuntimeError):
+class SitlError(PerchError, RuntimeError):
     """SITL cannot be started (no binary, no defaults file, an instance in use, it exited)."""
 
 
