@@ -55,6 +55,7 @@ __all__ = [
     "CampaignConfig",
     "CampaignError",
     "Randomization",
+    "SitlVehicle",
     "TrialLog",
     "TrialOutcome",
     "TrialSpec",
@@ -64,6 +65,7 @@ __all__ = [
     "make_trials",
     "randomize_scenario",
     "run_campaign",
+    "run_sitl_trial",
     "run_trial",
     "run_trials",
     "trial_seed",
@@ -174,14 +176,53 @@ class Randomization:
 
 
 @dataclass(frozen=True)
+class SitlVehicle:
+    """Trials flown by the user's ArduCopter SITL instead of perch's simulated vehicle
+    (``perch campaign --vehicle external --sitl-binary PATH``, ``docs/evaluation.md``).
+
+    Each trial starts its own SITL (:class:`perch.sim.sitl.SitlProcess`: a fresh working
+    directory and eeprom, instance ``first_instance + worker``, so the workers never share
+    a port) and flies through :func:`perch.sim.external.run_external`, the scenario's wind
+    as ``SIM_WIND_*``.
+
+    binary : the ``arducopter`` executable; defaults : its copter.parm (None: found
+        beside the binary's tree); speedup : SITL's ``--speedup`` (1: real time, the
+        reliable choice); first_instance : worker 0's ``-I``; guidance : ``perch`` or
+        ``precland`` (then SITL boots with ``PLND_ENABLED = PLND_TYPE = 1``).
+    """
+
+    binary: str
+    defaults: str | None = None
+    speedup: float = 1.0
+    first_instance: int = 1
+    guidance: str = "perch"
+
+    def __post_init__(self) -> None:
+        path = Path(self.binary)
+        if not (path.is_file() and os.access(path, os.X_OK)):
+            raise CampaignError(f"--sitl-binary {self.binary!r} is not an executable file")
+        if self.defaults is not None and not Path(self.defaults).is_file():
+            raise CampaignError(f"--sitl-defaults {self.defaults!r}: no such file")
+        if not (isinstance(self.speedup, (int, float)) and math.isfinite(self.speedup)
+                and 0 < self.speedup <= 10):
+            raise CampaignError(f"--speedup must be in (0, 10], got {self.speedup!r}")
+        whole_number("SitlVehicle.first_instance", self.first_instance, CampaignError,
+                     minimum=0)
+        if self.guidance not in ("perch", "precland"):
+            raise CampaignError(f"guidance must be 'perch' or 'precland', "
+                                f"got {self.guidance!r}")
+
+
+@dataclass(frozen=True)
 class CampaignConfig:
     """A campaign: ``trials`` randomized runs of ``scenario`` (name or file).
 
     seed : campaign seed; trial ``i`` runs with :func:`trial_seed` ``(seed, i)``.
     max_error_m : a trial succeeds when it lands on the platform with a
         horizontal touchdown error below this (m).
-    workers : worker processes (default: all cores).
+    workers : worker processes (default: all cores; with ``sitl``, 1).
     worst : how many of the worst trials the report lists.
+    sitl : fly the trials on ArduCopter SITL (:class:`SitlVehicle`); None: perch's vehicle.
     """
 
     scenario: str = "real-land"
@@ -191,8 +232,13 @@ class CampaignConfig:
     workers: int | None = None
     worst: int = 10
     randomization: Randomization = field(default_factory=Randomization)
+    sitl: SitlVehicle | None = None
 
     def __post_init__(self) -> None:
+        if self.sitl is not None and self.workers is not None and \
+                self.workers > 100 - self.sitl.first_instance:
+            raise CampaignError(f"{self.workers} SITL workers from instance "
+                                f"{self.sitl.first_instance} pass SITL's last instance, 99")
         whole_number("CampaignConfig.trials", self.trials, CampaignError, minimum=1)
         whole_number("CampaignConfig.seed", self.seed, CampaignError, minimum=0)
         if not (math.isfinite(self.max_error_m) and self.max_error_m > 0):
@@ -379,6 +425,18 @@ def _parameters(data: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+def _pool_context() -> Any:
+    """The start method of the pool's workers: ``forkserver`` where there is one (Linux,
+    macOS), else ``spawn``; never a plain ``fork``. A process forked from a parent whose
+    OpenCV thread pool has run (an estimator in the same process, e.g. ``perch campaign``
+    called from Python after other work) can deadlock in its first OpenCV call: the pool's
+    lock was held by a thread that the child does not have."""
+    import multiprocessing
+
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
+
+
 def _init_worker() -> None:
     """Worker start: one OpenCV thread per process (the pool is the parallelism)."""
     import cv2
@@ -397,6 +455,64 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     except Exception as exc:  # a crash is a failed trial, reported with its seed
         return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
     return TrialOutcome(spec.index, spec.seed, result.metrics.to_dict(), None, params)
+
+
+#: This worker process's SITL instance (set by :func:`_init_sitl_worker`).
+_SITL_INSTANCE: int | None = None
+
+
+def _init_sitl_worker(instances: Any) -> None:
+    """A SITL pool worker takes its own instance number from ``instances`` (a queue)."""
+    global _SITL_INSTANCE
+    _init_pool_worker()
+    # Terminated mid-trial (the campaign stopped): stop the trial's SITL (it runs in its
+    # own session and would outlive the worker), then exit at once. Not SystemExit: the
+    # pool's worker loop catches BaseException and would go on to the next trial.
+    signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    _SITL_INSTANCE = int(instances.get())
+
+
+#: The SITL of the trial this worker runs now (stopped on SIGTERM).
+_RUNNING_SITL: Any = None
+
+
+def _exit_on_sigterm(signum: int, frame: Any) -> None:
+    sitl = _RUNNING_SITL
+    if sitl is not None:
+        sitl.stop()
+    os._exit(128 + signum)
+
+
+def run_sitl_trial(spec: TrialSpec, sitl: SitlVehicle) -> TrialOutcome:
+    """Fly one trial on a fresh ArduCopter SITL (:class:`SitlVehicle`); never raises for a
+    failed run (a SITL that does not start is the trial's error)."""
+    import tempfile
+
+    from perch.flight.precland import PRECLAND_PARAMS
+    from perch.sim.external import run_external
+    from perch.sim.sitl import SitlProcess
+
+    global _RUNNING_SITL
+    params = _parameters(spec.data)
+    instance = _SITL_INSTANCE if _SITL_INSTANCE is not None else sitl.first_instance
+    try:
+        scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
+        with tempfile.TemporaryDirectory(prefix=f"perch-sitl-{instance}-") as workdir:
+            proc = SitlProcess(sitl.binary, workdir, instance, defaults=sitl.defaults,
+                               speedup=sitl.speedup,
+                               params=PRECLAND_PARAMS if sitl.guidance == "precland" else None)
+            _RUNNING_SITL = proc
+            try:
+                proc.start()
+                result = run_external(scenario, proc.url, spec.seed, guidance=sitl.guidance)
+            finally:
+                proc.stop()
+                _RUNNING_SITL = None
+    except Exception as exc:  # a crash is a failed trial, reported with its seed
+        return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
+    metrics = result.metrics.to_dict()
+    metrics["sitl_instance"] = instance
+    return TrialOutcome(spec.index, spec.seed, metrics, None, params)
 
 
 def _error_text(exc: BaseException) -> str:
@@ -441,12 +557,13 @@ def _init_pool_worker() -> None:
 
 def _terminate_workers(pool: ProcessPoolExecutor) -> None:
     """Stop the pool's workers now, in the middle of their trials."""
+    # < 3.14: no public way; taken before shutdown(), which sets _processes to None
+    processes = dict(getattr(pool, "_processes", None) or {})
     pool.shutdown(wait=False, cancel_futures=True)
     terminate = getattr(pool, "terminate_workers", None)  # Python >= 3.14
     if terminate is not None:
         terminate()
         return
-    processes = dict(getattr(pool, "_processes", None) or {})  # < 3.14: no public way
     for process in processes.values():
         if process.is_alive():
             process.terminate()
@@ -459,7 +576,8 @@ OnOutcome = Callable[["TrialOutcome"], None]
 
 def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
               runner: Callable[[TrialSpec], TrialOutcome],
-              on_outcome: OnOutcome | None = None) -> list[TrialOutcome]:
+              on_outcome: OnOutcome | None = None,
+              first_sitl_instance: int | None = None) -> list[TrialOutcome]:
     """Run the trials; ``on_outcome`` gets each as it finishes. Interrupted (Ctrl-C,
     :class:`perch.commands.interrupt.Terminated`), the workers are terminated and the
     interruption raised on."""
@@ -480,7 +598,16 @@ def _run_pool(specs: Sequence[TrialSpec], workers: int, progress: bool,
                 done(runner(spec))
                 bar.update(1)
         else:
-            with ProcessPoolExecutor(max_workers=workers, initializer=_init_pool_worker) as pool:
+            context = _pool_context()
+            initializer: Callable[..., None] = _init_pool_worker
+            initargs: tuple[Any, ...] = ()
+            if first_sitl_instance is not None:  # one SITL instance per worker process
+                instances: Any = context.Queue()
+                for k in range(workers):
+                    instances.put(first_sitl_instance + k)
+                initializer, initargs = _init_sitl_worker, (instances,)
+            with ProcessPoolExecutor(max_workers=workers, initializer=initializer,
+                                     initargs=initargs, mp_context=context) as pool:
                 try:
                     futures = [pool.submit(runner, spec) for spec in specs]
                     for future in as_completed(futures):
@@ -552,6 +679,16 @@ def run_trials(specs: Sequence[TrialSpec], config: CampaignConfig, *, progress: 
     on; what finished has been handed to ``on_outcome``.
     """
     check_backend(backend)
+    if config.sitl is not None:
+        if backend != "process":
+            raise CampaignError("SITL trials run on this machine's process pool "
+                                "(--backend process)")
+        import functools
+
+        workers = max(1, min(config.workers or 1, len(specs)))
+        return _run_pool(specs, workers, progress,
+                         functools.partial(run_sitl_trial, sitl=config.sitl), on_outcome,
+                         first_sitl_instance=config.sitl.first_instance)
     if backend == "ray":
         return _run_ray(specs, progress, on_outcome)
     workers = config.workers or os.cpu_count() or 1
@@ -777,6 +914,8 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
         "workers": workers,
         "wall_time_s": wall_time_s,
         "randomization": asdict(config.randomization),
+        "vehicle": "sim" if config.sitl is None else "external (ArduCopter SITL)",
+        "sitl": None if config.sitl is None else asdict(config.sitl),
         "replay": f"perch sim --scenario {outdir}/scenarios/seed-SEED.yaml --seed SEED",
     }
     (outdir / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
