@@ -34,6 +34,7 @@ __all__ = [
     "AccuracyRow",
     "PlainBaseline",
     "RangeRow",
+    "SimFactor",
     "SimSpeed",
     "Throughput",
     "detection_limits",
@@ -43,6 +44,7 @@ __all__ = [
     "format_throughput",
     "measure_accuracy",
     "measure_detection_range",
+    "measure_sim_factor",
     "measure_sim_speed",
     "measure_throughput",
     "run_all",
@@ -395,6 +397,93 @@ def measure_sim_speed(scenario_name: str = "paper", seed: int = 0,
     m = result.metrics
     return SimSpeed(scenario.name, seed, float(m["sim_time_s"]), float(m["wall_time_s"]),
                     float(m["setup_time_s"]), cpu, dict(m), dict(result.extra["timing_s"]))
+
+
+@dataclass(frozen=True)
+class SimFactor:
+    """One ``perch sim`` command, run as a user runs it (its own process, from start to
+    exit: imports, setup, the flight, the output files).
+
+    sim_time_s : simulated seconds (``metrics.json``).
+    wall_s : the command's wall time; cpu_s : its user + sys CPU time (s), the figure that
+        counts on a shared machine.
+    outputs : True with the default outputs (camera video and MCAP log), False with
+        ``--no-video --no-log``.
+    """
+
+    scenario: str
+    seed: int
+    outputs: bool
+    sim_time_s: float
+    wall_s: float
+    cpu_s: float
+
+    @property
+    def realtime_factor(self) -> float:
+        """Simulated seconds per wall second."""
+        return self.sim_time_s / max(self.wall_s, 1e-9)
+
+    @property
+    def cpu_realtime_factor(self) -> float:
+        """Simulated seconds per CPU second (user + sys)."""
+        return self.sim_time_s / max(self.cpu_s, 1e-9)
+
+
+def measure_sim_factor(scenario: str = "paper", seed: int = 0, *, outputs: bool = True,
+                       duration_s: float | None = None, python: str | None = None,
+                       pythonpath: str | None = None) -> SimFactor:
+    """Run ``perch sim --scenario S --seed N [--no-video --no-log]`` in a child process
+    (into a temporary folder) and time it: wall and user + sys CPU seconds of the child.
+
+    duration_s : cut the scenario short (a copy of it with this ``duration_s``; quick runs).
+    python, pythonpath : the interpreter and ``PYTHONPATH`` of the child (default: this
+        one's; another checkout's code for a before/after comparison).
+    Raises RuntimeError with the command's stderr if it exits with 2 or more.
+    """
+    import json
+    import os
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from perch.sim.scenario import load_scenario
+
+    with tempfile.TemporaryDirectory(prefix="perch-bench-") as tmp:
+        source = scenario
+        if duration_s is not None:
+            import yaml
+
+            from perch.evaluation.campaign import load_scenario_data
+
+            data, _ = load_scenario_data(scenario)
+            data = dict(data, duration_s=float(duration_s))
+            source = str(Path(tmp) / f"{load_scenario(scenario).name}.yaml")
+            Path(source).write_text(yaml.safe_dump(data), encoding="utf-8")
+        out = Path(tmp) / "run"
+        cmd = [python or sys.executable, "-m", "perch", "sim", "--scenario", source,
+               "--seed", str(seed), "--out", str(out), "--quiet"]
+        if not outputs:
+            cmd += ["--no-video", "--no-log"]
+        env = dict(os.environ)
+        if pythonpath is not None:
+            env["PYTHONPATH"] = pythonpath
+        err_path = Path(tmp) / "stderr.txt"
+        with err_path.open("w", encoding="utf-8") as err:
+            wall0 = time.perf_counter()
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+            _, status, rusage = os.wait4(proc.pid, 0)
+            wall = time.perf_counter() - wall0
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        stderr = err_path.read_text(encoding="utf-8", errors="replace").strip()
+        if proc.returncode >= 2 or proc.returncode < 0:
+            raise RuntimeError(f"{' '.join(cmd)}: exit status {proc.returncode}: {stderr}")
+        metrics_path = out / "metrics.json"
+        if not metrics_path.exists():
+            raise RuntimeError(f"{' '.join(cmd)} wrote no metrics.json: {stderr}")
+        metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
+    return SimFactor(str(metrics["scenario"]), seed, outputs, float(metrics["sim_time_s"]),
+                     wall, rusage.ru_utime + rusage.ru_stime)
 
 
 #: Targets of issue 4 for the paper scenario: (metric, check, text).
