@@ -93,6 +93,14 @@ def test_bad_settings_and_sizes_are_refused(tmp_path: Path) -> None:
     assert not (tmp_path / "empty.mp4").exists()
 
 
+def test_an_unknown_x264_preset_is_refused_naming_it(tmp_path: Path) -> None:
+    with pytest.raises(VideoError, match=r"v\.mp4: preset must be one of ultrafast, .*"
+                                         r"got 'fastest'"):
+        VideoWriter(tmp_path / "v.mp4", preset="fastest")
+    with pytest.raises(VideoError, match="got 'fastest'"):
+        CameraVideo(tmp_path / "camera.mp4", preset="fastest")
+
+
 def test_camera_video_plays_in_real_time(tmp_path: Path) -> None:
     frames: list[FrameRecord] = []
     run_scenario(dataclasses.replace(load_scenario("smoke"), duration_s=1.5),

@@ -129,17 +129,21 @@ class CameraVideo:
     Use as the runner's ``on_frame`` callback and :meth:`close` it at the end. Each
     frame is time-stamped at its capture time, so the video plays in real time (its
     clock is the simulator's) whatever ``every`` is. The defaults (every 2nd frame
-    of the 14 Hz estimator, half size, crf 23) keep the 95 s paper run near 3 MB.
+    of the 14 Hz estimator, half size, crf 23) keep the 95 s paper run near 3.6 MB.
+    ``preset`` is x264's: ``veryfast`` takes about a third of the CPU time of x264's
+    default ``medium`` for a file about 10 % larger (docs/simulator.md, "Where the time
+    goes").
     """
 
-    def __init__(self, path: Path, every: int = 2, scale: float = 0.5, crf: int = 23) -> None:
+    def __init__(self, path: Path, every: int = 2, scale: float = 0.5, crf: int = 23,
+                 preset: str = "veryfast") -> None:
         if isinstance(every, bool) or not (isinstance(every, int) and every >= 1):
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
         if not (isinstance(scale, int | float) and 0 < scale <= 4):
             raise ValueError(f"scale must be within (0, 4], got {scale!r}")
         self.every = every
         self.scale = scale
-        self._video = VideoWriter(path, crf=crf)
+        self._video = VideoWriter(path, crf=crf, preset=preset)
         self.path = self._video.path
         self._n = 0
 

@@ -261,8 +261,12 @@ def _platform_plane(pattern: Pattern, size_m: tuple[float, float], m_per_texel: 
         ink[v0:v1, u0:u1] += cy @ black @ cx.T
     ink = np.clip(ink, 0.0, 1.0)
     gray = board_gray + (ink_gray - board_gray) * ink
-    texture = np.dstack([gray * alpha, 255.0 * alpha])
-    texture_u8 = np.clip(np.rint(texture), 0, 255).astype(np.uint8)
+    # (gray * alpha, 255 * alpha), rounded and saturated channel by channel (no float64
+    # stack of both: the same bytes, a third of the memory traffic).
+    texture_u8 = np.empty((rows, cols, 2), np.uint8)
+    for channel, value in enumerate((gray * alpha, 255.0 * alpha)):
+        np.rint(value, out=value)
+        texture_u8[..., channel] = np.clip(value, 0, 255)
     levels = _halvings(texture_u8, min_texels=8)[:n_levels]
     return _MipPlane(tuple(levels), m_per_texel, x_min, y_max, (0,) * len(levels), None,
                      cv2.BORDER_CONSTANT)
@@ -377,7 +381,9 @@ def _level_of_longer_axis(plane: _MipPlane, G: NDArray[np.float64], pixel: NDArr
         return n_levels - 1
     uv = q[:2] / q[2]
     J = (M[:2, :2] - np.outer(uv, M[2, :2])) / q[2]
-    sigma_max = float(np.linalg.norm(J, 2))
+    # The largest singular value of the 2x2 J in closed form (a tenth of an SVD's cost).
+    (a, b), (c, d) = J.tolist()
+    sigma_max = 0.5 * (math.hypot(a + d, c - b) + math.hypot(a - d, b + c))
     if sigma_max <= 0:
         return 0
     return int(min(n_levels - 1, max(0, math.floor(math.log2(sigma_max) + _MIP_SWITCH))))
@@ -522,12 +528,17 @@ class Renderer:
     def render_clean(self, T_w_c: ArrayLike, T_w_p: ArrayLike | None) -> NDArray[np.uint8]:
         """The noise-free image (H, W) uint8, before blur and exposure; ``T_w_p=None``
         draws the ground only."""
-        T_w_c = check_transform(T_w_c)
+        return self._render_clean(check_transform(T_w_c),
+                                  None if T_w_p is None else check_transform(T_w_p))
+
+    def _render_clean(self, T_w_c: NDArray[np.float64], T_w_p: NDArray[np.float64] | None,
+                      ) -> NDArray[np.uint8]:
+        """:meth:`render_clean` of poses already checked (:func:`check_transform`)."""
         width, height = self._ideal_size
         image = np.empty((height, width), np.uint8)
         self._draw_ground(image, T_w_c)
         if T_w_p is not None:
-            self._draw_platform(image, T_w_c, check_transform(T_w_p))
+            self._draw_platform(image, T_w_c, T_w_p)
         if self._remap is not None:
             image = np.asarray(cv2.remap(image, self._remap[0], self._remap[1],
                                          cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE),
@@ -565,10 +576,13 @@ class Renderer:
                          ) -> NDArray[np.uint8]:
         """:meth:`render` from the UAV body pose ``T_w_b`` (FLU) through the camera's
         mounting ``T_b_c``."""
+        # Each pose is checked once: T_w_b @ T_b_c is rigid when both are (T_b_c is the
+        # camera model's, checked when it was made).
         T_w_c = check_transform(T_w_b) @ self.camera.T_b_c
-        return self.render(T_w_c, T_w_p, rng=rng, noise_sigma=noise_sigma,
-                           motion_blur_px=motion_blur_px, exposure_gain=exposure_gain,
-                           exposure_offset=exposure_offset)
+        image = self._render_clean(T_w_c, None if T_w_p is None else check_transform(T_w_p))
+        return self.apply_effects(image, rng=rng, noise_sigma=noise_sigma,
+                                  motion_blur_px=motion_blur_px, exposure_gain=exposure_gain,
+                                  exposure_offset=exposure_offset)
 
     def apply_effects(self, image: NDArray[np.uint8], *, rng: np.random.Generator | None = None,
                       noise_sigma: float = 0.0,

@@ -31,12 +31,16 @@ from numpy.typing import NDArray
 
 from perch.errors import PerchError
 
-__all__ = ["PIXEL_FORMAT", "TIME_BASE_S", "VIDEO_CODEC", "VideoError", "VideoWriter"]
+__all__ = ["PIXEL_FORMAT", "TIME_BASE_S", "VIDEO_CODEC", "X264_PRESETS", "VideoError",
+           "VideoWriter"]
 
 #: The encoder (PyAV's wheels bundle libx264).
 VIDEO_CODEC = "libx264"
 #: 4:2:0 chroma: the H.264 profile browsers play.
 PIXEL_FORMAT = "yuv420p"
+#: x264's speed/size presets, fastest first (``medium`` is x264's default).
+X264_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow",
+                "slower", "veryslow", "placebo")
 #: Frame time stamps are integers in this unit, s.
 TIME_BASE_S = Fraction(1, 1000)
 
@@ -51,7 +55,8 @@ class VideoWriter:
     path : the ``.mp4`` file (created at the first frame; an existing one is replaced).
     crf : x264 constant rate factor, 0..51 (lower: better and bigger; 23 is x264's
         default).
-    preset : x264 speed/size preset (``"medium"`` is x264's default).
+    preset : x264 speed/size preset, one of :data:`X264_PRESETS` (``"medium"`` is x264's
+        default).
     start_s : the time (s, the frames' clock) the video starts at.
 
     Use as a context manager or call :meth:`close`.
@@ -62,6 +67,9 @@ class VideoWriter:
         self.path = Path(path)
         if isinstance(crf, bool) or not (isinstance(crf, int) and 0 <= crf <= 51):
             raise VideoError(f"{self.path}: crf must be an integer 0..51, got {crf!r}")
+        if preset not in X264_PRESETS:
+            raise VideoError(f"{self.path}: preset must be one of {', '.join(X264_PRESETS)}, "
+                             f"got {preset!r}")
         if not np.isfinite(start_s):
             raise VideoError(f"{self.path}: start_s must be finite, got {start_s!r}")
         self.crf = crf
