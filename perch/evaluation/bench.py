@@ -16,7 +16,7 @@ import math
 import statistics
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 
 import cv2
 import numpy as np
@@ -30,19 +30,28 @@ from perch.vision import EstimatorConfig, PoseEstimator
 from .views import View, ViewRenderer, yaw_error_rad
 
 __all__ = [
+    "BENCH_JSON_SCHEMA",
+    "FULL",
+    "QUICK",
     "SEQUENCES",
     "AccuracyRow",
+    "BenchConfig",
+    "CampaignRate",
     "PlainBaseline",
     "RangeRow",
     "SimFactor",
     "SimSpeed",
     "Throughput",
+    "bench_json",
     "detection_limits",
     "format_accuracy",
+    "format_campaign_rates",
     "format_range",
+    "format_sim_factors",
     "format_sim_speed",
     "format_throughput",
     "measure_accuracy",
+    "measure_campaign_rate",
     "measure_detection_range",
     "measure_sim_factor",
     "measure_sim_speed",
@@ -417,6 +426,7 @@ class SimFactor:
     sim_time_s: float
     wall_s: float
     cpu_s: float
+    metrics: dict[str, object] = field(default_factory=dict)
 
     @property
     def realtime_factor(self) -> float:
@@ -438,7 +448,7 @@ def measure_sim_factor(scenario: str = "paper", seed: int = 0, *, outputs: bool 
     duration_s : cut the scenario short (a copy of it with this ``duration_s``; quick runs).
     python, pythonpath : the interpreter and ``PYTHONPATH`` of the child (default: this
         one's; another checkout's code for a before/after comparison).
-    Raises RuntimeError with the command's stderr if it exits with 2 or more.
+    Raises RuntimeError with the command's stderr unless it exits with 0 or 3 (goal not met).
     """
     import json
     import os
@@ -476,14 +486,14 @@ def measure_sim_factor(scenario: str = "paper", seed: int = 0, *, outputs: bool 
             wall = time.perf_counter() - wall0
         proc.returncode = os.waitstatus_to_exitcode(status)
         stderr = err_path.read_text(encoding="utf-8", errors="replace").strip()
-        if proc.returncode >= 2 or proc.returncode < 0:
+        if proc.returncode not in (0, 3):
             raise RuntimeError(f"{' '.join(cmd)}: exit status {proc.returncode}: {stderr}")
         metrics_path = out / "metrics.json"
         if not metrics_path.exists():
             raise RuntimeError(f"{' '.join(cmd)} wrote no metrics.json: {stderr}")
         metrics = json.loads(metrics_path.read_text(encoding="utf-8"))
     return SimFactor(str(metrics["scenario"]), seed, outputs, float(metrics["sim_time_s"]),
-                     wall, rusage.ru_utime + rusage.ru_stime)
+                     wall, rusage.ru_utime + rusage.ru_stime, metrics)
 
 
 #: Targets of issue 4 for the paper scenario: (metric, check, text).
@@ -515,25 +525,199 @@ def format_sim_speed(r: SimSpeed, targets: bool = True) -> str:
     return "\n".join(lines)
 
 
+def format_sim_factors(results: Sequence[SimFactor]) -> str:
+    """The ``perch sim`` command's real-time factors (one line each)."""
+    lines = ["## Simulator: perch sim as a user runs it (own process, start to exit)",
+             "| scenario | outputs | simulated s | wall s | real-time factor | CPU s "
+             "(user + sys) | per CPU second |",
+             "|---|---|---|---|---|---|---|"]
+    for r in results:
+        lines.append(f"| {r.scenario}, seed {r.seed} | "
+                     f"{'video + log' if r.outputs else '--no-video --no-log'} | "
+                     f"{r.sim_time_s:.1f} | {r.wall_s:.1f} | {r.realtime_factor:.1f}x | "
+                     f"{r.cpu_s:.1f} | {r.cpu_realtime_factor:.1f}x |")
+    return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------- campaigns
+
+
+@dataclass(frozen=True)
+class CampaignRate:
+    """How fast a campaign flies its trials.
+
+    workers : processes of the ``process`` backend; None on Ray (the cluster's CPUs).
+    wall_s : from the first trial's start to the last one's end (s).
+    """
+
+    scenario: str
+    trials: int
+    backend: str
+    workers: int | None
+    wall_s: float
+    failed_trials: int
+
+    @property
+    def trials_per_hour(self) -> float:
+        return 3600.0 * self.trials / max(self.wall_s, 1e-9)
+
+
+def measure_campaign_rate(scenario: str = "smoke", trials: int = 4, *, workers: int | None = 1,
+                          backend: str = "process", seed: int = 0,
+                          duration_s: float | None = None) -> CampaignRate:
+    """Fly a small campaign (:func:`perch.evaluation.campaign.run_campaign`, no files)
+    and time it; ``duration_s`` cuts the scenario short."""
+    from perch.evaluation.campaign import CampaignConfig, load_scenario_data, run_campaign
+
+    data, _ = load_scenario_data(scenario)
+    if duration_s is not None:
+        data = dict(data, duration_s=float(duration_s))
+    config = CampaignConfig(scenario=scenario, trials=trials, seed=seed, workers=workers)
+    t0 = time.perf_counter()
+    _, outcomes = run_campaign(config, backend=backend, base=data)
+    wall = time.perf_counter() - t0
+    return CampaignRate(str(data.get("name", scenario)), trials, backend,
+                        workers if backend == "process" else None, wall,
+                        sum(o.error is not None for o in outcomes))
+
+
+def format_campaign_rates(rates: Sequence[CampaignRate]) -> str:
+    lines = ["## Campaigns: trials per hour", "| scenario | trials | backend | workers | wall s "
+             "| trials per hour |", "|---|---|---|---|---|---|"]
+    for r in rates:
+        lines.append(f"| {r.scenario} | {r.trials} | {r.backend} | "
+                     f"{'cluster' if r.workers is None else r.workers} | {r.wall_s:.1f} | "
+                     f"{r.trials_per_hour:.0f} |")
+    return "\n".join(lines)
+
+
 # --------------------------------------------------------------------------- all
 
 
-def run_all(quick: bool = False, echo: Callable[[str], None] = print) -> dict[str, object]:
-    """Every benchmark, printed as it finishes; returns the measurements.
+@dataclass(frozen=True)
+class BenchConfig:
+    """How much :func:`run_all` measures (:data:`FULL`, :data:`QUICK`, or smaller).
 
-    quick : fewer frames and a 20 s cut of the paper scenario (a smoke run;
-        the simulator's targets are then not checked).
+    throughput_frames, throughput_repeats : per estimator sequence (:data:`SEQUENCES`).
+    accuracy_views : views per height (0: no accuracy table).
+    range_frames, range_heights_m : the detection range sweep (0 frames: none).
+    sim_scenario, sim_seed, sim_duration_s : the ``perch sim`` runs (with and without
+        outputs; ``sim_duration_s`` cuts the scenario, None: whole).
+    campaign_scenario, campaign_trials, campaign_duration_s, campaign_workers : the small
+        campaign timed at each worker count.
     """
+
+    throughput_frames: int = 300
+    throughput_repeats: int = 3
+    accuracy_views: int = 60
+    range_frames: int = 20
+    range_heights_m: tuple[float, ...] = RANGE_HEIGHTS_M
+    sim_scenario: str = "paper"
+    sim_seed: int = 0
+    sim_duration_s: float | None = None
+    campaign_scenario: str = "real-land"
+    campaign_trials: int = 4
+    campaign_duration_s: float | None = None
+    campaign_workers: tuple[int, ...] = (1, 2)
+
+
+#: ``perch bench``.
+FULL = BenchConfig()
+#: ``perch bench --quick``: a smoke run (fewer frames, a 20 s cut of the paper scenario).
+QUICK = BenchConfig(throughput_frames=60, throughput_repeats=1, accuracy_views=10,
+                    range_frames=5, range_heights_m=(0.25, 0.3, 1.0, 4.0, 8.0, 12.0, 13.0),
+                    sim_duration_s=20.0, campaign_scenario="smoke", campaign_trials=2)
+
+#: The ``schema`` value of :func:`bench_json`'s document (bumped when a key changes).
+BENCH_JSON_SCHEMA = "perch-bench/1"
+
+
+def _throughput_json(r: Throughput) -> dict[str, object]:
+    return {"frames": r.frames, "repeats": r.repeats, "mean_ratio": r.ratio,
+            "p95_ratio": r.p95_ratio, "mean_ratios": list(r.mean_ratios),
+            "p95_ratios": list(r.p95_ratios), "perch_mean_ms": r.perch_mean_ms,
+            "perch_p95_ms": r.perch_p95_ms, "opencv_mean_ms": r.baseline_mean_ms,
+            "opencv_p95_ms": r.baseline_p95_ms, "perch_frames_with_pose": r.perch_found,
+            "opencv_frames_with_marker": r.baseline_found, "frames_lost": r.lost}
+
+
+def _sim_json(r: SimFactor) -> dict[str, object]:
+    return {"wall_s": r.wall_s, "cpu_s": r.cpu_s, "realtime_factor": r.realtime_factor,
+            "cpu_realtime_factor": r.cpu_realtime_factor}
+
+
+def bench_json(results: dict[str, object]) -> dict[str, object]:
+    """The JSON document of :func:`run_all`'s results (``perch bench --json FILE``).
+
+    Keys: ``schema`` (:data:`BENCH_JSON_SCHEMA`), ``machine``, ``config`` (the
+    :class:`BenchConfig`), ``estimator`` (per sequence: ``mean_ratio``, ``p95_ratio``, the
+    ms figures, frames), ``accuracy`` and ``range`` (rows), ``simulator`` (``scenario``,
+    ``seed``, ``sim_time_s``, ``with_outputs`` and ``without_outputs``: ``wall_s``,
+    ``cpu_s``, ``realtime_factor``, ``cpu_realtime_factor``), ``campaign`` (``runs``:
+    ``backend``, ``workers``, ``trials``, ``wall_s``, ``trials_per_hour``).
+    """
+    import os
+    import platform
+
+    thr = results["throughput"]
+    sims = results["sim"]
+    rates = results["campaign"]
+    config = results["config"]
+    assert isinstance(thr, list) and isinstance(sims, list) and isinstance(rates, list)
+    assert isinstance(config, BenchConfig)
+    by_outputs = {r.outputs: r for r in sims}
+    first = sims[0]
+    return {
+        "schema": BENCH_JSON_SCHEMA,
+        "machine": {"machine": platform.machine(), "cores": os.cpu_count(),
+                    "python": platform.python_version(), "opencv": cv2.__version__,
+                    "load_average_1min": os.getloadavg()[0]},
+        "config": asdict(config),
+        "estimator": {r.sequence: _throughput_json(r) for r in thr},
+        "accuracy": [asdict(row) for row in results["accuracy"]],  # type: ignore[attr-defined]
+        "range": [asdict(row) for row in results["range"]],  # type: ignore[attr-defined]
+        "simulator": {"scenario": first.scenario, "seed": first.seed,
+                      "sim_time_s": first.sim_time_s,
+                      "with_outputs": _sim_json(by_outputs[True]),
+                      "without_outputs": _sim_json(by_outputs[False])},
+        "campaign": {"scenario": rates[0].scenario if rates else config.campaign_scenario,
+                     "runs": [{"backend": r.backend, "workers": r.workers, "trials": r.trials,
+                               "wall_s": r.wall_s, "trials_per_hour": r.trials_per_hour,
+                               "failed_trials": r.failed_trials} for r in rates]},
+    }
+
+
+def run_all(quick: bool = False, echo: Callable[[str], None] = print,
+            config: BenchConfig | None = None) -> dict[str, object]:
+    """Every benchmark, printed as it finishes; returns the measurements (for
+    :func:`bench_json`).
+
+    quick : :data:`QUICK` instead of :data:`FULL` (a smoke run; the simulator's targets
+        are then not checked); ``config`` overrides both.
+    """
+    cfg = config if config is not None else (QUICK if quick else FULL)
     cv2.setNumThreads(1)
     views = ViewRenderer()
-    thr = [measure_throughput(views, 60 if quick else 300, 1 if quick else 3, name)
+    thr = [measure_throughput(views, cfg.throughput_frames, cfg.throughput_repeats, name)
            for name in SEQUENCES]
     echo(format_throughput(thr) + "\n")
-    acc = measure_accuracy(views, 10 if quick else 60)
-    echo(format_accuracy(acc) + "\n")
-    heights = (0.25, 0.3, 1.0, 4.0, 8.0, 12.0, 13.0) if quick else RANGE_HEIGHTS_M
-    rng_rows = measure_detection_range(views, 5 if quick else 20, heights)
-    echo(format_range(rng_rows) + "\n")
-    sim = measure_sim_speed("paper", 0, 20.0 if quick else None)
-    echo(format_sim_speed(sim, targets=not quick))
-    return {"throughput": thr, "accuracy": acc, "range": rng_rows, "sim": sim}
+    acc = measure_accuracy(views, cfg.accuracy_views) if cfg.accuracy_views else []
+    if acc:
+        echo(format_accuracy(acc) + "\n")
+    rng_rows = (measure_detection_range(views, cfg.range_frames, cfg.range_heights_m)
+                if cfg.range_frames else [])
+    if rng_rows:
+        echo(format_range(rng_rows) + "\n")
+    sims = [measure_sim_factor(cfg.sim_scenario, cfg.sim_seed, outputs=outputs,
+                               duration_s=cfg.sim_duration_s) for outputs in (True, False)]
+    echo(format_sim_factors(sims) + "\n")
+    if cfg.sim_duration_s is None:
+        metrics = sims[1].metrics
+        echo("\n".join(f"[{'pass' if ok(metrics.get(key)) else 'FAIL'}] {text} "
+                       f"({metrics.get(key)})" for key, ok, text in SIM_TARGETS) + "\n")
+    rates = [measure_campaign_rate(cfg.campaign_scenario, cfg.campaign_trials, workers=w,
+                                   duration_s=cfg.campaign_duration_s)
+             for w in cfg.campaign_workers]
+    echo(format_campaign_rates(rates))
+    return {"throughput": thr, "accuracy": acc, "range": rng_rows, "sim": sims,
+            "campaign": rates, "config": cfg}
