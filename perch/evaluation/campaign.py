@@ -504,26 +504,63 @@ def check_backend(backend: str) -> None:
             raise CampaignError("backend 'ray' needs Ray: pip install 'perch[ray]'")
 
 
+def _ray_trial(spec: TrialSpec) -> TrialOutcome:
+    """:func:`run_trial` in a Ray worker, set up as a pool worker is (one OpenCV thread)."""
+    _init_worker()
+    return run_trial(spec)
+
+
 def _run_ray(specs: Sequence[TrialSpec], progress: bool,
              on_outcome: OnOutcome | None = None) -> list[TrialOutcome]:
-    """The same trials on a Ray cluster (``pip install perch[ray]``; ``RAY_ADDRESS``
-    names an existing cluster, otherwise Ray starts a local one)."""
+    """The same trials on a Ray cluster (``pip install perch[ray]``), one task of one CPU
+    each: the cluster ``RAY_ADDRESS`` names (``ray start --head`` prints it), else the
+    newest one ``ray start`` started on this machine, else a local one Ray starts for this
+    campaign. Every node needs perch (the same version) importable. Interrupted (Ctrl-C,
+    SIGTERM made a ``KeyboardInterrupt``), the pending tasks are cancelled and the
+    interruption raised on. The outcomes are the process backend's: each trial is seeded
+    by its spec alone."""
     check_backend("ray")
     import ray
     from tqdm import tqdm
 
-    ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True)
-    remote = ray.remote(num_cpus=1)(run_trial)
+    # ray.init replaces the driver's SIGTERM handler: keep the campaign's (which writes
+    # the partial report).
+    sigterm = signal.getsignal(signal.SIGTERM)
+    try:
+        ray.init(address=os.environ.get("RAY_ADDRESS") or None, ignore_reinit_error=True,
+                 log_to_driver=False)
+    except (ConnectionError, RuntimeError, ValueError) as exc:
+        raise CampaignError(f"backend 'ray': cannot connect to the Ray cluster "
+                            f"(RAY_ADDRESS={os.environ.get('RAY_ADDRESS', '')!r}): "
+                            f"{exc}") from None
+    finally:
+        signal.signal(signal.SIGTERM, sigterm)
+    remote = ray.remote(num_cpus=1)(_ray_trial)
     pending = [remote.remote(spec) for spec in specs]
     outcomes: list[TrialOutcome] = []
-    with tqdm(total=len(specs), unit="trial", disable=not progress, desc="campaign") as bar:
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            for outcome in ray.get(done):
-                outcomes.append(outcome)
-                if on_outcome is not None:
-                    on_outcome(outcome)
-            bar.update(len(done))
+    try:
+        with tqdm(total=len(specs), unit="trial", disable=not progress, desc="campaign",
+                  dynamic_ncols=True) as bar:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                for outcome in ray.get(done):
+                    outcomes.append(outcome)
+                    if on_outcome is not None:
+                        on_outcome(outcome)
+                bar.update(len(done))
+    except ray.exceptions.RayError as exc:  # a worker that cannot import perch, a lost node
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        first = str(exc).strip().splitlines()
+        raise CampaignError(f"backend 'ray': a trial failed on the cluster "
+                            f"({type(exc).__name__}): {first[-1] if first else exc}"
+                            ) from None
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        ray.shutdown()
     return sorted(outcomes, key=lambda o: o.index)
 
 
