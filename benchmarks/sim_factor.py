@@ -7,7 +7,9 @@ Run: ``python benchmarks/sim_factor.py [--scenario paper] [--seed 0] [--repeats 
 per wall second and per CPU second (user + sys: the figure to trust on a shared
 machine). ``--baseline DIR`` (another checkout, e.g. ``git archive OLD | tar -x -C DIR``)
 runs its code too, interleaved with this one's (baseline, this, baseline, this, ...), so
-that a change of load affects both alike; medians of ``--repeats``.
+that a change of load affects both alike; medians of ``--repeats``. ``--jobs N`` keeps N
+runs going at once (in that interleaved order): on a loaded machine the CPU factors
+are what to compare then.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from perch.evaluation.bench import SimFactor, measure_sim_factor
@@ -25,6 +28,7 @@ def main() -> int:
     parser.add_argument("--scenario", default="paper")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--jobs", type=int, default=1, help="runs at once (default 1)")
     parser.add_argument("--baseline", type=Path, default=None,
                         help="another checkout of perch to compare with (its folder)")
     args = parser.parse_args()
@@ -33,15 +37,17 @@ def main() -> int:
     if args.baseline is not None:
         codes = {"baseline": str(args.baseline.resolve()), **codes}
     runs: dict[tuple[str, bool], list[SimFactor]] = {}
-    for k in range(args.repeats):
-        for name, path in codes.items():
-            for outputs in (True, False):
-                r = measure_sim_factor(args.scenario, args.seed, outputs=outputs,
-                                       pythonpath=path)
-                runs.setdefault((name, outputs), []).append(r)
-                print(f"run {k + 1} {name:8s} {'outputs' if outputs else 'bare':7s} "
-                      f"wall {r.wall_s:6.1f} s ({r.realtime_factor:5.1f}x) "
-                      f"cpu {r.cpu_s:6.1f} s ({r.cpu_realtime_factor:5.1f}x)", flush=True)
+    order = [(k, name, path, outputs) for k in range(args.repeats)
+             for name, path in codes.items() for outputs in (True, False)]
+    with ThreadPoolExecutor(max_workers=max(1, args.jobs)) as pool:
+        futures = [pool.submit(measure_sim_factor, args.scenario, args.seed, outputs=outputs,
+                               pythonpath=path) for _, _, path, outputs in order]
+        for (k, name, _, outputs), future in zip(order, futures, strict=True):
+            r = future.result()
+            runs.setdefault((name, outputs), []).append(r)
+            print(f"run {k + 1} {name:8s} {'outputs' if outputs else 'bare':7s} "
+                  f"wall {r.wall_s:6.1f} s ({r.realtime_factor:5.1f}x) "
+                  f"cpu {r.cpu_s:6.1f} s ({r.cpu_realtime_factor:5.1f}x)", flush=True)
     print(f"\n{args.scenario}, seed {args.seed}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}; medians of {args.repeats}")
     print("| code | outputs | wall s | wall factor | CPU s | CPU factor |")

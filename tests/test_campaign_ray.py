@@ -5,6 +5,7 @@ backend's outcomes (docs/evaluation.md, "Scaling"). Skipped, saying why, without
 
 from __future__ import annotations
 
+import signal
 from typing import Any
 
 import pytest
@@ -40,7 +41,18 @@ def test_a_campaign_on_ray_gives_the_process_backends_outcomes() -> None:
     base = dict(data, duration_s=2.0)
     config = CampaignConfig(scenario="smoke", trials=3, seed=11, workers=1)
     _, on_processes = run_campaign(config, base=base)
-    _, on_ray = run_campaign(config, base=base, backend="ray")
+
+    def campaign_handler(signum: int, frame: object) -> None:  # perch campaign's, in effect
+        raise KeyboardInterrupt
+
+    before = signal.signal(signal.SIGTERM, campaign_handler)
+    try:
+        _, on_ray = run_campaign(config, base=base, backend="ray")
+        # ray.init replaces the driver's SIGTERM handler; the campaign's must survive it
+        # (it writes the partial report).
+        assert signal.getsignal(signal.SIGTERM) is campaign_handler
+    finally:
+        signal.signal(signal.SIGTERM, before)
     assert [o.error for o in on_ray] == [None, None, None]
     assert [_outcome(o) for o in on_ray] == [_outcome(o) for o in on_processes]
     assert _report(on_ray) == _report(on_processes)
