@@ -447,7 +447,8 @@ def measure_sim_factor(scenario: str = "paper", seed: int = 0, *, outputs: bool 
 
     duration_s : cut the scenario short (a copy of it with this ``duration_s``; quick runs).
     python, pythonpath : the interpreter and ``PYTHONPATH`` of the child (default: this
-        one's; another checkout's code for a before/after comparison).
+        one's, the folder of this process's perch first; another checkout's folder for a
+        before/after comparison).
     Raises RuntimeError with the command's stderr unless it exits with 0 or 3 (goal not met).
     """
     import json
@@ -476,12 +477,18 @@ def measure_sim_factor(scenario: str = "paper", seed: int = 0, *, outputs: bool 
         if not outputs:
             cmd += ["--no-video", "--no-log"]
         env = dict(os.environ)
-        if pythonpath is not None:
-            env["PYTHONPATH"] = pythonpath
+        if pythonpath is None:  # the child runs this process's perch
+            import perch
+
+            here = str(Path(perch.__file__).resolve().parent.parent)
+            pythonpath = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+        env["PYTHONPATH"] = pythonpath
         err_path = Path(tmp) / "stderr.txt"
         with err_path.open("w", encoding="utf-8") as err:
             wall0 = time.perf_counter()
-            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env)
+            # cwd: not this folder, whose perch/ ``python -m`` would put before PYTHONPATH's.
+            proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, env=env,
+                                    cwd=tmp)
             _, status, rusage = os.wait4(proc.pid, 0)
             wall = time.perf_counter() - wall0
         proc.returncode = os.waitstatus_to_exitcode(status)
