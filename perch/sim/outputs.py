@@ -129,9 +129,9 @@ class CameraVideo:
     Use as the runner's ``on_frame`` callback and :meth:`close` it at the end. Each
     frame is time-stamped at its capture time, so the video plays in real time (its
     clock is the simulator's) whatever ``every`` is. The defaults (every 2nd frame
-    of the 14 Hz estimator, half size, crf 23) keep the 95 s paper run near 3.6 MB.
+    of the 14 Hz estimator, half size, crf 23) keep the 95 s paper run near 3.9 MB.
     ``preset`` is x264's: ``veryfast`` takes about a third of the CPU time of x264's
-    default ``medium`` for a file about 10 % larger (docs/simulator.md, "Where the time
+    default ``medium`` for a file about 8 % larger (docs/simulator.md, "Where the time
     goes").
     """
 
