@@ -18,6 +18,7 @@ See ``docs/estimator.md`` for the figures measured.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -144,6 +145,24 @@ class _Diagnostics:
     unsolved_ids: set[int] = field(default_factory=set)
 
 
+def _median(values: Sequence[float]) -> float:
+    """The median of a few numbers, as ``np.median`` computes it (the mean of the two
+    middle ones for an even count), without its overhead."""
+    v = sorted(values)
+    n = len(v)
+    return v[n // 2] if n % 2 else (v[n // 2 - 1] + v[n // 2]) / 2.0
+
+
+def _median_pose(positions_s_m: Sequence[Sequence[float]], yaws_rad: Sequence[float]
+                 ) -> tuple[list[float], float]:
+    """The median position (x, y, z per axis, m) and the yaw (rad) of the median cosine
+    and sine of a few per-marker pattern poses: the reference of the outlier check."""
+    center = [_median([p[k] for p in positions_s_m]) for k in range(3)]
+    yaw = math.atan2(_median([math.sin(y) for y in yaws_rad]),
+                     _median([math.cos(y) for y in yaws_rad]))
+    return center, yaw
+
+
 def _as_gray(image: NDArray[Any]) -> NDArray[np.uint8]:
     """The (H, W) uint8 view of an (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA
     uint8 image; ValueError naming the dtype or shape for anything else (convert
@@ -180,6 +199,9 @@ class PoseEstimator:
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
         self._corners_p_by_id = {m.marker_id: self._corners_p[k]
                                  for k, m in enumerate(pattern.markers)}
+        self._ids = tuple(m.marker_id for m in pattern.markers)
+        # The stacked corners (4 n, 3) in p of each set of marker ids fused so far.
+        self._stacked_corners_p: dict[tuple[int, ...], NDArray[np.float64]] = {}
         # The last estimate (pattern in s, the markers used), projected into the
         # next image with that image's own attitude (see :meth:`_predict`).
         self._last: PoseEstimate | None = None
@@ -269,13 +291,14 @@ class PoseEstimator:
         else:
             T_s_p, used, dropped = self._fit_board(used, T_s_c)
             rejected |= dropped
-        points_p = np.vstack([self._corners_p_by_id[d.marker_id] for d in used])
+        points_p = self._points_p(used)
         pixels = np.vstack([d.corners_px for d in used])
         T_c_p = invert_transform(T_s_c) @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
         solved = [d for d in markers if d.marker_id in solutions]
         quats = Rotation.from_matrix(
-            np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved])).as_quat()
+            np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved]),
+            assume_valid=True).as_quat()  # products of Rodrigues matrices
         per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], q, d.marker_id in rejected)
                            for d, q in zip(solved, quats, strict=True))
         # Both views are 4-DOF and exact inverses: the platform is level, so a
@@ -317,31 +340,30 @@ class PoseEstimator:
         ids = [i for i in solutions if i not in rejected]
         if len(ids) < 2:
             return rejected
-        positions = np.array([solutions[i].T_s_p[:3, 3] for i in ids])
-        yaws = np.array([yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in ids])
-        areas = {i: self.pattern.by_id[i].side_m for i in ids}
+        positions = [solutions[i].T_s_p[:3, 3].tolist() for i in ids]
+        yaws = [yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in ids]
         if len(ids) == 2:
             # Two that disagree: trust the physically larger marker.
-            reference = max(ids, key=lambda i: areas[i])
-            center = solutions[reference].T_s_p[:3, 3]
-            yaw_c = yaw_from_rotation(solutions[reference].T_s_p[:3, :3])
+            k = max(range(2), key=lambda j: self.pattern.by_id[ids[j]].side_m)
+            center, yaw_c = positions[k], yaws[k]
         else:
-            center = np.median(positions, axis=0)
-            yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
+            center, yaw_c = _median_pose(positions, yaws)
         for i, p, y in zip(ids, positions, yaws, strict=True):
             if not self._agrees(p, y, center, yaw_c):
                 rejected.add(i)
         return rejected
 
-    def _agrees(self, position_s_m: NDArray[np.float64], yaw_rad: float,
-                center_s_m: NDArray[np.float64], yaw_center_rad: float) -> bool:
-        """True when a marker's own pattern pose is within the outlier limits of a reference."""
+    def _agrees(self, position_s_m: Sequence[float], yaw_rad: float,
+                center_s_m: Sequence[float], yaw_center_rad: float) -> bool:
+        """True when a marker's own pattern pose (x, y, z in ``s``, m; yaw, rad) is within
+        the outlier limits of a reference."""
         cfg = self.config
         height = abs(float(center_s_m[2]))
         limit_xy = cfg.outlier_distance_min_m + cfg.outlier_xy_fraction * height
         limit_z = cfg.outlier_distance_min_m + cfg.outlier_z_fraction * height
         dyaw = abs(math.remainder(yaw_rad - yaw_center_rad, 2 * math.pi))
-        return bool(np.linalg.norm(position_s_m[:2] - center_s_m[:2]) <= limit_xy
+        return bool(math.hypot(position_s_m[0] - center_s_m[0],
+                               position_s_m[1] - center_s_m[1]) <= limit_xy
                     and abs(position_s_m[2] - center_s_m[2]) <= limit_z
                     and dyaw <= math.radians(cfg.outlier_yaw_deg))
 
@@ -354,10 +376,9 @@ class PoseEstimator:
         there is no such marker, or when none or several copies agree."""
         reference = [i for i in solutions if i not in rejected]
         if reference:
-            positions = np.array([solutions[i].T_s_p[:3, 3] for i in reference])
-            yaws = np.array([yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in reference])
-            center = np.median(positions, axis=0)
-            yaw_c = float(np.angle(np.median(np.cos(yaws)) + 1j * np.median(np.sin(yaws))))
+            center, yaw_c = _median_pose(
+                [solutions[i].T_s_p[:3, 3].tolist() for i in reference],
+                [yaw_from_rotation(solutions[i].T_s_p[:3, :3]) for i in reference])
         by_id: dict[int, list[MarkerDetection]] = {}
         for det in duplicates:
             by_id.setdefault(det.marker_id, []).append(det)
@@ -375,8 +396,8 @@ class PoseEstimator:
                 sol = solve_marker(self.pattern.by_id[marker_id], det.corners_px, self.camera,
                                    T_s_c)
                 if (sol is not None and sol.tilt_rad <= math.radians(self.config.max_tilt_deg)
-                        and self._agrees(sol.T_s_p[:3, 3], yaw_from_rotation(sol.T_s_p[:3, :3]),
-                                         center, yaw_c)):
+                        and self._agrees(sol.T_s_p[:3, 3].tolist(),
+                                         yaw_from_rotation(sol.T_s_p[:3, :3]), center, yaw_c)):
                     agreeing.append((k, det, sol))
             if len(agreeing) == 1:
                 k, det, sol = agreeing[0]
@@ -395,7 +416,7 @@ class PoseEstimator:
                    ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:
         dropped: set[int] = set()
         while True:
-            points_p = np.vstack([self._corners_p_by_id[d.marker_id] for d in used])
+            points_p = self._points_p(used)
             pixels = np.vstack([d.corners_px for d in used])
             T_s_p, residuals = fit_level_pattern(points_p, pixels, self.camera, T_s_c)
             if len(used) < 2:
@@ -406,6 +427,17 @@ class PoseEstimator:
                 return T_s_p, used, dropped
             dropped.add(used[worst].marker_id)
             used = used[:worst] + used[worst + 1:]
+
+    def _points_p(self, used: list[MarkerDetection]) -> NDArray[np.float64]:
+        """The corners in ``p`` (4 n, 3) of these markers, stacked in their order (cached)."""
+        ids = tuple(d.marker_id for d in used)
+        points = self._stacked_corners_p.get(ids)
+        if points is None:
+            points = np.vstack([self._corners_p_by_id[i] for i in ids])
+            points.setflags(write=False)
+            if len(self._stacked_corners_p) < 4096:
+                self._stacked_corners_p[ids] = points
+        return points
 
     # -- tracking -----------------------------------------------------------------------------
 
@@ -423,10 +455,12 @@ class PoseEstimator:
             return Prediction(np.zeros((0, 2)), {}, frozenset())
         pixels = self.camera.project(P_c).reshape(-1, 4, 2)
         w, h = self.camera.width_px, self.camera.height_px
-        by_id = {m.marker_id: pixels[k] for k, m in enumerate(self.pattern.markers)}
+        ids = self._ids
+        by_id = dict(zip(ids, pixels, strict=True))
         margin = 2.0
-        expected = frozenset(
-            i for i in estimate.marker_ids
-            if np.all((by_id[i] >= margin) & (by_id[i] <= [w - 1 - margin, h - 1 - margin])))
+        inside = np.all((pixels >= margin) & (pixels <= (w - 1 - margin, h - 1 - margin)),
+                        axis=(1, 2))
+        inside_ids = {i for i, ok in zip(ids, inside.tolist(), strict=True) if ok}
+        expected = frozenset(i for i in estimate.marker_ids if i in inside_ids)
         return Prediction(outline_px=pixels.reshape(-1, 2), marker_corners_px=by_id,
                           expected_ids=expected)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -53,33 +54,52 @@ def solve_marker(marker: Marker, corners_px: NDArray[np.float64], camera: Camera
     exactly square, axis-aligned views; such a solution is dropped, not kept).
     """
     ok, rvecs, tvecs, errors = cv2.solvePnPGeneric(
-        marker.corners_i(), corners_px.reshape(4, 1, 2), camera.camera_matrix, camera.distortion,
-        flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        _square_corners_i(marker.side_m), corners_px.reshape(4, 1, 2), camera.camera_matrix,
+        camera.distortion, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     if not ok or len(rvecs) == 0:
         return None
     best: tuple[float, int, NDArray[np.float64]] | None = None
     for k, (rvec, tvec) in enumerate(zip(rvecs, tvecs, strict=True)):
-        if not (np.isfinite(rvec).all() and np.isfinite(tvec).all()):
+        t_c_i = tvec.ravel()
+        # tvec[2] <= 0: behind the camera (also False for NaN, dropped below).
+        if not t_c_i[2] > 0 or not (np.isfinite(rvec).all() and np.isfinite(t_c_i).all()):
             continue
-        T_c_i = np.eye(4)
+        T_c_i = _EYE4.copy()
         T_c_i[:3, :3] = cv2.Rodrigues(rvec)[0]
-        T_c_i[:3, 3] = tvec.ravel()
-        if T_c_i[2, 3] <= 0:
-            continue  # behind the camera
+        T_c_i[:3, 3] = t_c_i
         T_s_i = T_s_c @ T_c_i
-        cos_tilt = float(np.clip(T_s_i[2, 2], -1.0, 1.0))
+        cos_tilt = min(max(float(T_s_i[2, 2]), -1.0), 1.0)
         if best is None or cos_tilt > best[0]:
             best = (cos_tilt, k, T_s_i)
     if best is None:
         return None
     cos_tilt, k, T_s_i = best
-    T_i_p = np.eye(4)
-    T_i_p[:3, 3] = [-marker.x_m, -marker.y_m, 0.0]
     error = float(np.asarray(errors).ravel()[k]) if errors is not None else math.nan
     return MarkerSolution(
         T_s_i=T_s_i,
-        T_s_p=T_s_i @ T_i_p,
+        T_s_p=T_s_i @ _translation_i_p(marker.x_m, marker.y_m),
         tilt_rad=math.acos(cos_tilt),
         reprojection_error_px=error,
         flipped=k != 0,
     )
+
+
+_EYE4 = np.eye(4)
+
+
+@lru_cache(maxsize=256)
+def _square_corners_i(side_m: float) -> NDArray[np.float64]:
+    """:meth:`Marker.corners_i` of a marker of this side, computed once (read-only)."""
+    h = side_m / 2.0
+    corners = np.array([[-h, h, 0.0], [h, h, 0.0], [h, -h, 0.0], [-h, -h, 0.0]])
+    corners.setflags(write=False)
+    return corners
+
+
+@lru_cache(maxsize=256)
+def _translation_i_p(x_m: float, y_m: float) -> NDArray[np.float64]:
+    """``T_i_p`` of a marker centred at (x_m, y_m, 0) in ``p``, computed once (read-only)."""
+    T_i_p = np.eye(4)
+    T_i_p[:3, 3] = [-x_m, -y_m, 0.0]
+    T_i_p.setflags(write=False)
+    return T_i_p
