@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import cv2
@@ -130,9 +131,9 @@ class MarkerDetection:
     marker_id: int
     corners_px: NDArray[np.float64]
 
-    @property
+    @cached_property
     def area_px(self) -> float:
-        """Area of the corner quadrilateral, square pixels."""
+        """Area of the corner quadrilateral, square pixels (computed once)."""
         return float(cv2.contourArea(self.corners_px.astype(np.float32)))
 
 

@@ -62,11 +62,13 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     only) and per-point reprojection residuals (n,), undistorted pixels.
     """
     X = np.asarray(points_p, dtype=float)[:, :2]
-    rays_c = np.hstack([_normalized(camera, pixels), np.ones((len(X), 1))])
+    n = len(X)
+    rays_c = np.ones((n, 3))
+    rays_c[:, :2] = _normalized(camera, pixels)
     R_s_c = T_s_c[:3, :3]
     c_s = T_s_c[:3, 3]
     rays_s = rays_c @ R_s_c.T
-    if np.any(rays_s[:, 2] >= -1e-6):
+    if (rays_s[:, 2] >= -1e-6).any():
         raise ValueError("a corner's ray does not point below the horizon")
     # A corner P = R X + t (level pattern, so P_z = t_z) seen from the camera
     # centre c along a ray of slope u = (P - c)_xy / (P - c)_z. With
@@ -74,10 +76,7 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     #   u = (1/d) R2(yaw) X + (t_xy - c_xy) / d,
     # a 2D similarity u = [[a, -b], [b, a]] X + tau, linear in (a, b, tau).
     u = rays_s[:, :2] / rays_s[:, 2:3]
-    n = len(X)
-    A = np.zeros((2 * n, 4))
-    A[0::2] = np.column_stack([X[:, 0], -X[:, 1], np.ones(n), np.zeros(n)])
-    A[1::2] = np.column_stack([X[:, 1], X[:, 0], np.zeros(n), np.ones(n)])
+    A, Xh = _similarity_design(X)
     (a, b, tau_x, tau_y), *_ = np.linalg.lstsq(A, u.reshape(-1), rcond=None)
     scale = math.hypot(a, b)
     if not scale > 0:
@@ -87,34 +86,64 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     t = np.array([c_s[0] + tau_x * d, c_s[1] + tau_y * d, c_s[2] + d])
     # Gauss-Newton on the reprojection error in normalized coordinates. The
     # closed form is already close, so few iterations are needed.
-    f = float(np.sqrt(camera.camera_matrix[0, 0] * camera.camera_matrix[1, 1]))
+    f = math.sqrt(camera.camera_matrix[0, 0] * camera.camera_matrix[1, 1])
     measured = rays_c[:, :2]
     R_c_s = R_s_c.T
-    Xh = np.column_stack([X, np.zeros(n)])
     D = np.empty((n, 4, 3))  # d P_c / d (yaw, tx, ty, tz) per point
     D[:, 1:, :] = R_c_s.T  # d P_c / d t_j = column j of R_c_s
+    J = np.empty((2 * n, 4))
+    r = np.empty(2 * n)
+    Rz = np.zeros((3, 3))
+    Rz[2, 2] = 1.0
+    dRz = np.zeros((3, 3))
     for _ in range(iterations):
         cy, sy = math.cos(yaw), math.sin(yaw)
-        Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
-        dRz = np.array([[-sy, -cy, 0.0], [cy, -sy, 0.0], [0.0, 0.0, 0.0]])
+        Rz[0, 0], Rz[0, 1], Rz[1, 0], Rz[1, 1] = cy, -sy, sy, cy
+        dRz[0, 0], dRz[0, 1], dRz[1, 0], dRz[1, 1] = -sy, -cy, cy, -sy
         P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
         inv_z = 1.0 / P_c[:, 2]
         proj = P_c[:, :2] * inv_z[:, None]
-        r = np.concatenate([proj[:, 0] - measured[:, 0], proj[:, 1] - measured[:, 1]])
+        np.subtract(proj[:, 0], measured[:, 0], out=r[:n])
+        np.subtract(proj[:, 1], measured[:, 1], out=r[n:])
         D[:, 0, :] = Xh @ (R_c_s @ dRz).T
-        Ju = (D[:, :, 0] - proj[:, 0:1] * D[:, :, 2]) * inv_z[:, None]
-        Jv = (D[:, :, 1] - proj[:, 1:2] * D[:, :, 2]) * inv_z[:, None]
-        J = np.vstack([Ju, Jv])
+        J[:n] = (D[:, :, 0] - proj[:, 0:1] * D[:, :, 2]) * inv_z[:, None]
+        J[n:] = (D[:, :, 1] - proj[:, 1:2] * D[:, :, 2]) * inv_z[:, None]
         step = np.linalg.solve(J.T @ J, -(J.T @ r))
         yaw += float(step[0])
         t = t + step[1:]
         if np.abs(step).max() < 1e-9:
             break
     cy, sy = math.cos(yaw), math.sin(yaw)
-    Rz = np.array([[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]])
+    Rz[0, 0], Rz[0, 1], Rz[1, 0], Rz[1, 1] = cy, -sy, sy, cy
     P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
     residuals = np.linalg.norm(P_c[:, :2] / P_c[:, 2:3] - measured, axis=1) * f
     return level_transform(yaw, t), residuals
+
+
+#: The design matrices of the closed-form start, by pattern points (a few layouts per run).
+_DESIGN_CACHE: dict[bytes, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+
+def _similarity_design(X: NDArray[np.float64]
+                       ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The least-squares design matrix (2 n, 4) of the 2D similarity
+    ``u = [[a, -b], [b, a]] X + tau`` in ``(a, b, tau_x, tau_y)``, rows interleaved
+    (u_x, u_y per point), and the points with z = 0 (n, 3); cached by the points
+    (read-only arrays)."""
+    key = X.tobytes()
+    cached = _DESIGN_CACHE.get(key)
+    if cached is not None and len(cached[1]) == len(X):
+        return cached
+    n = len(X)
+    A = np.zeros((2 * n, 4))
+    A[0::2] = np.column_stack([X[:, 0], -X[:, 1], np.ones(n), np.zeros(n)])
+    A[1::2] = np.column_stack([X[:, 1], X[:, 0], np.zeros(n), np.ones(n)])
+    Xh = np.column_stack([X, np.zeros(n)])
+    A.setflags(write=False)
+    Xh.setflags(write=False)
+    if len(_DESIGN_CACHE) < 4096:
+        _DESIGN_CACHE[key] = (A, Xh)
+    return A, Xh
 
 
 def reprojection_rms_px(T_c_p: NDArray[np.float64], points_p: NDArray[np.float64],

@@ -27,6 +27,7 @@ _N_OFFSETS = 9
 _UNIT = np.linspace(-1.0, 1.0, _N_OFFSETS)  # offsets across an edge, in units of its reach
 _NEXT = np.array([1, 2, 3, 0])  # corner k+1 (np.roll(-1) over the 4 corners, without its cost)
 _PREV = np.array([3, 0, 1, 2])  # corner k-1
+_FRACTIONS_4D = _FRACTIONS[None, None, :, None]
 
 
 def refine_corners_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.float64],
@@ -55,18 +56,20 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     if n_markers == 0:
         return c.copy()
     b = c[:, _NEXT]  # edge k runs from corner k to corner k+1
-    side = np.linalg.norm(b - c, axis=2).mean(axis=1)  # (n,)
+    edge = b - c
+    length = np.linalg.norm(edge, axis=2, keepdims=True)  # (n, 4, 1)
+    side = length[..., 0].mean(axis=1)  # (n,)
     cell = side / cells
     reach = 0.5 * cell
     n_off = _N_OFFSETS
     unit = _UNIT
-    direction = (b - c) / np.linalg.norm(b - c, axis=2, keepdims=True)
+    direction = edge / length
     normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # (n, 4, 2)
     centre = c.mean(axis=1, keepdims=True)
     outwards = np.einsum("nkj,nkj->nk", normal, (c + b) / 2 - centre) >= 0
     normal = np.where(outwards[..., None], normal, -normal)
     m = len(_FRACTIONS)
-    base = c[:, :, None, :] + _FRACTIONS[None, None, :, None] * (b - c)[:, :, None, :]
+    base = c[:, :, None, :] + _FRACTIONS_4D * edge[:, :, None, :]
     offsets = unit[None, :] * reach[:, None]  # (n, s)
     pts = (base[:, :, :, None, :]
            + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
