@@ -161,6 +161,9 @@ class Detections:
         return tuple(m.marker_id for m in self.markers)
 
 
+_NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
+
+
 def _same_place(a_px: NDArray[np.float64], b_px: NDArray[np.float64]) -> bool:
     """True when two corner sets (4, 2) outline one printed marker: their centres
     are closer than half the smaller one's mean side."""
@@ -228,7 +231,8 @@ class MarkerDetector:
         corners, ids, _ = self._detector.detectMarkers(gray)
         if ids is None:
             return [], []
-        return [c.reshape(4, 2).astype(np.float64) for c in corners], [int(i) for i in ids.ravel()]
+        return (list(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)),
+                ids.ravel().tolist())
 
     def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
                ) -> Detections:
@@ -346,7 +350,7 @@ class MarkerDetector:
         if not inside.any():
             return None
         corners_in = predicted[inside]
-        sides = np.linalg.norm(corners_in - np.roll(corners_in, -1, axis=1), axis=2).mean(axis=1)
+        sides = np.linalg.norm(corners_in - corners_in[:, _NEXT_CORNER], axis=2).mean(axis=1)
         min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * float(sides.min()))
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
