@@ -74,11 +74,12 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     pts = (base[:, :, :, None, :]
            + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
     flat = pts.reshape(-1, n_off, 2).astype(np.float32)
-    profile = cv2.remap(gray, flat[..., 0], flat[..., 1], cv2.INTER_LINEAR,
+    profile = cv2.remap(gray, flat, None, cv2.INTER_LINEAR,  # one (x, y) map, no copies
                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     profile = profile.reshape(n_markers, 4, m, n_off)
-    dark = profile[..., :2].mean(axis=-1)
-    light = profile[..., -2:].mean(axis=-1)
+    # Means of two samples written out (np.mean's overhead is most of its cost here).
+    dark = (profile[..., 0] + profile[..., 1]) / 2.0
+    light = (profile[..., -2] + profile[..., -1]) / 2.0
     level = (dark + light) / 2.0
     idx = np.argmax(profile >= level[..., None], axis=-1)  # first dark-to-light crossing
     valid = ((light - dark) > 20.0) & (idx > 0)
