@@ -147,8 +147,14 @@ class Throughput:
 
 
 def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 3,
-                       sequence: str = "descending") -> Throughput:
-    """Time perch and the plain OpenCV baseline on the frames of ``sequence``."""
+                       sequence: str = "descending",
+                       clock: Callable[[], float] = time.perf_counter) -> Throughput:
+    """Time perch and the plain OpenCV baseline on the frames of ``sequence``.
+
+    clock : seconds; ``time.perf_counter`` (wall clock, the default) or
+        ``time.thread_time`` (this thread's CPU time: on a machine shared with
+        other jobs it leaves out the time the thread waits for a core).
+    """
     frames = sequence_frames(views, sequence, n_frames)
     # Interleaved: each frame goes through perch, then the baseline, so that a
     # change of machine load during the run affects both alike (the machine
@@ -161,11 +167,11 @@ def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 
         t_ours, t_base = [], []
         found_ours = found_base = lost = 0
         for f in frames:
-            t0 = time.perf_counter()
+            t0 = clock()
             ours = estimator.process(f.image, f.attitude).estimate is not None
-            t1 = time.perf_counter()
+            t1 = clock()
             base = baseline.process(f.image) > 0
-            t2 = time.perf_counter()
+            t2 = clock()
             t_ours.append(t1 - t0)
             t_base.append(t2 - t1)
             found_ours += ours

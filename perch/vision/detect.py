@@ -232,7 +232,7 @@ class MarkerDetector:
         if ids is None:
             return [], []
         return (list(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)),
-                ids.ravel().tolist())
+                [int(i) for i in ids.ravel()])
 
     def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
                ) -> Detections:

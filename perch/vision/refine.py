@@ -74,7 +74,8 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     pts = (base[:, :, :, None, :]
            + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
     flat = pts.reshape(-1, n_off, 2).astype(np.float32)
-    profile = cv2.remap(gray, flat, None, cv2.INTER_LINEAR,  # one (x, y) map, no copies
+    # One (x, y) map (no strided copies); OpenCV's stubs do not type map2=None.
+    profile = cv2.remap(gray, flat, None, cv2.INTER_LINEAR,  # type: ignore[call-overload]
                         borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     profile = profile.reshape(n_markers, 4, m, n_off)
     # Means of two samples written out (np.mean's overhead is most of its cost here).
