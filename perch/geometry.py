@@ -16,11 +16,13 @@ from collections import deque
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from perch.checks import finite_number, positive
 from perch.messages import Attitude, RelativePose
 
 __all__ = [
     "ATTITUDE_EDGE_TOLERANCE_S",
     "R_B_C_DOWNWARD",
+    "AttitudeHistory",
     "average_quaternions",
     "check_rotation_matrix",
     "check_transform",
@@ -234,3 +236,71 @@ def interpolate_attitude(times_s: list[float], history: list[Attitude] | deque[A
     u = (t_s - a.t_s) / (b.t_s - a.t_s)
     return Attitude(t_s=t_s, roll_rad=a.roll_rad + u * (b.roll_rad - a.roll_rad),
                     pitch_rad=a.pitch_rad + u * (b.pitch_rad - a.pitch_rad))
+
+
+class AttitudeHistory:
+    """The recent roll and pitch samples of one clock, for the attitude at an image's time.
+
+    Both autopilot adapters keep one (the simulated one on the simulator's clock, the
+    MAVLink one on the autopilot's boot clock, which it converts to and from its own
+    clock and clears on a reboot). Samples enter in increasing time; those older than
+    ``horizon_s`` before the newest are dropped (in batches: once the oldest is more
+    than ``trim_slack_s`` past the horizon, so the list is not shifted every sample).
+    Not thread-safe: an adapter that appends from a reader thread holds its own lock.
+
+    horizon_s : how much history is kept (s, > 0, finite).
+    trim_slack_s : how far past the horizon the oldest sample may be before a trim (s, >= 0).
+    """
+
+    def __init__(self, horizon_s: float, trim_slack_s: float = 1.0) -> None:
+        self.horizon_s = positive("AttitudeHistory.horizon_s", horizon_s)
+        self.trim_slack_s = finite_number("AttitudeHistory.trim_slack_s", trim_slack_s,
+                                          minimum=0.0)
+        self._times_s: list[float] = []
+        self._samples: list[Attitude] = []
+
+    def append(self, attitude: Attitude) -> bool:
+        """Take ``attitude`` at its time ``attitude.t_s`` (this history's clock) if it is
+        newer than the newest sample by more than :data:`ATTITUDE_EDGE_TOLERANCE_S`;
+        True if taken, False if not (a repeat, or an older sample: nothing changes)."""
+        t_s = attitude.t_s
+        times = self._times_s
+        if times and not t_s > times[-1] + ATTITUDE_EDGE_TOLERANCE_S:
+            return False
+        times.append(t_s)
+        self._samples.append(attitude)
+        horizon = t_s - self.horizon_s
+        if times[0] < horizon - self.trim_slack_s:
+            k = bisect.bisect_left(times, horizon)
+            del times[:k]
+            del self._samples[:k]
+        return True
+
+    def at(self, t_s: float) -> Attitude | None:
+        """Roll and pitch at ``t_s`` (this history's clock), linear between the samples
+        around it, stamped ``t_s``; None outside the kept samples or for a non-finite
+        ``t_s`` (:func:`interpolate_attitude`)."""
+        return interpolate_attitude(self._times_s, self._samples, t_s)
+
+    @property
+    def latest(self) -> Attitude | None:
+        """The newest sample (None if empty)."""
+        return self._samples[-1] if self._samples else None
+
+    @property
+    def times_s(self) -> tuple[float, ...]:
+        """The kept samples' times (s, increasing)."""
+        return tuple(self._times_s)
+
+    @property
+    def samples(self) -> tuple[Attitude, ...]:
+        """The kept samples, oldest first."""
+        return tuple(self._samples)
+
+    def clear(self) -> None:
+        """Drop every sample (e.g. when the clock restarted)."""
+        self._times_s.clear()
+        self._samples.clear()
+
+    def __len__(self) -> int:
+        return len(self._samples)

@@ -382,7 +382,7 @@ def test_an_impostor_ack_does_not_complete_a_refused_command() -> None:
 
 def test_nan_attitudes_and_a_gimbal_leave_the_history_whole() -> None:
     with linked() as (ep, ap):
-        assert wait_for(lambda: len(ap._boot_s) > 10)
+        assert wait_for(lambda: len(ap._attitudes.times_s) > 10)
         ep.inject_nan_attitude(3)
         for _ in range(3):
             ep.send_as_component(154, landed_state=mavlink.MAV_LANDED_STATE_IN_AIR)
@@ -390,7 +390,7 @@ def test_nan_attitudes_and_a_gimbal_leave_the_history_whole() -> None:
                         and ap.counters()["dropped_foreign_component"] >= 9)
         time.sleep(0.1)
         with ap._lock:
-            times, values = list(ap._boot_s), list(ap._attitudes)
+            times, values = list(ap._attitudes.times_s), list(ap._attitudes.samples)
         assert len(times) == len(values) and all(abs(a.roll_rad) < 0.1 for a in values)
         assert ap.attitude_at(ap.time_s() - 0.1) is not None
         st = ap.status()

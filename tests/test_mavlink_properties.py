@@ -92,9 +92,9 @@ def flying(ap: MavlinkAutopilot, clock: Clock, boot_ms: int = 10_000, n: int = 1
 
 
 def history_consistent(ap: MavlinkAutopilot) -> None:
-    times = ap._boot_s
-    assert len(times) == len(ap._attitudes)
-    assert all(a.t_s == t for a, t in zip(ap._attitudes, times, strict=True))
+    times = ap._attitudes.times_s
+    assert len(times) == len(ap._attitudes.samples)
+    assert all(a.t_s == t for a, t in zip(ap._attitudes.samples, times, strict=True))
     assert all(b > a for a, b in itertools.pairwise(times))
 
 
@@ -111,9 +111,9 @@ def test_one_non_finite_attitude_is_dropped_alone(field: str, bad: float) -> Non
     history_consistent(ap)
     boot = flying(ap, clock, boot_ms=boot + 20, n=5)
     history_consistent(ap)
-    assert len(ap._boot_s) == 10
+    assert len(ap._attitudes.times_s) == 10
     # The history still interpolates everywhere inside it (the old code raised or gave None).
-    t_mid = ap._local_from_boot(ap._boot_s[4] + 0.01)
+    t_mid = ap._local_from_boot(ap._attitudes.times_s[4] + 0.01)
     att = ap.attitude_at(t_mid)
     assert att is not None and att.roll_rad == pytest.approx(0.1)
     status = ap.status()
@@ -149,7 +149,7 @@ def test_attitude_from_a_gimbal_of_the_same_system_is_ignored() -> None:
     counters = ap.counters()
     assert counters["dropped_foreign_component"] == 2
     assert counters["dropped_foreign_system"] == 1
-    assert all(a.roll_rad == pytest.approx(0.1) for a in ap._attitudes)
+    assert all(a.roll_rad == pytest.approx(0.1) for a in ap._attitudes.samples)
     assert ap.status().altitude_m == pytest.approx(2.0)
 
 
@@ -222,12 +222,12 @@ def test_velocity_with_a_stale_heading_is_missing() -> None:
 def test_one_old_attitude_does_not_clear_the_history() -> None:
     ap, clock = adapter()
     boot = flying(ap, clock, boot_ms=10_000, n=20)
-    before = list(ap._boot_s)
+    before = ap._attitudes.times_s
     ap._handle(sent(attitude(7_000)))  # 3 s in the past: a replay, not a reboot
-    assert ap._boot_s == before and ap.counters()["dropped_stale"] == 1
+    assert ap._attitudes.times_s == before and ap.counters()["dropped_stale"] == 1
     assert ap.counters()["reboots"] == 0
     flying(ap, clock, boot_ms=boot, n=2)
-    assert len(ap._boot_s) == len(before) + 2
+    assert len(ap._attitudes.times_s) == len(before) + 2
 
 
 def test_a_reboot_is_confirmed_by_a_new_running_clock() -> None:
@@ -237,7 +237,7 @@ def test_a_reboot_is_confirmed_by_a_new_running_clock() -> None:
         ap._handle(sent(attitude(100 + 20 * k)))
         clock.t_s += 0.02
     assert ap.counters()["reboots"] == 1
-    assert ap._boot_s == [0.14]
+    assert ap._attitudes.times_s == (0.14,)
     history_consistent(ap)
 
 
@@ -357,7 +357,7 @@ def test_any_boot_time_sequence_keeps_the_history_aligned(
         history_consistent(ap)
     c = ap.counters()
     dropped = c["dropped_out_of_order"] + c["dropped_stale"]
-    assert dropped + len(ap._boot_s) <= len(samples)  # each sample taken or dropped once
+    assert dropped + len(ap._attitudes.times_s) <= len(samples)  # each sample taken or dropped once
     assert c["malformed"] == 0
 
 
@@ -403,7 +403,7 @@ def test_timesync_takes_the_smallest_round_trip_and_beats_the_filter() -> None:
     assert sync.source == "timesync" and sync.rtt_s == pytest.approx(0.002, abs=1e-9)
     assert sync.offset_s == pytest.approx(true_offset, abs=1e-6)
     # attitude_at maps an image's time with it: the sample stamped at boot b is at b + 95.
-    boot = ap._boot_s[-1]
+    boot = ap._attitudes.times_s[-1]
     assert ap.attitude_at(boot + true_offset) is not None
     assert ap._boot_from_local(boot + true_offset) == pytest.approx(boot, abs=1e-6)
 

@@ -79,7 +79,6 @@ the vehicle back only when the flight code asks again (:meth:`~MavlinkAutopilot.
 
 from __future__ import annotations
 
-import bisect
 import logging
 import math
 import os
@@ -117,7 +116,7 @@ from perch.autopilot.link import (
 )
 from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncReply
 from perch.checks import positive, whole_number
-from perch.geometry import interpolate_attitude
+from perch.geometry import AttitudeHistory
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
@@ -591,8 +590,8 @@ class MavlinkAutopilot:
         self._landed_state: int | None = None
         self._clock = _ClockSync()
         self._timesync = TimesyncEstimator()
-        self._boot_s: list[float] = []
-        self._attitudes: list[Attitude] = []  # t_s = autopilot boot time (s)
+        # ATTITUDE samples, t_s = autopilot boot time (s)
+        self._attitudes = AttitudeHistory(self.config.history_s)
         self._latest_boot_s: float | None = None
         self._yaw_ned: float | None = None
         self._yawspeed: float | None = None
@@ -955,22 +954,15 @@ class MavlinkAutopilot:
             if verdict is ClockVerdict.REBOOTED:
                 self._counters["reboots"] += 1
                 self._timesync.reset()
-                self._boot_s.clear()
                 self._attitudes.clear()
                 self._local_boot_s = None  # the position's clock restarted too
                 self._arrived.pop("LOCAL_POSITION_NED", None)
                 self._local_ned = None
-            self._boot_s.append(boot_s)
             self._attitudes.append(attitude)
             self._latest_boot_s = boot_s
             self._yaw_ned = float(msg.yaw)
             self._yawspeed = float(msg.yawspeed)
             self._arrived["ATTITUDE"] = local
-            horizon = boot_s - self.config.history_s
-            if self._boot_s[0] < horizon - 1.0:  # trim in batches
-                k = bisect.bisect_left(self._boot_s, horizon)
-                del self._boot_s[:k]
-                del self._attitudes[:k]
         if verdict is ClockVerdict.REBOOTED:
             self._event(EventKind.PROGRESS, "the autopilot rebooted (its boot clock "
                                             "restarted): attitude history cleared")
@@ -1017,15 +1009,15 @@ class MavlinkAutopilot:
             if boot is None:
                 return None
             # the history is on the autopilot's boot clock; the answer is stamped t_s
-            found = interpolate_attitude(self._boot_s, self._attitudes, boot)
+            found = self._attitudes.at(boot)
             return None if found is None else replace(found, t_s=t_s)
 
     def latest_attitude(self) -> Attitude | None:
         """The newest ATTITUDE sample, its ``t_s`` on the adapter clock."""
         with self._lock:
-            if not self._attitudes:
+            a = self._attitudes.latest
+            if a is None:
                 return None
-            a = self._attitudes[-1]
             return Attitude(t_s=self._local_from_boot(a.t_s), roll_rad=a.roll_rad,
                             pitch_rad=a.pitch_rad)
 
