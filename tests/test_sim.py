@@ -90,7 +90,7 @@ def test_attitude_history_has_the_stream_rate_latency_and_bias() -> None:
     bias_roll, bias_pitch = world.vehicle.attitude_bias_rad
     assert abs(bias_roll) + abs(bias_pitch) > 0
     # Samples are exactly what the multirotor reported; interpolation between them.
-    samples = ap._samples
+    samples = ap._history.samples
     times = [a.t_s for a in samples]
     # Taken on the physics tick at or before each 50 Hz instant: 50 Hz on average.
     gaps = np.diff(times[-51:])

@@ -21,19 +21,15 @@ Times are seconds on the simulator's clock (``World.t_s``).
 
 from __future__ import annotations
 
-import bisect
 import math
 
 from perch.autopilot.base import AutopilotError
-from perch.geometry import ATTITUDE_EDGE_TOLERANCE_S, interpolate_attitude
+from perch.geometry import AttitudeHistory
 from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
 from perch.sim.world import World
 
 __all__ = ["SimAutopilot"]
-
-#: Times this close (s) to the ends of the attitude history count as inside it.
-
 
 class SimAutopilot:
     """An autopilot in GUIDED mode over the simulated multirotor of ``world``.
@@ -52,9 +48,7 @@ class SimAutopilot:
             raise ValueError(f"SimAutopilot history_s must be > 0, got {history_s!r}")
         self._world = world
         self._vehicle = world.vehicle
-        self._history_s = float(history_s)
-        self._times: list[float] = []
-        self._samples: list[Attitude] = []
+        self._history = AttitudeHistory(history_s)
         self._sent = 0
         self.poll()
 
@@ -67,25 +61,17 @@ class SimAutopilot:
     def poll(self) -> None:
         """Take in the attitude sample that has arrived by now, if it is new, and
         drop samples older than ``history_s``. Call after every physics step."""
-        report = self._vehicle.reported_attitude()
-        if not self._times or report.t_s > self._times[-1] + ATTITUDE_EDGE_TOLERANCE_S:
-            self._times.append(report.t_s)
-            self._samples.append(report)
-            horizon = report.t_s - self._history_s
-            if self._times[0] < horizon - 1.0:  # trim in batches, not every sample
-                k = bisect.bisect_left(self._times, horizon)
-                del self._times[:k]
-                del self._samples[:k]
+        self._history.append(self._vehicle.reported_attitude())
 
     def attitude_at(self, t_s: float) -> Attitude | None:
         """Roll and pitch (FLU, :class:`~perch.messages.Attitude`) at ``t_s``, linear
         between the reported samples around it; None outside the arrived history
         (too old, or newer than the latest sample that has arrived)."""
-        return interpolate_attitude(self._times, self._samples, t_s)
+        return self._history.at(t_s)
 
     def latest_attitude(self) -> Attitude | None:
         """The newest attitude sample that has arrived (its ``t_s`` is its sample time)."""
-        return self._samples[-1] if self._samples else None
+        return self._history.latest
 
     def status(self) -> VehicleStatus:
         """Flight state, velocity in ``s``, yaw rate, height above the take-off point
