@@ -21,7 +21,6 @@ from perch.sim.autopilot import SimAutopilot
 from perch.sim.multirotor import FlightMode, MultirotorConfig
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot, RobotConfig
-from perch.sim.runner import _T_w_b, _T_w_p
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
 from perch.vision import PoseEstimator
@@ -123,9 +122,7 @@ def test_a_frame_without_attitude_gives_no_estimate_and_says_so_once() -> None:
     estimator = PoseEstimator(camera, PAPER_PATTERN)
     loop = FlightLoop(HighLevelController(), ap, estimator)
     renderer = Renderer(camera, PAPER_PATTERN)
-    st = world.vehicle.state
-    image = renderer.render_from_body(_T_w_b(st.yaw_rad, st.pitch_rad, st.roll_rad,
-                                             st.position_w), _T_w_p(world.robot))
+    image = renderer.render_from_body(world.vehicle.T_w_b(), world.robot.T_w_p())
     # Newer than any attitude that has arrived (the stream has latency): none.
     for dt in (0.2, 0.3):
         frame = loop.process_frame(image, world.t_s + dt)

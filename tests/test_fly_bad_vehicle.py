@@ -19,10 +19,9 @@ from perch.cli import main as cli_main
 from perch.logs import TOPICS, FlightLogReader
 from perch.pattern import PAPER_PATTERN
 from perch.sim.mavlink_endpoint import MavlinkSimEndpoint
-from perch.sim.multirotor import MultirotorConfig
+from perch.sim.multirotor import MultirotorConfig, T_w_b_from_attitude
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot, RobotConfig
-from perch.sim.runner import _T_w_b, _T_w_p
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
 
@@ -45,9 +44,10 @@ def _frames(folder: Path, n: int) -> Path:
     """``n`` rendered images of the pattern from 1.5 m (a recorded camera)."""
     world = _world()
     renderer = Renderer(CameraModel.paper_default(), PAPER_PATTERN)
-    T_w_p = _T_w_p(world.robot)
+    T_w_p = world.robot.T_w_p()
     for k in range(n):
-        T_w_b = _T_w_b(0.0, 0.0, 0.0, (T_w_p[0, 3] + 0.1, T_w_p[1, 3], T_w_p[2, 3] + 1.5))
+        T_w_b = T_w_b_from_attitude(0.0, 0.0, 0.0,
+                                    (T_w_p[0, 3] + 0.1, T_w_p[1, 3], T_w_p[2, 3] + 1.5))
         cv2.imwrite(str(folder / f"frame_{k:03d}.png"), renderer.render_from_body(T_w_b, T_w_p))
     return folder
 

@@ -35,10 +35,9 @@ from perch.mission import GoTo, HighLevelController, Land, Mode, SetMode
 from perch.pattern import PAPER_PATTERN
 from perch.sim.loopback import LOOPBACK_CONFIG
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
-from perch.sim.multirotor import FlightMode, MultirotorConfig
+from perch.sim.multirotor import FlightMode, MultirotorConfig, T_w_b_from_attitude
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot, RobotConfig
-from perch.sim.runner import _T_w_b, _T_w_p
 from perch.sim.source import SimulatedSource
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
@@ -69,10 +68,10 @@ def frames(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = tmp_path_factory.mktemp("frames")
     world = _world()
     renderer = Renderer(CameraModel.paper_default(), PAPER_PATTERN)
-    T_w_p = _T_w_p(world.robot)
+    T_w_p = world.robot.T_w_p()
     for k in range(40):
-        T_w_b = _T_w_b(0.3, 0.0, 0.0, (T_w_p[0, 3] + 0.1 + 0.002 * k, T_w_p[1, 3],
-                                       T_w_p[2, 3] + 1.5))
+        T_w_b = T_w_b_from_attitude(0.3, 0.0, 0.0, (T_w_p[0, 3] + 0.1 + 0.002 * k,
+                                                    T_w_p[1, 3], T_w_p[2, 3] + 1.5))
         cv2.imwrite(str(folder / f"frame_{k:03d}.png"), renderer.render_from_body(T_w_b, T_w_p))
     return folder
 
@@ -259,8 +258,8 @@ def test_onboard_loop_lands_by_vision_over_mavlink_on_the_vehicle_clock(tmp_path
             while ep.t_s < t_s and time.monotonic() < deadline:
                 time.sleep(0.001)
             st = ep.state()
-            return (_T_w_b(st.yaw_rad, st.pitch_rad, st.roll_rad, st.position_w),
-                    _T_w_p(world.robot))
+            return (T_w_b_from_attitude(st.yaw_rad, st.pitch_rad, st.roll_rad,
+                                        st.position_w), world.robot.T_w_p())
 
         with MavlinkAutopilot(ep.connect_url, LOOPBACK_CONFIG) as ap:
             ap.take_control()

@@ -7,7 +7,6 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
@@ -18,7 +17,8 @@ from perch.commands.fly import _landing_missed
 from perch.flight.onboard import ScheduledCommand
 from perch.mission.commands import Hold, Land
 from perch.sim.metrics import evaluate_goal, landing_attempts, longest_gap_s
-from perch.sim.runner import Table, _landing_window, run_scenario
+from perch.sim.records import landing_window
+from perch.sim.runner import Table, run_scenario
 from perch.sim.scenario import Goal, GoalKind, ScenarioError, scenario_from_dict
 
 #: Land sent at once (refused: no estimate yet, resent after 1 s), too late to finish by
@@ -105,15 +105,14 @@ def test_landing_window_longest_loss_and_detection_against_the_frames() -> None:
     t = np.round(np.arange(10.0, 15.0, 0.1), 6)
     detected = ((t < 11.0) | (t > 13.4)).astype(float)
     frames = Table({"t_capture_s": t, "detected": detected})
-    loop = SimpleNamespace(land_command_t=10.5, now_s=lambda: 20.0)
-    fraction, loss = _landing_window(loop, frames, touchdown_t_s=14.0)  # type: ignore[arg-type]
+    fraction, loss = landing_window(10.5, frames, 14.0, now_s=lambda: 20.0)
     inside = (t >= 10.5) & (t <= 14.0)
     assert fraction == pytest.approx(detected[inside].mean())
     assert loss == pytest.approx(13.5 - 10.9)  # last seen 10.9 s, seen again 13.5 s
     # no touchdown: the window runs to the end of the run, the final blind time counts
     blind_end = Table({"t_capture_s": t, "detected": (t < 12.0).astype(float)})
-    assert _landing_window(loop, blind_end, None)[1] == pytest.approx(20.0 - 11.9)  # type: ignore[arg-type]
-    assert _landing_window(SimpleNamespace(land_command_t=None), frames, None) == (None, None)  # type: ignore[arg-type]
+    assert landing_window(10.5, blind_end, None, lambda: 20.0)[1] == pytest.approx(20.0 - 11.9)
+    assert landing_window(None, frames, None, lambda: 20.0) == (None, None)
     assert longest_gap_s(np.zeros(0), 1.0, 3.5) == 2.5
 
 

@@ -330,10 +330,18 @@ def test_perch_sim_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert not (out / "camera.mp4").exists()
 
 
-def test_logged_truth_is_the_world_ground_truth() -> None:
-    from perch.sim.poses import T_w_b_from_attitude as _T_w_b
-    from perch.sim.poses import T_w_p_from_robot as _T_w_p
-    from perch.sim.poses import uav_in_pattern_from_world as _uav_in_pattern
+def test_the_plain_float_poses_match_scipy_and_the_transform_chain() -> None:
+    """Multirotor.T_w_b, Robot.T_w_p and World.uav_in_pattern (plain floats, computed for
+    every frame and log row) against SciPy and ``inv(T_w_p) @ T_w_s``."""
+    from scipy.spatial.transform import Rotation
+
+    from perch.geometry import (
+        invert_transform,
+        pattern_yaw_from_robot_heading,
+        relative_pose_from_transform,
+        transform_from,
+    )
+    from perch.sim.multirotor import T_w_b_from_attitude
 
     cfg = MultirotorConfig.default()
     robot = Robot(RobotConfig(), cfg.dt_s, segments_from_dicts(
@@ -347,10 +355,17 @@ def test_logged_truth_is_the_world_ground_truth() -> None:
         world.step()
         if n % 100 == 0:
             s = world.vehicle.state
-            assert np.allclose(_T_w_b(s.yaw_rad, s.pitch_rad, s.roll_rad, s.position_w),
-                               world.vehicle.T_w_b(), atol=1e-12)
-            assert np.allclose(_T_w_p(world.robot), world.robot.T_w_p(), atol=1e-12)
-            a, b = world.uav_in_pattern(), _uav_in_pattern(world)
+            R_w_b = Rotation.from_euler("ZYX", [s.yaw_rad, s.pitch_rad, s.roll_rad]).as_matrix()
+            assert np.allclose(world.vehicle.T_w_b(), transform_from(R_w_b, s.position_w),
+                               rtol=0.0, atol=1e-12)
+            assert np.array_equal(world.vehicle.T_w_b(), T_w_b_from_attitude(
+                s.yaw_rad, s.pitch_rad, s.roll_rad, s.position_w))
+            R_w_p = Rotation.from_euler(
+                "z", pattern_yaw_from_robot_heading(world.robot.heading_rad)).as_matrix()
+            T_w_p = transform_from(R_w_p, world.robot.pattern_origin_w())
+            assert np.allclose(world.robot.T_w_p(), T_w_p, rtol=0.0, atol=1e-12)
+            a = world.uav_in_pattern()
+            b = relative_pose_from_transform(invert_transform(T_w_p) @ world.T_w_s())
             assert (a.x_m, a.y_m, a.z_m) == pytest.approx((b.x_m, b.y_m, b.z_m), abs=1e-12)
             assert math.remainder(a.yaw_rad - b.yaw_rad, 2 * math.pi) == pytest.approx(0.0,
                                                                                       abs=1e-12)

@@ -6,9 +6,9 @@ camera source (``source``), the simulated autopilot (``autopilot``), MAVLink
 loopback (``mavlink_endpoint``, ``loopback``), an external vehicle such as SITL
 (``external``), scenarios and the closed-loop runner (``scenario``, ``runner``), the
 simulation loop every mode shares and its parts (``loop``, ``vehicle``, ``clock``,
-``pipeline``, ``timeline``, ``records``, ``results``, ``poses``) and the live session the
-ground station drives (``live``). Nothing outside ``sim``,
-``evaluation`` and the command line imports this package (``docs/architecture.md``).
+``pipeline``, ``timeline``, ``records``, ``results``) and the live session the ground
+station drives (``live``). Nothing outside ``sim``, ``evaluation`` and the command line
+imports this package (``docs/architecture.md``).
 """
 
 from perch.sim.ground import GroundTexture, default_ground, make_ground

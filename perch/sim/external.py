@@ -90,8 +90,8 @@ from perch.messages import RelativePose, VehicleStatus
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.clock import VehicleClock
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
+from perch.sim.multirotor import T_w_b_from_attitude
 from perch.sim.pipeline import image_motion_px
-from perch.sim.poses import T_w_b_from_attitude
 from perch.sim.records import Touchdown, VehicleRow
 from perch.sim.results import FrameRecord, SimResult
 from perch.sim.robot import Robot

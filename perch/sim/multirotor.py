@@ -51,15 +51,12 @@ from typing import Any, Protocol
 import numpy as np
 import yaml
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.checks import finite_number, whole_number
 from perch.errors import ConfigError
 from perch.geometry import (
     rotate_planar,
     rotate_planar_inverse,
-    rotation_s_b,
-    transform_from,
     wrap_angle,
 )
 from perch.messages import Attitude, VelocitySetpoint
@@ -74,6 +71,7 @@ __all__ = [
     "MultirotorState",
     "Surface",
     "SurfaceSample",
+    "T_w_b_from_attitude",
     "Touchdown",
     "check_rate_divides",
     "load_multirotor_config",
@@ -287,6 +285,24 @@ FLAT_GROUND = FlatGround()
 
 
 # --------------------------------------------------------------------------- state
+
+
+def T_w_b_from_attitude(yaw_rad: float, pitch_rad: float, roll_rad: float,
+                        position_w: tuple[float, float, float] | NDArray[np.float64]
+                        ) -> NDArray[np.float64]:
+    """Body pose in w, 4x4: ``Rz(yaw) Ry(pitch) Rx(roll)`` (intrinsic z-y'-x'', the
+    :class:`~perch.messages.Attitude` convention; angles in rad), translation
+    ``position_w`` (x, y, z; m). Written out with plain floats, since it is computed for
+    every rendered frame; ``tests/test_sim.py`` checks it against SciPy."""
+    cy, sy = math.cos(yaw_rad), math.sin(yaw_rad)
+    cp, sp = math.cos(pitch_rad), math.sin(pitch_rad)
+    cr, sr = math.cos(roll_rad), math.sin(roll_rad)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr, position_w[0]],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr, position_w[1]],
+        [-sp, cp * sr, cp * cr, position_w[2]],
+        [0.0, 0.0, 0.0, 1.0]])
+
 
 
 class FlightMode(Enum):
@@ -812,7 +828,7 @@ class Multirotor:
         return (self._bias_roll, self._bias_pitch)
 
     def T_w_b(self) -> NDArray[np.float64]:
-        """The true pose of the body frame b (FLU) in w, 4x4: ``Rz(yaw) R_s_b``."""
-        R_w_s = Rotation.from_euler("z", self._yaw).as_matrix()
-        R_s_b = rotation_s_b(Attitude(t_s=self._t, roll_rad=self._roll, pitch_rad=self._pitch))
-        return transform_from(R_w_s @ R_s_b, (self._x, self._y, self._z))
+        """The true pose of the body frame b (FLU) in w, 4x4: ``Rz(yaw) R_s_b``
+        (:func:`T_w_b_from_attitude`)."""
+        return T_w_b_from_attitude(self.yaw_rad, self._pitch, self._roll,
+                                   (self._x, self._y, self._z))

@@ -35,7 +35,6 @@ from perch.geometry import invert_transform
 from perch.messages import PoseEstimate, RelativePose
 from perch.pattern import Pattern
 from perch.sim.ground import default_ground
-from perch.sim.poses import T_w_p_from_robot
 from perch.sim.records import SimRecords
 from perch.sim.render import Renderer
 from perch.sim.robot import Robot
@@ -196,7 +195,7 @@ class EstimatorPipeline:
         cam = self.scenario.camera
         if self.renderer is None:
             return np.zeros((self.camera.height_px, self.camera.width_px), np.uint8), 0.0
-        T_w_p = T_w_p_from_robot(self.world.robot)
+        T_w_p = self.world.robot.T_w_p()
         blur = (0.0, 0.0)
         if cam.motion_blur and cam.exposure_s > 0:
             blur = self.vehicle.blur_px(t, T_w_b, T_w_p, cam.exposure_s)

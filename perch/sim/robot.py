@@ -25,11 +25,10 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.checks import finite_number, is_finite_number
 from perch.errors import ConfigError
-from perch.geometry import pattern_yaw_from_robot_heading, transform_from, wrap_angle
+from perch.geometry import pattern_yaw_from_robot_heading, wrap_angle
 
 __all__ = [
     "Arc",
@@ -513,9 +512,14 @@ class Robot:
                 self.config.platform_height_m)
 
     def T_w_p(self) -> NDArray[np.float64]:
-        """Pose of the pattern frame p in w, 4x4: p +y along the robot's heading, z up."""
-        R = Rotation.from_euler("z", pattern_yaw_from_robot_heading(self._heading)).as_matrix()
-        return transform_from(R, self.pattern_origin_w())
+        """Pose of the pattern frame p in w, 4x4: p +y along the robot's heading, z up
+        (a rotation about z by :func:`~perch.geometry.pattern_yaw_from_robot_heading`,
+        plain floats: it is computed for every rendered frame)."""
+        yaw = pattern_yaw_from_robot_heading(self._heading)
+        c, s = math.cos(yaw), math.sin(yaw)
+        x, y, z = self.pattern_origin_w()
+        return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z],
+                         [0.0, 0.0, 0.0, 1.0]])
 
     def platform_contains(self, x_m: float, y_m: float) -> bool:
         """Whether the point (x, y) of w lies over the platform's rectangle."""

@@ -37,7 +37,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from typing import Any
 
 from perch.camera import CameraModel
 from perch.flight.record import FlightRecorder
@@ -45,12 +44,6 @@ from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.clock import LockstepClock
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
 from perch.sim.pipeline import image_motion_px
-
-# The poses under the names that tests and scripts import from here.
-from perch.sim.poses import T_w_b_from_attitude as _T_w_b  # noqa: F401
-from perch.sim.poses import T_w_p_from_robot as _T_w_p  # noqa: F401
-from perch.sim.poses import uav_in_pattern_from_world as _uav_in_pattern  # noqa: F401
-from perch.sim.records import landing_window
 from perch.sim.results import (
     FRAME_COLUMNS,
     LOG_COLUMNS,
@@ -78,13 +71,6 @@ __all__ = [
 
 #: What flies the scenario's vehicle: the simulator's adapter, or MAVLink on loopback.
 AUTOPILOTS = ("sim", "mavlink")
-
-
-def _landing_window(loop: Any, frames: Table, touchdown_t_s: float | None
-                    ) -> tuple[float | None, float | None]:
-    """:func:`perch.sim.records.landing_window` of anything with ``land_command_t`` and
-    ``now_s()`` (a :class:`~perch.sim.timeline.Timeline`'s Land time, the loop's clock)."""
-    return landing_window(loop.land_command_t, frames, touchdown_t_s, lambda: loop.now_s())
 
 
 def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool = False,

@@ -25,9 +25,8 @@ from perch.autopilot.base import Autopilot
 from perch.camera import CameraModel
 from perch.messages import RelativePose, VehicleStatus
 from perch.sim.autopilot import SimAutopilot
-from perch.sim.multirotor import FlightMode
+from perch.sim.multirotor import FlightMode, T_w_b_from_attitude
 from perch.sim.pipeline import image_motion_px
-from perch.sim.poses import T_w_b_from_attitude, uav_in_pattern_from_world
 from perch.sim.records import Touchdown, VehicleRow
 from perch.sim.world import World
 
@@ -129,7 +128,7 @@ class BuiltinVehicle:
         """The simulated vehicle's true state now."""
         st = self.world.vehicle.state
         return (T_w_b_from_attitude(st.yaw_rad, st.pitch_rad, st.roll_rad, st.position_w),
-                uav_in_pattern_from_world(self.world))
+                self.world.uav_in_pattern())
 
     def blur_px(self, t_s: float, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                 exposure_s: float) -> tuple[float, float]:
@@ -146,7 +145,7 @@ class BuiltinVehicle:
     def log_state(self, t_s: float, status: VehicleStatus, *, landing: bool,
                   flown: bool) -> VehicleRow:
         s = self.world.vehicle.state
-        return VehicleRow(uav_in_pattern_from_world(self.world), s.mode.value,
+        return VehicleRow(self.world.uav_in_pattern(), s.mode.value,
                           (*s.position_w, s.yaw_rad, *s.velocity_w, s.roll_rad, s.pitch_rad),
                           self.world.wind.velocity_w)
 

@@ -23,6 +23,7 @@ from perch.geometry import (
     invert_transform,
     pattern_yaw_from_robot_heading,
     relative_pose_from_transform,
+    rotate_planar_inverse,
     transform_from_relative_pose,
     wrap_angle,
 )
@@ -162,8 +163,13 @@ class World:
 
     def uav_in_pattern(self) -> RelativePose:
         """True ``T_p_s`` (commanded view): the UAV in the pattern frame, z = height
-        of the body origin above the pattern."""
-        return relative_pose_from_transform(invert_transform(self.robot.T_w_p()) @ self.T_w_s())
+        of the body origin above the pattern. Both frames are level, so this is a planar
+        transform, written with plain floats (it is computed for every log row)."""
+        ox, oy, oz = self.robot.pattern_origin_w()
+        yaw_p = pattern_yaw_from_robot_heading(self.robot.heading_rad)
+        x, y, z = self.vehicle.position_w
+        return RelativePose(*rotate_planar_inverse(x - ox, y - oy, yaw_p), z - oz,
+                            float(wrap_angle(self.vehicle.yaw_rad - yaw_p)))
 
     def pattern_in_stabilized(self) -> RelativePose:
         """True ``T_s_p`` (measured view): the pattern in s, z < 0 above it."""
