@@ -46,7 +46,7 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from perch.checks import whole_number
+from perch.checks import is_finite_number, whole_number
 from perch.configfile import load_json, load_yaml, read_text
 from perch.errors import PerchError
 
@@ -250,7 +250,7 @@ def _validate(markers: Sequence[Marker], dictionary: str) -> None:
         seen[m.marker_id] = index + 1
         for name in ("side_m", "x_m", "y_m"):
             value = getattr(m, name)
-            if not isinstance(value, int | float) or not math.isfinite(value):
+            if not is_finite_number(value):
                 raise PatternError(f"{where}: {name} must be a finite number, got {value!r}")
         if m.side_m <= 0:
             raise PatternError(f"{where}: side_m must be positive, got {m.side_m!r}")

@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from perch.checks import is_finite_number, is_number
+
 __all__ = ["MAX_STEP_FACTOR", "STEP_TOLERANCE_S", "DiscretePI", "PIStep"]
 
 #: The integrated step is at most this many nominal ``dt_s`` (a longer gap since
@@ -79,7 +81,7 @@ class DiscretePI:
     def __init__(self, kp: ArrayLike, ki: ArrayLike, dt_s: float, output_limit: ArrayLike,
                  integral_limit: ArrayLike | None = None, n: int | None = None) -> None:
         size = n if n is not None else int(np.size(kp))
-        if not (isinstance(dt_s, int | float) and np.isfinite(dt_s) and dt_s > 0):
+        if not (is_finite_number(dt_s) and dt_s > 0):
             raise ValueError(f"dt_s must be finite and > 0, got {dt_s!r}")
         self._dt_s = float(dt_s)
         self._kp = _vector("kp", kp, size, 0.0)
@@ -163,7 +165,7 @@ class DiscretePI:
         """
         if elapsed_s is None:
             return self._dt_s
-        if not (isinstance(elapsed_s, int | float) and not math.isnan(elapsed_s)
+        if not (is_number(elapsed_s) and not math.isnan(elapsed_s)
                 and elapsed_s >= 0.0):
             raise ValueError(f"elapsed_s must be a number >= 0, got {elapsed_s!r}")
         if abs(elapsed_s - self._dt_s) < STEP_TOLERANCE_S:

@@ -42,7 +42,7 @@ from typing import IO, Any
 import numpy as np
 import yaml
 
-from perch.checks import whole_number
+from perch.checks import is_finite_number, whole_number
 from perch.errors import ConfigError
 from perch.sim.scenario import (
     Scenario,
@@ -87,8 +87,7 @@ class CampaignError(ConfigError):
 
 
 def _check_range(name: str, value: tuple[float, float], minimum: float = 0.0) -> None:
-    if (len(value) != 2 or not all(isinstance(v, int | float) and math.isfinite(v)
-                                   for v in value)
+    if (len(value) != 2 or not all(is_finite_number(v) for v in value)
             or value[0] > value[1] or value[0] < minimum):
         raise CampaignError(f"Randomization.{name} must be (low, high) with {minimum} <= low "
                             f"<= high, got {value!r}")

@@ -46,6 +46,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.checks import is_finite_number
 from perch.groundstation.message import CommandError, parse_command
 from perch.messages import PoseEstimate, VehicleStatus
 from perch.mission.commands import Command, CommandResult, Teleop
@@ -204,8 +205,7 @@ class ControllerSession:
                  info: Mapping[str, Any] | None = None,
                  wall_clock: Callable[[], float] = time.monotonic,
                  jpeg_quality: int = 80, autopilot: object | None = None) -> None:
-        if not (isinstance(deadman_s, int | float) and math.isfinite(deadman_s)
-                and deadman_s > 0):
+        if not (is_finite_number(deadman_s) and deadman_s > 0):
             raise ValueError(f"deadman_s must be a finite number > 0, got {deadman_s!r}")
         if not 1 <= int(jpeg_quality) <= 100:
             raise ValueError(f"jpeg_quality must be in [1, 100], got {jpeg_quality!r}")

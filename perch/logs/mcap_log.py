@@ -70,6 +70,7 @@ from numpy.typing import NDArray
 
 from perch import __version__
 from perch.camera import CameraError, CameraModel
+from perch.checks import is_finite_number
 from perch.errors import PerchError
 from perch.messages import Attitude, MarkerPose, PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.commands import Mode
@@ -190,7 +191,7 @@ class LogMessage:
 
 def ns_from_s(t_s: float) -> int:
     """Log time (integer ns) of a time in seconds; raises ValueError if negative or not finite."""
-    if not (isinstance(t_s, int | float) and math.isfinite(t_s) and t_s >= 0):
+    if not (is_finite_number(t_s) and t_s >= 0):
         raise ValueError(f"log times must be finite seconds >= 0, got {t_s!r}")
     return round(t_s * 1e9)
 

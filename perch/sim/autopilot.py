@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 
 from perch.autopilot.base import AutopilotError
+from perch.checks import is_finite_number
 from perch.geometry import AttitudeHistory
 from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
@@ -114,7 +115,7 @@ class SimAutopilot:
 
     def arm_and_takeoff(self, height_m: float) -> None:
         """Arm and climb to ``height_m`` above the take-off point (GUIDED take-off)."""
-        if not (isinstance(height_m, int | float) and math.isfinite(height_m) and height_m > 0):
+        if not (is_finite_number(height_m) and height_m > 0):
             raise AutopilotError(f"take-off height_m must be a finite number > 0, "
                                  f"got {height_m!r}")
         if not self._vehicle.takeoff(float(height_m)):

@@ -20,6 +20,7 @@ import time
 from collections.abc import Callable
 from typing import Protocol
 
+from perch.checks import is_number
 from perch.sim.pipeline import EPS_S
 
 __all__ = ["LockstepClock", "SimClock", "VehicleClock", "WallClock"]
@@ -76,7 +77,7 @@ class WallClock:
     def __init__(self, speedup: float, wall_clock: Callable[[], float] = time.monotonic,
                  sleep: Callable[[float], object] = time.sleep, max_lag_s: float = 0.5,
                  on_event: Callable[[str, str], None] | None = None) -> None:
-        if not (isinstance(speedup, int | float) and speedup > 0 and not math.isnan(speedup)):
+        if not (is_number(speedup) and speedup > 0 and not math.isnan(speedup)):
             raise ValueError(f"speedup must be > 0 (inf: unpaced), got {speedup!r}")
         self.speedup = float(speedup)
         self.wall_clock = wall_clock

@@ -27,6 +27,7 @@ import numpy as np
 import scipy.fft
 from numpy.typing import NDArray
 
+from perch.checks import is_finite_number
 from perch.errors import ConfigError
 
 __all__ = [
@@ -66,8 +67,7 @@ class GroundTexture:
         if image.ndim != 2 or image.dtype != np.uint8 or min(image.shape) < 2:
             raise GroundError(f"image must be a 2-D uint8 array of at least 2x2 texels, got "
                               f"dtype {image.dtype} shape {image.shape}")
-        if not (isinstance(self.m_per_texel, int | float) and math.isfinite(self.m_per_texel)
-                and self.m_per_texel > 0):
+        if not (is_finite_number(self.m_per_texel) and self.m_per_texel > 0):
             raise GroundError(f"m_per_texel must be a positive number, got {self.m_per_texel!r}")
         image = np.ascontiguousarray(image)
         image.setflags(write=False)
@@ -96,7 +96,7 @@ class GroundTexture:
 
 def _texel_count(size_m: float, m_per_texel: float) -> int:
     for name, value in (("size_m", size_m), ("m_per_texel", m_per_texel)):
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        if not (is_finite_number(value) and value > 0):
             raise GroundError(f"{name} must be a positive number, got {value!r}")
     n = round(size_m / m_per_texel)
     if n < 16 or abs(n * m_per_texel - size_m) > 1e-6 * size_m:
@@ -171,7 +171,7 @@ def solar_farm_ground(rng: np.random.Generator, size_m: float = 20.48,
     n = _texel_count(size_m, m_per_texel)
     for name, value in (("row_pitch_m", row_pitch_m), ("row_depth_m", row_depth_m),
                         ("module_width_m", module_width_m)):
-        if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+        if not (is_finite_number(value) and value > 0):
             raise GroundError(f"{name} must be a positive number, got {value!r}")
     if row_depth_m >= row_pitch_m:
         raise GroundError(f"row_depth_m ({row_depth_m!r}) must be less than row_pitch_m "

@@ -35,6 +35,7 @@ from collections.abc import Callable
 from typing import TextIO
 
 from perch.camera import CameraModel
+from perch.checks import is_number
 from perch.groundstation.session import DEFAULT_DEADMAN_S, ControllerSession
 from perch.mission.types import ControllerOutput
 from perch.pattern import PAPER_PATTERN, Pattern
@@ -74,9 +75,9 @@ class LiveSimulation:
                  deadman_s: float = DEFAULT_DEADMAN_S, camera: CameraModel | None = None,
                  pattern: Pattern = PAPER_PATTERN, render: bool = True,
                  wall_clock: Callable[[], float] = time.monotonic) -> None:
-        if not (isinstance(speedup, int | float) and speedup > 0 and not math.isnan(speedup)):
+        if not (is_number(speedup) and speedup > 0 and not math.isnan(speedup)):
             raise ValueError(f"speedup must be > 0 (inf: unpaced), got {speedup!r}")
-        if not (isinstance(frame_scale, int | float) and 0.1 <= frame_scale <= 1.0):
+        if not (is_number(frame_scale) and 0.1 <= frame_scale <= 1.0):
             raise ValueError(f"frame_scale must be in [0.1, 1], got {frame_scale!r}")
         seed = scenario.seed if seed is None else int(seed)
         if seed < 0:

@@ -43,6 +43,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.camera import CameraModel
+from perch.checks import is_number
 from perch.flight.record import FlightRecorder
 from perch.geometry import (
     invert_transform,
@@ -135,7 +136,7 @@ class CameraVideo:
     def __init__(self, path: Path, every: int = 2, scale: float = 0.5, crf: int = 23) -> None:
         if isinstance(every, bool) or not (isinstance(every, int) and every >= 1):
             raise ValueError(f"every must be an integer >= 1, got {every!r}")
-        if not (isinstance(scale, int | float) and 0 < scale <= 4):
+        if not (is_number(scale) and 0 < scale <= 4):
             raise ValueError(f"scale must be within (0, 4], got {scale!r}")
         self.every = every
         self.scale = scale

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.checks import is_finite_number
 from perch.errors import PerchError
 
 __all__ = ["PIXEL_FORMAT", "TIME_BASE_S", "VIDEO_CODEC", "VideoError", "VideoWriter"]
@@ -126,7 +127,7 @@ class VideoWriter:
                 or min(image.shape[:2]) < 2:
             raise VideoError(f"{self.path}: a frame must be (H >= 2, W >= 2, 3) BGR uint8, "
                              f"got {image.dtype} {image.shape}")
-        if not (isinstance(t_s, int | float) and np.isfinite(t_s) and t_s >= self.start_s):
+        if not (is_finite_number(t_s) and t_s >= self.start_s):
             raise VideoError(f"{self.path}: frame time must be finite and >= start_s "
                              f"({self.start_s} s), got {t_s!r}")
         height, width = image.shape[:2]

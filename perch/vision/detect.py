@@ -34,6 +34,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from perch.checks import is_finite_number
 from perch.pattern import Pattern
 from perch.vision.refine import refine_markers_from_edges
 
@@ -104,7 +105,7 @@ class DetectorConfig:
                      "downscale_above_px", "min_marker_perimeter_px",
                      "window_perimeter_fraction", "quick_search_min_side_px"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+            if not (is_finite_number(value) and value >= 0):
                 raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
                                  f"got {value!r}")
         if self.upsample_factor < 1:

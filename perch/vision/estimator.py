@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from perch.camera import CameraModel
+from perch.checks import is_finite_number
 from perch.geometry import (
     invert_transform,
     relative_pose_from_transform,
@@ -90,7 +91,7 @@ class EstimatorConfig:
                      "outlier_distance_min_m",
                      "outlier_yaw_deg", "max_residual_px"):
             value = getattr(self, name)
-            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+            if not (is_finite_number(value) and value > 0):
                 raise ValueError(f"EstimatorConfig.{name} must be a positive number, "
                                  f"got {value!r}")
 
