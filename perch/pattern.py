@@ -69,6 +69,7 @@ __all__ = [
     "TiledSheet",
     "load_pattern",
     "print_sheet",
+    "sheet_paths",
     "tile_sheet",
 ]
 
@@ -389,6 +390,16 @@ _CROSS_WIDTH_M = 0.3 * _MM
 _SCALE_BAR_M = 0.1
 
 
+def sheet_paths(base: str | Path) -> tuple[Path, Path]:
+    """The PDF and PNG paths a sheet saved as ``base`` is written to: ``base.pdf`` and
+    ``base.png``, a ``.pdf`` or ``.png`` suffix of ``base`` (any case) replaced, any other
+    kept (``sheet.v2`` -> ``sheet.v2.pdf``)."""
+    base = Path(base)
+    if base.suffix.lower() in (".pdf", ".png"):
+        base = base.with_suffix("")
+    return base.with_name(base.name + ".pdf"), base.with_name(base.name + ".png")
+
+
 @dataclass(frozen=True, eq=False)
 class PrintSheet:
     """A print-ready page of a pattern at true scale (see :func:`print_sheet`).
@@ -427,13 +438,9 @@ class PrintSheet:
 
     def save(self, base: str | Path) -> tuple[Path, Path]:
         """Write ``base.pdf`` (vector, page = physical size) and ``base.png`` (at
-        ``dpi``, with the DPI in its metadata). A ``.pdf`` or ``.png`` suffix
-        of ``base`` is replaced, any other is kept. Returns both paths."""
-        base = Path(base)
-        if base.suffix.lower() in (".pdf", ".png"):
-            base = base.with_suffix("")
-        pdf_path = base.with_name(base.name + ".pdf")
-        png_path = base.with_name(base.name + ".png")
+        ``dpi``, with the DPI in its metadata), named by :func:`sheet_paths`.
+        Returns both paths."""
+        pdf_path, png_path = sheet_paths(base)
         self.figure.savefig(pdf_path, format="pdf", metadata={"Creator": "perch pattern"})
         self.figure.savefig(png_path, format="png", dpi=self.dpi)
         return pdf_path, png_path

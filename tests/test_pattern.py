@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -17,6 +18,7 @@ from perch.pattern import (
     PatternWarning,
     load_pattern,
     print_sheet,
+    sheet_paths,
 )
 
 TABLE_1 = {  # id: (L_i, x_i, y_i), metres
@@ -374,3 +376,17 @@ def test_narrow_gap_in_a_file_warns_naming_the_file_and_markers(tmp_path):
     with pytest.warns(PatternWarning, match=rf"{path}: markers 1 and 2 are 5.00 mm apart, "
                                             r"under one module \(10.00 mm\)"):
         load_pattern(path)
+
+
+@pytest.mark.parametrize(("base", "pdf", "png"), [
+    ("sheet", "sheet.pdf", "sheet.png"), ("out/sheet.PDF", "out/sheet.pdf", "out/sheet.png"),
+    ("a.png", "a.pdf", "a.png"), ("mine.v2", "mine.v2.pdf", "mine.v2.png")])
+def test_sheet_paths_are_the_files_save_and_the_cli_write(base: str, pdf: str, png: str,
+                                                           tmp_path: Path) -> None:
+    from perch.commands.pattern import _output_paths
+
+    assert sheet_paths(base) == (Path(pdf), Path(png)) == _output_paths(base)
+    sheet = print_sheet(PAPER_PATTERN, dpi=20)
+    (tmp_path / base).parent.mkdir(exist_ok=True)
+    written = sheet.save(tmp_path / base)
+    assert written == sheet_paths(tmp_path / base) and all(p.is_file() for p in written)

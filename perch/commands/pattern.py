@@ -24,6 +24,7 @@ from perch.pattern import (
     PatternError,
     load_pattern,
     print_sheet,
+    sheet_paths,
     tile_sheet,
 )
 
@@ -63,16 +64,13 @@ def register(subparsers: Any) -> None:
 
 
 def _output_paths(out: str) -> tuple[Path, Path]:
-    """FILE.pdf and FILE.png for ``--out FILE``, named as :meth:`PrintSheet.save` names
-    them (a ``.pdf`` or ``.png`` suffix is replaced, any other kept). Raises
-    :class:`OutputError` for a folder (``.``, ``sub/``, an existing folder)."""
+    """FILE.pdf and FILE.png for ``--out FILE`` (:func:`perch.pattern.sheet_paths`, the
+    names :meth:`PrintSheet.save` writes). Raises :class:`OutputError` for a folder
+    (``.``, ``sub/``, an existing folder)."""
     if out.endswith(("/", os.sep)) or Path(out).is_dir() or Path(out).name in ("", ".", ".."):
         raise OutputError(f"--out {out} is a folder; give a file name (FILE.pdf and FILE.png "
                           f"are written), e.g. --out {os.path.join(out, 'pattern')}")
-    base = Path(out)
-    if base.suffix.lower() in (".pdf", ".png"):
-        base = base.with_suffix("")
-    return base.with_name(base.name + ".pdf"), base.with_name(base.name + ".png")
+    return sheet_paths(out)
 
 
 def run(args: argparse.Namespace) -> int:
