@@ -20,6 +20,20 @@ from perch.vision.detect import DetectorConfig
 from perch.vision.estimator import EstimatorConfig
 
 
+def _sim_autopilot_with_a_bool_history() -> object:
+    from perch.sim.autopilot import SimAutopilot
+    from perch.sim.multirotor import MultirotorConfig
+    from perch.sim.robot import Robot, RobotConfig
+    from perch.sim.wind import Wind, WindConfig
+    from perch.sim.world import World
+
+    cfg = MultirotorConfig.default()
+    world = World(cfg, Robot(RobotConfig(), cfg.dt_s, ()),
+                  Wind(WindConfig(), cfg.dt_s, np.random.default_rng(0)),
+                  np.random.default_rng(1))
+    return SimAutopilot(world, history_s=True)
+
+
 def _pattern_with_a_bool_side() -> object:
     first = PAPER_PATTERN.markers[0]
     marker = type(first)(marker_id=first.marker_id, side_m=True, x_m=first.x_m, y_m=first.y_m)
@@ -41,6 +55,8 @@ CASES: list[tuple[str, Callable[[Path], object], type[Exception], str]] = [
     ("pattern marker side", lambda _: _pattern_with_a_bool_side(), PatternError, "side_m"),
     ("campaign range", lambda _: Randomization(wind_speed_m_s=(True, 2.0)), CampaignError,
      "wind_speed_m_s"),
+    ("sim.SimAutopilot history_s", lambda _: _sim_autopilot_with_a_bool_history(), ValueError,
+     "SimAutopilot.history_s"),
     ("sim.WallClock speedup", lambda _: WallClock(speedup=True), ValueError, "speedup"),
     ("sim ground texel size",
      lambda _: make_ground("grass", np.random.default_rng(0), size_m=True), GroundError,

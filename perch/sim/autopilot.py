@@ -24,7 +24,7 @@ from __future__ import annotations
 import math
 
 from perch.autopilot.base import AutopilotError
-from perch.checks import is_finite_number
+from perch.checks import is_finite_number, positive
 from perch.geometry import AttitudeHistory
 from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
@@ -45,11 +45,9 @@ class SimAutopilot:
     """
 
     def __init__(self, world: World, history_s: float = 2.0) -> None:
-        if not (math.isfinite(history_s) and history_s > 0):
-            raise ValueError(f"SimAutopilot history_s must be > 0, got {history_s!r}")
         self._world = world
         self._vehicle = world.vehicle
-        self._history = AttitudeHistory(history_s)
+        self._history = AttitudeHistory(positive("SimAutopilot.history_s", history_s))
         self._sent = 0
         self.poll()
 
