@@ -32,6 +32,7 @@ from perch.sim.world import World
 
 __all__ = ["SimAutopilot"]
 
+
 class SimAutopilot:
     """An autopilot in GUIDED mode over the simulated multirotor of ``world``.
 

@@ -304,7 +304,6 @@ def T_w_b_from_attitude(yaw_rad: float, pitch_rad: float, roll_rad: float,
         [0.0, 0.0, 0.0, 1.0]])
 
 
-
 class FlightMode(Enum):
     """What the simulated autopilot is doing."""
 
