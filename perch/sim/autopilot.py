@@ -21,18 +21,16 @@ Times are seconds on the simulator's clock (``World.t_s``).
 
 from __future__ import annotations
 
-import bisect
 import math
 
 from perch.autopilot.base import AutopilotError
-from perch.geometry import ATTITUDE_EDGE_TOLERANCE_S, interpolate_attitude
+from perch.checks import is_finite_number, positive
+from perch.geometry import AttitudeHistory
 from perch.messages import STATUS_FIELDS, Attitude, VehicleStatus, VelocitySetpoint
 from perch.sim.multirotor import FlightMode
 from perch.sim.world import World
 
 __all__ = ["SimAutopilot"]
-
-#: Times this close (s) to the ends of the attitude history count as inside it.
 
 
 class SimAutopilot:
@@ -48,13 +46,9 @@ class SimAutopilot:
     """
 
     def __init__(self, world: World, history_s: float = 2.0) -> None:
-        if not (math.isfinite(history_s) and history_s > 0):
-            raise ValueError(f"SimAutopilot history_s must be > 0, got {history_s!r}")
         self._world = world
         self._vehicle = world.vehicle
-        self._history_s = float(history_s)
-        self._times: list[float] = []
-        self._samples: list[Attitude] = []
+        self._history = AttitudeHistory(positive("SimAutopilot.history_s", history_s))
         self._sent = 0
         self.poll()
 
@@ -67,25 +61,17 @@ class SimAutopilot:
     def poll(self) -> None:
         """Take in the attitude sample that has arrived by now, if it is new, and
         drop samples older than ``history_s``. Call after every physics step."""
-        report = self._vehicle.reported_attitude()
-        if not self._times or report.t_s > self._times[-1] + ATTITUDE_EDGE_TOLERANCE_S:
-            self._times.append(report.t_s)
-            self._samples.append(report)
-            horizon = report.t_s - self._history_s
-            if self._times[0] < horizon - 1.0:  # trim in batches, not every sample
-                k = bisect.bisect_left(self._times, horizon)
-                del self._times[:k]
-                del self._samples[:k]
+        self._history.append(self._vehicle.reported_attitude())
 
     def attitude_at(self, t_s: float) -> Attitude | None:
         """Roll and pitch (FLU, :class:`~perch.messages.Attitude`) at ``t_s``, linear
         between the reported samples around it; None outside the arrived history
         (too old, or newer than the latest sample that has arrived)."""
-        return interpolate_attitude(self._times, self._samples, t_s)
+        return self._history.at(t_s)
 
     def latest_attitude(self) -> Attitude | None:
         """The newest attitude sample that has arrived (its ``t_s`` is its sample time)."""
-        return self._samples[-1] if self._samples else None
+        return self._history.latest
 
     def status(self) -> VehicleStatus:
         """Flight state, velocity in ``s``, yaw rate, height above the take-off point
@@ -128,7 +114,7 @@ class SimAutopilot:
 
     def arm_and_takeoff(self, height_m: float) -> None:
         """Arm and climb to ``height_m`` above the take-off point (GUIDED take-off)."""
-        if not (isinstance(height_m, int | float) and math.isfinite(height_m) and height_m > 0):
+        if not (is_finite_number(height_m) and height_m > 0):
             raise AutopilotError(f"take-off height_m must be a finite number > 0, "
                                  f"got {height_m!r}")
         if not self._vehicle.takeoff(float(height_m)):
