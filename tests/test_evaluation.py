@@ -23,6 +23,7 @@ from perch.evaluation.campaign import (
     trial_seed,
     wilson_interval,
 )
+from perch.sim.robot import Robot
 from perch.sim.scenario import load_scenario, scenario_from_dict
 
 # --------------------------------------------------------------------------- experiments
@@ -219,11 +220,61 @@ def test_randomization_is_seeded_valid_and_within_ranges() -> None:
     assert randomize_scenario(base, seeds[0], r) != randomize_scenario(base, seeds[1], r)
 
 
-def test_randomization_gives_a_moving_robot_a_random_path() -> None:
+def _robot_top_speed_m_s(scenario_name: str, seed: int, r: Randomization,
+                         seconds: float = 12.0) -> float:
+    """The fastest the randomized trial's robot drives in its first ``seconds``."""
+    s = scenario_from_dict(randomize_scenario(load_scenario_data(scenario_name)[0], seed, r))
+    robot = Robot(s.robot.config, 0.01, s.robot.segments)
+    top = 0.0
+    for _ in range(int(seconds / 0.01)):
+        robot.step()
+        top = max(top, abs(robot.state.speed_m_s))
+    return top
+
+
+def test_a_land_moving_fast_trial_keeps_its_path_and_drives_about_2_m_s() -> None:
+    base, _ = load_scenario_data("land-moving-fast")
+    ((seg_base,),) = [base["robot"]["segments"]]
+    for i in range(8):
+        d = randomize_scenario(base, trial_seed(0, i), Randomization())
+        (seg,) = d["robot"]["segments"]
+        assert seg["type"] == "straight" and seg["distance_m"] == seg_base["distance_m"]
+        assert 0.9 * 2.0 <= seg["speed_m_s"] <= 1.1 * 2.0
+        assert d["robot"]["config"] == base["robot"]["config"]  # its 1 m/s^2 acceleration
+    # The robot itself drives at ~2 m/s (its top speed caps a jitter above it); the old
+    # random paths drove at 0.3-1.0 m/s.
+    speeds = [_robot_top_speed_m_s("land-moving-fast", trial_seed(0, i), Randomization())
+              for i in range(3)]
+    assert all(1.75 <= v <= 2.0 + 1e-9 for v in speeds), speeds
+
+
+def test_a_circling_robot_keeps_its_circle_with_its_speed_jittered() -> None:
+    base, _ = load_scenario_data("land-moving-circle")
+    r = Randomization(robot_speed_scale=(0.8, 1.2))
+    scales = set()
+    for i in range(6):
+        (seg,) = randomize_scenario(base, trial_seed(2, i), r)["robot"]["segments"]
+        assert seg["radius_m"] == 6.0 and seg["laps"] == 4
+        assert 1.2 - 1e-9 <= seg["speed_m_s"] <= 1.8 + 1e-9
+        scales.add(seg["speed_m_s"])
+    assert len(scales) == 6
+
+
+def test_a_stopped_robot_trial_is_the_same_whatever_the_robot_path() -> None:
+    base, _ = load_scenario_data("land-pa")
+    for i in range(5):
+        seed = trial_seed(0, i)
+        assert (randomize_scenario(base, seed, Randomization())
+                == randomize_scenario(base, seed, Randomization(robot_path="random",
+                                                                 robot_speed_scale=(0.5, 2.0))))
+
+
+def test_randomization_robot_path_random_gives_a_moving_robot_a_random_path() -> None:
     base, _ = load_scenario_data("paper")
     kinds = set()
     for i in range(12):
-        s = scenario_from_dict(randomize_scenario(base, trial_seed(1, i), Randomization()))
+        s = scenario_from_dict(randomize_scenario(base, trial_seed(1, i),
+                                                  Randomization(robot_path="random")))
         (segment,) = s.robot.segments
         kinds.add(type(segment).__name__)
         assert 0.3 <= abs(segment.speed_m_s) <= 1.0
@@ -238,6 +289,10 @@ def test_campaign_settings_are_validated() -> None:
         CampaignConfig(trials=0)
     with pytest.raises(CampaignError, match="method"):
         Randomization(method="fancy")
+    with pytest.raises(CampaignError, match="robot_path.*'spiral'"):
+        Randomization(robot_path="spiral")
+    with pytest.raises(CampaignError, match="robot_speed_scale"):
+        Randomization(robot_speed_scale=(0.0, 1.1))
 
 
 # --------------------------------------------------------------------------- a tiny campaign

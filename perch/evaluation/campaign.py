@@ -115,10 +115,18 @@ class Randomization:
         uniform direction; only for scenarios that start airborne.
     start_yaw_deg : start yaw in the pattern frame, +- this many degrees
         around the scenario's; airborne starts only.
-    robot_speed_m_s, robot_duration_s, robot_radius_m : a scenario whose robot
-        moves gets one random segment instead of its own: a straight line, an
-        arc or a circle (radius in this range, either direction) at a speed in
-        this range for this long. A stopped robot stays stopped.
+    robot_path : what a scenario whose robot moves drives. ``"scenario"``
+        (default): its own segments (path, distances, laps, durations and the
+        robot's ``config``), every segment's speed times one factor drawn from
+        ``robot_speed_scale`` (the robot's ``top_speed_m_s``, 2 m/s for a
+        Jackal, still caps it). ``"random"``: one random segment instead of its
+        own, from the ``robot_speed_m_s``, ``robot_duration_s`` and
+        ``robot_radius_m`` ranges below. A stopped robot stays stopped either way.
+    robot_speed_scale : the factor on every segment's speed (``robot_path``
+        ``"scenario"``): speed jitter around the scenario's own.
+    robot_speed_m_s, robot_duration_s, robot_radius_m : ``robot_path``
+        ``"random"``: a straight line, an arc or a circle (radius in this range,
+        either direction) at a speed in this range for this long.
     grounds : ground textures to pick from.
     method : estimator fusion method for every trial (None: the scenario's).
     """
@@ -140,6 +148,8 @@ class Randomization:
     robot_speed_m_s: tuple[float, float] = (0.3, 1.0)
     robot_duration_s: tuple[float, float] = (20.0, 40.0)
     robot_radius_m: tuple[float, float] = (3.0, 8.0)
+    robot_path: str = "scenario"
+    robot_speed_scale: tuple[float, float] = (0.9, 1.1)
     grounds: tuple[str, ...] = ("solar_farm", "grass")
     method: str | None = None
 
@@ -153,7 +163,7 @@ class Randomization:
             raise CampaignError(f"Randomization.exposure_offset must be (low, high) finite "
                                 f"numbers, got {self.exposure_offset!r}")
         for name in ("gust_duration_s", "estimator_rate_hz", "robot_speed_m_s", "exposure_gain",
-                     "robot_duration_s", "robot_radius_m"):
+                     "robot_duration_s", "robot_radius_m", "robot_speed_scale"):
             _check_range(name, getattr(self, name), minimum=1e-6)
         if (len(self.gusts) != 2 or not all(isinstance(v, int) for v in self.gusts)
                 or not 0 <= self.gusts[0] <= self.gusts[1]):
@@ -168,6 +178,9 @@ class Randomization:
         if not self.grounds or any(g not in ("solar_farm", "grass") for g in self.grounds):
             raise CampaignError(f"Randomization.grounds must be a non-empty subset of "
                                 f"('solar_farm', 'grass'), got {self.grounds!r}")
+        if self.robot_path not in ("scenario", "random"):
+            raise CampaignError(f"Randomization.robot_path must be 'scenario' or 'random', "
+                                f"got {self.robot_path!r}")
         if self.method not in (None, "board", "paper"):
             raise CampaignError(f"Randomization.method must be None, 'board' or 'paper', "
                                 f"got {self.method!r}")
@@ -243,8 +256,11 @@ def randomize_scenario(base: Mapping[str, Any], seed: int, r: Randomization
 
     Pure: the same base, seed and ranges give the same data. The result's
     ``name`` is ``<base name>-<seed>`` and its ``seed`` is ``seed``. Draw order
-    is fixed (wind, gusts, sensors, estimator, start, robot, ground) so that
-    changing one range does not reshuffle the others' draws more than needed.
+    is fixed (wind, gusts, sensors, estimator, start, random robot path, ground,
+    robot speed scale) so that changing one range does not reshuffle the others'
+    draws more than needed; the random path's draws are made whichever
+    ``robot_path`` is chosen and the speed scale is drawn last, so a stopped
+    robot's trial is the same data as before ``robot_path`` existed.
     """
     rng = np.random.default_rng(seed)
     d: dict[str, Any] = copy.deepcopy(dict(base))
@@ -295,13 +311,13 @@ def randomize_scenario(base: Mapping[str, Any], seed: int, r: Randomization
                     else float(vehicle.pop("yaw_deg", 0.0)))
         vehicle["yaw_deg"] = round(base_yaw + yaw_jitter, 3)
     d["vehicle"] = vehicle
-    # Robot motion (a moving robot gets a random path; a stopped one stays stopped).
+    # Robot motion, random path (drawn always; used for robot_path "random").
     kind = str(rng.choice(["straight", "arc", "circle"]))
     robot_speed = _u(rng, r.robot_speed_m_s)
     robot_time = _u(rng, r.robot_duration_s)
     radius = _u(rng, r.robot_radius_m) * (1.0 if rng.random() < 0.5 else -1.0)
     robot = copy.deepcopy(dict(d.get("robot", {}) or {}))
-    if _robot_moves(robot):
+    if _robot_moves(robot) and r.robot_path == "random":
         segment: dict[str, Any] = {"type": kind, "speed_m_s": round(robot_speed, 4),
                                    "duration_s": round(robot_time, 3)}
         if kind != "straight":
@@ -311,7 +327,25 @@ def randomize_scenario(base: Mapping[str, Any], seed: int, r: Randomization
     # Ground texture (the lighting proxy the scenario supports).
     camera["ground"] = str(rng.choice(list(r.grounds)))
     d["camera"] = camera
+    # Robot motion, the scenario's own path with its speed jittered (drawn last).
+    scale = _u(rng, r.robot_speed_scale)
+    if _robot_moves(robot) and r.robot_path == "scenario":
+        robot["segments"] = _scaled_segments(robot["segments"], scale)
+        d["robot"] = robot
     return d
+
+
+def _scaled_segments(segments: Sequence[Mapping[str, Any]], scale: float
+                     ) -> list[dict[str, Any]]:
+    """The robot's segments with every ``speed_m_s`` times ``scale`` (sign kept,
+    rounded to 0.1 mm/s); everything else (distances, laps, durations) as it was."""
+    out = []
+    for seg in segments:
+        seg = dict(seg)
+        if "speed_m_s" in seg:
+            seg["speed_m_s"] = round(float(seg["speed_m_s"]) * scale, 4)
+        out.append(seg)
+    return out
 
 
 @dataclass(frozen=True)
