@@ -289,7 +289,7 @@ def test_campaign_settings_are_validated() -> None:
         CampaignConfig(trials=0)
     with pytest.raises(CampaignError, match="method"):
         Randomization(method="fancy")
-    with pytest.raises(CampaignError, match="robot_path.*'spiral'"):
+    with pytest.raises(CampaignError, match=r"robot_path.*'spiral'"):
         Randomization(robot_path="spiral")
     with pytest.raises(CampaignError, match="robot_speed_scale"):
         Randomization(robot_speed_scale=(0.0, 1.1))
