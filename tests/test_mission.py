@@ -691,6 +691,37 @@ def test_blind_final_phase_steers_to_the_predicted_landing_point() -> None:
     assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.03  # from 6 cm
 
 
+def _fly_blind_down_to(ctrl: HighLevelController, plant: Plant, height_m: float) -> Log:
+    """From the final phase, the pattern unseen, descend centred to ``height_m``."""
+    plant.occluded = True
+    log = Log()
+    while plant.uav_in_pattern().z_m > height_m:
+        log = fly(ctrl, plant, DT, log=log)
+        assert ctrl.state == "land_final"
+    return log
+
+
+def test_blind_final_phase_commits_below_final_commit_height() -> None:
+    # Below final_commit_height_m, unseen, a steady push the blind steering cannot take
+    # back (0.3 m/s: 30 cm of predicted offset at kp 1 /s) no longer holds the UAV a few
+    # centimetres above the platform until final_timeout_s: it touches down.
+    ctrl, plant, _ = _final()
+    cfg = MissionConfig()
+    log = _fly_blind_down_to(ctrl, plant, cfg.final_commit_height_m - 0.02)
+    log = _gust(ctrl, plant, (0.3, 0.0), cfg.final_timeout_s + 1.0, log=log)
+    assert ctrl.state == "landed", log.events
+    assert not any("final_timeout_s" in e for e in log.events)
+
+
+def test_blind_final_phase_above_the_commit_height_still_holds_off_centre() -> None:
+    # Above final_commit_height_m the gate still holds the height while off-centre.
+    ctrl, plant, _ = _final()
+    _fly_blind_down_to(ctrl, plant, MissionConfig().final_commit_height_m + 0.06)
+    log = _gust(ctrl, plant, (0.3, 0.0), 1.0)
+    final = [o.setpoint for o in log.outputs[-10:] if o.state == "land_final"]
+    assert final and all(sp is not None and sp.vz_m_s == 0.0 for sp in final)
+
+
 def test_user_abort_climbs_and_holds_above() -> None:
     ctrl, plant, _ = _descending()
     log = fly(ctrl, plant, 15.0, {0.0: AbortLanding()}, until="goto")

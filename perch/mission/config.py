@@ -133,6 +133,13 @@ class MissionConfig:
       falls linearly to zero (height held, still centring) at
       ``final_xy_max_m``: a gust at the last moment delays the touchdown
       instead of moving it off-centre.
+    - ``final_commit_height_m`` (0.25, like PX4's ``PLD_FAPPR_ALT`` and ArduPilot's
+      ``PLND_ALT_CUTOFF``): below this height of the camera above the pattern
+      (estimated, or dead-reckoned from the last estimate while unseen) the final
+      descent no longer waits for the horizontal error: the legs are about to
+      touch (the default vehicle's camera is 0.15 m above its feet), the pattern
+      is out of the camera's view, and holding there only lets the wind push the
+      UAV further while it cannot see. It still steers while it descends.
     - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the
@@ -196,6 +203,7 @@ class MissionConfig:
     final_descent_speed_m_s: float = 0.5
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
+    final_commit_height_m: float = 0.25
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -242,6 +250,7 @@ class MissionConfig:
             ("min_height_m", "max_height_m"),
             ("marker_min_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "abort_height_m"),
+            ("final_commit_height_m", "marker_min_height_m"),
             ("abort_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "land_align_max_height_m"),
             ("land_align_max_height_m", "marker_max_height_m"),

@@ -239,18 +239,24 @@ class LandingSequence:
         cfg, t_s = self._cfg, inp.t_s
         if t_s - phase.t0_s > cfg.final_timeout_s:
             return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
+        height_m: float | None
         if not inp.seen:  # steer to the predicted landing point
             sp = self._blind_setpoint(inp, 0.0)
             r_s = self._blind.r_s if self._blind is not None else np.zeros(2)
+            height_m = self._blind.height_m if self._blind is not None else None
         else:  # keep centring on the pose
             g = inp.g
             assert g.setpoint is not None and g.estimated is not None
             sp = g.setpoint
             r_s = self._offset_s(g.estimated)
+            height_m = g.estimated.z_m
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
-        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
+        fraction = _final_speed_fraction(xy, cfg.final_xy_max_m)
+        if height_m is not None and height_m < cfg.final_commit_height_m:
+            fraction = 1.0  # the legs are about to touch: no holding blind above them
+        vz = -cfg.final_descent_speed_m_s * fraction
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
                                                        sp.wz_rad_s))
 
