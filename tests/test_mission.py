@@ -572,6 +572,21 @@ def test_descent_pauses_while_off_centre_and_resumes() -> None:
     assert ctrl.state == "landed" and math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.08
 
 
+def test_final_phase_is_not_entered_off_centre() -> None:
+    # A push just above the final height: the descent pauses there and re-centres in
+    # view; the committed final phase starts only once centred (it used to start at
+    # once, 25 cm off, where the pattern soon leaves the view at 0.35 m).
+    ctrl, plant, log = _descending()
+    while plant.uav_in_pattern().z_m > MissionConfig().marker_min_height_m + 0.1:
+        log = fly(ctrl, plant, DT, log=log)
+        assert ctrl.state == "land_descend"
+    plant.uav_w[1] += 0.25  # 0.15 m < error < 0.4 m
+    log = fly(ctrl, plant, 25.0, until="landed")
+    assert any("descent paused" in e for e in log.events)
+    k = log.first("land_final")
+    assert math.hypot(log.truth[k].x_m, log.truth[k].y_m) < MissionConfig().land_xy_error_m
+    assert ctrl.state == "landed" and math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.05
+
 def test_error_past_limit_aborts_climbs_and_retries() -> None:
     ctrl, plant, _ = _descending()
     plant.uav_w[1] += 0.6  # error past abort_xy_error_m

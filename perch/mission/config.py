@@ -115,7 +115,8 @@ class MissionConfig:
       and the yaw error stay under these for the dwell time.
     - ``descent_xy_max_m`` (0.15, like ``PLND_XY_DIST_MAX``): the descent pauses
       (height held) while the horizontal error exceeds this, and resumes once it
-      is back under ``land_xy_error_m``.
+      is back under ``land_xy_error_m``; the final phase (below
+      ``marker_min_height_m``) is entered only while the descent is not paused.
     - ``abort_xy_error_m`` (0.4): a horizontal error past this during the descent
       fails the attempt (the robot accelerated away, a gust).
     - ``descent_lost_s`` (0.5): the pattern unseen for longer than this during the

@@ -213,7 +213,11 @@ class LandingSequence:
         if xy > cfg.abort_xy_error_m:
             return self._fail(f"horizontal error {xy:.3f} m > abort_xy_error_m "
                               f"{cfg.abort_xy_error_m} m during the descent")
-        if may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
+        # The committed final phase only starts centred: off-centre (past
+        # descent_xy_max_m, or paused and not yet back under land_xy_error_m) the
+        # height is held and the UAV re-centres while it still sees the pattern.
+        centred = xy < cfg.land_xy_error_m if phase.paused else xy <= cfg.descent_xy_max_m
+        if centred and may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
             self.phase = Final(t_s)
             final = self.step_final(inp)
             return replace(final, enter=State.LAND_FINAL, height_m=h,
