@@ -236,6 +236,8 @@ def test_default_config_is_valid_and_round_trips() -> None:
     ({"land_gain_schedule": "yes"}, "land_gain_schedule"),
     ({"land_kp_xy_per_s": 0.0}, "land_kp_xy_per_s"),
     ({"final_xy_max_m": float("inf")}, "final_xy_max_m"),
+    ({"final_commit_height_m": 0.5}, "final_commit_height_m .0.5. must be <= marker_min"),
+    ({"final_commit_height_m": 0.0}, "final_commit_height_m must be > 0"),
     ({"no_such_threshold": 1.0}, "no_such_threshold"),
 ])
 def test_config_refuses_impossible_values_naming_the_field(data: dict[str, object],
