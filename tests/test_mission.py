@@ -236,6 +236,8 @@ def test_default_config_is_valid_and_round_trips() -> None:
     ({"land_gain_schedule": "yes"}, "land_gain_schedule"),
     ({"land_kp_xy_per_s": 0.0}, "land_kp_xy_per_s"),
     ({"final_xy_max_m": float("inf")}, "final_xy_max_m"),
+    ({"final_commit_height_m": 0.5}, "final_commit_height_m .0.5. must be <= marker_min"),
+    ({"final_commit_height_m": 0.0}, "final_commit_height_m must be > 0"),
     ({"no_such_threshold": 1.0}, "no_such_threshold"),
 ])
 def test_config_refuses_impossible_values_naming_the_field(data: dict[str, object],
@@ -572,6 +574,21 @@ def test_descent_pauses_while_off_centre_and_resumes() -> None:
     assert ctrl.state == "landed" and math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.08
 
 
+def test_final_phase_is_not_entered_off_centre() -> None:
+    # A push just above the final height: the descent pauses there and re-centres in
+    # view; the committed final phase starts only once centred (it used to start at
+    # once, 25 cm off, where the pattern soon leaves the view at 0.35 m).
+    ctrl, plant, log = _descending()
+    while plant.uav_in_pattern().z_m > MissionConfig().marker_min_height_m + 0.1:
+        log = fly(ctrl, plant, DT, log=log)
+        assert ctrl.state == "land_descend"
+    plant.uav_w[1] += 0.25  # 0.15 m < error < 0.4 m
+    log = fly(ctrl, plant, 25.0, until="landed")
+    assert any("descent paused" in e for e in log.events)
+    k = log.first("land_final")
+    assert math.hypot(log.truth[k].x_m, log.truth[k].y_m) < MissionConfig().land_xy_error_m
+    assert ctrl.state == "landed" and math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.05
+
 def test_error_past_limit_aborts_climbs_and_retries() -> None:
     ctrl, plant, _ = _descending()
     plant.uav_w[1] += 0.6  # error past abort_xy_error_m
@@ -689,6 +706,37 @@ def test_blind_final_phase_steers_to_the_predicted_landing_point() -> None:
     blind = [o.setpoint for o in log.outputs if o.state == "land_final"]
     assert any(sp is not None and sp.vy_m_s < -0.03 and sp.wz_rad_s == 0.0 for sp in blind)
     assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.03  # from 6 cm
+
+
+def _fly_blind_down_to(ctrl: HighLevelController, plant: Plant, height_m: float) -> Log:
+    """From the final phase, the pattern unseen, descend centred to ``height_m``."""
+    plant.occluded = True
+    log = Log()
+    while plant.uav_in_pattern().z_m > height_m:
+        log = fly(ctrl, plant, DT, log=log)
+        assert ctrl.state == "land_final"
+    return log
+
+
+def test_blind_final_phase_commits_below_final_commit_height() -> None:
+    # Below final_commit_height_m, unseen, a steady push the blind steering cannot take
+    # back (0.3 m/s: 30 cm of predicted offset at kp 1 /s) no longer holds the UAV a few
+    # centimetres above the platform until final_timeout_s: it touches down.
+    ctrl, plant, _ = _final()
+    cfg = MissionConfig()
+    log = _fly_blind_down_to(ctrl, plant, cfg.final_commit_height_m - 0.02)
+    log = _gust(ctrl, plant, (0.3, 0.0), cfg.final_timeout_s + 1.0, log=log)
+    assert ctrl.state == "landed", log.events
+    assert not any("final_timeout_s" in e for e in log.events)
+
+
+def test_blind_final_phase_above_the_commit_height_still_holds_off_centre() -> None:
+    # Above final_commit_height_m the gate still holds the height while off-centre.
+    ctrl, plant, _ = _final()
+    _fly_blind_down_to(ctrl, plant, MissionConfig().final_commit_height_m + 0.06)
+    log = _gust(ctrl, plant, (0.3, 0.0), 1.0)
+    final = [o.setpoint for o in log.outputs[-10:] if o.state == "land_final"]
+    assert final and all(sp is not None and sp.vz_m_s == 0.0 for sp in final)
 
 
 def test_user_abort_climbs_and_holds_above() -> None:

@@ -116,7 +116,8 @@ class MissionConfig:
       and the yaw error stay under these for the dwell time.
     - ``descent_xy_max_m`` (0.15, like ``PLND_XY_DIST_MAX``): the descent pauses
       (height held) while the horizontal error exceeds this, and resumes once it
-      is back under ``land_xy_error_m``.
+      is back under ``land_xy_error_m``; the final phase (below
+      ``marker_min_height_m``) is entered only while the descent is not paused.
     - ``abort_xy_error_m`` (0.4): a horizontal error past this during the descent
       fails the attempt (the robot accelerated away, a gust).
     - ``descent_lost_s`` (0.5): the pattern unseen for longer than this during the
@@ -134,6 +135,13 @@ class MissionConfig:
       falls linearly to zero (height held, still centring) at
       ``final_xy_max_m``: a gust at the last moment delays the touchdown
       instead of moving it off-centre.
+    - ``final_commit_height_m`` (0.25, like PX4's ``PLD_FAPPR_ALT`` and ArduPilot's
+      ``PLND_ALT_CUTOFF``): below this height of the camera above the pattern
+      (estimated, or dead-reckoned from the last estimate while unseen) the final
+      descent no longer waits for the horizontal error: the legs are about to
+      touch (the default vehicle's camera is 0.15 m above its feet), the pattern
+      is out of the camera's view, and holding there only lets the wind push the
+      UAV further while it cannot see. It still steers while it descends.
     - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the
@@ -197,6 +205,7 @@ class MissionConfig:
     final_descent_speed_m_s: float = 0.5
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
+    final_commit_height_m: float = 0.25
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -243,6 +252,7 @@ class MissionConfig:
             ("min_height_m", "max_height_m"),
             ("marker_min_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "abort_height_m"),
+            ("final_commit_height_m", "marker_min_height_m"),
             ("abort_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "land_align_max_height_m"),
             ("land_align_max_height_m", "marker_max_height_m"),
