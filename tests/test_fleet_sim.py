@@ -148,7 +148,7 @@ def test_other_robots_are_the_worlds_robots_now_also_after_start_robot():
 
     from perch.camera import CameraModel
     from perch.sim.fleet import _FleetRenderer, _link_robots
-    from perch.sim.poses import T_w_b_from_attitude
+    from perch.sim.multirotor import T_w_b_from_attitude
 
     class Robot:
         heading_rad = 0.0

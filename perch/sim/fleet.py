@@ -40,7 +40,6 @@ from perch.geometry import invert_transform
 from perch.sim.clock import LockstepClock
 from perch.sim.fleet_scenario import FleetScenario
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
-from perch.sim.poses import T_w_p_from_robot
 from perch.sim.render import Renderer
 from perch.sim.results import FrameRecord, SimResult
 from perch.sim.vehicle import BuiltinVehicle
@@ -66,7 +65,7 @@ class _FleetRenderer:
     def render_from_body(self, T_w_b: NDArray[np.float64], T_w_p: NDArray[np.float64],
                          **kwargs: Any) -> NDArray[np.uint8]:
         # world.robot, read now: the timeline replaces a robot when it starts it.
-        others = [(renderer, T_w_p_from_robot(world.robot)) for renderer, world in self.others]
+        others = [(renderer, world.robot.T_w_p()) for renderer, world in self.others]
         camera = self.own.camera
         T_c_w = invert_transform(T_w_b @ camera.T_b_c)
         for _, T_w_q in others:
