@@ -159,6 +159,12 @@ def test_other_robots_are_the_worlds_robots_now_also_after_start_robot():
         def pattern_origin_w(self):
             return (self.x_m, 0.0, 0.4)
 
+        def T_w_p(self):  # as perch.sim.robot.Robot.T_w_p: heading 0, pattern yaw -pi/2
+            T = np.eye(4)
+            T[:2, :2] = [[0.0, 1.0], [-1.0, 0.0]]
+            T[:3, 3] = self.pattern_origin_w()
+            return T
+
     worlds = [SimpleNamespace(robot=Robot(0.0), other_robots=()),
               SimpleNamespace(robot=Robot(30.0), other_robots=())]
     camera = CameraModel.paper_default()
