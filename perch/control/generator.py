@@ -212,6 +212,29 @@ class SetpointGenerator:
         """The pattern's own motion as estimated so far (None before any estimate)."""
         return self._target_estimator.motion()
 
+    def robot_motion(self, t_s: float) -> TargetMotion | None:
+        """The robot's motion for use at ``t_s`` (s): the target filter's estimate if it is
+        ready and fresh (its newest estimate within ``target.max_gap_s`` of ``t_s``), else
+        None (unknown). Read-only; the one estimate of the robot's motion perch has: the
+        feed-forward, the landing's look-ahead and blind prediction and the target-loss
+        search all take it (``docs/mission.md``, "The robot's motion")."""
+        motion = self._target_estimator.motion()
+        if motion is None or not motion.ready or t_s - motion.t_s > self._config.target.max_gap_s:
+            return None
+        return motion
+
+    def robot_velocity_s(self, t_s: float, uav_in_pattern: RelativePose) -> NDArray[np.float64]:
+        """Velocity (x, y) m/s in ``s`` of the pattern's point under the UAV at
+        ``uav_in_pattern`` (``T_p_s``): the robot's velocity plus its yaw rate times the
+        offset, clipped as the feed-forward is (``target.max_speed_m_s``); zero when
+        :meth:`robot_motion` is None. With ``T_p_s`` at the pattern's origin (x = y = 0):
+        the robot's own velocity. Exactly ``GeneratorOutput.carried_s`` for the pose the
+        generator used."""
+        motion = self.robot_motion(t_s)
+        if motion is None:
+            return np.zeros(2)
+        return self._feedforward_s(motion, uav_in_pattern, lead=False)[:2]
+
     def reset(self) -> None:
         """Forget the set-point, the trajectory, the integrators, the velocity history
         and the target-motion estimate, and restore the config's gains.
@@ -376,13 +399,10 @@ class SetpointGenerator:
         self._target_estimator.update(estimate.t_s, estimate.pattern_in_stabilized, own)
 
     def _usable_motion(self, t_s: float, motion: TargetMotion | None) -> TargetMotion | None:
-        """``motion`` if feed-forward is on and it is ready and fresh, else None."""
-        cfg = self._config
-        if not cfg.target_feedforward or motion is None or not motion.ready:
+        """``motion`` if feed-forward is on and :meth:`robot_motion` gives it, else None."""
+        if not self._config.target_feedforward or motion is None:
             return None
-        if t_s - motion.t_s > cfg.target.max_gap_s:
-            return None
-        return motion
+        return self.robot_motion(t_s)
 
     def _feedforward_s(self, motion: TargetMotion, uav_in_pattern: RelativePose,
                        lead: bool = True) -> NDArray[np.float64]:

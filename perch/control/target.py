@@ -68,6 +68,8 @@ class TargetMotion:
       axes ``p`` (m/s; +y is the robot's forward direction).
     - ``wz_rad_s``: its yaw rate, rad/s, CCW seen from above +.
     - ``speed_std_m_s``: 1-sigma of the velocity (the larger of its two axes), m/s.
+    - ``position_std_m``: 1-sigma of the pattern's position (the larger of its two
+      axes), m, at ``t_s``.
     - ``yaw_rate_std_rad_s``: 1-sigma of the yaw rate, rad/s.
     - ``ready``: whether both 1-sigma are below the configured ``ready_*``
       thresholds (feed-forward may be applied).
@@ -82,6 +84,7 @@ class TargetMotion:
     yaw_rate_std_rad_s: float
     ready: bool
     updates: int
+    position_std_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -249,7 +252,9 @@ class TargetEstimator:
         ready = speed_std <= c.ready_speed_std_m_s and w_std <= c.ready_yaw_rate_std_rad_s
         return TargetMotion(t_s=self._t_s, vx_m_s=float(self._x[3]), vy_m_s=float(self._x[4]),
                             wz_rad_s=float(self._x[5]), speed_std_m_s=speed_std,
-                            yaw_rate_std_rad_s=w_std, ready=ready, updates=self._updates)
+                            yaw_rate_std_rad_s=w_std, ready=ready, updates=self._updates,
+                            position_std_m=math.sqrt(max(float(self._P[0, 0]),
+                                                         float(self._P[1, 1]))))
 
 
 def carried_velocity_s(motion: TargetMotion, uav_in_pattern: RelativePose,

@@ -164,10 +164,6 @@ class MissionConfig:
     - ``search_max_speed_m_s`` (3.0): cap of the total horizontal search speed.
     - ``search_climb_m_s`` (0.4), ``search_height_m`` (3.5): climb at this speed
       up to this height (the view widens with height; below ``marker_max_height_m``).
-    - ``robot_velocity_window_s`` (1.0): the robot's velocity is estimated from
-      the estimates of this last window (for the search), and the generator's
-      feed-forward is low-passed with this time constant (for the landing's
-      prediction while unseen and its look-ahead).
     - ``failsafe`` (``hover``): what the UAV does when the search gives up; see
       :class:`Failsafe`.
     """
@@ -211,7 +207,6 @@ class MissionConfig:
     search_max_speed_m_s: float = 3.0
     search_climb_m_s: float = 0.4
     search_height_m: float = 3.5
-    robot_velocity_window_s: float = 1.0
     failsafe: Failsafe = Failsafe.HOVER
 
     def __post_init__(self) -> None:

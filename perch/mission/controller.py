@@ -93,7 +93,7 @@ What each state sends:
 - ``autopilot_land``: a single ``Action.LAND``, then nothing.
 - ``lost_coast``: the last generator speeds, height held.
 - ``lost_search``: towards the robot's predicted position (last seen, moved along
-  its estimated track: its fitted velocity turning at the target filter's yaw
+  its estimated track: the generator's target filter's velocity turning at its yaw
   rate, corrected for the UAV's own motion), at the robot's velocity plus up to
   ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
 - ``failsafe``: ``Action.HOLD``; waits for a command.
@@ -147,7 +147,7 @@ from perch.mission.commands import (
 from perch.mission.config import Failsafe, MissionConfig
 from perch.mission.guards import Facts, TransitionError, check_entry
 from perch.mission.landing import LandingInput, LandingSequence, Phase
-from perch.mission.prediction import norm_capped
+from perch.mission.prediction import Prediction, norm_capped
 from perch.mission.states import (
     GROUNDED,
     LANDING,
@@ -157,7 +157,7 @@ from perch.mission.states import (
     Fly,
     State,
 )
-from perch.mission.target_loss import RobotMotionFit, TargetLossPolicy
+from perch.mission.target_loss import TargetLossPolicy
 from perch.mission.types import Action, ControllerOutput
 
 __all__ = ["VEHICLE_DATA_HOLD_S", "HighLevelController", "State"]
@@ -209,10 +209,10 @@ class HighLevelController:
         self._last_t: float | None = None
         # estimates and the UAV's own motion
         self._est: PoseEstimate | None = None
-        self._robot_fit = RobotMotionFit(self._cfg.robot_velocity_window_s)
         self._u_s = np.zeros(3)
         self._wz = 0.0
-        self._carried_s = np.zeros(2)  # the robot's motion the generator feeds forward, low-passed
+        # (t_s, T_p_s) of the generator's last set-point: where the robot's motion is read
+        self._last_gen_pose: tuple[float, RelativePose] | None = None
         self._last_report_t: float | None = None
         self._last_sent: VelocitySetpoint | None = None
         self._last_gen_sp: VelocitySetpoint | None = None
@@ -262,6 +262,13 @@ class HighLevelController:
         return self._landing.phase
 
     @property
+    def target_loss_prediction(self) -> Prediction | None:
+        """Where the robot is predicted while the pattern is lost (``lost_coast``,
+        ``lost_search``; :class:`~perch.mission.prediction.Prediction`, now, in ``s``),
+        None otherwise. Read-only use."""
+        return self._loss.prediction
+
+    @property
     def landing_attempt(self) -> int:
         """Failed landing attempts since the last Land command (0 on the first try)."""
         return self._landing.attempt
@@ -301,6 +308,7 @@ class HighLevelController:
         self._landing_gains = False  # reset() restored the config's gains
         self._target = None
         self._last_gen_sp = None
+        self._last_gen_pose = None
         self._last_report_t = None
 
     def _landing_gains_wanted(self) -> bool:
@@ -407,17 +415,17 @@ class HighLevelController:
         raise AssertionError(f"unhandled {d.fly}")  # pragma: no cover
 
     def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
-        robot_v = self._robot_fit.velocity_s(self._u_s) if self._est is not None else None
+        """The pattern is lost: the search predicts the robot from the generator's estimate
+        of its motion (velocity of the pattern's origin and yaw rate; zero if unknown)."""
+        robot_v, robot_wz = None, 0.0
+        if self._est is not None:  # the motion as of the estimate the prediction starts from
+            est = self._est
+            robot_v = self._gen.robot_velocity_s(
+                est.t_s, RelativePose(0.0, 0.0, 0.0, est.uav_in_pattern.yaw_rad))
+            m = self._gen.robot_motion(est.t_s)
+            robot_wz = 0.0 if m is None else m.wz_rad_s
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
-                                                    self._u_s, self._wz, self._robot_yaw_rate(t_s)))
-
-    def _robot_yaw_rate(self, t_s: float) -> float:
-        """The robot's yaw rate (rad/s) from the generator's target filter if it is ready
-        and fresh (within ``target.max_gap_s``), else 0 (the track is taken straight)."""
-        m = self._gen.target_motion
-        if m is None or not m.ready or t_s - m.t_s > self._ccfg.target.max_gap_s:
-            return 0.0
-        return m.wz_rad_s
+                                                    self._u_s, self._wz, robot_wz))
 
     # -- commands -----------------------------------------------------------------------
     def command(self, cmd: Command, t_s: float) -> CommandResult:
@@ -620,12 +628,8 @@ class HighLevelController:
         seen = fresh and g.setpoint is not None
         if g.setpoint is not None:
             self._last_gen_sp = g.setpoint
-            # the robot's motion under the UAV: the feed-forward without its lead (on a
-            # turn the lead is sideways, ~lead_s w v, and no velocity of the robot)
-            ff = g.carried_s
-            carried = np.zeros(2) if ff is None else np.array([ff.vx_m_s, ff.vy_m_s])
-            a = dt / (self._cfg.robot_velocity_window_s + dt)  # low-pass: the filter's
-            self._carried_s += a * (carried - self._carried_s)  # per-sample noise is ~0.1 m/s
+            assert g.estimated is not None
+            self._last_gen_pose = (t_s, g.estimated)
         if self._state in LOST:
             self._loss.advance(dt, self._u_s, self._wz)
         self._landing.observe(t_s, dt, g, seen,
@@ -719,10 +723,14 @@ class HighLevelController:
             return
         self._warned.clear()
         self._est = estimate
-        self._robot_fit.record(estimate, self._u_s)
 
     def _landing_input(self, t_s: float, g: GeneratorOutput, seen: bool) -> LandingInput:
-        return LandingInput(t_s, g, seen, self._u_s, self._wz, self._carried_s,
+        # the robot's motion under the UAV (the generator's one estimate) as of the last
+        # step the generator flew (held while unseen): the feed-forward without its lead
+        # (on a turn the lead is sideways, ~lead_s w v, not the robot's)
+        last = self._last_gen_pose
+        robot_v = np.zeros(2) if last is None else self._gen.robot_velocity_s(*last)
+        return LandingInput(t_s, g, seen, self._u_s, self._wz, robot_v,
                             float(self._gen.gains[0][0]))
 
     def _dispatch(self, t_s: float, g: GeneratorOutput, seen: bool,

@@ -78,7 +78,8 @@ class LandingInput:
     ``estimated`` pose is ``T_p_s``, latency-compensated); ``seen``: a fresh estimate
     drove the generator; ``u_s``: the UAV's velocity (x, y, z) m/s in ``s``;
     ``wz_rad_s``: its yaw rate; ``robot_v_s``: the robot's velocity (x, y) m/s in
-    ``s`` (the generator's feed-forward, low-passed); ``kp_xy_per_s``: the
+    ``s`` (of its point under the UAV: the generator's estimate,
+    :meth:`perch.control.SetpointGenerator.robot_velocity_s`); ``kp_xy_per_s``: the
     generator's horizontal proportional gain now."""
 
     t_s: float
@@ -309,8 +310,8 @@ class LandingSequence:
         The landing point's offset is predicted from the generator's
         latency-compensated pose at the last step the pattern was seen, then
         moved every step by the UAV's own measured velocity against the robot's
-        motion the generator feeds forward (its Kalman filter's estimate,
-        low-passed over ``robot_velocity_window_s``; ~0 for a stopped robot).
+        motion the generator feeds forward (its Kalman filter's estimate; ~0 for a
+        stopped robot).
         The horizontal speed is that robot motion
         plus the landing's proportional gain times the predicted offset, capped
         at ``blind_max_speed_m_s`` on top of it; no yaw.

@@ -8,14 +8,13 @@ or the policy gives up: ``resume`` (the state to go back to), ``lost_t0`` (when 
 was lost), ``search_t0`` (when the search began, ``lost_search`` only) and the
 prediction of where the robot is.
 
-The robot's velocity for the search comes from :class:`RobotMotionFit` (the
-pattern's position in ``s`` fitted over ``robot_velocity_window_s``, plus the
-UAV's mean velocity; docs/mission.md, "The robot's motion, three ways").
+The robot's velocity and yaw rate for the search come from the set-point
+generator's target filter (:meth:`perch.control.SetpointGenerator.robot_motion`),
+the one estimate of the robot's motion that the feed-forward and the landing use
+too (docs/mission.md, "The robot's motion").
 """
 
 from __future__ import annotations
-
-from collections import deque
 
 import numpy as np
 
@@ -25,41 +24,7 @@ from perch.mission.guards import Facts, may_enter
 from perch.mission.prediction import Prediction, norm_capped
 from perch.mission.states import Decision, Fly, State
 
-__all__ = ["RobotMotionFit", "TargetLossPolicy"]
-
-
-class RobotMotionFit:
-    """The robot's velocity over ground in ``s`` from the recent estimates.
-
-    d(p_s_p)/dt = v_robot - v_uav (the frame's rotation neglected over the window),
-    so v_robot = the fitted slope of the pattern's position in ``s`` plus the UAV's
-    mean velocity over ``window_s``.
-    """
-
-    def __init__(self, window_s: float) -> None:
-        self._window_s = window_s
-        self._recent: deque[tuple[float, float, float, float, float]] = deque()
-
-    def record(self, estimate: PoseEstimate, u_s: np.ndarray) -> None:
-        """Keep an accepted estimate's pattern position with the UAV's velocity ``u_s``."""
-        p = estimate.pattern_in_stabilized
-        self._recent.append((estimate.t_s, p.x_m, p.y_m, float(u_s[0]), float(u_s[1])))
-        while self._recent and self._recent[0][0] < estimate.t_s - self._window_s:
-            self._recent.popleft()
-
-    def velocity_s(self, u_s: np.ndarray) -> np.ndarray:
-        """(x, y) m/s. With fewer than 3 estimates or under 0.2 s of them: the UAV's mean
-        velocity (following: the UAV moves with the robot); with none: ``u_s``."""
-        if not self._recent:
-            return u_s[:2].copy()
-        arr = np.array(self._recent)
-        u = arr[:, 3:5].mean(axis=0)
-        if len(arr) < 3 or arr[-1, 0] - arr[0, 0] < 0.2:
-            return np.asarray(u, dtype=float)
-        t = arr[:, 0] - arr[-1, 0]
-        slope_x = np.polyfit(t, arr[:, 1], 1)[0]
-        slope_y = np.polyfit(t, arr[:, 2], 1)[0]
-        return np.array([slope_x, slope_y]) + u
+__all__ = ["TargetLossPolicy"]
 
 
 class TargetLossPolicy:
