@@ -754,7 +754,9 @@ def test_longer_loss_searches_towards_the_robot_climbing_and_regains() -> None:
     assert search and all(s is not None for s in search)
     vx = np.array([s.vx_m_s for s in search if s is not None])
     vz = np.array([s.vz_m_s for s in search if s is not None])
-    assert np.all(vz > 0.0) and np.all(vx >= 0.5)  # at least the robot's speed, towards it
+    assert np.all(vx >= 0.5)  # at least the robot's speed, towards it
+    # it climbs only once the view at its height no longer covers where the robot may be
+    assert vz[0] == 0.0 and vz[-1] > 0.0 and np.all(np.diff(vz) >= 0.0)
     assert plant.uav_in_pattern().z_m > 1.6  # climbing widens the view
     plant.occluded = False
     log = fly(ctrl, plant, 10.0)
@@ -764,17 +766,20 @@ def test_longer_loss_searches_towards_the_robot_climbing_and_regains() -> None:
 
 
 def test_search_climbs_no_higher_than_its_ceiling() -> None:
-    cfg = MissionConfig(search_height_m=2.0, search_s=8.0)  # 0.4 m/s for 8 s: 3.2 m of climb
+    # a robot that may accelerate hard: the view soon needs more than the 2 m ceiling
+    cfg = MissionConfig(search_height_m=2.0, search_s=8.0, search_robot_accel_m_s2=0.3)
     ctrl, plant = airborne(cfg, at=P_A)
     plant.occluded = True
     log = fly(ctrl, plant, cfg.estimate_max_age_s + cfg.coast_s + cfg.search_s - 0.5)
-    assert ctrl.state == "lost_search"
     search = [(o, p) for o, p in zip(log.outputs, log.truth, strict=True)
               if o.state == "lost_search"]
     heights = [p.z_m for _, p in search]
     assert max(heights) <= cfg.search_height_m + cfg.search_climb_m_s * DT + 1e-6
-    assert heights[-1] > cfg.search_height_m - 0.05  # it did climb to the ceiling
-    assert search[-1][0].setpoint is not None and search[-1][0].setpoint.vz_m_s == 0.0
+    assert heights[-1] > P_A.z_m + 0.1  # it did climb, as the view needed
+    # and gave up below the ceiling by the rule (the view there is too small), not search_s
+    assert ctrl.state == "failsafe"
+    assert any("the view covers at search_height_m 2.0 m" in e for e in log.events)
+    assert len(search) * DT < cfg.search_s
 
 
 def test_search_finds_a_robot_that_drove_out_of_view() -> None:

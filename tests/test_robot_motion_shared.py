@@ -11,10 +11,9 @@ from __future__ import annotations
 import numpy as np
 from test_mission import P_A, airborne, fly
 
-from perch.mission import Land
-
 from perch.control import ControlConfig, SetpointGenerator
 from perch.messages import RelativePose
+from perch.mission import Land
 
 
 def test_search_prediction_starts_from_the_generators_estimate() -> None:
@@ -28,7 +27,7 @@ def test_search_prediction_starts_from_the_generators_estimate() -> None:
     for _ in range(40):
         if ctrl.state == "lost_coast":
             break
-        seen = ctrl._gen.robot_motion(plant.t_s)  # noqa: SLF001 - the generator's filter
+        seen = ctrl._gen.robot_motion(plant.t_s)  # the generator's filter
         fly(ctrl, plant, 0.05)
     assert ctrl.state == "lost_coast" and seen is not None and seen.ready
     pred = ctrl.target_loss_prediction
@@ -53,7 +52,7 @@ def test_landing_look_ahead_takes_the_generators_estimate_unfiltered() -> None:
     ctrl, plant = airborne(at=P_A, robot_v_p=(0.0, 0.3, 0.0))
     fly(ctrl, plant, 10.0)
     seen: list[tuple[np.ndarray, np.ndarray]] = []
-    landing = ctrl._landing  # noqa: SLF001 - spy on what the controller hands the landing
+    landing = ctrl._landing  # spy on what the controller hands the landing
     for name in ("step_align", "step_descend", "step_final"):
         original = getattr(landing, name)
 

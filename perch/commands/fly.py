@@ -302,7 +302,8 @@ def _fly(args: argparse.Namespace) -> int:
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
         controller = HighLevelController(loaded["mission"], control=loaded["control"],
-                                         strict_transitions=False)  # a defect never ends it
+                                         strict_transitions=False,  # a defect never ends it
+                                         camera=camera)
         estimator = PoseEstimator(camera, loaded["pattern"])
         config = OnboardConfig(
             control_dt_s=loaded["control"].dt_s,

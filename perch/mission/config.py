@@ -63,10 +63,14 @@ class Failsafe(enum.Enum):
     - ``HOVER``: the autopilot holds position (autonomous mode, state ``failsafe``).
     - ``TELEOPERATED``: hand control back to the operator: teleoperated mode,
       zero speed until a Teleop set-point arrives.
+    - ``LAND``: the autopilot's own landing where the UAV is (state
+      ``autopilot_land``; ArduPilot's precision-landing failsafe "land vertically",
+      PX4's ``Fallback``): beside the robot, not on it, but on the ground.
     """
 
     HOVER = "hover"
     TELEOPERATED = "teleoperated"
+    LAND = "land"
 
 
 @dataclass(frozen=True)
@@ -163,7 +167,14 @@ class MissionConfig:
       capped at ``search_speed_m_s``.
     - ``search_max_speed_m_s`` (3.0): cap of the total horizontal search speed.
     - ``search_climb_m_s`` (0.4), ``search_height_m`` (3.5): climb at this speed
-      up to this height (the view widens with height; below ``marker_max_height_m``).
+      as far as the view needs to cover where the robot may be (below), at most
+      to this height (the view widens with height; below ``marker_max_height_m``).
+    - ``search_robot_accel_m_s2`` (0.1), ``search_robot_max_speed_m_s`` (2.5):
+      the acceleration (any direction) the robot is assumed to keep up while it
+      is not seen, and its top speed: how fast the uncertainty of its predicted
+      position grows (:class:`perch.mission.prediction.PredictionUncertainty`).
+      The search gives up once that uncertainty exceeds what the view covers at
+      ``search_height_m`` (or after ``search_s``); docs/mission.md, "Target loss".
     - ``failsafe`` (``hover``): what the UAV does when the search gives up; see
       :class:`Failsafe`.
     """
@@ -207,6 +218,8 @@ class MissionConfig:
     search_max_speed_m_s: float = 3.0
     search_climb_m_s: float = 0.4
     search_height_m: float = 3.5
+    search_robot_accel_m_s2: float = 0.1
+    search_robot_max_speed_m_s: float = 2.5
     failsafe: Failsafe = Failsafe.HOVER
 
     def __post_init__(self) -> None:

@@ -54,9 +54,11 @@ States and transitions (``state`` values; each one is tested in ``tests/test_mis
     goto/land_align/land_abort --pattern stale-------------------> lost_coast
     lost_coast   --coast_s elapsed--------------------------------> lost_search
     lost_coast/lost_search --pattern regained---------------------> the state it left
-    lost_search  --search_s elapsed, failsafe hover---------------> failsafe
-    lost_search  --search_s elapsed, failsafe teleoperated--------> teleop (mode switched)
-    hold/goto/land_*/lost_* --vehicle data missing > 2 s---------> failsafe | teleop
+    lost_search  --search gave up, failsafe hover-----------------> failsafe
+    lost_search  --search gave up, failsafe teleoperated----------> teleop (mode switched)
+    lost_search  --search gave up, failsafe land------------------> autopilot_land
+    hold/goto/land_*/lost_* --vehicle data missing > 2 s---------> failsafe | teleop |
+                                                                     autopilot_land
     autopilot_land/any airborne --vehicle reports landed----------> landed
     landed       --TakeOff----------------------------------------> taking_off
 
@@ -98,6 +100,10 @@ What each state sends:
   ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
 - ``failsafe``: ``Action.HOLD``; waits for a command.
 
+The search gives up (``search gave up``) by one rule: the predicted robot
+position's uncertainty exceeds what the view covers at ``search_height_m``, or
+``search_s`` ran out (:mod:`perch.mission.target_loss`, docs/mission.md).
+
 Estimates: an estimate captured more than ``estimate_max_age_s`` before the
 step, captured after it, older than the one kept, or arriving while the
 autopilot reports no attitude (the estimator's gravity direction is then
@@ -128,6 +134,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from perch.camera import CameraModel
 from perch.checks import is_finite_number
 from perch.control import ControlConfig, GeneratorOutput, SetpointGenerator
 from perch.messages import PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
@@ -147,7 +154,12 @@ from perch.mission.commands import (
 from perch.mission.config import Failsafe, MissionConfig
 from perch.mission.guards import Facts, TransitionError, check_entry
 from perch.mission.landing import LandingInput, LandingSequence, Phase
-from perch.mission.prediction import Prediction, norm_capped
+from perch.mission.prediction import (
+    Prediction,
+    PredictionUncertainty,
+    norm_capped,
+    view_half_angle_rad,
+)
 from perch.mission.states import (
     GROUNDED,
     LANDING,
@@ -180,8 +192,10 @@ class HighLevelController:
 
     ``config``: thresholds and limits (:class:`MissionConfig`, defaults if None);
     ``control``: the set-point generator's parameters (``ControlConfig``, paper
-    Table 2 if None). Not thread-safe: call :meth:`command` and :meth:`step`
-    from one thread (or under one lock).
+    Table 2 if None); ``camera``: the downward camera (its field of view sets the
+    target-loss search's height and give-up; the paper's 69 x 42 deg if None).
+    Not thread-safe: call :meth:`command` and :meth:`step` from one thread (or
+    under one lock).
 
     It keeps the modes, the commands and the limits, and delegates the landing to
     :class:`~perch.mission.landing.LandingSequence` and the loss of the pattern to
@@ -192,7 +206,7 @@ class HighLevelController:
 
     def __init__(self, config: MissionConfig | None = None,
                  control: ControlConfig | None = None, *,
-                 strict_transitions: bool = True) -> None:
+                 strict_transitions: bool = True, camera: CameraModel | None = None) -> None:
         # strict: a transition ENTRY_GUARDS refuses raises TransitionError (tests, the
         # simulator); not strict (a real flight): it is said as a defect and taken, as the
         # controller did before the table existed, so a defect never ends a flight.
@@ -201,7 +215,9 @@ class HighLevelController:
         self._ccfg = control if control is not None else ControlConfig()
         self._gen = SetpointGenerator(self._ccfg)
         self._landing = LandingSequence(self._cfg)
-        self._loss = TargetLossPolicy(self._cfg)
+        # the camera's view decides how high a search climbs and when it gives up
+        cam = camera if camera is not None else CameraModel.paper_default()
+        self._loss = TargetLossPolicy(self._cfg, view_half_angle_rad(cam))
         self._landing_gains = False  # the generator flies the landing's gain schedule
         self._mode = Mode.TELEOPERATED
         self._state = State.ON_GROUND
@@ -375,6 +391,11 @@ class HighLevelController:
             self._set_mode(Mode.TELEOPERATED, t_s, "failsafe")
             return self._step_teleop(t_s)
         self._reset_generator()
+        if self._cfg.failsafe is Failsafe.LAND:
+            self._enter(State.AUTOPILOT_LAND, f"{why}; failsafe: the autopilot lands where "
+                                              f"the UAV is")
+            self._autopilot_land_sent = True
+            return Action.LAND, None
         self._enter(State.FAILSAFE, f"{why}; failsafe: hovering (autopilot position hold)")
         return Action.HOLD, None
 
@@ -417,15 +438,33 @@ class HighLevelController:
     def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
         """The pattern is lost: the search predicts the robot from the generator's estimate
         of its motion (velocity of the pattern's origin and yaw rate; zero if unknown)."""
-        robot_v, robot_wz = None, 0.0
+        robot_v, robot_wz, unc = None, 0.0, None
         if self._est is not None:  # the motion as of the estimate the prediction starts from
             est = self._est
             robot_v = self._gen.robot_velocity_s(
                 est.t_s, RelativePose(0.0, 0.0, 0.0, est.uav_in_pattern.yaw_rad))
             m = self._gen.robot_motion(est.t_s)
             robot_wz = 0.0 if m is None else m.wz_rad_s
+            unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)))
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
-                                                    self._u_s, self._wz, robot_wz))
+                                                    self._u_s, self._wz, robot_wz, unc))
+
+    def _prediction_uncertainty(self, t_s: float, speed_m_s: float) -> PredictionUncertainty:
+        """The target filter's 1-sigma at ``t_s`` for the search's prediction. Not ready
+        (its velocity is then not used: taken as 0), its whole estimated motion is
+        uncertain too; no estimate within ``target.max_gap_s``: the robot's velocity is
+        unknown up to its top speed."""
+        cfg = self._cfg
+        accel, vmax = cfg.search_robot_accel_m_s2, cfg.search_robot_max_speed_m_s
+        m = self._gen.target_motion
+        if m is None or t_s - m.t_s > self._ccfg.target.max_gap_s:
+            return PredictionUncertainty(0.0, vmax, 0.0, 0.0, accel, vmax)
+        if m.ready:
+            return PredictionUncertainty(m.position_std_m, m.speed_std_m_s,
+                                         m.yaw_rate_std_rad_s, speed_m_s, accel, vmax)
+        return PredictionUncertainty(m.position_std_m,
+                                     math.hypot(m.speed_std_m_s, m.vx_m_s, m.vy_m_s),
+                                     0.0, 0.0, accel, vmax)
 
     # -- commands -----------------------------------------------------------------------
     def command(self, cmd: Command, t_s: float) -> CommandResult:

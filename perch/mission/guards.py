@@ -127,9 +127,11 @@ ENTRY_GUARDS: dict[State, Entry] = {
         LANDING | LOST,
         "autonomous (a failed attempt, or AbortLanding)", _autonomous),
     State.AUTOPILOT_LAND: Entry(
-        frozenset({State.LAND_DESCEND, State.LAND_FINAL}),
-        "land_strictness land_anyway",
-        lambda f: f.cfg.land_strictness is LandStrictness.LAND_ANYWAY),
+        NEEDS_VEHICLE_DATA,
+        "land_strictness land_anyway (a failed attempt), or failsafe land (search gave "
+        "up, or vehicle data missing)",
+        lambda f: f.cfg.land_strictness is LandStrictness.LAND_ANYWAY
+        or f.cfg.failsafe is Failsafe.LAND),
     State.LOST_COAST: Entry(
         _RESUMABLE,
         "the pattern not in view", lambda f: f.pattern_in_view is False),

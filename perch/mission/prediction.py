@@ -1,4 +1,5 @@
-"""Where the robot is believed to be while the pattern is not seen (stabilized frame)."""
+"""Where the robot is believed to be while the pattern is not seen (stabilized frame),
+and how far from there it may be (:class:`PredictionUncertainty`)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Prediction", "norm_capped"]
+from perch.camera import CameraModel
+
+__all__ = ["Prediction", "PredictionUncertainty", "norm_capped", "view_half_angle_rad"]
+
+#: Multiple of the estimate's 1-sigma in :meth:`PredictionUncertainty.radius_m`.
+UNCERTAINTY_SIGMAS = 1.0
 
 
 @dataclass
@@ -48,3 +54,56 @@ def norm_capped(v: np.ndarray, limit: float) -> np.ndarray:
     """``v`` (x, y, ...) scaled down so that its horizontal norm is at most ``limit``."""
     n = float(np.hypot(v[0], v[1]))
     return v if n <= limit else v * (limit / n)
+
+
+@dataclass(frozen=True)
+class PredictionUncertainty:
+    """How far (m) the robot may be from its predicted position, ``age_s`` after the
+    estimate the prediction started from (docs/mission.md, "Target loss").
+
+    ``position_std_m``, ``speed_std_m_s``, ``yaw_rate_std_rad_s``: 1-sigma of the
+    generator's target filter at that estimate (position, velocity, yaw rate);
+    ``speed_m_s``: the predicted speed over ground; ``accel_m_s2``: the acceleration
+    the robot is assumed to keep up, in any direction, while unseen;
+    ``max_speed_m_s``: its top speed. :meth:`radius_m` is::
+
+        r(t) = sqrt(s_p^2 + (s_v t)^2 + (v s_w t^2 / 2)^2) + d(t)
+        d(t) = a t^2 / 2                      while a t <= v_max + v
+               (v_max + v) (t - t1 / 2)        after t1 = (v_max + v) / a
+
+    the filter's own 1-sigma carried forward (its velocity's, and its yaw rate's
+    across the track), plus the farthest the robot gets from a
+    constant-motion prediction by accelerating at ``a`` (its velocity can change by
+    at most ``v_max + v``: reversing at top speed). It grows with the time since
+    the robot was seen, with its speed and with its acceleration.
+    """
+
+    position_std_m: float
+    speed_std_m_s: float
+    yaw_rate_std_rad_s: float
+    speed_m_s: float
+    accel_m_s2: float
+    max_speed_m_s: float
+
+    def radius_m(self, age_s: float) -> float:
+        """The radius (m) at ``age_s`` (s, >= 0; negative is taken as 0)."""
+        t = max(age_s, 0.0)
+        turn = self.speed_m_s * self.yaw_rate_std_rad_s * t * t / 2.0
+        sigma = math.sqrt(self.position_std_m ** 2 + (self.speed_std_m_s * t) ** 2 + turn ** 2)
+        dv = self.max_speed_m_s + self.speed_m_s
+        a = self.accel_m_s2
+        t1 = dv / a
+        drift = a * t * t / 2.0 if t <= t1 else dv * (t - t1 / 2.0)
+        return UNCERTAINTY_SIGMAS * sigma + drift
+
+
+def view_half_angle_rad(camera: CameraModel) -> float:
+    """The smallest angle (rad) from the optical axis to an edge of the image (a pinhole,
+    from ``camera_matrix``; distortion neglected): a downward camera at height ``h`` sees
+    at least the disc of radius ``h tan(angle)`` around the point under it."""
+    K = camera.camera_matrix
+    fx, fy, cx, cy = float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2])
+    # pixel centres at integers: the image spans -0.5 .. size - 0.5
+    edges = (math.atan((cx + 0.5) / fx), math.atan((camera.width_px - 0.5 - cx) / fx),
+             math.atan((cy + 0.5) / fy), math.atan((camera.height_px - 0.5 - cy) / fy))
+    return min(edges)

@@ -140,7 +140,8 @@ class SimulationLoop:
                                   keep=keep_records)
         estimator = PoseEstimator(camera, pattern,
                                   EstimatorConfig(method=scenario.estimator.method))  # type: ignore[arg-type]
-        self.controller = HighLevelController(scenario.mission, control=scenario.control)
+        self.controller = HighLevelController(scenario.mission, control=scenario.control,
+                                              camera=camera)
         #: The onboard control step, shared with ``perch fly`` (perch.flight.loop).
         self.flight = FlightLoop(self.controller, vehicle.autopilot, estimator,
                                  background_commands=vehicle.background_commands,
