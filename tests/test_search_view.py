@@ -131,3 +131,67 @@ def test_robot_accel_config_is_validated() -> None:
         MissionConfig.from_dict({"search_robot_max_speed_m_s": "fast"})
     with pytest.raises(MissionConfigError, match="robot_velocity_window_s"):
         MissionConfig.from_dict({"robot_velocity_window_s": 1.0})  # gone: one estimate
+
+
+def test_failsafe_land_hands_over_to_the_autopilots_landing() -> None:
+    """failsafe: land (ArduPilot's "land vertically", PX4's Fallback): once the search
+    gives up the autopilot lands where the UAV is, said by an event."""
+    from test_mission import P_A, airborne, fly
+
+    from perch.mission import Failsafe
+    from perch.mission.types import Action
+    cfg = MissionConfig(failsafe="land")
+    assert cfg.failsafe is Failsafe.LAND and cfg.to_dict()["failsafe"] == "land"
+    ctrl, plant = airborne(cfg, at=P_A)
+    plant.occluded = True
+    log = fly(ctrl, plant, 12.0, until="autopilot_land")
+    assert ctrl.state == "autopilot_land" and "lost_search" in log.states
+    assert log.outputs[-1].action is Action.LAND
+    assert any("search gave up; failsafe: the autopilot lands where the UAV is" in e
+               for e in log.events)
+    fly(ctrl, plant, 10.0, until="landed")
+    assert ctrl.state == "landed"
+
+
+@pytest.mark.slow
+def test_perch_sim_finds_a_robot_hidden_for_a_while(monkeypatch) -> None:
+    """Closed loop (the simulator: rendering, estimator, vehicle): the camera sees nothing
+    for 2.5 s while the UAV follows a robot driving at 1 m/s. The UAV coasts, searches
+    along the robot's track, climbing only as the view needs (before: to
+    search_height_m from the start), and finds it again; no failsafe."""
+    from perch.sim.pipeline import EstimatorPipeline
+    from perch.sim.runner import run_scenario
+    from perch.sim.scenario import scenario_from_dict
+
+    hidden = (9.0, 11.5)
+    deliver = EstimatorPipeline.deliver
+
+    def blind(self, t):  # type: ignore[no-untyped-def]
+        deliver(self, t)
+        if hidden[0] <= t < hidden[1]:
+            self.mailbox = None  # the detector found nothing: an occlusion
+    monkeypatch.setattr(EstimatorPipeline, "deliver", blind)
+    scenario = scenario_from_dict({
+        "name": "hidden-robot", "seed": 0, "duration_s": 18,
+        "vehicle": {"airborne": True, "height_m": 2.0},
+        "robot": {"segments": [{"type": "straight", "speed_m_s": 1.0, "distance_m": 40.0}]},
+        "timeline": [
+            {"at_s": 0.2, "command": {"type": "set_mode", "mode": "autonomous"}},
+            {"delay_s": 0.1, "command": {"type": "goto", "x_m": 0.0, "y_m": 0.0, "z_m": 2.0,
+                                         "yaw_deg": 0}},
+            {"at_s": 2.0, "action": "start_robot"},
+        ],
+    })
+    result = run_scenario(scenario, render=True)
+    log = result.log
+    states = list(log["state"])
+    texts = [e.text for e in result.events]
+    assert "lost_search" in states and "failsafe" not in states
+    assert any("climbing as the view needs" in t for t in texts)
+    assert any("lost_search -> goto: pattern regained" in t for t in texts)
+    search = np.array([s == "lost_search" for s in states])
+    assert float(np.max(log["true_z_m"][search])) < 2.0 + 0.3  # climbed only a little
+    # following again at the end, over the robot
+    end = log["t_s"] > 16.0
+    assert np.all(np.hypot(log["true_x_m"][end], log["true_y_m"][end]) < 0.3)
+    assert states[-1] == "goto"
