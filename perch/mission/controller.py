@@ -438,16 +438,22 @@ class HighLevelController:
     def _start_loss(self, t_s: float, g: GeneratorOutput) -> _Out:
         """The pattern is lost: the search predicts the robot from the generator's estimate
         of its motion (velocity of the pattern's origin and yaw rate; zero if unknown)."""
-        robot_v, robot_wz, unc = None, 0.0, None
+        robot_v, robot_wz, unc, point = None, 0.0, None, (0.0, 0.0)
         if self._est is not None:  # the motion as of the estimate the prediction starts from
             est = self._est
+            # the search flies to the resumed set-point's point of the robot (following:
+            # its offset, which the view was set up to see), as the generator would
+            tgt = self._target
+            if tgt is not None:
+                point = (tgt.x_m, tgt.y_m)
             robot_v = self._gen.robot_velocity_s(
-                est.t_s, RelativePose(0.0, 0.0, 0.0, est.uav_in_pattern.yaw_rad))
+                est.t_s, RelativePose(point[0], point[1], 0.0, est.uav_in_pattern.yaw_rad))
             m = self._gen.robot_motion(est.t_s)
             robot_wz = 0.0 if m is None else m.wz_rad_s
             unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)))
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
-                                                    self._u_s, self._wz, robot_wz, unc))
+                                                    self._u_s, self._wz, robot_wz, unc,
+                                                    point))
 
     def _prediction_uncertainty(self, t_s: float, speed_m_s: float) -> PredictionUncertainty:
         """The target filter's 1-sigma at ``t_s`` for the search's prediction. Not ready

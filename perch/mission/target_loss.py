@@ -57,6 +57,7 @@ class TargetLossPolicy:
         self._lost_t0 = 0.0
         self._search_t0 = 0.0
         self._seen_t_s = 0.0  # capture time of the estimate the prediction started from
+        self._offset_m = 0.0  # the searched point's distance from the pattern's origin
         self._prediction: Prediction | None = None
         self._uncertainty = self.known_uncertainty(0.0)
 
@@ -73,7 +74,7 @@ class TargetLossPolicy:
 
     def uncertainty_m(self, t_s: float) -> float:
         """How far (m) the robot may be from its predicted position at ``t_s``."""
-        return self._uncertainty.radius_m(t_s - self._seen_t_s)
+        return self._uncertainty.radius_m(t_s - self._seen_t_s) + self._offset_m
 
     def search_height_m(self, t_s: float) -> float:
         """The height (m above the pattern) whose view covers :meth:`uncertainty_m` at
@@ -97,25 +98,34 @@ class TargetLossPolicy:
     def start(self, t_s: float, resume: State, estimate: PoseEstimate | None,
               robot_v_s: np.ndarray | None, u_s: np.ndarray, wz_rad_s: float,
               robot_wz_rad_s: float = 0.0,
-              uncertainty: PredictionUncertainty | None = None) -> Decision:
+              uncertainty: PredictionUncertainty | None = None,
+              point_p: tuple[float, float] = (0.0, 0.0)) -> Decision:
         """The pattern is lost at ``t_s`` in ``resume``: coast. The newest ``estimate``,
         moved on by its age with the robot's velocity ``robot_v_s`` ((x, y) m/s in
         ``s``) turning at its yaw rate ``robot_wz_rad_s`` (rad/s, CCW +: the
         generator's target filter; 0: straight on) and the UAV's ``u_s``,
         ``wz_rad_s``, predicts where the robot is: on its estimated track, not where
         it was last seen. ``uncertainty``: how the prediction's uncertainty grows from
-        that estimate on (None: :meth:`known_uncertainty` at the predicted speed)."""
+        that estimate on (None: :meth:`known_uncertainty` at the predicted speed).
+        ``point_p``: the point of the pattern (x, y m in ``p``) the search flies to: the
+        resumed state's set-point (following: offset from the robot, as the generator
+        would fly), with ``robot_v_s`` that point's velocity; the view must then cover
+        the uncertainty plus that offset."""
         self.resume = resume
         self._lost_t0 = t_s
         self._prediction = None
         self._seen_t_s = t_s if estimate is None else estimate.t_s
+        self._offset_m = math.hypot(point_p[0], point_p[1])
         speed = 0.0 if robot_v_s is None else float(np.hypot(robot_v_s[0], robot_v_s[1]))
         self._uncertainty = uncertainty if uncertainty is not None else \
             self.known_uncertainty(speed)
         if estimate is not None:
             assert robot_v_s is not None
             p = estimate.pattern_in_stabilized
-            self._prediction = Prediction(np.array([p.x_m, p.y_m]), robot_v_s,
+            c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
+            point_s = np.array([p.x_m + c * point_p[0] - s * point_p[1],
+                                p.y_m + s * point_p[0] + c * point_p[1]])
+            self._prediction = Prediction(point_s, robot_v_s,
                                           estimate.uav_in_pattern.z_m, robot_wz_rad_s)
             self._prediction.advance(max(t_s - estimate.t_s, 0.0), u_s, wz_rad_s)
             seen_ago = f"last seen {max(t_s - estimate.t_s, 0.0):.2f} s ago"
