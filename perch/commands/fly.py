@@ -307,7 +307,8 @@ def _fly(args: argparse.Namespace) -> int:
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
         controller: Any = HighLevelController(loaded["mission"], control=loaded["control"],
-                                              strict_transitions=False)  # never ends it
+                                              strict_transitions=False,  # never ends it
+                                              camera=camera)
         if args.guidance == "precland":
             from perch.flight.precland import PrecisionLandingGuidance, check_precland_params
 
