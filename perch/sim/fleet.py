@@ -190,14 +190,9 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 times.append(mb.loop.vehicle.step(n))
             for mb, t in zip(members, times, strict=True):
                 loop = mb.loop
-                if n % camera_steps == 0:
-                    loop.pipeline.capture(t)
-                if loop.pipeline.due(t):
-                    loop.pipeline.deliver(t)
-                if n % control_steps == 0:
-                    loop.control(t)
-                    if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
-                        mb.ended_t_s = t
+                if loop.sense_and_control(n, t) and mb.ended_t_s is None \
+                        and loop.timeline.finished(t, loop.flight.status()):
+                    mb.ended_t_s = t
             if n % control_steps == 0:
                 monitor.update(times[0], [w.vehicle.position_w for w in worlds])
                 _say_separation(monitor, open_spans, members)

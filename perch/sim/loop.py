@@ -244,8 +244,7 @@ class SimulationLoop:
         from tqdm import tqdm
 
         self.start()
-        vehicle, clock, pipeline = self.vehicle, self.clock, self.pipeline
-        camera_steps, control_steps, dt = self.camera_steps, self.control_steps, self.dt_s
+        vehicle, clock, dt = self.vehicle, self.clock, self.dt_s
         n_end = self.n_end if to_end else None
         total = round(self.scenario.duration_s)
         bar = tqdm(total=total, unit=clock.progress_unit, disable=not progress,
@@ -261,14 +260,7 @@ class SimulationLoop:
                     break
                 self.n = n
                 t = vehicle.step(n)
-                if n % camera_steps == 0:
-                    pipeline.capture(t)
-                if pipeline.due(t):
-                    vehicle.sync()
-                    pipeline.deliver(t)
-                if n % control_steps == 0:
-                    vehicle.sync()
-                    self.control(t)
+                if self.sense_and_control(n, t):
                     if to_end and self.timeline.finished(t, self.flight.status()):
                         ended = True
                         break
@@ -283,6 +275,23 @@ class SimulationLoop:
         finally:
             bar.close()
         return ended
+
+    def sense_and_control(self, n: int, t: float) -> bool:
+        """What follows the vehicle's physics step ``n`` (at ``t`` s): the capture at the
+        camera rate, the estimates due, and at the control rate the control step.
+        True when it was a control step. :meth:`run` calls it after each step; a fleet
+        (``sim/fleet.py``) steps every UAV's vehicle first, then calls it for each."""
+        pipeline = self.pipeline
+        if n % self.camera_steps == 0:
+            pipeline.capture(t)
+        if pipeline.due(t):
+            self.vehicle.sync()
+            pipeline.deliver(t)
+        if n % self.control_steps == 0:
+            self.vehicle.sync()
+            self.control(t)
+            return True
+        return False
 
     def advance(self, t_s: float) -> float:
         """Step to the control step at or after ``t_s`` (or the scenario's end); returns
