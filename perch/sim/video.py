@@ -159,12 +159,16 @@ class VideoWriter:
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="bgr24")
         frame.pts = pts
         frame.time_base = TIME_BASE_S
-        if self._pending_frame is not None:
-            self._duration_by_pts[self._pending_frame[1]] = pts - self._pending_frame[1]
-            self._encode(self._pending_frame[0])
-        self._pending_frame = (frame, pts)
+        # The new frame is pending before the previous one goes to the encoder: a stop
+        # (SIGTERM raises in Python code) between the two then never leaves a frame that
+        # was already encoded pending, which close() would encode again (the same pts:
+        # FFmpeg's "Invalid argument").
+        previous, self._pending_frame = self._pending_frame, (frame, pts)
         self._pts.append(pts)
         self.frames_written += 1
+        if previous is not None:
+            self._duration_by_pts[previous[1]] = pts - previous[1]
+            self._encode(previous[0])
 
     def _encode(self, frame: Any) -> None:
         try:
