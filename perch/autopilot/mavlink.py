@@ -127,6 +127,7 @@ from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncR
 from perch.checks import positive, whole_number
 from perch.geometry import interpolate_attitude
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
+from perch.mission.config import MissionConfig
 from perch.mission.takeoff import TAKEOFF_TOLERANCE_M, takeoff_reached
 
 # MAVLink 2 on every link perch opens (pymavlink picks the wire version from this
@@ -159,6 +160,7 @@ __all__ = [
     "parse_connection",
     "position_target_message",
     "px4_custom_mode",
+    "px4_mission_config",
     "px4_mode_name",
     "set_mode_params",
     "velocity_target_message",
@@ -316,6 +318,30 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
 def px4_mode_name(custom_mode: int) -> str:
     """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``, ...)."""
     return str(mavutil.interpret_px4_mode(0, custom_mode))
+
+
+#: PX4's land detector (``MulticopterLandDetector``, ``LNDMC_Z_VEL_MAX`` 0.25 m/s by
+#: default) sees ground contact only while the velocity set-point points down at >= 1.1
+#: x ``LNDMC_Z_VEL_MAX``: the final descent perch keeps commanding on PX4 (m/s, > 0.275).
+PX4_FINAL_MIN_DESCENT_M_S = 0.35
+#: Time PX4 needs from the final phase's start at ``marker_min_height_m`` (0.35 m) to
+#: report ``MAV_LANDED_STATE_ON_GROUND``: ~1 s of descent, the thrust winding down below
+#: 60 % of hover, then ground contact, maybe-landed and landed for ``LNDMC_TRIG_TIME``/3
+#: (1 s / 3) each, then the next ``EXTENDED_SYS_STATE`` (s).
+PX4_FINAL_TIMEOUT_S = 6.0
+
+
+def px4_mission_config(config: MissionConfig) -> MissionConfig:
+    """``config`` for a PX4 vehicle: the final descent never held (at least
+    :data:`PX4_FINAL_MIN_DESCENT_M_S`) and ``final_timeout_s`` at least
+    :data:`PX4_FINAL_TIMEOUT_S`, so that PX4's land detector reports the touchdown
+    within the final phase (with perch's own 0 m/s height hold it never does: its ground
+    contact needs a commanded descent). Larger values in ``config`` are kept."""
+    return replace(config,
+                   final_min_descent_m_s=max(config.final_min_descent_m_s,
+                                             min(PX4_FINAL_MIN_DESCENT_M_S,
+                                                 config.final_descent_speed_m_s)),
+                   final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S))
 
 
 def _result_name(result: int) -> str:

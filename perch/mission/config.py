@@ -145,6 +145,13 @@ class MissionConfig:
       these; Table 2's (kp 0.4 /s, ki 0.14 /s^2) remain the gains of every other
       state. Table 2's loop is too slow to hold the UAV within a few
       centimetres in gusty wind (``docs/mission.md``, "Landing in wind").
+    - ``final_min_descent_m_s`` (0.0: off): the final phase descends at least
+      this fast whatever the horizontal error (no height hold). An autopilot whose
+      land detector needs a commanded descent to see the touchdown needs it: PX4
+      detects ground contact only while the velocity set-point points down at
+      >= 1.1 ``LNDMC_Z_VEL_MAX`` (0.275 m/s by default); flying PX4,
+      ``perch sim --vehicle external`` uses
+      :func:`perch.autopilot.mavlink.px4_mission_config` (0.35 m/s).
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
       start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``).
     - ``abort_height_m`` (1.5): safe height above the robot an aborted attempt
@@ -197,6 +204,7 @@ class MissionConfig:
     final_descent_speed_m_s: float = 0.5
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
+    final_min_descent_m_s: float = 0.0
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -232,6 +240,8 @@ class MissionConfig:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
+                if f.name == "final_min_descent_m_s" and value == 0.0:
+                    continue  # the default: height held while off-centre
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
         self._check_order()
@@ -250,6 +260,7 @@ class MissionConfig:
             ("land_xy_error_m", "descent_xy_max_m"),
             ("descent_xy_max_m", "abort_xy_error_m"),
             ("search_speed_m_s", "search_max_speed_m_s"),
+            ("final_min_descent_m_s", "final_descent_speed_m_s"),
         ]
         for low, high in pairs:
             a, b = getattr(self, low), getattr(self, high)

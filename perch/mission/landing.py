@@ -250,7 +250,8 @@ class LandingSequence:
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
-        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
+        vz = -max(cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m),
+                  cfg.final_min_descent_m_s)
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
                                                        sp.wz_rad_s))
 

@@ -74,6 +74,7 @@ from numpy.typing import NDArray
 from perch.autopilot.base import Autopilot, AutopilotError
 from perch.autopilot.mavlink import (
     AutopilotEvent,
+    AutopilotKind,
     CommandRefused,
     EventKind,
     LinkLost,
@@ -81,6 +82,7 @@ from perch.autopilot.mavlink import (
     MavlinkAutopilot,
     MavlinkConfig,
     mavlink,
+    px4_mission_config,
 )
 from perch.camera import CameraModel
 from perch.checks import positive
@@ -516,6 +518,8 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                 f"the ground (land and disarm it, or restart SITL)")
         say(f"connected: {ap.kind.value if ap.kind else '?'} in {ap.mode}")
         wait_until_armable(ap, cfg, say, early)
+        if ap.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
+            scenario = replace(scenario, mission=px4_mission_config(scenario.mission))
         world = build_world(scenario, RunSeeds.from_seed(seed))
         vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
         clock = VehicleClock(ap.time_s, lambda: ap.link_ok,
