@@ -54,6 +54,7 @@ __all__ = [
     "MAV_FRAME_LOCAL_OFFSET_NED",
     "TYPE_MASK_POSITION_VELOCITY_YAW",
     "TYPE_MASK_POSITION_YAW",
+    "TYPE_MASK_VELOCITY_ACCEL_YAW_RATE",
     "TYPE_MASK_VELOCITY_YAW_RATE",
     "BodyNedVelocity",
     "attitude_from_mavlink",
@@ -85,6 +86,11 @@ MAV_FRAME_BODY_FRD = 12
 #: own "rotate at a yaw rate with a velocity" example. Never drop the yaw rate (0x0DC7):
 #: ArduCopter then yaws by ``WP_YAW_BEHAVIOR`` (default: face the direction of travel).
 TYPE_MASK_VELOCITY_YAW_RATE = 0x05C7
+#: PX4's velocity set-point with an acceleration feed-forward (``BODY_NED``): velocity,
+#: acceleration and yaw rate used; position (0x007) and yaw angle (0x400) ignored. PX4
+#: rotates the acceleration by the vehicle's full attitude (body FRD to NED) and adds it
+#: to its velocity controller's output.
+TYPE_MASK_VELOCITY_ACCEL_YAW_RATE = 0x0407
 #: PX4's position hold in ``MAV_FRAME_LOCAL_NED``: position x, y, z and yaw angle used;
 #: velocity (0x038), acceleration (0x1C0) and yaw rate (0x800) ignored. PX4's
 #: ``handle_message_set_position_target_local_ned`` turns each ignored field into NaN and

@@ -105,8 +105,10 @@ from perch.autopilot.frames import (
     MAV_FRAME_LOCAL_NED,
     TYPE_MASK_POSITION_VELOCITY_YAW,
     TYPE_MASK_POSITION_YAW,
+    TYPE_MASK_VELOCITY_ACCEL_YAW_RATE,
     TYPE_MASK_VELOCITY_YAW_RATE,
     attitude_from_mavlink,
+    body_frd_from_stabilized,
     body_ned_velocity_from_setpoint,
     enu_from_ned,
     landing_target_body_frd,
@@ -183,6 +185,7 @@ _REBOOT_JUMP_S = 1.0  # s a boot time must go back by to be a reboot candidate
 _REBOOT_CONFIRM = 3  # reboot candidates in a row (a running new clock) that confirm it
 _TIMESYNC_PERIOD_S = 1.0  # s between TIMESYNC requests (clock="companion" only)
 _PX4_KEEPALIVE_MAX_S = 0.5  # s: PX4 wants OFFBOARD set-points at > 2 Hz
+_PX4_ACCEL_GAIN_MAX = 10.0  # 1/s: a sanity bound on the feed-forward gain
 _PX4_SETPOINT_PERIOD_S = 0.05  # s between set-points of PX4's take-off climb
 
 
@@ -329,6 +332,9 @@ PX4_FINAL_MIN_DESCENT_M_S = 0.35
 #: 60 % of hover, then ground contact, maybe-landed and landed for ``LNDMC_TRIG_TIME``/3
 #: (1 s / 3) each, then the next ``EXTENDED_SYS_STATE`` (s).
 PX4_FINAL_TIMEOUT_S = 6.0
+#: Horizontal error (m) under which perch hands the final phase to PX4's AUTO.LAND
+#: (``MissionConfig.final_handoff_xy_m``): PX4 then lands where it is, and reports it.
+PX4_FINAL_HANDOFF_XY_M = 0.03
 
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:
@@ -341,7 +347,9 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
                    final_min_descent_m_s=max(config.final_min_descent_m_s,
                                              min(PX4_FINAL_MIN_DESCENT_M_S,
                                                  config.final_descent_speed_m_s)),
-                   final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S))
+                   final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S),
+                   final_handoff_xy_m=(config.final_handoff_xy_m or
+                                       min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)))
 
 
 def _result_name(result: int) -> str:
@@ -389,6 +397,12 @@ class MavlinkConfig:
         Below 0.5 s: PX4 needs set-points at more than 2 Hz, and after ``COM_OF_LOSS_T``
         (default 1 s) without one it leaves OFFBOARD (position mode; with no RC it lands).
     px4_takeoff_speed_m_s : PX4 only: climb rate of the OFFBOARD take-off.
+    px4_xy_accel_gain_per_s : PX4 only: every velocity set-point carries a horizontal
+        acceleration feed-forward, this x (commanded - measured velocity) (1/s; 0: off).
+        PX4's velocity loop (``MPC_XY_VEL_P_ACC`` 1.8 1/s) followed perch's commands on
+        SIH 0.55 s late at 0.74-0.81 of the speed, and perch's vision loop oscillated;
+        the default 1.8 doubles that gain from outside (SIH aligned and landed with
+        ``MPC_XY_VEL_P_ACC`` 3.6), so no PX4 parameter needs changing.
     px4_mode_timeout_s : PX4 only: how long (s) :meth:`MavlinkAutopilot.set_mode` waits for
         the HEARTBEAT to show the mode after PX4 accepted it (PX4 acknowledges OFFBOARD
         ``ACCEPTED`` even when it stays where it is).
@@ -417,6 +431,7 @@ class MavlinkConfig:
     px4_keepalive_s: float = 0.25
     px4_takeoff_speed_m_s: float = 1.0
     px4_mode_timeout_s: float = 3.0
+    px4_xy_accel_gain_per_s: float = 1.8
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     stale_after_s: float | None = None
 
@@ -444,6 +459,10 @@ class MavlinkConfig:
             if name == "stale_after_s" and value is None:
                 continue
             positive(f"MavlinkConfig.{name}", value)
+        gain = self.px4_xy_accel_gain_per_s
+        if not (isinstance(gain, (int, float)) and 0.0 <= gain <= _PX4_ACCEL_GAIN_MAX):
+            raise ValueError(f"MavlinkConfig.px4_xy_accel_gain_per_s must be a number in "
+                             f"[0, {_PX4_ACCEL_GAIN_MAX:g}] 1/s (0: off), got {gain!r}")
         if self.px4_keepalive_s >= _PX4_KEEPALIVE_MAX_S:
             raise ValueError(f"MavlinkConfig.px4_keepalive_s must be below "
                              f"{_PX4_KEEPALIVE_MAX_S:g} s (PX4 needs OFFBOARD set-points at "
@@ -477,18 +496,24 @@ def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float
 
 
 def velocity_target_message(mav: Any, setpoint: VelocitySetpoint, time_boot_ms: int,
-                            target_system: int, target_component: int) -> Any:
+                            target_system: int, target_component: int,
+                            accel_frd_m_s2: tuple[float, float, float] | None = None) -> Any:
     """The ``SET_POSITION_TARGET_LOCAL_NED`` perch sends for ``setpoint`` (``s``, FLU).
 
     ``coordinate_frame = MAV_FRAME_BODY_NED`` (8), ``type_mask = 0x05C7`` (velocity and
     yaw rate used), ``vx, vy, vz`` = forward, right, down (m/s), ``yaw_rate`` clockwise
     (rad/s), position, acceleration and yaw zero. ``mav`` is a pymavlink ``MAVLink``.
+    With ``accel_frd_m_s2`` (PX4's feed-forward, body FRD, m/s^2): ``afx, afy, afz`` are
+    it and ``type_mask = 0x0407`` (acceleration used as well).
     """
     v = body_ned_velocity_from_setpoint(setpoint)
+    mask = TYPE_MASK_VELOCITY_YAW_RATE if accel_frd_m_s2 is None \
+        else TYPE_MASK_VELOCITY_ACCEL_YAW_RATE
+    acc = (0.0, 0.0, 0.0) if accel_frd_m_s2 is None else accel_frd_m_s2
     return mav.set_position_target_local_ned_encode(
         time_boot_ms, target_system, target_component, MAV_FRAME_BODY_NED,
-        TYPE_MASK_VELOCITY_YAW_RATE, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s, v.down_m_s,
-        0.0, 0.0, 0.0, 0.0, v.yaw_rate_rad_s)
+        mask, 0.0, 0.0, 0.0, v.forward_m_s, v.right_m_s, v.down_m_s,
+        *(float(c) for c in acc), 0.0, v.yaw_rate_rad_s)
 
 
 def position_target_message(mav: Any, north_m: float, east_m: float, down_m: float,
@@ -1442,9 +1467,26 @@ class MavlinkAutopilot:
         self._send_position(*hold)
         return True
 
-    def _send_setpoint(self, setpoint: VelocitySetpoint) -> None:
+    def _px4_accel_feedforward(self, setpoint: VelocitySetpoint,
+                               ) -> tuple[float, float, float] | None:
+        """PX4's horizontal acceleration feed-forward for ``setpoint`` (body FRD, m/s^2):
+        ``px4_xy_accel_gain_per_s`` x (commanded - measured velocity) in ``s``, level,
+        no vertical part; None when off or when the velocity or attitude is not fresh."""
+        gain = self.config.px4_xy_accel_gain_per_s
+        if gain == 0.0:
+            return None
+        status = self.status()
+        if status.velocity_s is None or status.attitude is None:
+            return None
+        vx, vy, _ = status.velocity_s
+        a_s = (gain * (setpoint.vx_m_s - vx), gain * (setpoint.vy_m_s - vy), 0.0)
+        return body_frd_from_stabilized(a_s, status.attitude)
+
+    def _send_setpoint(self, setpoint: VelocitySetpoint,
+                       accel_frd_m_s2: tuple[float, float, float] | None = None) -> None:
         msg = velocity_target_message(self._conn.mav, setpoint, self._boot_ms_now(),
-                                      self._target_system, self._target_component)
+                                      self._target_system, self._target_component,
+                                      accel_frd_m_s2)
         self._send(self._conn.mav.send, msg)
         self._last_sp_local = time.monotonic()
         self._last_sp_clock = self.time_s()
@@ -1474,7 +1516,7 @@ class MavlinkAutopilot:
             else:
                 with self._lock:
                     self._px4_hold = None  # the next hold latches where the vehicle is then
-                self._send_setpoint(setpoint)
+                self._send_setpoint(setpoint, self._px4_accel_feedforward(setpoint))
             self.setpoints_sent += 1
             return
         self._send_setpoint(setpoint)

@@ -152,6 +152,11 @@ class MissionConfig:
       >= 1.1 ``LNDMC_Z_VEL_MAX`` (0.275 m/s by default); flying PX4,
       ``perch sim --vehicle external`` uses
       :func:`perch.autopilot.mavlink.px4_mission_config` (0.35 m/s).
+    - ``final_handoff_xy_m`` (0.0: off): in the final phase, once the horizontal
+      error ahead is under this, or at ``final_timeout_s``, hand the rest of the
+      landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
+      detector then sees its own landing; perch's horizontal corrections on the
+      ground kept PX4's thrust up, so it never reported landed).
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
       start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``).
     - ``abort_height_m`` (1.5): safe height above the robot an aborted attempt
@@ -205,6 +210,7 @@ class MissionConfig:
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
     final_min_descent_m_s: float = 0.0
+    final_handoff_xy_m: float = 0.0
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -240,8 +246,8 @@ class MissionConfig:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
-                if f.name == "final_min_descent_m_s" and value == 0.0:
-                    continue  # the default: height held while off-centre
+                if f.name in ("final_min_descent_m_s", "final_handoff_xy_m") and value == 0.0:
+                    continue  # the defaults: off
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
         self._check_order()
@@ -261,6 +267,7 @@ class MissionConfig:
             ("descent_xy_max_m", "abort_xy_error_m"),
             ("search_speed_m_s", "search_max_speed_m_s"),
             ("final_min_descent_m_s", "final_descent_speed_m_s"),
+            ("final_handoff_xy_m", "final_xy_max_m"),
         ]
         for low, high in pairs:
             a, b = getattr(self, low), getattr(self, high)

@@ -128,8 +128,9 @@ ENTRY_GUARDS: dict[State, Entry] = {
         "autonomous (a failed attempt, or AbortLanding)", _autonomous),
     State.AUTOPILOT_LAND: Entry(
         frozenset({State.LAND_DESCEND, State.LAND_FINAL}),
-        "land_strictness land_anyway",
-        lambda f: f.cfg.land_strictness is LandStrictness.LAND_ANYWAY),
+        "land_strictness land_anyway, or final_handoff_xy_m > 0",
+        lambda f: (f.cfg.land_strictness is LandStrictness.LAND_ANYWAY
+                   or f.cfg.final_handoff_xy_m > 0.0)),
     State.LOST_COAST: Entry(
         _RESUMABLE,
         "the pattern not in view", lambda f: f.pattern_in_view is False),

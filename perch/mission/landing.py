@@ -216,6 +216,8 @@ class LandingSequence:
         if may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
             self.phase = Final(t_s)
             final = self.step_final(inp)
+            if final.enter is State.AUTOPILOT_LAND:  # centred already: handed off at once
+                return final
             return replace(final, enter=State.LAND_FINAL, height_m=h,
                            why=f"height {h:.2f} m: committed final descent at "
                                f"{cfg.final_descent_speed_m_s} m/s")
@@ -237,7 +239,8 @@ class LandingSequence:
         phase = self.phase
         assert isinstance(phase, Final)
         cfg, t_s = self._cfg, inp.t_s
-        if t_s - phase.t0_s > cfg.final_timeout_s:
+        timed_out = t_s - phase.t0_s > cfg.final_timeout_s
+        if timed_out and cfg.final_handoff_xy_m == 0.0:
             return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
         if not inp.seen:  # steer to the predicted landing point
             sp = self._blind_setpoint(inp, 0.0)
@@ -250,6 +253,13 @@ class LandingSequence:
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
+        if cfg.final_handoff_xy_m > 0.0 and (timed_out or xy < cfg.final_handoff_xy_m):
+            self.phase = None
+            why = (f"no touchdown reported within final_timeout_s {cfg.final_timeout_s} s"
+                   if timed_out else f"centred ({xy:.3f} m < final_handoff_xy_m "
+                                     f"{cfg.final_handoff_xy_m} m)")
+            return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
+                            why=f"{why}: the autopilot lands the rest")
         vz = -max(cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m),
                   cfg.final_min_descent_m_s)
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
