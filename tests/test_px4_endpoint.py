@@ -13,6 +13,7 @@ import math
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -136,3 +137,34 @@ def test_endpoint_refuses_an_unknown_autopilot() -> None:
         EndpointConfig(autopilot="px5")
     with pytest.raises(ValueError, match="px4_velocity_drift_ned_m_s"):
         EndpointConfig(px4_velocity_drift_ned_m_s=(0.0, math.nan, 0.0))
+
+
+@pytest.mark.parametrize("gain", [1.8, 0.0])
+def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float) -> None:
+    # PX4's velocity loop follows 0.55 s late at 0.74-0.81 of the command (SIH): perch adds
+    # gain x (commanded - measured velocity) as PX4's acceleration feed-forward, level, in
+    # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
+    with linked(config=replace(FAST, px4_xy_accel_gain_per_s=gain)) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        vehicle_s(ep, 0.5)
+        n = len(ep.accepted_targets)
+        ap.send_velocity(VelocitySetpoint(0.0, 1.0, -0.5, 0.0, 0.0))  # 1 m/s forward, 0.5 right
+        assert wait_for(lambda: len(ep.accepted_targets) > n)
+        velocity = [t for t in ep.accepted_targets[n:] if t[1] == mavlink.MAV_FRAME_BODY_NED]
+        assert velocity and velocity[0][2] == (0x0407 if gain else 0x05C7)
+        if not gain:
+            assert ep.px4_accelerations == []
+            return
+        _, frame, (ax, ay, az) = ep.px4_accelerations[-1]
+        status = ap.status()
+        assert frame == mavlink.MAV_FRAME_BODY_NED and status.velocity_s is not None
+        assert ax == pytest.approx(gain * 1.0, abs=0.3)  # forward: hovering, 1 m/s short
+        assert ay == pytest.approx(gain * 0.5, abs=0.3)  # right = -left
+        assert abs(az) < 0.2  # no vertical feed-forward (level, small tilt)
+
+
+@pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])
+def test_px4_accel_gain_out_of_range_is_refused(gain: float) -> None:
+    with pytest.raises(ValueError, match=r"px4_xy_accel_gain_per_s must be a number in "
+                                         r"\[0, 10\]"):
+        MavlinkConfig(px4_xy_accel_gain_per_s=gain)

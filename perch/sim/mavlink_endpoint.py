@@ -307,6 +307,9 @@ class MavlinkSimEndpoint:
         self.landing_targets: list[Any] = []
         #: Every velocity target accepted: (vehicle t_s, frame, type_mask, NED velocity).
         self.accepted_targets: list[tuple[float, int, int, tuple[float, float, float]]] = []
+        #: PX4: every acceleration feed-forward accepted with a velocity target, as sent
+        #: (vehicle t_s, frame, (afx, afy, afz) m/s^2); recorded, not flown.
+        self.px4_accelerations: list[tuple[float, int, tuple[float, float, float]]] = []
         self.gcs_heartbeats = 0
         #: TIMESYNC requests received (answered or not).
         self.timesync_requests = 0
@@ -709,6 +712,9 @@ class MavlinkSimEndpoint:
             v.takeoff(0.01)  # leaves the ground; the next step flies the set-point
             self._was_airborne = True
         self.accepted_targets.append((self.t_s, frame, mask, self._target_ned))
+        if mask & _MASK_ACC != _MASK_ACC:
+            self.px4_accelerations.append(
+                (self.t_s, frame, (float(msg.afx), float(msg.afy), float(msg.afz))))
 
     def _origin_down_now(self) -> float:
         """The vehicle's local down (m of the origin) now."""
