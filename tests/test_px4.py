@@ -117,6 +117,20 @@ def _speed_factor() -> str:
     return f"{value:g}"
 
 
+def _use_baro_height(binary: Path, instance: int, workdir: Path) -> None:
+    """SIH's simulated GPS altitude has 0.5 m of white noise per sample
+    (``sensor_gps_sim``) and its barometer 1 Pa (~8 cm); with the default GPS height
+    reference (``EKF2_HGT_REF`` 1) PX4's height wandered +-0.5 m from SIH's truth, so
+    the ground SIH lands on was 0.5 m above the platform perch draws from the estimate.
+    A simulator setting, not vehicle tuning: the barometer as height reference."""
+    client = binary.parent / "px4-param"
+    done = subprocess.run([str(client), "--instance", str(instance), "set", "EKF2_HGT_REF",
+                           "0"], cwd=workdir, capture_output=True, text=True, timeout=30)
+    if done.returncode != 0:
+        pytest.fail(f"{client} could not set EKF2_HGT_REF on instance {instance}: "
+                    f"{(done.stdout + done.stderr)[-300:]}")
+
+
 @pytest.fixture
 def px4(tmp_path: Path) -> Iterator[Px4]:
     """A fresh PX4 SIH quadrotor on its own instance; always stopped."""
@@ -145,6 +159,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
                 pytest.fail(f"PX4 not listening on UDP {14580 + instance} within 30 s "
                             f"({log_path})")
             time.sleep(0.1)
+        _use_baro_height(binary, instance, workdir)
         yield Px4(url=f"udpin:127.0.0.1:{14540 + instance}", instance=instance,
                   workdir=workdir, log=log_path)
     finally:

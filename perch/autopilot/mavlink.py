@@ -338,11 +338,19 @@ PX4_FINAL_HANDOFF_XY_M = 0.03
 
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:
-    """``config`` for a PX4 vehicle: the final descent never held (at least
-    :data:`PX4_FINAL_MIN_DESCENT_M_S`) and ``final_timeout_s`` at least
-    :data:`PX4_FINAL_TIMEOUT_S`, so that PX4's land detector reports the touchdown
-    within the final phase (with perch's own 0 m/s height hold it never does: its ground
-    contact needs a commanded descent). Larger values in ``config`` are kept."""
+    """``config`` for a PX4 vehicle, so that PX4's land detector reports the touchdown
+    (on SIH it never did within perch's final phase: its ground contact needs a
+    commanded descent and a thrust below 60 % of hover, and perch's height hold and
+    horizontal corrections on the ground kept both from happening):
+
+    - ``final_handoff_xy_m`` :data:`PX4_FINAL_HANDOFF_XY_M`: once centred in the final
+      phase (or at ``final_timeout_s``), AUTO.LAND lands the rest (``autopilot_land``);
+    - ``final_min_descent_m_s`` :data:`PX4_FINAL_MIN_DESCENT_M_S` (capped at
+      ``final_descent_speed_m_s``): until then the final descent is never held;
+    - ``final_timeout_s`` at least :data:`PX4_FINAL_TIMEOUT_S`.
+
+    Values already set in ``config`` (non-zero, or larger) are kept. Used by
+    ``perch sim --vehicle external`` when the vehicle is PX4."""
     return replace(config,
                    final_min_descent_m_s=max(config.final_min_descent_m_s,
                                              min(PX4_FINAL_MIN_DESCENT_M_S,
