@@ -334,7 +334,7 @@ PX4_FINAL_MIN_DESCENT_M_S = 0.35
 PX4_FINAL_TIMEOUT_S = 6.0
 #: Horizontal error (m) under which perch hands the final phase to PX4's AUTO.LAND
 #: (``MissionConfig.final_handoff_xy_m``): PX4 then lands where it is, and reports it.
-PX4_FINAL_HANDOFF_XY_M = 0.03
+PX4_FINAL_HANDOFF_XY_M = 0.025
 
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:

@@ -153,7 +153,8 @@ class MissionConfig:
       ``perch sim --vehicle external`` uses
       :func:`perch.autopilot.mavlink.px4_mission_config` (0.35 m/s).
     - ``final_handoff_xy_m`` (0.0: off): in the final phase, once the horizontal
-      error ahead is under this, or at ``final_timeout_s``, hand the rest of the
+      error, now and ``final_lookahead_s`` ahead, is under this (centred and slow), or
+      at ``final_timeout_s``, hand the rest of the
       landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).

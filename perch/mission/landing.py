@@ -253,10 +253,14 @@ class LandingSequence:
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
-        if cfg.final_handoff_xy_m > 0.0 and (timed_out or xy < cfg.final_handoff_xy_m):
+        # hand-off: centred now and final_lookahead_s ahead (so slow: the autopilot lands
+        # where it is when it takes over)
+        off = max(xy, float(math.hypot(r_s[0], r_s[1])))
+        if cfg.final_handoff_xy_m > 0.0 and (timed_out or off < cfg.final_handoff_xy_m):
             self.phase = None
             why = (f"no touchdown reported within final_timeout_s {cfg.final_timeout_s} s"
-                   if timed_out else f"centred ({xy:.3f} m < final_handoff_xy_m "
+                   if timed_out else f"centred ({off:.3f} m now and "
+                                     f"{cfg.final_lookahead_s} s ahead < final_handoff_xy_m "
                                      f"{cfg.final_handoff_xy_m} m)")
             return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
                             why=f"{why}: the autopilot lands the rest")
