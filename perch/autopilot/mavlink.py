@@ -323,14 +323,10 @@ def px4_mode_name(custom_mode: int) -> str:
     return str(mavutil.interpret_px4_mode(0, custom_mode))
 
 
-#: PX4's land detector (``MulticopterLandDetector``, ``LNDMC_Z_VEL_MAX`` 0.25 m/s by
-#: default) sees ground contact only while the velocity set-point points down at >= 1.1
-#: x ``LNDMC_Z_VEL_MAX``: the final descent perch keeps commanding on PX4 (m/s, > 0.275).
-PX4_FINAL_MIN_DESCENT_M_S = 0.35
-#: Time PX4 needs from the final phase's start at ``marker_min_height_m`` (0.35 m) to
-#: report ``MAV_LANDED_STATE_ON_GROUND``: ~1 s of descent, the thrust winding down below
-#: 60 % of hover, then ground contact, maybe-landed and landed for ``LNDMC_TRIG_TIME``/3
-#: (1 s / 3) each, then the next ``EXTENDED_SYS_STATE`` (s).
+#: perch's final phase on PX4 before it hands over to AUTO.LAND anyway (s): centring
+#: from ``marker_min_height_m`` (PX4's land detector needs a commanded descent >= 1.1
+#: ``LNDMC_Z_VEL_MAX`` and a thrust under 60 % of hover, then ground contact,
+#: maybe-landed and landed for ``LNDMC_TRIG_TIME``/3 each: AUTO.LAND gives it both).
 PX4_FINAL_TIMEOUT_S = 6.0
 #: Horizontal error (m) under which perch hands the final phase to PX4's AUTO.LAND
 #: (``MissionConfig.final_handoff_xy_m``): PX4 then lands where it is, and reports it.
@@ -341,20 +337,16 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
     """``config`` for a PX4 vehicle, so that PX4's land detector reports the touchdown
     (on SIH it never did within perch's final phase: its ground contact needs a
     commanded descent and a thrust below 60 % of hover, and perch's height hold and
-    horizontal corrections on the ground kept both from happening):
+    horizontal corrections on the ground kept both from happening; a minimum descent
+    was tried: SIH then touched down before centred, 4.6 cm off):
 
     - ``final_handoff_xy_m`` :data:`PX4_FINAL_HANDOFF_XY_M`: once centred in the final
       phase (or at ``final_timeout_s``), AUTO.LAND lands the rest (``autopilot_land``);
-    - ``final_min_descent_m_s`` :data:`PX4_FINAL_MIN_DESCENT_M_S` (capped at
-      ``final_descent_speed_m_s``): until then the final descent is never held;
     - ``final_timeout_s`` at least :data:`PX4_FINAL_TIMEOUT_S`.
 
     Values already set in ``config`` (non-zero, or larger) are kept. Used by
     ``perch sim --vehicle external`` when the vehicle is PX4."""
     return replace(config,
-                   final_min_descent_m_s=max(config.final_min_descent_m_s,
-                                             min(PX4_FINAL_MIN_DESCENT_M_S,
-                                                 config.final_descent_speed_m_s)),
                    final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S),
                    final_handoff_xy_m=(config.final_handoff_xy_m or
                                        min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)))

@@ -145,13 +145,6 @@ class MissionConfig:
       these; Table 2's (kp 0.4 /s, ki 0.14 /s^2) remain the gains of every other
       state. Table 2's loop is too slow to hold the UAV within a few
       centimetres in gusty wind (``docs/mission.md``, "Landing in wind").
-    - ``final_min_descent_m_s`` (0.0: off): the final phase descends at least
-      this fast whatever the horizontal error (no height hold). An autopilot whose
-      land detector needs a commanded descent to see the touchdown needs it: PX4
-      detects ground contact only while the velocity set-point points down at
-      >= 1.1 ``LNDMC_Z_VEL_MAX`` (0.275 m/s by default); flying PX4,
-      ``perch sim --vehicle external`` uses
-      :func:`perch.autopilot.mavlink.px4_mission_config` (0.35 m/s).
     - ``final_handoff_xy_m`` (0.0: off): in the final phase, once the horizontal
       error, now and ``final_lookahead_s`` ahead, is under this (centred and slow), or
       at ``final_timeout_s``, hand the rest of the
@@ -210,7 +203,6 @@ class MissionConfig:
     final_descent_speed_m_s: float = 0.5
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
-    final_min_descent_m_s: float = 0.0
     final_handoff_xy_m: float = 0.0
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
@@ -247,7 +239,7 @@ class MissionConfig:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
-                if f.name in ("final_min_descent_m_s", "final_handoff_xy_m") and value == 0.0:
+                if f.name == "final_handoff_xy_m" and value == 0.0:
                     continue  # the defaults: off
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
@@ -267,7 +259,6 @@ class MissionConfig:
             ("land_xy_error_m", "descent_xy_max_m"),
             ("descent_xy_max_m", "abort_xy_error_m"),
             ("search_speed_m_s", "search_max_speed_m_s"),
-            ("final_min_descent_m_s", "final_descent_speed_m_s"),
             ("final_handoff_xy_m", "final_xy_max_m"),
         ]
         for low, high in pairs:

@@ -264,8 +264,7 @@ class LandingSequence:
                                      f"{cfg.final_handoff_xy_m} m)")
             return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
                             why=f"{why}: the autopilot lands the rest")
-        vz = -max(cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m),
-                  cfg.final_min_descent_m_s)
+        vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
                                                        sp.wz_rad_s))
 
