@@ -38,8 +38,6 @@ def test_px4_hands_the_centred_final_phase_to_the_autopilots_landing() -> None:
     assert ctrl.state == "landed"
     assert "autopilot_land" in log.states and "land_abort" not in log.states
     assert any("the autopilot lands the rest" in e for e in log.events)
-    final = [o.setpoint for o in log.outputs if o.state == "land_final"]
-    assert all(sp is not None and sp.vz_m_s == 0.0 for sp in final)  # PX4 descends, not perch
     assert [o.action for o in log.outputs].count(Action.LAND) == 1
 
 

@@ -145,9 +145,9 @@ class MissionConfig:
       these; Table 2's (kp 0.4 /s, ki 0.14 /s^2) remain the gains of every other
       state. Table 2's loop is too slow to hold the UAV within a few
       centimetres in gusty wind (``docs/mission.md``, "Landing in wind").
-    - ``final_handoff_xy_m`` (0.0: off): in the final phase, centre with the height
-      held and, once the horizontal error, now and ``final_lookahead_s`` ahead, is
-      under this (centred and slow), or at ``final_timeout_s``, hand the rest of the
+    - ``final_handoff_xy_m`` (0.0: off): in the final phase, once the horizontal
+      error, now and ``final_lookahead_s`` ahead, is under this (centred and slow), or
+      at ``final_timeout_s``, hand the rest of the
       landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).

@@ -264,9 +264,6 @@ class LandingSequence:
                                      f"{cfg.final_handoff_xy_m} m)")
             return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
                             why=f"{why}: the autopilot lands the rest")
-        if cfg.final_handoff_xy_m > 0.0:  # centring with the height held; the autopilot descends
-            return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, 0.0,
-                                                           sp.wz_rad_s))
         vz = -cfg.final_descent_speed_m_s * _final_speed_fraction(xy, cfg.final_xy_max_m)
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
                                                        sp.wz_rad_s))
