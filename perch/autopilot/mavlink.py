@@ -1493,7 +1493,9 @@ class MavlinkAutopilot:
 
     def send_velocity(self, setpoint: VelocitySetpoint) -> None:
         """Send a velocity + yaw-rate set-point in ``s`` (FLU) as
-        ``SET_POSITION_TARGET_LOCAL_NED`` (``BODY_NED``, type_mask 0x05C7).
+        ``SET_POSITION_TARGET_LOCAL_NED`` (``BODY_NED``, type_mask 0x05C7); on PX4 with
+        a horizontal acceleration feed-forward (0x0407, ``px4_xy_accel_gain_per_s``; left
+        out while the vehicle's velocity or attitude is not fresh).
 
         PX4: a zero set-point (all four speeds exactly 0: the controller's hold, its
         teleop dead-man, a lost target) is :meth:`hold`, a position hold, because PX4's
