@@ -128,10 +128,10 @@ ENTRY_GUARDS: dict[State, Entry] = {
         "autonomous (a failed attempt, or AbortLanding)", _autonomous),
     State.AUTOPILOT_LAND: Entry(
         NEEDS_VEHICLE_DATA,
-        "land_strictness land_anyway (a failed attempt), or failsafe land (search gave "
-        "up, or vehicle data missing)",
+        "land_strictness land_anyway (a failed attempt), failsafe land (search gave up, or "
+        "vehicle data missing), or final_handoff_xy_m > 0 (the final phase handed over)",
         lambda f: f.cfg.land_strictness is LandStrictness.LAND_ANYWAY
-        or f.cfg.failsafe is Failsafe.LAND),
+        or f.cfg.failsafe is Failsafe.LAND or f.cfg.final_handoff_xy_m > 0.0),
     State.LOST_COAST: Entry(
         _RESUMABLE,
         "the pattern not in view", lambda f: f.pattern_in_view is False),

@@ -221,6 +221,8 @@ class LandingSequence:
         if centred and may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
             self.phase = Final(t_s)
             final = self.step_final(inp)
+            if final.enter is State.AUTOPILOT_LAND:  # centred already: handed off at once
+                return final
             return replace(final, enter=State.LAND_FINAL, height_m=h,
                            why=f"height {h:.2f} m: committed final descent at "
                                f"{cfg.final_descent_speed_m_s} m/s")
@@ -242,7 +244,8 @@ class LandingSequence:
         phase = self.phase
         assert isinstance(phase, Final)
         cfg, t_s = self._cfg, inp.t_s
-        if t_s - phase.t0_s > cfg.final_timeout_s:
+        timed_out = t_s - phase.t0_s > cfg.final_timeout_s
+        if timed_out and cfg.final_handoff_xy_m == 0.0:
             return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
         height_m: float | None
         if not inp.seen:  # steer to the predicted landing point
@@ -258,6 +261,17 @@ class LandingSequence:
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
+        # hand-off: centred now and final_lookahead_s ahead (so slow: the autopilot lands
+        # where it is when it takes over)
+        off = max(xy, float(math.hypot(r_s[0], r_s[1])))
+        if cfg.final_handoff_xy_m > 0.0 and (timed_out or off < cfg.final_handoff_xy_m):
+            self.phase = None
+            why = (f"no touchdown reported within final_timeout_s {cfg.final_timeout_s} s"
+                   if timed_out else f"centred ({off:.3f} m now and "
+                                     f"{cfg.final_lookahead_s} s ahead < final_handoff_xy_m "
+                                     f"{cfg.final_handoff_xy_m} m)")
+            return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
+                            why=f"{why}: the autopilot lands the rest")
         fraction = _final_speed_fraction(xy, cfg.final_xy_max_m)
         if height_m is not None and height_m < cfg.final_commit_height_m:
             fraction = 1.0  # the legs are about to touch: no holding blind above them

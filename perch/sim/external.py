@@ -90,6 +90,7 @@ from numpy.typing import NDArray
 from perch.autopilot.base import Autopilot, AutopilotError
 from perch.autopilot.mavlink import (
     AutopilotEvent,
+    AutopilotKind,
     CommandRefused,
     EventKind,
     LinkLost,
@@ -97,6 +98,7 @@ from perch.autopilot.mavlink import (
     MavlinkAutopilot,
     MavlinkConfig,
     mavlink,
+    px4_mission_config,
 )
 from perch.camera import CameraModel
 from perch.checks import positive
@@ -583,6 +585,8 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
             check_precland_params(ap)
             say("precision landing: PLND_ENABLED=1, PLND_TYPE=1 on the vehicle")
         wait_until_armable(ap, cfg, say, early)
+        if ap.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
+            scenario = replace(scenario, mission=px4_mission_config(scenario.mission))
         world = build_world(scenario, RunSeeds.from_seed(seed))
         vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
         clock = VehicleClock(ap.time_s, lambda: ap.link_ok,

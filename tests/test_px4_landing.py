@@ -1,0 +1,58 @@
+"""Landing on PX4 (issue 17): PX4's land detector reports the touchdown only while the
+velocity set-point points down and the thrust is low (``MulticopterLandDetector``), which
+perch's final phase (height held while off-centre, horizontal corrections on the ground)
+never gave it on SIH. On PX4 (:func:`perch.autopilot.mavlink.px4_mission_config`) perch
+hands the centred final phase, or its timeout, to the autopilot's own landing
+(``MissionConfig.final_handoff_xy_m``). The default (0: off) keeps every other run
+unchanged."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_mission import _descending, fly
+
+from perch.autopilot.mavlink import (
+    PX4_FINAL_HANDOFF_XY_M,
+    PX4_FINAL_TIMEOUT_S,
+    px4_mission_config,
+)
+from perch.mission import Action
+from perch.mission.config import MissionConfig, MissionConfigError
+
+
+def test_px4_mission_config_hands_the_touchdown_to_px4() -> None:
+    cfg = px4_mission_config(MissionConfig())
+    assert cfg.final_handoff_xy_m == PX4_FINAL_HANDOFF_XY_M < MissionConfig().final_xy_max_m
+    assert cfg.final_timeout_s == PX4_FINAL_TIMEOUT_S > MissionConfig().final_timeout_s
+    assert MissionConfig().final_handoff_xy_m == 0.0  # off unless flying PX4
+    user = px4_mission_config(MissionConfig(final_timeout_s=10.0, final_handoff_xy_m=0.05))
+    assert (user.final_timeout_s, user.final_handoff_xy_m) == (10.0, 0.05)  # kept
+
+
+def test_px4_hands_the_centred_final_phase_to_the_autopilots_landing() -> None:
+    ctrl, plant, log = _descending(px4_mission_config(MissionConfig()))
+    log = fly(ctrl, plant, 15.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+    assert "autopilot_land" in log.states and "land_abort" not in log.states
+    assert any("the autopilot lands the rest" in e for e in log.events)
+    assert [o.action for o in log.outputs].count(Action.LAND) == 1
+
+
+def test_px4_final_phase_timeout_hands_over_instead_of_climbing_away() -> None:
+    # never centred to 1 um: the hand-off comes at final_timeout_s (PX4 had not said landed)
+    cfg = replace(px4_mission_config(MissionConfig()), final_handoff_xy_m=1e-6)
+    ctrl, plant, log = _descending(cfg)
+    plant.detect_touchdown = False  # the vehicle does not report landed by itself
+    plant.drift_w = np.array([0.0, 0.3])  # a steady push: never centred to 1 um
+    log = fly(ctrl, plant, 20.0, until="autopilot_land", log=log)
+    assert ctrl.state == "autopilot_land" and "land_abort" not in log.states
+    assert any("no touchdown reported within final_timeout_s" in e for e in log.events)
+
+
+@pytest.mark.parametrize("value", [-0.1, 0.09, float("nan")])
+def test_final_handoff_out_of_range_is_refused_with_its_name(value: float) -> None:
+    with pytest.raises(MissionConfigError, match="final_handoff_xy_m"):
+        MissionConfig(final_handoff_xy_m=value)
