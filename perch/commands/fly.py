@@ -41,6 +41,7 @@ from types import FrameType
 from typing import Any
 
 from perch.autopilot.base import AutopilotError
+from perch.autopilot.mavlink import AutopilotKind, px4_mission_config
 from perch.errors import PerchError
 
 __all__ = ["EXIT_FAILED", "EXIT_GOAL_NOT_MET", "EXIT_REFUSED", "FlyError", "register", "run"]
@@ -306,7 +307,13 @@ def _fly(args: argparse.Namespace) -> int:
         print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
-        controller: Any = HighLevelController(loaded["mission"], control=loaded["control"],
+        mission = loaded["mission"]
+        if autopilot.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
+            mission = px4_mission_config(mission)
+            print("perch fly: PX4: the centred final phase hands the touchdown to AUTO.LAND "
+                  f"(final_handoff_xy_m {mission.final_handoff_xy_m} m, final_timeout_s "
+                  f"{mission.final_timeout_s} s; docs/mavlink.md)", flush=True)
+        controller: Any = HighLevelController(mission, control=loaded["control"],
                                               strict_transitions=False,  # never ends it
                                               camera=camera)
         if args.guidance == "precland":
