@@ -16,6 +16,8 @@ points, and intersect adjacent lines. Corners are in pixel-centre coordinates
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -74,9 +76,11 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     pts = (base[:, :, :, None, :]
            + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
     flat = pts.reshape(-1, n_off, 2).astype(np.float32)
-    # One (x, y) map (no strided copies); OpenCV's stubs do not type map2=None.
-    profile = cv2.remap(gray, flat, None, cv2.INTER_LINEAR,  # type: ignore[call-overload]
-                        borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    # One (x, y) map (no strided copies). map2=None: OpenCV 4's stubs refuse it and
+    # OpenCV 5's accept it, so the call goes through Any (no version-dependent ignore).
+    remap: Any = cv2.remap
+    profile = remap(gray, flat, None, cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
     profile = profile.reshape(n_markers, 4, m, n_off)
     # Means of two samples written out (np.mean's overhead is most of its cost here).
     dark = (profile[..., 0] + profile[..., 1]) / 2.0
