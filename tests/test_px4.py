@@ -35,6 +35,7 @@ import pytest
 from perch.cli import main as cli_main
 from perch.sim.external import run_external
 from perch.sim.scenario import load_scenario
+from perch.sim.sitl import bound_udp_ports
 
 BINARY_ENV = "PERCH_PX4_BINARY"
 ETC_ENV = "PERCH_PX4_ETC"
@@ -61,26 +62,11 @@ class Px4:
     log: Path
 
 
-def _bound_udp_ports() -> set[int]:
-    """Local UDP ports bound by anyone (Linux /proc/net/udp{,6})."""
-    ports: set[int] = set()
-    for name in ("/proc/net/udp", "/proc/net/udp6"):
-        try:
-            lines = Path(name).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            fields = line.split()
-            if len(fields) > 1:
-                ports.add(int(fields[1].rsplit(":", 1)[1], 16))
-    return ports
-
-
 _taken: set[int] = set()
 
 
 def _free_instance() -> int:
-    busy = _bound_udp_ports()
+    busy = bound_udp_ports()
     for k in INSTANCES:
         if k not in _taken and not {14540 + k, 14580 + k, 18570 + k} & busy:
             _taken.add(k)
@@ -151,7 +137,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
                                 stdin=subprocess.DEVNULL, env=env, start_new_session=True)
     try:
         deadline = time.monotonic() + 30.0
-        while 14580 + instance not in _bound_udp_ports():
+        while 14580 + instance not in bound_udp_ports():
             if proc.poll() is not None:
                 pytest.fail(f"PX4 exited ({proc.returncode}) before its MAVLink started: "
                             f"{log_path.read_text(errors='replace')[-500:]}")

@@ -24,8 +24,8 @@ from types import TracebackType
 
 from perch.errors import PerchError
 
-__all__ = ["DEFAULT_HOME", "SitlError", "SitlProcess", "default_defaults_file",
-           "listening_tcp_ports", "sitl_port"]
+__all__ = ["DEFAULT_HOME", "SitlError", "SitlProcess", "bound_udp_ports",
+           "default_defaults_file", "listening_tcp_ports", "sitl_port"]
 
 #: ArduPilot's usual SITL home (CMAC, Canberra): lat, lon, altitude (m), heading (deg).
 DEFAULT_HOME = "-35.363261,149.165230,584,0"
@@ -40,19 +40,31 @@ def sitl_port(instance: int) -> int:
     return 5760 + 10 * instance
 
 
-def listening_tcp_ports() -> set[int]:
-    """Local TCP ports in LISTEN state (Linux ``/proc/net/tcp{,6}``; empty elsewhere)."""
+def _proc_net_ports(names: tuple[str, ...], listening_only: bool) -> set[int]:
+    """Local ports in Linux's ``/proc/net`` tables ``names`` (empty elsewhere); only
+    those in LISTEN state (``0A``) when ``listening_only``."""
     ports: set[int] = set()
-    for name in ("/proc/net/tcp", "/proc/net/tcp6"):
+    for name in names:
         try:
             lines = Path(name).read_text().splitlines()[1:]
         except OSError:
             continue
         for line in lines:
             fields = line.split()
-            if len(fields) > 3 and fields[3] == "0A":
+            if len(fields) > 3 and (not listening_only or fields[3] == "0A"):
                 ports.add(int(fields[1].rsplit(":", 1)[1], 16))
     return ports
+
+
+def listening_tcp_ports() -> set[int]:
+    """Local TCP ports in LISTEN state (Linux ``/proc/net/tcp{,6}``; empty elsewhere)."""
+    return _proc_net_ports(("/proc/net/tcp", "/proc/net/tcp6"), listening_only=True)
+
+
+def bound_udp_ports() -> set[int]:
+    """Local UDP ports bound by anyone (Linux ``/proc/net/udp{,6}``; empty elsewhere):
+    PX4 SIH instance i listens on UDP 14580 + i."""
+    return _proc_net_ports(("/proc/net/udp", "/proc/net/udp6"), listening_only=False)
 
 
 def default_defaults_file(binary: Path) -> Path:
