@@ -733,11 +733,7 @@ class MavlinkSimEndpoint:
             self._hold()
             return mavlink.MAV_RESULT_ACCEPTED
         if name == "LAND":
-            self._mode = "LAND"
-            self._target_active = False
-            if not v.landed:
-                v.land()
-            return mavlink.MAV_RESULT_ACCEPTED
+            return self._enter_land()
         if name in _HOLD_MODES:
             if v.mode is FlightMode.LAND:
                 return mavlink.MAV_RESULT_FAILED
@@ -746,6 +742,14 @@ class MavlinkSimEndpoint:
             return mavlink.MAV_RESULT_ACCEPTED
         self._statustext(mavlink.MAV_SEVERITY_WARNING, f"perch sim: {name} not simulated")
         return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _enter_land(self) -> int:
+        """LAND, as both autopilots do it: the target stream stops, the vehicle descends."""
+        self._mode = "LAND"
+        self._target_active = False
+        if not self.vehicle.landed:
+            self.vehicle.land()
+        return mavlink.MAV_RESULT_ACCEPTED
 
     def _set_mode_px4(self, name: str) -> int:
         """PX4's answer to a mode request (see the module docstring)."""
@@ -762,11 +766,7 @@ class MavlinkSimEndpoint:
                 self._hold()
             return mavlink.MAV_RESULT_ACCEPTED
         if name == "LAND":
-            self._mode = "LAND"
-            self._target_active = False
-            if not v.landed:
-                v.land()
-            return mavlink.MAV_RESULT_ACCEPTED
+            return self._enter_land()
         if v.mode is FlightMode.LAND:
             return mavlink.MAV_RESULT_FAILED
         self._mode = name
