@@ -815,7 +815,8 @@ def test_longer_loss_searches_towards_the_robot_climbing_and_regains() -> None:
 
 def test_search_climbs_no_higher_than_its_ceiling() -> None:
     # a robot that may accelerate hard: the view soon needs more than the 2 m ceiling
-    cfg = MissionConfig(search_height_m=2.0, search_s=8.0, search_robot_accel_m_s2=0.3)
+    cfg = MissionConfig(search_height_m=2.0, search_s=8.0, search_robot_accel_m_s2=0.3,
+                        search_give_up_view_fraction=1.0)
     ctrl, plant = airborne(cfg, at=P_A)
     plant.occluded = True
     log = fly(ctrl, plant, cfg.estimate_max_age_s + cfg.coast_s + cfg.search_s - 0.5)

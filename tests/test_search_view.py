@@ -92,18 +92,33 @@ def test_search_climbs_only_as_far_as_the_view_needs() -> None:
     assert unsure.search_height_m(2.0) > policy.search_height_m(2.0) + 0.5
 
 
-def test_search_gives_up_when_the_view_at_the_ceiling_no_longer_covers_the_robot() -> None:
-    cfg = MissionConfig()
+@pytest.mark.parametrize("fraction", [0.5, 1.0])
+def test_search_gives_up_when_the_view_at_the_ceiling_covers_too_little(
+        fraction: float) -> None:
+    cfg = MissionConfig(search_s=20.0, search_give_up_view_fraction=fraction)
     policy = _lose(cfg)
-    out = _run(policy, cfg, 20.0)
+    out = _run(policy, cfg, 30.0)
     t_end, last = out[-1]
     assert last.fly is Fly.FAILSAFE
     view = cfg.search_height_m * TAN_VIEW  # 1.34 m at 3.5 m
-    # the rule: 1/2 a t^2 (the motion was known exactly) exceeds the view
-    t_rule = math.sqrt(2.0 * view / cfg.search_robot_accel_m_s2)
+    # the rule: 1/2 a t^2 (the motion was known exactly) exceeds view / fraction
+    t_rule = math.sqrt(2.0 * view / fraction / cfg.search_robot_accel_m_s2)
     assert t_end - DT <= t_rule < t_end + 1e-9
-    assert "more than the 1.34 m the view covers at search_height_m 3.5 m" in last.why
+    assert (f"the 1.34 m the view covers at search_height_m 3.5 m is less than "
+            f"search_give_up_view_fraction {fraction} of that") in last.why
     assert t_end - cfg.estimate_max_age_s - cfg.coast_s < cfg.search_s  # before search_s
+
+
+def test_the_default_search_outlasts_the_one_sigma_view() -> None:
+    """By default the search goes on while the view holds only part of the 1-sigma
+    disc (hovering instead loses a moving robot for sure): with a robot tracked at
+    2 m/s it gives up later than a rule that needs the whole disc in view."""
+    tracked = PredictionUncertainty(0.02, 0.13, 0.036, 2.0, 0.1, 2.5)
+    t_default = _run(_lose(MissionConfig(search_s=20.0), tracked),
+                     MissionConfig(search_s=20.0), 30.0)[-1][0]
+    whole = MissionConfig(search_s=20.0, search_give_up_view_fraction=1.0)
+    t_whole = _run(_lose(whole, tracked), whole, 30.0)[-1][0]
+    assert t_default > t_whole + 1.0
 
 
 def test_search_s_still_bounds_the_search() -> None:
@@ -116,7 +131,7 @@ def test_search_s_still_bounds_the_search() -> None:
 
 
 def test_an_unsure_estimate_gives_up_sooner() -> None:
-    cfg = MissionConfig()
+    cfg = MissionConfig(search_s=20.0)
     sure = _run(_lose(cfg), cfg, 20.0)[-1][0]
     unsure = _run(_lose(cfg, PredictionUncertainty(0.02, 0.3, 0.0, 0.0, 0.1, 2.5)), cfg,
                   20.0)[-1][0]

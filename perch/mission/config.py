@@ -188,8 +188,12 @@ class MissionConfig:
       the acceleration (any direction) the robot is assumed to keep up while it
       is not seen, and its top speed: how fast the uncertainty of its predicted
       position grows (:class:`perch.mission.prediction.PredictionUncertainty`).
-      The search gives up once that uncertainty exceeds what the view covers at
-      ``search_height_m`` (or after ``search_s``); docs/mission.md, "Target loss".
+    - ``search_give_up_view_fraction`` (0.5): the search gives up once the view at
+      ``search_height_m`` covers less than this fraction of that uncertainty's
+      radius (or after ``search_s``); docs/mission.md, "Target loss". At 0.5 the
+      view still holds about 12 % of a 2-D Gaussian whose 1-sigma is the radius:
+      hovering instead is certain loss of a moving robot. 1.0 gives up as soon as
+      the view no longer covers the whole 1-sigma disc (39 %).
     - ``failsafe`` (``hover``): what the UAV does when the search gives up; see
       :class:`Failsafe`.
     """
@@ -237,6 +241,7 @@ class MissionConfig:
     search_height_m: float = 3.5
     search_robot_accel_m_s2: float = 0.1
     search_robot_max_speed_m_s: float = 2.5
+    search_give_up_view_fraction: float = 0.5
     failsafe: Failsafe = Failsafe.HOVER
 
     def __post_init__(self) -> None:

@@ -100,9 +100,9 @@ What each state sends:
   ``search_speed_m_s``, climbing to ``search_height_m``, no yaw.
 - ``failsafe``: ``Action.HOLD``; waits for a command.
 
-The search gives up (``search gave up``) by one rule: the predicted robot
-position's uncertainty exceeds what the view covers at ``search_height_m``, or
-``search_s`` ran out (:mod:`perch.mission.target_loss`, docs/mission.md).
+The search gives up (``search gave up``) by one rule: the view at
+``search_height_m`` covers less than ``search_give_up_view_fraction`` of the
+predicted robot position's uncertainty, or ``search_s`` ran out (:mod:`perch.mission.target_loss`, docs/mission.md).
 
 Estimates: an estimate captured more than ``estimate_max_age_s`` before the
 step, captured after it, older than the one kept, or arriving while the

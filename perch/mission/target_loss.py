@@ -17,9 +17,9 @@ How far the robot may be from its prediction grows with the time since it was
 seen (:class:`~perch.mission.prediction.PredictionUncertainty`). The search climbs
 only as far as the view needs to cover that (the camera's narrowest half-angle,
 :func:`~perch.mission.prediction.view_half_angle_rad`, at most to
-``search_height_m``), and gives up by one rule: once that uncertainty exceeds what
-the view covers at ``search_height_m``, or after ``search_s``, whichever comes
-first (docs/mission.md, "Target loss").
+``search_height_m``), and gives up by one rule: once the view at ``search_height_m``
+covers less than ``search_give_up_view_fraction`` of that uncertainty, or after
+``search_s``, whichever comes first (docs/mission.md, "Target loss").
 """
 
 from __future__ import annotations
@@ -82,15 +82,17 @@ class TargetLossPolicy:
         return min(self.uncertainty_m(t_s) / self._tan_view, self._cfg.search_height_m)
 
     def give_up_reason(self, t_s: float, lost_s: float) -> str | None:
-        """Why the search gives up at ``t_s`` (lost for ``lost_s``), or None: the robot
-        may be farther from its prediction than the view at ``search_height_m`` covers,
-        or ``search_s`` ran out."""
+        """Why the search gives up at ``t_s`` (lost for ``lost_s``), or None: the view at
+        ``search_height_m`` covers less than ``search_give_up_view_fraction`` of how far
+        the robot may be from its prediction, or ``search_s`` ran out."""
         cfg = self._cfg
         r, view = self.uncertainty_m(t_s), self.view_radius_m(cfg.search_height_m)
-        if r > view:
+        if view < cfg.search_give_up_view_fraction * r:
             return (f"target lost for {lost_s:.1f} s: the robot may be {r:.2f} m from its "
-                    f"predicted position, more than the {view:.2f} m the view covers at "
-                    f"search_height_m {cfg.search_height_m} m: search gave up")
+                    f"predicted position; the {view:.2f} m the view covers at "
+                    f"search_height_m {cfg.search_height_m} m is less than "
+                    f"search_give_up_view_fraction {cfg.search_give_up_view_fraction} of "
+                    f"that: search gave up")
         if t_s - self._search_t0 > cfg.search_s:
             return f"target lost for {lost_s:.1f} s: search gave up after search_s {cfg.search_s} s"
         return None
