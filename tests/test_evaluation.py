@@ -325,3 +325,33 @@ def test_tiny_campaign_on_two_workers_and_replay(tmp_path: Path) -> None:
             float(rows[0]["touchdown_error_m"]), abs=1e-9)
     else:
         assert replay.metrics["touchdown_error_m"] is None
+
+
+class _StopBeforeFlying(Exception):
+    pass
+
+
+@pytest.mark.parametrize("flag", ["scenario", "random"])
+def test_campaign_robot_path_flag_chooses_what_a_moving_robot_drives(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, flag: str) -> None:
+    """``--robot-path`` reaches the trials: the scenario's own 2 m/s straight line, or
+    one random segment at the random range's 0.3-1.0 m/s."""
+    import perch.evaluation.campaign as campaign
+
+    made: list = []
+    real_make_trials = campaign.make_trials
+
+    def capture(base, config):
+        made.extend(real_make_trials(base, config))
+        raise _StopBeforeFlying  # only the trials are looked at
+
+    monkeypatch.setattr(campaign, "make_trials", capture)
+    with pytest.raises(_StopBeforeFlying):
+        main(["campaign", "--trials", "4", "--scenario", "land-moving-fast", "--robot-path",
+              flag, "--out", str(tmp_path / "c"), "--quiet"])
+    speeds = [seg["speed_m_s"] for spec in made for seg in spec.data["robot"]["segments"]]
+    assert len(made) == 4 and speeds
+    if flag == "scenario":
+        assert all(1.8 - 1e-9 <= v <= 2.2 + 1e-9 for v in speeds), speeds
+    else:
+        assert all(v <= 1.0 + 1e-9 for v in speeds), speeds

@@ -56,6 +56,10 @@ def register(subparsers: Any) -> None:
                    help="estimator fusion method for every trial (default: the scenario's)")
     p.add_argument("--max-wind", type=float, default=5.0, metavar="M_S",
                    help="highest mean wind speed drawn, m/s (default 5)")
+    p.add_argument("--robot-path", choices=("scenario", "random"), default="scenario",
+                   help="a moving robot drives the scenario's own path with its speed "
+                        "jittered (default), or one random straight line, arc or circle "
+                        "per trial; a stopped robot stays stopped either way")
     p.add_argument("--max-error", type=float, default=0.10, metavar="M",
                    help="success: touchdown error below this, m (default 0.10)")
     p.add_argument("--min-success", type=float, default=None, metavar="RATE",
@@ -127,7 +131,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"perch campaign: {refusal}", file=sys.stderr)
         return 2
     try:
-        randomization = Randomization(wind_speed_m_s=(0.0, args.max_wind), method=args.method)
+        randomization = Randomization(wind_speed_m_s=(0.0, args.max_wind), method=args.method,
+                                      robot_path=args.robot_path)
         sitl = None if args.vehicle != "external" else SitlVehicle(
             str(args.sitl_binary),
             None if args.sitl_defaults is None else str(args.sitl_defaults),

@@ -102,7 +102,8 @@ What each state sends:
 
 The search gives up (``search gave up``) by one rule: the view at
 ``search_height_m`` covers less than ``search_give_up_view_fraction`` of the
-predicted robot position's uncertainty, or ``search_s`` ran out (:mod:`perch.mission.target_loss`, docs/mission.md).
+predicted robot position's uncertainty, or ``search_s`` ran out
+(:mod:`perch.mission.target_loss`, docs/mission.md).
 
 Estimates: an estimate captured more than ``estimate_max_age_s`` before the
 step, captured after it, older than the one kept, or arriving while the
