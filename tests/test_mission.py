@@ -730,6 +730,27 @@ def test_blind_final_phase_commits_below_final_commit_height() -> None:
     assert not any("final_timeout_s" in e for e in log.events)
 
 
+def test_final_timeout_starts_again_below_the_commit_height() -> None:
+    """A final phase that held off-centre for most of final_timeout_s and then goes
+    below final_commit_height_m is not aborted 0.2 m above the platform (a climb
+    there, with the legs about to touch, is the worst moment for it): the timeout
+    counts again from the commit, and it lands."""
+    ctrl, plant, log = _final()
+    cfg = MissionConfig()
+    t_final = plant.t_s
+    # a sustained push holds the descent, seen, above the commit height...
+    while plant.t_s < t_final + cfg.final_timeout_s - 0.6:
+        log = _gust(ctrl, plant, (0.15, 0.0), DT, log=log)  # ~9 cm off: held
+        assert ctrl.state == "land_final", log.events
+    assert plant.uav_in_pattern().z_m > cfg.final_commit_height_m
+    # ...then it ends: centred again, the UAV descends through the commit height as the
+    # old timeout (from the final phase's start) runs out
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed", log.events
+    assert not any("final_timeout_s" in e for e in log.events)
+    assert plant.t_s > t_final + cfg.final_timeout_s  # it needed the time after the commit
+
+
 def test_blind_final_phase_above_the_commit_height_still_holds_off_centre() -> None:
     # Above final_commit_height_m the gate still holds the height while off-centre.
     ctrl, plant, _ = _final()

@@ -164,7 +164,9 @@ class MissionConfig:
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
-      start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``).
+      start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``); it counts
+      again from when the UAV goes below ``final_commit_height_m``, so that a descent
+      held off-centre is never aborted with the legs about to touch.
     - ``abort_height_m`` (1.5): safe height above the robot an aborted attempt
       climbs back to (the paper's approach set-point ``p_a``).
     - ``land_retries`` (2, like ``PLND_RET_MAX``): realignments after failed

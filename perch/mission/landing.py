@@ -57,9 +57,12 @@ class Descending:
 
 @dataclass(frozen=True)
 class Final:
-    """``land_final``: when (s) the committed final descent began."""
+    """``land_final``: when (s) the final descent began, and when it went below
+    ``final_commit_height_m`` (None: not yet); ``final_timeout_s`` counts from the
+    later of the two."""
 
     t0_s: float
+    committed_t_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -244,9 +247,6 @@ class LandingSequence:
         phase = self.phase
         assert isinstance(phase, Final)
         cfg, t_s = self._cfg, inp.t_s
-        timed_out = t_s - phase.t0_s > cfg.final_timeout_s
-        if timed_out and cfg.final_handoff_xy_m == 0.0:
-            return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
         height_m: float | None
         if not inp.seen:  # steer to the predicted landing point
             sp = self._blind_setpoint(inp, 0.0)
@@ -258,6 +258,15 @@ class LandingSequence:
             sp = g.setpoint
             r_s = self._offset_s(g.estimated)
             height_m = g.estimated.z_m
+        committed = height_m is not None and height_m < cfg.final_commit_height_m
+        if committed and phase.committed_t_s is None:
+            # the legs are about to touch: the timeout starts again, so that a descent
+            # that held off-centre for most of it is not aborted 0.2 m above the platform
+            phase = self.phase = replace(phase, committed_t_s=t_s)
+        since_s = phase.t0_s if phase.committed_t_s is None else phase.committed_t_s
+        timed_out = t_s - since_s > cfg.final_timeout_s
+        if timed_out and cfg.final_handoff_xy_m == 0.0:
+            return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
         # the error ahead: the offset moved by the UAV's velocity relative to the robot
         ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
         xy = float(math.hypot(ahead[0], ahead[1]))
@@ -273,7 +282,7 @@ class LandingSequence:
             return Decision(Fly.LAND, reset_generator=True, enter=State.AUTOPILOT_LAND,
                             why=f"{why}: the autopilot lands the rest")
         fraction = _final_speed_fraction(xy, cfg.final_xy_max_m)
-        if height_m is not None and height_m < cfg.final_commit_height_m:
+        if committed:
             fraction = 1.0  # the legs are about to touch: no holding blind above them
         vz = -cfg.final_descent_speed_m_s * fraction
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
