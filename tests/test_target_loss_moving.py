@@ -68,3 +68,48 @@ def test_straight_robot_prediction_is_unchanged_by_a_zero_yaw_rate():
     assert policy.prediction is not None
     assert np.allclose(policy.prediction.r_s, [2.0 * t, 0.0])
     assert sp.vx_m_s > 2.0 and abs(sp.vy_m_s) < 1e-9  # the robot's speed plus the approach
+
+
+def _lose_accelerating(a_s: np.ndarray | None, v0: float = 0.8):
+    cfg = MissionConfig()
+    policy = TargetLossPolicy(cfg)
+    policy.start(0.0, State.GOTO, _estimate_under_the_uav(0.0), np.array([v0, 0.0]),
+                 np.zeros(3), 0.0, 0.0, robot_a_s=a_s)
+    return policy, cfg
+
+
+def test_a_robot_lost_while_speeding_up_is_predicted_to_go_on_speeding_up():
+    """Lost at 0.8 m/s while accelerating at 1 m/s^2 towards a 1.5 m/s cruise (the
+    land-moving-gusty robot leaving rest): the prediction speeds up, its acceleration
+    fading (search_robot_accel_tau_s), and stays far closer to the robot than the
+    constant-velocity one, which fell behind it by over a metre."""
+    a = np.array([1.0, 0.0])
+    with_a, cfg = _lose_accelerating(a)
+    without, _ = _lose_accelerating(None)
+    t, x_true, v_true = 0.0, 0.0, 0.8
+    for _ in range(round(2.5 / DT)):
+        for p in (with_a, without):
+            p.advance(DT, np.zeros(3), 0.0)
+        x_true += v_true * DT
+        v_true = min(v_true + 1.0 * DT, 1.5)
+        t += DT
+    assert with_a.prediction is not None and without.prediction is not None
+    err_a = abs(with_a.prediction.r_s[0] - x_true)
+    err_cv = abs(without.prediction.r_s[0] - x_true)
+    assert err_cv > 1.0 and err_a < 0.35 * err_cv, (err_a, err_cv)
+    tau = cfg.search_robot_accel_tau_s
+    assert with_a.prediction.v_s[0] == pytest.approx(0.8 + 1.0 * tau * (1 - math.exp(-t / tau)),
+                                                     abs=0.03)
+
+
+def test_an_accelerated_prediction_keeps_to_the_top_speed_and_never_reverses():
+    fast, cfg = _lose_accelerating(np.array([3.0, 0.0]), v0=2.0)
+    stopping, _ = _lose_accelerating(np.array([-2.0, 0.0]), v0=0.5)
+    for _ in range(round(5.0 / DT)):
+        fast.advance(DT, np.zeros(3), 0.0)
+        stopping.advance(DT, np.zeros(3), 0.0)
+    assert fast.prediction is not None and stopping.prediction is not None
+    assert np.hypot(*fast.prediction.v_s) == pytest.approx(cfg.search_robot_max_speed_m_s)
+    # slowing down at 2 m/s^2 from 0.5 m/s: stops after ~0.3 s, does not drive backwards
+    assert np.allclose(stopping.prediction.v_s, 0.0)
+    assert 0.05 < stopping.prediction.r_s[0] < 0.25

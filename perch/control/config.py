@@ -158,6 +158,8 @@ class TargetConfig:
       clipped to +-this, > 0: the feed-forward carries the robot's motion, the
       integral only small biases, and a catch-up transient (the robot starting
       off) cannot wind it up into an overshoot.
+    - ``accel_window_s``: the velocity's trend (:attr:`TargetMotion.ax_m_s2`) is the
+      slope fitted to the filter's velocities of this last stretch (s), > 0.
     """
 
     position_noise_m: float = 0.03
@@ -176,6 +178,7 @@ class TargetConfig:
     lead_s: float = 0.5
     integral_band_m: float = 0.1
     integral_band_rad: float = 0.05
+    accel_window_s: float = 1.0
 
     def __post_init__(self) -> None:
         _check_numbers("target", self)

@@ -48,6 +48,7 @@ set-point at (0, 0.5) over a turning robot moves on a circle), and ``w``.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,6 +75,11 @@ class TargetMotion:
     - ``ready``: whether both 1-sigma are below the configured ``ready_*``
       thresholds (feed-forward may be applied).
     - ``updates``: estimates used since the filter (re)started.
+    - ``ax_m_s2``, ``ay_m_s2``: the trend of the velocity (in ``p`` axes) over the
+      last ``accel_window_s``: the slope of a straight line fitted to the filter's
+      velocities there (0 until the window is filled). Not part of the filter's
+      model (constant velocity): the target-loss search uses it to predict a robot
+      that was still speeding up or slowing down when it was lost.
     """
 
     t_s: float
@@ -85,6 +91,8 @@ class TargetMotion:
     ready: bool
     updates: int
     position_std_m: float = 0.0
+    ax_m_s2: float = 0.0
+    ay_m_s2: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -159,6 +167,24 @@ class TargetEstimator:
         self._P: NDArray[np.float64] | None = None
         self._updates = 0
         self._rejections = 0
+        self._velocities: deque[tuple[float, float, float]] = deque()  # (t, ux, uy)
+
+    def _remember_velocity(self) -> None:
+        assert self._x is not None and self._t_s is not None
+        self._velocities.append((self._t_s, float(self._x[3]), float(self._x[4])))
+        while self._velocities[0][0] < self._t_s - self._cfg.accel_window_s - 1e-9:
+            self._velocities.popleft()
+
+    def _velocity_trend(self) -> tuple[float, float]:
+        """Least-squares slope (m/s^2, ``p`` axes) of the velocities of the last
+        ``accel_window_s``; (0, 0) until they span at least 80 % of it."""
+        v = self._velocities
+        if len(v) < 4 or v[-1][0] - v[0][0] < 0.8 * self._cfg.accel_window_s:
+            return 0.0, 0.0
+        a = np.array(v)
+        t = a[:, 0] - a[:, 0].mean()
+        den = float(t @ t)
+        return float(t @ a[:, 1]) / den, float(t @ a[:, 2]) / den
 
     # -- filter ---------------------------------------------------------------------------
     def _start(self, t_s: float, z: NDArray[np.float64]) -> TargetUpdate:
@@ -170,6 +196,7 @@ class TargetEstimator:
         self._t_s = t_s
         self._updates = 1
         self._rejections = 0
+        self._velocities.clear()
         return TargetUpdate(accepted=True, restarted=True, mahalanobis2=math.nan)
 
     def _predict(self, h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -240,6 +267,7 @@ class TargetEstimator:
         self._x, self._P, self._t_s = x, 0.5 * (P + P.T), t_s
         self._updates += 1
         self._rejections = 0
+        self._remember_velocity()
         return TargetUpdate(accepted=True, restarted=False, mahalanobis2=d2)
 
     def motion(self) -> TargetMotion | None:
@@ -250,11 +278,13 @@ class TargetEstimator:
         speed_std = math.sqrt(max(float(self._P[3, 3]), float(self._P[4, 4])))
         w_std = math.sqrt(float(self._P[5, 5]))
         ready = speed_std <= c.ready_speed_std_m_s and w_std <= c.ready_yaw_rate_std_rad_s
+        ax, ay = self._velocity_trend()
         return TargetMotion(t_s=self._t_s, vx_m_s=float(self._x[3]), vy_m_s=float(self._x[4]),
                             wz_rad_s=float(self._x[5]), speed_std_m_s=speed_std,
                             yaw_rate_std_rad_s=w_std, ready=ready, updates=self._updates,
                             position_std_m=math.sqrt(max(float(self._P[0, 0]),
-                                                         float(self._P[1, 1]))))
+                                                         float(self._P[1, 1]))),
+                            ax_m_s2=ax, ay_m_s2=ay)
 
 
 def carried_velocity_s(motion: TargetMotion, uav_in_pattern: RelativePose,

@@ -190,6 +190,15 @@ class MissionConfig:
       the acceleration (any direction) the robot is assumed to keep up while it
       is not seen, and its top speed: how fast the uncertainty of its predicted
       position grows (:class:`perch.mission.prediction.PredictionUncertainty`).
+    - ``search_robot_accel_tau_s`` (1.0): a robot lost while speeding up or
+      slowing down (the target filter's velocity trend) is predicted to go on doing
+      so, its acceleration fading as ``exp(-t / tau)`` (a robot accelerating from
+      rest to its cruise speed), up to ``search_robot_max_speed_m_s``; before, the
+      prediction kept the lagging velocity of the moment it was lost, and the
+      search fell behind a robot speeding away.
+    - ``search_robot_accel_min_m_s2`` (0.3): a trend under this is taken as none:
+      the estimates' noise makes one of 0.07 m/s^2 (median; 0.21 at most) on a robot
+      at a steady speed (2 cm estimates at 14 Hz, ``target.accel_window_s`` 1 s).
     - ``search_give_up_view_fraction`` (0.5): the search gives up once the view at
       ``search_height_m`` covers less than this fraction of that uncertainty's
       radius (or after ``search_s``); docs/mission.md, "Target loss". At 0.5 the
@@ -244,6 +253,8 @@ class MissionConfig:
     search_robot_accel_m_s2: float = 0.1
     search_robot_max_speed_m_s: float = 2.5
     search_give_up_view_fraction: float = 0.5
+    search_robot_accel_tau_s: float = 1.0
+    search_robot_accel_min_m_s2: float = 0.3
     failsafe: Failsafe = Failsafe.HOVER
 
     def __post_init__(self) -> None:

@@ -441,6 +441,7 @@ class HighLevelController:
         """The pattern is lost: the search predicts the robot from the generator's estimate
         of its motion (velocity of the pattern's origin and yaw rate; zero if unknown)."""
         robot_v, robot_wz, unc, point = None, 0.0, None, (0.0, 0.0)
+        robot_a: np.ndarray | None = None
         if self._est is not None:  # the motion as of the estimate the prediction starts from
             est = self._est
             # the search flies to the resumed set-point's point of the robot (following:
@@ -452,10 +453,16 @@ class HighLevelController:
                 est.t_s, RelativePose(point[0], point[1], 0.0, est.uav_in_pattern.yaw_rad))
             m = self._gen.robot_motion(est.t_s)
             robot_wz = 0.0 if m is None else m.wz_rad_s
+            if m is not None and math.hypot(m.ax_m_s2, m.ay_m_s2) >= \
+                    self._cfg.search_robot_accel_min_m_s2:  # its velocity's trend, in s
+                yaw = est.pattern_in_stabilized.yaw_rad
+                c, s = math.cos(yaw), math.sin(yaw)
+                robot_a = np.array([c * m.ax_m_s2 - s * m.ay_m_s2,
+                                    s * m.ax_m_s2 + c * m.ay_m_s2])
             unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)))
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
                                                     self._u_s, self._wz, robot_wz, unc,
-                                                    point))
+                                                    point, robot_a))
 
     def _prediction_uncertainty(self, t_s: float, speed_m_s: float) -> PredictionUncertainty:
         """The target filter's 1-sigma at ``t_s`` for the search's prediction. Not ready

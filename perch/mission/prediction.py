@@ -26,13 +26,17 @@ class Prediction:
     the UAV's height above the pattern. ``w_rad_s``: the robot's yaw rate (rad/s,
     CCW +; 0: straight on): its velocity turns with it, so the prediction follows
     the robot's estimated track (an arc on a circle), not the tangent it was last
-    seen on.
+    seen on. ``a_s``: the robot's acceleration (x, y) m/s^2 in ``s`` when it was
+    lost (None: none), followed as :meth:`_accelerate` says.
     """
 
     r_s: np.ndarray
     v_s: np.ndarray
     height_m: float
     w_rad_s: float = 0.0
+    a_s: np.ndarray | None = None
+    accel_tau_s: float = 1.0
+    max_speed_m_s: float = math.inf
 
     def advance(self, dt_s: float, u_s: np.ndarray, wz_rad_s: float) -> None:
         """Move on by ``dt_s`` with the UAV's own velocity ``u_s`` (x, y, z) and yaw rate."""
@@ -41,8 +45,28 @@ class Prediction:
         rot = _rotation(-wz_rad_s * dt_s)
         self.r_s = rot @ self.r_s
         self.v_s = rot @ self.v_s
+        if self.a_s is not None:
+            self._accelerate(dt_s, rot)
         if self.w_rad_s != 0.0:  # the robot turns its velocity over ground
-            self.v_s = _rotation(self.w_rad_s * dt_s) @ self.v_s
+            turn = _rotation(self.w_rad_s * dt_s)
+            self.v_s = turn @ self.v_s
+            if self.a_s is not None:
+                self.a_s = turn @ self.a_s
+
+    def _accelerate(self, dt_s: float, rot: np.ndarray) -> None:
+        """A robot lost while speeding up or slowing down (``a_s``, m/s^2 in ``s``) goes
+        on doing so, less and less (``exp(-t / accel_tau_s)``: its acceleration is
+        forgotten as the loss goes on), up to ``max_speed_m_s``, and stops rather
+        than reverse."""
+        assert self.a_s is not None
+        self.a_s = rot @ self.a_s
+        v = self.v_s + self.a_s * dt_s
+        if float(v @ self.v_s) < 0.0:  # slowed down to a stop, not into reverse
+            v, self.a_s = np.zeros(2), None
+        speed = float(np.hypot(v[0], v[1]))
+        self.v_s = v if speed <= self.max_speed_m_s else v * (self.max_speed_m_s / speed)
+        if self.a_s is not None:
+            self.a_s = self.a_s * math.exp(-dt_s / self.accel_tau_s)
 
 
 def _rotation(angle_rad: float) -> np.ndarray:

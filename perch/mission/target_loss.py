@@ -101,7 +101,8 @@ class TargetLossPolicy:
               robot_v_s: np.ndarray | None, u_s: np.ndarray, wz_rad_s: float,
               robot_wz_rad_s: float = 0.0,
               uncertainty: PredictionUncertainty | None = None,
-              point_p: tuple[float, float] = (0.0, 0.0)) -> Decision:
+              point_p: tuple[float, float] = (0.0, 0.0),
+              robot_a_s: np.ndarray | None = None) -> Decision:
         """The pattern is lost at ``t_s`` in ``resume``: coast. The newest ``estimate``,
         moved on by its age with the robot's velocity ``robot_v_s`` ((x, y) m/s in
         ``s``) turning at its yaw rate ``robot_wz_rad_s`` (rad/s, CCW +: the
@@ -112,7 +113,10 @@ class TargetLossPolicy:
         ``point_p``: the point of the pattern (x, y m in ``p``) the search flies to: the
         resumed state's set-point (following: offset from the robot, as the generator
         would fly), with ``robot_v_s`` that point's velocity; the view must then cover
-        the uncertainty plus that offset."""
+        the uncertainty plus that offset. ``robot_a_s``: the robot's acceleration
+        ((x, y) m/s^2 in ``s``; None: none) when it was lost: the prediction goes on
+        speeding up or slowing down, fading with ``search_robot_accel_tau_s``
+        (:class:`~perch.mission.prediction.Prediction`)."""
         self.resume = resume
         self._lost_t0 = t_s
         self._prediction = None
@@ -127,8 +131,11 @@ class TargetLossPolicy:
             c, s = math.cos(p.yaw_rad), math.sin(p.yaw_rad)
             point_s = np.array([p.x_m + c * point_p[0] - s * point_p[1],
                                 p.y_m + s * point_p[0] + c * point_p[1]])
-            self._prediction = Prediction(point_s, robot_v_s,
-                                          estimate.uav_in_pattern.z_m, robot_wz_rad_s)
+            cfg = self._cfg
+            self._prediction = Prediction(
+                point_s, robot_v_s, estimate.uav_in_pattern.z_m, robot_wz_rad_s,
+                None if robot_a_s is None else np.asarray(robot_a_s, dtype=float),
+                cfg.search_robot_accel_tau_s, cfg.search_robot_max_speed_m_s)
             self._prediction.advance(max(t_s - estimate.t_s, 0.0), u_s, wz_rad_s)
             seen_ago = f"last seen {max(t_s - estimate.t_s, 0.0):.2f} s ago"
         else:  # pragma: no cover - GoTo/Land need an estimate
