@@ -629,14 +629,23 @@ class MavlinkAutopilot:
     after ``connect_timeout_s``), refuses a vehicle perch cannot fly
     (:class:`UnsupportedVehicle`) and requests the streams. Use as a context manager
     or call :meth:`close`.
+
+    link : an opened connection with pymavlink's ``select``, ``recv_msg``, ``mav`` and
+        ``close`` to use instead of opening ``url`` (then only named in messages):
+        :class:`perch.flight.fleet_link.SharedLink` hands one per system id of a link
+        that carries several vehicles (``perch fly --fleet``). Closed by :meth:`close`.
     """
 
     def __init__(self, url: str, config: MavlinkConfig | None = None,
-                 on_event: Callable[[AutopilotEvent], None] | None = None) -> None:
+                 on_event: Callable[[AutopilotEvent], None] | None = None, *,
+                 link: Any = None) -> None:
         self._init_state(config, url, on_event, time.monotonic)
-        spec = parse_connection(url)
-        self._conn = open_link(url, spec, self.config.source_system,
-                               self.config.source_component, self.config.connect_timeout_s)
+        if link is None:
+            spec = parse_connection(url)
+            self._conn = open_link(url, spec, self.config.source_system,
+                                   self.config.source_component, self.config.connect_timeout_s)
+        else:  # an opened connection of pymavlink's kind (one system of a shared link)
+            self._conn = link
         if hasattr(self._conn, "handle_eof"):  # TCP: report the peer's close, do not spin
             self._conn.handle_eof = self._on_eof
             self._conn.handle_disconnect = self._on_eof

@@ -69,12 +69,18 @@ def register(subparsers: Any) -> None:
                "recorded camera); 1 ended by a failure (camera lost); 2 did not start "
                "(bad input: the reason is printed); 3 a Land of --commands was sent and "
                "the vehicle was not landed at the end (goal not met)")
-    p.add_argument("--connect", required=True, metavar="URL",
+    p.add_argument("--connect", metavar="URL",
                    help="MAVLink connection: /dev/ttyACM0:921600, udp:0.0.0.0:14550, "
-                        "tcp:127.0.0.1:5760, ...")
-    p.add_argument("--camera", required=True, metavar="SOURCE",
+                        "tcp:127.0.0.1:5760, ... (required, unless --fleet)")
+    p.add_argument("--camera", metavar="SOURCE",
                    help="camera: a device index or path (/dev/video0), a video file, an "
-                        "RTSP URL, a GStreamer pipeline, or a folder of images")
+                        "RTSP URL, a GStreamer pipeline, or a folder of images (required, "
+                        "unless --fleet)")
+    p.add_argument("--fleet", type=Path, metavar="FILE",
+                   help="fly several vehicles at once: a fleet file (YAML) lists each one's "
+                        "connect, system_id, camera, pattern, robot, ... (docs/fleet.md, "
+                        "Fleet over MAVLink); replaces --connect, --camera and the per-vehicle "
+                        "files; one ground station page shows them all")
     p.add_argument("--calibration", type=Path, metavar="FILE",
                    help="camera calibration (OpenCV/ROS YAML; default: the paper's camera, "
                         "848x480, only if the frames have that size)")
@@ -280,6 +286,13 @@ def run(args: argparse.Namespace) -> int:
     from perch.sources import redact_credentials
 
     try:
+        if args.fleet is not None:
+            from perch.commands.fly_fleet import fly_fleet
+
+            return fly_fleet(args)
+        if args.connect is None or args.camera is None:
+            raise FlyError("--connect URL and --camera SOURCE are required (or --fleet FILE "
+                           "for several vehicles)")
         return _fly(args)
     except FlyError as exc:
         print(f"perch fly: {redact_credentials(str(exc))}", file=sys.stderr)
@@ -290,7 +303,6 @@ def _fly(args: argparse.Namespace) -> int:
     """The flight; a :class:`FlyError` before the first control step (nothing opened is
     left open)."""
     from perch.flight.onboard import OnboardConfig, OnboardLoop
-    from perch.mission.controller import HighLevelController
     from perch.sources import redact_credentials
     from perch.vision import PoseEstimator
 
@@ -307,23 +319,7 @@ def _fly(args: argparse.Namespace) -> int:
         print(f"perch fly: camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
               f"{autopilot.kind.value if autopilot.kind else '?'} on {connect} "
               f"(mode {autopilot.mode})", flush=True)
-        mission = loaded["mission"]
-        if autopilot.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
-            mission = px4_mission_config(mission)
-            print("perch fly: PX4: the centred final phase hands the touchdown to AUTO.LAND "
-                  f"(final_handoff_xy_m {mission.final_handoff_xy_m} m, final_timeout_s "
-                  f"{mission.final_timeout_s} s; docs/mavlink.md)", flush=True)
-        controller: Any = HighLevelController(mission, control=loaded["control"],
-                                              strict_transitions=False,  # never ends it
-                                              camera=camera)
-        if args.guidance == "precland":
-            from perch.flight.precland import PrecisionLandingGuidance, check_precland_params
-
-            check_precland_params(autopilot)
-            print("perch fly: --guidance precland: PLND_ENABLED=1, PLND_TYPE=1 on the "
-                  "autopilot; perch sends LANDING_TARGET and hands the landing to LAND",
-                  flush=True)
-            controller = PrecisionLandingGuidance(controller, autopilot.send_landing_target)
+        controller = _controller(args, autopilot, loaded, camera)
         estimator = PoseEstimator(camera, loaded["pattern"])
         config = OnboardConfig(
             control_dt_s=loaded["control"].dt_s,
@@ -383,6 +379,33 @@ def _fly(args: argparse.Namespace) -> int:
     return status
 
 
+def _controller(args: argparse.Namespace, autopilot: Any, loaded: dict[str, Any], camera: Any,
+                prefix: str = "perch fly: ") -> Any:
+    """The vehicle's high-level controller (PX4: its mission config's AUTO.LAND hand-off;
+    ``--guidance precland``: wrapped in the precision-landing guidance, its parameters
+    checked), what it is said on stdout (each line starts with ``prefix``)."""
+    from perch.mission.controller import HighLevelController
+
+    mission = loaded["mission"]
+    if autopilot.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
+        mission = px4_mission_config(mission)
+        print(f"{prefix}PX4: the centred final phase hands the touchdown to AUTO.LAND "
+              f"(final_handoff_xy_m {mission.final_handoff_xy_m} m, final_timeout_s "
+              f"{mission.final_timeout_s} s; docs/mavlink.md)", flush=True)
+    controller: Any = HighLevelController(mission, control=loaded["control"],
+                                          strict_transitions=False,  # never ends it
+                                          camera=camera)
+    if args.guidance == "precland":
+        from perch.flight.precland import PrecisionLandingGuidance, check_precland_params
+
+        check_precland_params(autopilot)
+        print(f"{prefix}--guidance precland: PLND_ENABLED=1, PLND_TYPE=1 on the "
+              "autopilot; perch sends LANDING_TARGET and hands the landing to LAND",
+              flush=True)
+        controller = PrecisionLandingGuidance(controller, autopilot.send_landing_target)
+    return controller
+
+
 def _landing_missed(commands: Any, state: str) -> str:
     """Why a flight whose scheduled ``commands`` sent a Land did not meet that goal (the
     controller's ``state`` at the end is not ``landed``); "" when it did or sent none."""
@@ -394,20 +417,21 @@ def _landing_missed(commands: Any, state: str) -> str:
            f"(controller state {state})"
 
 
-def _warnings(loop: Any, recorder: Any) -> int:
-    """What the user must know about the flight just ended, on stderr; the exit status."""
+def _warnings(loop: Any, recorder: Any, prefix: str = "perch fly: ") -> int:
+    """What the user must know about the flight just ended, on stderr (each line starts
+    with ``prefix``); the exit status."""
     if loop.frames_skipped:
         counts = ", ".join(f"{n} {kind}" for kind, n in loop.frames_skipped.items())
-        print(f"perch fly: warning: frames not used: {counts}", file=sys.stderr)
+        print(f"{prefix}warning: frames not used: {counts}", file=sys.stderr)
     if loop.unsent:
         which = ", ".join(f"{type(c.command).__name__} at {c.at_s:g} s" for c in loop.unsent)
-        print(f"perch fly: warning: {len(loop.unsent)} scheduled command(s) never sent "
+        print(f"{prefix}warning: {len(loop.unsent)} scheduled command(s) never sent "
               f"(the flight ended first): {which}", file=sys.stderr)
     if recorder is not None and recorder.failed:
-        print(f"perch fly: warning: the flight log is incomplete: {recorder.failed}",
+        print(f"{prefix}warning: the flight log is incomplete: {recorder.failed}",
               file=sys.stderr)
     if loop.failure is not None:
-        print(f"perch fly: the flight ended by a failure: {loop.failure}", file=sys.stderr)
+        print(f"{prefix}the flight ended by a failure: {loop.failure}", file=sys.stderr)
         return EXIT_FAILED
     return 0
 
