@@ -254,7 +254,7 @@ def test_a_uav_whose_link_drops_does_not_stop_the_other() -> None:
         steps, home_z = vehicles[0].loop.steps, worlds[0].vehicle.position_w[2]
         while eps[0].state().position_w[2] < home_z + 0.6:  # uav-1 climbs on
             assert time.monotonic() < deadline and runner.is_alive(), (
-                said, eps[0].state().position_w[2] - home_z, eps[0].mode, vehicles[0].controller.state)
+                said, eps[0].state().position_w[2] - home_z, vehicles[0].controller.state)
             time.sleep(0.05)
         assert vehicles[0].loop.steps > steps + 5  # and its loop steps on
         assert runner.is_alive()  # the fleet flies on
