@@ -4,10 +4,15 @@ vehicle whose link drops while the other flies on, and the fleet file's refusals
 
 from __future__ import annotations
 
+import json
+import re
 import socket
 import threading
+import time
+import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -105,6 +110,12 @@ class _Relay:
         self.sock.close()
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
 def _port(ep: MavlinkSimEndpoint) -> int:
     return int(ep.connect_url.rpartition(":")[2])
 
@@ -134,10 +145,39 @@ def test_fleet_flies_two_vehicles_on_two_ports_by_system_id(
         capsys: pytest.CaptureFixture[str]) -> None:
     homes = [ep.state().position_w[2] for ep in endpoints]
     fleet = _fleet_file(tmp_path, frames, [ep.connect_url for ep in endpoints], [1, 2])
-    rc = cli_main(["fly", "--fleet", str(fleet), "--no-log", "--no-ground-station",
-                   "--max-time", "3.5"])
+    port = _free_port()
+    seen: dict[str, Any] = {}
+
+    def ground_station() -> None:  # what the fleet page sees while the fleet flies
+        deadline = time.monotonic() + 10.0
+        while time.monotonic() < deadline:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/fleet",
+                                            timeout=1.0) as r:
+                    data = json.loads(r.read())
+                rows = data["plan"].get("vehicles", [])
+                if len(rows) == 2 and all("x_m" in row for row in rows):
+                    seen.update(data)
+                    return
+            except OSError:
+                pass
+            time.sleep(0.1)
+
+    watcher = threading.Thread(target=ground_station, daemon=True)
+    watcher.start()
+    rc = cli_main(["fly", "--fleet", str(fleet), "--log", "x.mcap"])
+    assert rc == 2 and "--log belong(s) in the fleet file" in capsys.readouterr().err
+    rc = cli_main(["fly", "--fleet", str(fleet), "--max-time", "3.5", "--gs-port", str(port),
+                   "--overwrite", "--no-log"])
+    watcher.join(1.0)
     out = capsys.readouterr()
     assert rc == 0, out.err
+    assert re.search(r"fleet ground station: http://127\.0\.0\.1:\d+/#token=\S+", out.out)
+    assert out.out.count("command token (printed once)") == 1
+    assert [v["id"] for v in seen["vehicles"]] == ["uav-1", "uav-2"]
+    plan = {row["id"]: row for row in seen["plan"]["vehicles"]}
+    assert plan["uav-2"]["x_m"] == pytest.approx(3.0, abs=0.5)  # its origin_m, 3 m east
+    assert plan["uav-1"]["robot"] == "robot-1" and plan["uav-2"]["link_ok"] is True
     for k, ep in enumerate(endpoints, start=1):
         assert f"perch fly: uav-{k}: camera" in out.out and f"system {k} on" in out.out
         assert _took_off(ep, homes[k - 1]), f"uav-{k} did not take off"

@@ -7,6 +7,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,8 @@ from perch.sim.source import SimulatedSource
 from perch.sim.wind import Wind, WindConfig
 from perch.sim.world import World
 from perch.vision import PoseEstimator
-from tests.test_fly_fleet import PATTERNS
+
+PATTERNS = Path(__file__).resolve().parents[1] / "perch" / "data" / "patterns"
 
 
 def _status(in_air: bool) -> VehicleStatus:
