@@ -160,6 +160,7 @@ def fly_fleet(args: argparse.Namespace) -> int:
     from perch.flight.fleet import FleetController, FleetFlight, FleetVehicle, LandingGate
     from perch.flight.fleet_file import FleetFileError, load_fleet_file
     from perch.flight.onboard import OnboardConfig, OnboardLoop
+    from perch.sources import redact_credentials
     from perch.vision import PoseEstimator
 
     _check_args(args)
@@ -191,8 +192,9 @@ def fly_fleet(args: argparse.Namespace) -> int:
             stack.append(autopilot)
             print(f"{prefix}camera {source.name} {first.size[0]}x{first.size[1]}; autopilot "
                   f"{autopilot.kind.value if autopilot.kind else '?'} system "
-                  f"{spec.system_id or 'first heard'} on {autopilot.url} (mode "
-                  f"{autopilot.mode}); robot {spec.robot} ({spec.pattern.name})", flush=True)
+                  f"{spec.system_id or '(the first heard)'} on "
+                  f"{redact_credentials(spec.connect)} (mode {autopilot.mode}); robot "
+                  f"{spec.robot} ({spec.pattern.name})", flush=True)
             controller = FleetController(_controller(args, autopilot, item, camera, prefix),
                                          gate, k)
             foreign = [p for j, p in enumerate(patterns) if j != k]

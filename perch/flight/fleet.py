@@ -302,14 +302,15 @@ class FleetFlight:
         return snap
 
     def _separation(self, rows: Sequence[dict[str, Any]]) -> None:
-        placed = [k for k, r in enumerate(rows) if "x_m" in r and r["link_ok"]]
-        points = [(rows[k]["x_m"], rows[k]["y_m"], rows[k]["z_m"]) for k in placed]
+        placed = {k: (r["x_m"], r["y_m"], r["z_m"]) for k, r in enumerate(rows)
+                  if "x_m" in r and r["link_ok"]}
         t = time.monotonic() - self._t0
-        self.monitor.update(t, points)
+        self.monitor.update(t, list(placed.values()))
         now: set[tuple[int, int]] = set()
-        for i, a in enumerate(placed):
-            for b in placed[i + 1:]:
-                pa, pb = points[placed.index(a)], points[placed.index(b)]
+        for a, pa in placed.items():
+            for b, pb in placed.items():
+                if b <= a:
+                    continue
                 d = math.dist(pa, pb)
                 if d < self.monitor.min_separation_m:
                     now.add((a, b))
