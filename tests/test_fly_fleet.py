@@ -240,6 +240,10 @@ def test_fleet_refuses_per_vehicle_options_and_bad_numbers(
     assert "--connect URL and --camera SOURCE are required" in capsys.readouterr().err
     assert cli_main(["fly", "--fleet", str(tmp_path / "missing.yaml")]) == 2
     assert "missing.yaml: cannot read" in capsys.readouterr().err
+    bad = _fleet_file(tmp_path, frames, ["bluetooth:x", "udpout:127.0.0.1:9"], [1, 2])
+    assert cli_main(["fly", "--fleet", str(bad), "--no-log", "--no-ground-station"]) == 2
+    err = capsys.readouterr().err
+    assert "vehicles[0] (uav-1).connect 'bluetooth:x': " in err and "not understood" in err
 
 
 # --------------------------------------------------------------------------- the fleet file
