@@ -156,7 +156,8 @@ def test_fleet_flies_two_vehicles_on_two_ports_by_system_id(
                                             timeout=1.0) as r:
                     data = json.loads(r.read())
                 rows = data["plan"].get("vehicles", [])
-                if len(rows) == 2 and all("x_m" in row for row in rows):
+                robots = data["plan"].get("robots", [])
+                if len(rows) == 2 and all("x_m" in row for row in rows) and len(robots) == 2:
                     seen.update(data)
                     return
             except OSError:
@@ -178,6 +179,11 @@ def test_fleet_flies_two_vehicles_on_two_ports_by_system_id(
     plan = {row["id"]: row for row in seen["plan"]["vehicles"]}
     assert plan["uav-2"]["x_m"] == pytest.approx(3.0, abs=0.5)  # its origin_m, 3 m east
     assert plan["uav-1"]["robot"] == "robot-1" and plan["uav-2"]["link_ok"] is True
+    # each robot where its UAV's camera sees it: under it (the frames are from 2.5 m above)
+    robots = {r["of"]: r for r in seen["plan"]["robots"]}
+    for vid in ("uav-1", "uav-2"):
+        assert robots[vid]["x_m"] == pytest.approx(plan[vid]["x_m"], abs=0.3)
+        assert robots[vid]["y_m"] == pytest.approx(plan[vid]["y_m"], abs=0.3)
     for k, ep in enumerate(endpoints, start=1):
         assert f"perch fly: uav-{k}: camera" in out.out and f"system {k} on" in out.out
         assert _took_off(ep, homes[k - 1]), f"uav-{k} did not take off"
