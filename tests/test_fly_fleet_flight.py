@@ -184,6 +184,13 @@ def test_supervisor_places_uavs_and_robots_on_the_plan_and_says_separation_and_l
     aps[1].x_m = 0.0
     flight.supervise(threads)
     assert said[-1] == "fleet: separation: uav-1 and uav-2 are apart again"
+    aps[0].in_air = aps[1].in_air = False  # parked side by side: no conflict
+    aps[1].x_m = -4.5
+    n = len(said)
+    flight.supervise(threads)
+    assert len(said) == n
+    aps[0].in_air = aps[1].in_air = True
+    aps[1].x_m = 0.0
     aps[1].link_ok = False
     snap = flight.supervise(threads)
     assert said[-1].startswith("fleet: uav-2: link lost (no HEARTBEAT from its autopilot): "

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -233,8 +234,7 @@ def fly_fleet(args: argparse.Namespace) -> int:
                                say=_sayer(f"[{spec.id}] "))
             vehicles.append(FleetVehicle(spec.id, spec.robot, loop, part["controller"],
                                          spec.origin_xy_m, session))
-        flight = FleetFlight(vehicles, gate, separation_m=fleet.separation_m,
-                             say=lambda text: print(text, flush=True))
+        flight = FleetFlight(vehicles, gate, separation_m=fleet.separation_m, say=_say_line)
         if sessions:
             server = _serve_fleet(args, sessions, flight)
             stack.append(server)
@@ -276,18 +276,27 @@ def fly_fleet(args: argparse.Namespace) -> int:
     return _summary(vehicles, parts, ended, flight)
 
 
+#: One line at a time on stdout: every vehicle's loop and the fleet's supervisor say things
+#: from their own threads (print writes the text and its newline apart).
+_LINES = threading.Lock()
+
+
+def _say_line(text: str) -> None:
+    with _LINES:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+
+
 def _sayer(prefix: str) -> Callable[[str], None]:
     """Progress lines of one vehicle, each starting with ``prefix``."""
     def say(text: str) -> None:
-        print(prefix + text, flush=True)
+        _say_line(prefix + text)
     return say
 
 
 def _summary(vehicles: list[Any], parts: list[dict[str, Any]], ended: dict[str, str],
              flight: Any) -> int:
     """Each vehicle's outcome and the fleet's, said; the exit status."""
-    import sys
-
     status = 0
     missed_any = False
     for v, part in zip(vehicles, parts, strict=True):
@@ -304,6 +313,8 @@ def _summary(vehicles: list[Any], parts: list[dict[str, Any]], ended: dict[str, 
         sent = [c for c in part["item"]["commands"] if c not in loop.unsent]
         missed = _landing_missed(sent, v.controller.state)
         if missed:
+            if v.controller.held:
+                missed += "; its Land was still held by the landing order"
             print(f"{prefix}goal not met: {missed}", file=sys.stderr)
             missed_any = True
     m = flight.monitor
@@ -317,8 +328,6 @@ def _summary(vehicles: list[Any], parts: list[dict[str, Any]], ended: dict[str, 
 
 def _serve_fleet(args: argparse.Namespace, sessions: dict[str, Any], flight: Any) -> Any:
     """The fleet ground station, started (one token for every vehicle)."""
-    import sys
-
     from perch.groundstation.fleet import create_fleet_app
     from perch.groundstation.server import LOCAL_HOSTS, BackgroundServer, generate_token
 

@@ -6,9 +6,10 @@ estimator (which knows the other robots' patterns as foreign), controller and
 :class:`FleetFlight` (the calling thread, at ``supervise_rate_hz``) keeps the fleet's
 rules of :mod:`perch.fleet`:
 
-- **separation**: every UAV's position in the plan frame (its ``origin_xy_m`` plus its
+- **separation**: the position in the plan frame (its ``origin_xy_m`` plus its
   autopilot's local position, :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`)
-  goes to a :class:`~perch.fleet.SeparationMonitor`; two UAVs closer than the minimum is
+  of every UAV in the air goes to a :class:`~perch.fleet.SeparationMonitor` (UAVs parked
+  side by side on the ground are not a conflict); two UAVs closer than the minimum is
   said (an event of both) when it starts and when it ends, and the closest approach is
   in :meth:`FleetFlight.snapshot` and the summary;
 - **landing order** (:func:`~perch.fleet.landing_order`, priority = the vehicle's place
@@ -303,7 +304,7 @@ class FleetFlight:
 
     def _separation(self, rows: Sequence[dict[str, Any]]) -> None:
         placed = {k: (r["x_m"], r["y_m"], r["z_m"]) for k, r in enumerate(rows)
-                  if "x_m" in r and r["link_ok"]}
+                  if "x_m" in r and r["link_ok"] and r["in_air"]}
         t = time.monotonic() - self._t0
         self.monitor.update(t, list(placed.values()))
         now: set[tuple[int, int]] = set()
