@@ -318,3 +318,45 @@ def test_fleet_refuses_patterns_that_share_ids(tmp_path: Path,
     err = capsys.readouterr().err
     assert "vehicles[1] (uav-2).pattern: marker ids [0, 1, 2, 3] are also on uav-1's robot" in err
 
+
+
+
+def test_fleet_holds_a_land_for_the_lower_layer_and_flies_on_when_a_link_drops(
+        tmp_path: Path, frames: dict[int, Path], endpoints: list[MavlinkSimEndpoint],
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """uav-2 lands 0.5 m from uav-1, which is in the air: its Land is held (the lower layer
+    lands first). Then uav-1's autopilot goes away: said once, the held Land is given (the
+    order no longer waits for a failed UAV), uav-2 flies on; exit status 1."""
+    fleet = _fleet_file(tmp_path, frames, [ep.connect_url for ep in endpoints], [1, 2])
+    (tmp_path / "land.yaml").write_text(
+        TAKEOFF + "- {at_s: 2.8, command: {type: set_mode, mode: autonomous}}\n"
+                  "- {at_s: 3.0, command: land}\n")
+    fleet.write_text(fleet.read_text().replace("origin_m: [3.0, 0]", "origin_m: [0.5, 0]")
+                     .replace("commands: takeoff.yaml\n    system_id: 2",
+                              "commands: land.yaml\n    system_id: 2")
+                     .replace("camera_rate_hz: 10", "camera_rate_hz: 2.5"))  # 25 frames: 10 s
+    home = endpoints[0].state().position_w[2]
+    stop = threading.Event()
+
+    def cut_uav_1() -> None:  # once uav-1 is up and uav-2's Land is held: uav-1 is gone
+        while not stop.wait(0.05):
+            if endpoints[0].state().position_w[2] > home + 0.5:
+                if not stop.wait(2.5):
+                    endpoints[0].close()
+                return
+
+    cutter = threading.Thread(target=cut_uav_1, daemon=True)
+    cutter.start()
+    try:
+        rc = cli_main(["fly", "--fleet", str(fleet), "--no-log", "--no-ground-station",
+                       "--max-time", "9"])
+    finally:
+        stop.set()
+        cutter.join(3.0)
+    out = capsys.readouterr()
+    assert "[uav-2]" in out.out and "Land: accepted (held: lands after uav-1" in out.out, out.out
+    assert out.out.count("fleet: uav-1: link lost (no HEARTBEAT from its autopilot)") == 1
+    assert "landing order: uav-1 landed or failed: the held Land is given: accepted" in out.out
+    assert endpoints[1].armed and endpoints[1].accepted_targets  # uav-2 flew on
+    assert rc == 1
+    assert "perch fly: uav-1: failed: its link was lost (no HEARTBEAT)" in out.err

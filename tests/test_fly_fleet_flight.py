@@ -65,6 +65,10 @@ def test_a_land_waits_for_the_lower_layer_within_the_radius_then_is_given() -> N
     gate.update(2, airborne=True, failed=False, landing_xy_m=(10.0, 0.0))  # far from both
     inner = _Controller()
     second = FleetController(inner, gate, 1)
+    inner.mode = Mode.TELEOPERATED  # a Land the controller refuses is its to refuse, now
+    assert second.command(Land(), 0.9).reason == "" and len(inner.commands) == 1
+    inner.commands.clear()
+    inner.mode = Mode.AUTONOMOUS
     result = second.command(Land(), 1.0)
     assert result.accepted and "held: lands after uav-1" in result.reason
     assert inner.commands == [] and second.held

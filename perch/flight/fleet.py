@@ -41,7 +41,7 @@ from perch.fleet import SeparationMonitor, landing_order
 from perch.geometry import rotate_planar
 from perch.messages import PoseEstimate, VehicleStatus
 from perch.mission.commands import Command, CommandResult, Land
-from perch.mission.types import ControllerOutput
+from perch.mission.types import ControllerOutput, Mode
 
 __all__ = ["FleetController", "FleetFlight", "FleetVehicle", "LandingGate"]
 
@@ -126,7 +126,9 @@ class FleetController:
         return self._held is not None
 
     def command(self, cmd: Command, t_s: float) -> CommandResult:
-        if isinstance(cmd, Land):
+        # Only a Land the controller would take is held (it takes one only in autonomous
+        # mode); any other is its to refuse, with its reason, now.
+        if isinstance(cmd, Land) and getattr(self.controller, "mode", None) is Mode.AUTONOMOUS:
             waiting = self.gate.waiting_for(self.index)
             if waiting:
                 self._held, self._held_said = cmd, waiting
