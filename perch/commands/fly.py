@@ -383,7 +383,7 @@ def _controller(args: argparse.Namespace, autopilot: Any, loaded: dict[str, Any]
                 prefix: str = "perch fly: ") -> Any:
     """The vehicle's high-level controller (PX4: its mission config's AUTO.LAND hand-off;
     ``--guidance precland``: wrapped in the precision-landing guidance, its parameters
-    checked), what it is said on stdout (each line starts with ``prefix``)."""
+    checked); what it does is said on stdout (each line starts with ``prefix``)."""
     from perch.mission.controller import HighLevelController
 
     mission = loaded["mission"]
