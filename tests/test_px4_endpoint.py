@@ -20,7 +20,12 @@ import numpy as np
 import pytest
 
 from perch.autopilot.base import AutopilotError
-from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
+from perch.autopilot.mavlink import (
+    PX4_ACCEL_RATE_MAX_M_S2,
+    MavlinkAutopilot,
+    MavlinkConfig,
+    mavutil,
+)
 from perch.messages import VelocitySetpoint
 from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
@@ -28,6 +33,9 @@ from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
 
 mavlink: Any = mavutil.mavlink
 SPEEDUP = 10.0
+#: For tests that pause between set-points: the keep-alive's hold (px4_keepalive_s of
+#: vehicle time) must not come between them on a loaded machine.
+SLOW = 3.0
 PX4 = EndpointConfig(autopilot="px4", heartbeat_rate_hz=4.0)
 FAST = MavlinkConfig(clock="vehicle", connect_timeout_s=5.0, link_timeout_s=2.0,
                      command_timeout_s=0.5, arm_timeout_s=5.0, takeoff_timeout_s=20.0,
@@ -46,11 +54,11 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
 
 @contextmanager
 def linked(endpoint_config: EndpointConfig = PX4, config: MavlinkConfig = FAST,
-           ) -> Iterator[tuple[MavlinkSimEndpoint, MavlinkAutopilot]]:
+           speedup: float = SPEEDUP) -> Iterator[tuple[MavlinkSimEndpoint, MavlinkAutopilot]]:
     v = Multirotor(MultirotorConfig.default(), np.random.default_rng(0),
                    position_w=(0.0, 0.0, 0.0), yaw_rad=0.6, airborne=False)
     with MavlinkSimEndpoint(v, "udpin:127.0.0.1:0", endpoint_config) as ep:
-        ep.start(SPEEDUP)
+        ep.start(speedup)
         with MavlinkAutopilot(ep.connect_url, config) as ap:
             assert wait_for(lambda: ap.local_pose() is not None)
             yield ep, ap
@@ -144,7 +152,9 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
     # PX4's velocity loop follows 0.55 s late at 0.74-0.81 of the command (SIH): perch adds
     # gain x (commanded - measured velocity) as PX4's acceleration feed-forward, level, in
     # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
-    with linked(config=replace(FAST, px4_xy_accel_gain_per_s=gain)) as (ep, ap):
+    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0,
+                     px4_xy_accel_rate_weight=0.0)
+    with linked(config=config) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
         n = len(ep.accepted_targets)
@@ -161,6 +171,84 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
         assert ax == pytest.approx(gain * 1.0, abs=0.3)  # forward: hovering, 1 m/s short
         assert ay == pytest.approx(gain * 0.5, abs=0.3)  # right = -left
         assert abs(az) < 0.2  # no vertical feed-forward (level, small tilt)
+
+
+def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_hold() -> None:
+    # SIH's drag (SIH_KDV) kept PX4 16-26 % slower than commanded: PX4's own integrator
+    # (MPC_XY_VEL_I_ACC 0.4) takes ~10 s to learn it, so perch's feed-forward carries
+    # ki x the integral of (commanded - measured velocity), in s, restarted at every hold.
+    ki = 2.0
+    config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=ki,
+                     px4_xy_accel_rate_weight=0.0, px4_keepalive_s=0.45)
+    with linked(config=config, speedup=SLOW) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        vehicle_s(ep, 0.5)
+        forward = VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.0)  # 1 m/s forward from a hover
+        n = len(ep.px4_accelerations)
+        t0 = ap.time_s()
+        ap.send_velocity(forward)
+        assert wait_for(lambda: len(ep.px4_accelerations) > n)
+        assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+        ax_prev = 0.0
+        for _ in range(4):
+            vehicle_s(ep, 0.05)
+            n = len(ep.px4_accelerations)
+            ap.send_velocity(forward)
+            assert wait_for(lambda n=n: len(ep.px4_accelerations) > n)
+            ax, ay, _ = ep.px4_accelerations[-1][2]
+            assert ax > ax_prev  # the vehicle is still short of 1 m/s forward: it grows
+            ax_prev = ax
+        assert ax_prev <= ki * 1.05 * (ap.time_s() - t0) + 0.05  # |shortfall| <= 1 m/s
+        assert abs(ay) < 0.2 * ax_prev  # along the shortfall, forward
+        ap.hold()  # a hold restarts it
+        vehicle_s(ep, 0.2)
+        n = len(ep.px4_accelerations)
+        ap.send_velocity(forward)
+        assert wait_for(lambda: len(ep.px4_accelerations) > n)
+        assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+
+
+def test_px4_feed_forward_carries_the_commanded_acceleration_turn_included() -> None:
+    # the rate of change of the commanded velocity, seen from a frame that does not turn:
+    # a velocity held in s while yawing at wz is a turn (centripetal wz x v, e.g. following
+    # the robot round a circle); a jump is bounded (PX4_ACCEL_RATE_MAX_M_S2)
+    config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=0.0,
+                     px4_xy_accel_rate_weight=1.0, px4_keepalive_s=0.45)
+    with linked(config=config, speedup=SLOW) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        vehicle_s(ep, 0.5)
+
+        def send(sp: VelocitySetpoint) -> tuple[float, float, float]:
+            n = len(ep.px4_accelerations)
+            ap.send_velocity(sp)
+            assert wait_for(lambda: len(ep.px4_accelerations) > n)
+            return ep.px4_accelerations[-1][2]
+
+        turning = VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.5)  # 1 m/s forward, 0.5 rad/s left
+        assert send(turning) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)  # no rate yet
+        vehicle_s(ep, 0.05)
+        ax, ay, az = send(turning)
+        assert ax == pytest.approx(0.0, abs=0.05)
+        assert ay == pytest.approx(-0.5, abs=0.05)  # 0.5 m/s^2 to the left: FRD y < 0
+        vehicle_s(ep, 0.05)
+        ax, ay, _ = send(VelocitySetpoint(0.0, -1.0, 0.0, 0.0, 0.0))  # a jump: bounded
+        assert math.hypot(ax, ay) == pytest.approx(PX4_ACCEL_RATE_MAX_M_S2, rel=1e-3)
+        assert ax < -0.9 * PX4_ACCEL_RATE_MAX_M_S2  # backwards
+        assert abs(az) < 0.2
+
+
+@pytest.mark.parametrize("weight", [-0.1, math.nan, 1.5])
+def test_px4_accel_rate_weight_out_of_range_is_refused(weight: float) -> None:
+    with pytest.raises(ValueError, match=r"px4_xy_accel_rate_weight must be a number in "
+                                         r"\[0, 1\]"):
+        MavlinkConfig(px4_xy_accel_rate_weight=weight)
+
+
+@pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])
+def test_px4_accel_int_gain_out_of_range_is_refused(gain: float) -> None:
+    with pytest.raises(ValueError, match=r"px4_xy_accel_int_gain_per_s2 must be a number "
+                                         r"in \[0, 10\]"):
+        MavlinkConfig(px4_xy_accel_int_gain_per_s2=gain)
 
 
 @pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])
