@@ -20,12 +20,7 @@ import numpy as np
 import pytest
 
 from perch.autopilot.base import AutopilotError
-from perch.autopilot.mavlink import (
-    PX4_ACCEL_RATE_MAX_M_S2,
-    MavlinkAutopilot,
-    MavlinkConfig,
-    mavutil,
-)
+from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
 from perch.messages import VelocitySetpoint
 from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
@@ -152,8 +147,7 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
     # PX4's velocity loop follows 0.55 s late at 0.74-0.81 of the command (SIH): perch adds
     # gain x (commanded - measured velocity) as PX4's acceleration feed-forward, level, in
     # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
-    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0,
-                     px4_xy_accel_rate_weight=0.0)
+    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0)
     with linked(config=config) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
@@ -179,7 +173,7 @@ def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_ho
     # ki x the integral of (commanded - measured velocity), in s, restarted at every hold.
     ki = 2.0
     config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=ki,
-                     px4_xy_accel_rate_weight=0.0, px4_keepalive_s=0.45)
+                     px4_keepalive_s=0.45)
     with linked(config=config, speedup=SLOW) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
@@ -206,42 +200,6 @@ def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_ho
         ap.send_velocity(forward)
         assert wait_for(lambda: len(ep.px4_accelerations) > n)
         assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
-
-
-def test_px4_feed_forward_carries_the_commanded_acceleration_turn_included() -> None:
-    # the rate of change of the commanded velocity, seen from a frame that does not turn:
-    # a velocity held in s while yawing at wz is a turn (centripetal wz x v, e.g. following
-    # the robot round a circle); a jump is bounded (PX4_ACCEL_RATE_MAX_M_S2)
-    config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=0.0,
-                     px4_xy_accel_rate_weight=1.0, px4_keepalive_s=0.45)
-    with linked(config=config, speedup=SLOW) as (ep, ap):
-        ap.arm_and_takeoff(1.5)
-        vehicle_s(ep, 0.5)
-
-        def send(sp: VelocitySetpoint) -> tuple[float, float, float]:
-            n = len(ep.px4_accelerations)
-            ap.send_velocity(sp)
-            assert wait_for(lambda: len(ep.px4_accelerations) > n)
-            return ep.px4_accelerations[-1][2]
-
-        turning = VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.5)  # 1 m/s forward, 0.5 rad/s left
-        assert send(turning) == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)  # no rate yet
-        vehicle_s(ep, 0.05)
-        ax, ay, az = send(turning)
-        assert ax == pytest.approx(0.0, abs=0.05)
-        assert ay == pytest.approx(-0.5, abs=0.05)  # 0.5 m/s^2 to the left: FRD y < 0
-        vehicle_s(ep, 0.05)
-        ax, ay, _ = send(VelocitySetpoint(0.0, -1.0, 0.0, 0.0, 0.0))  # a jump: bounded
-        assert math.hypot(ax, ay) == pytest.approx(PX4_ACCEL_RATE_MAX_M_S2, rel=1e-3)
-        assert ax < -0.9 * PX4_ACCEL_RATE_MAX_M_S2  # backwards
-        assert abs(az) < 0.2
-
-
-@pytest.mark.parametrize("weight", [-0.1, math.nan, 1.5])
-def test_px4_accel_rate_weight_out_of_range_is_refused(weight: float) -> None:
-    with pytest.raises(ValueError, match=r"px4_xy_accel_rate_weight must be a number in "
-                                         r"\[0, 1\]"):
-        MavlinkConfig(px4_xy_accel_rate_weight=weight)
 
 
 @pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])

@@ -190,8 +190,6 @@ _PX4_ACCEL_INT_GAIN_MAX = 10.0  # 1/s^2: a sanity bound on its integral gain
 #: the drag of 2 m/s on SIH (``SIH_KDV`` 1 N s/m on 1 kg)
 PX4_ACCEL_INT_MAX_M_S2 = 2.0
 _PX4_ACCEL_INT_STEP_MAX_S = 0.2  # s: longest time step integrated at once
-#: |rate part| of PX4's acceleration feed-forward (m/s^2): a bound on a set-point's jump
-PX4_ACCEL_RATE_MAX_M_S2 = 3.0
 _PX4_SETPOINT_PERIOD_S = 0.05  # s between set-points of PX4's take-off climb
 
 
@@ -415,11 +413,6 @@ class MavlinkConfig:
         velocity integrator (``MPC_XY_VEL_I_ACC`` 0.4 1/s^2) takes ~10 s to learn a drag,
         so on SIH (drag 1 m/s^2 per m/s, ``SIH_KDV``) the vehicle kept flying 16-26 % slower
         than commanded and fell 0.2-0.6 m behind a robot that had started or turned.
-    px4_xy_accel_rate_weight : PX4 only: the feed-forward also carries this x the rate of
-        change of the commanded velocity (the acceleration it asks for, in a level frame
-        that does not turn: the commanded yaw rate turns a velocity in ``s``; 0 to 1, 0:
-        off; at most :data:`PX4_ACCEL_RATE_MAX_M_S2`), so PX4 starts accelerating when
-        perch's command does, not once its velocity error has grown.
     px4_mode_timeout_s : PX4 only: how long (s) :meth:`MavlinkAutopilot.set_mode` waits for
         the HEARTBEAT to show the mode after PX4 accepted it (PX4 acknowledges OFFBOARD
         ``ACCEPTED`` even when it stays where it is).
@@ -450,7 +443,6 @@ class MavlinkConfig:
     px4_mode_timeout_s: float = 3.0
     px4_xy_accel_gain_per_s: float = 1.8
     px4_xy_accel_int_gain_per_s2: float = 2.0
-    px4_xy_accel_rate_weight: float = 0.0
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     stale_after_s: float | None = None
 
@@ -486,10 +478,6 @@ class MavlinkConfig:
         if not (isinstance(ki, (int, float)) and 0.0 <= ki <= _PX4_ACCEL_INT_GAIN_MAX):
             raise ValueError(f"MavlinkConfig.px4_xy_accel_int_gain_per_s2 must be a number "
                              f"in [0, {_PX4_ACCEL_INT_GAIN_MAX:g}] 1/s^2 (0: off), got {ki!r}")
-        weight = self.px4_xy_accel_rate_weight
-        if not (isinstance(weight, (int, float)) and 0.0 <= weight <= 1.0):
-            raise ValueError(f"MavlinkConfig.px4_xy_accel_rate_weight must be a number in "
-                             f"[0, 1] (0: off), got {weight!r}")
         if self.px4_keepalive_s >= _PX4_KEEPALIVE_MAX_S:
             raise ValueError(f"MavlinkConfig.px4_keepalive_s must be below "
                              f"{_PX4_KEEPALIVE_MAX_S:g} s (PX4 needs OFFBOARD set-points at "
@@ -741,8 +729,6 @@ class MavlinkAutopilot:
         #: time it was last integrated at (None: restart, nothing to integrate yet).
         self._px4_accel_int_s = (0.0, 0.0)
         self._px4_accel_int_t: float | None = None
-        #: PX4: the previous velocity set-point (vx, vy in ``s``) for the rate part.
-        self._px4_last_sp_s: tuple[float, float] | None = None
         self._last_sp_local = -math.inf
         self._last_sp_clock = -math.inf  # the same, on the adapter's clock
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
@@ -1486,7 +1472,6 @@ class MavlinkAutopilot:
         yet. True if a position was sent."""
         with self._lock:
             self._px4_accel_int_s, self._px4_accel_int_t = (0.0, 0.0), None
-            self._px4_last_sp_s = None
             if self._px4_hold is None and self._local_ned is not None \
                     and self._yaw_ned is not None:
                 n, e, d = self._local_ned[:3]
@@ -1502,40 +1487,27 @@ class MavlinkAutopilot:
                                ) -> tuple[float, float, float] | None:
         """PX4's horizontal acceleration feed-forward for ``setpoint`` (body FRD, m/s^2), in
         ``s``, level, no vertical part: ``px4_xy_accel_gain_per_s`` x (commanded - measured
-        velocity), plus ``px4_xy_accel_int_gain_per_s2`` x its time integral (at most
-        :data:`PX4_ACCEL_INT_MAX_M_S2`), plus ``px4_xy_accel_rate_weight`` x the commanded
-        velocity's rate of change seen from a frame that does not turn (at most
-        :data:`PX4_ACCEL_RATE_MAX_M_S2`); times on the adapter's clock. None when every
-        gain is 0 or when the velocity or attitude is not fresh (nothing integrated)."""
-        cfg = self.config
-        gain, ki = cfg.px4_xy_accel_gain_per_s, cfg.px4_xy_accel_int_gain_per_s2
-        weight = cfg.px4_xy_accel_rate_weight
-        if gain == 0.0 and ki == 0.0 and weight == 0.0:
+        velocity), plus ``px4_xy_accel_int_gain_per_s2`` x its time integral (on the
+        adapter's clock, at most :data:`PX4_ACCEL_INT_MAX_M_S2`). None when both gains are
+        0 or when the velocity or attitude is not fresh (then nothing is integrated)."""
+        gain = self.config.px4_xy_accel_gain_per_s
+        ki = self.config.px4_xy_accel_int_gain_per_s2
+        if gain == 0.0 and ki == 0.0:
             return None
         status = self.status()
         if status.velocity_s is None or status.attitude is None:
             return None
         vx, vy, _ = status.velocity_s
-        cx, cy = setpoint.vx_m_s, setpoint.vy_m_s
-        ex, ey = cx - vx, cy - vy
+        ex, ey = setpoint.vx_m_s - vx, setpoint.vy_m_s - vy
         now = self.time_s()
-        rx = ry = 0.0
         with self._lock:
             ix, iy = self._px4_accel_int_s
-            last_t, last_sp = self._px4_accel_int_t, self._px4_last_sp_s
-            dt = None if last_t is None else min(max(now - last_t, 0.0),
-                                                 _PX4_ACCEL_INT_STEP_MAX_S)
-            if dt is not None and ki > 0.0:
+            if self._px4_accel_int_t is not None and ki > 0.0:
+                dt = min(max(now - self._px4_accel_int_t, 0.0), _PX4_ACCEL_INT_STEP_MAX_S)
                 ix, iy = _clip_norm(ix + ki * ex * dt, iy + ki * ey * dt,
                                     PX4_ACCEL_INT_MAX_M_S2)
-            if dt and last_sp is not None and weight > 0.0:
-                wz = setpoint.wz_rad_s  # a velocity held in s turns with the heading
-                rx, ry = _clip_norm(weight * ((cx - last_sp[0]) / dt - wz * cy),
-                                    weight * ((cy - last_sp[1]) / dt + wz * cx),
-                                    PX4_ACCEL_RATE_MAX_M_S2)
             self._px4_accel_int_s, self._px4_accel_int_t = (ix, iy), now
-            self._px4_last_sp_s = (cx, cy)
-        a_s = (gain * ex + ix + rx, gain * ey + iy + ry, 0.0)
+        a_s = (gain * ex + ix, gain * ey + iy, 0.0)
         return body_frd_from_stabilized(a_s, status.attitude)
 
     def _send_setpoint(self, setpoint: VelocitySetpoint,
@@ -1597,7 +1569,6 @@ class MavlinkAutopilot:
             self._px4_stream = False
             self._px4_hold = None
             self._px4_accel_int_s, self._px4_accel_int_t = (0.0, 0.0), None
-            self._px4_last_sp_s = None
         try:
             self.set_mode("LAND")
         except BaseException:
