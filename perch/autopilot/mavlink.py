@@ -126,7 +126,7 @@ from perch.autopilot.link import (
 )
 from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncReply
 from perch.checks import positive, whole_number
-from perch.geometry import AttitudeHistory
+from perch.geometry import AttitudeHistory, wrap_angle
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 from perch.mission.config import MissionConfig
 from perch.mission.takeoff import TAKEOFF_TOLERANCE_M, takeoff_reached
@@ -191,6 +191,8 @@ _PX4_ACCEL_INT_GAIN_MAX = 10.0  # 1/s^2: a sanity bound on its integral gain
 PX4_ACCEL_INT_MAX_M_S2 = 2.0
 _PX4_ACCEL_INT_STEP_MAX_S = 0.2  # s: longest time step integrated at once
 _PX4_SETPOINT_PERIOD_S = 0.05  # s between set-points of PX4's take-off climb
+#: Longest time (s) a PX4 LANDING_TARGET's vehicle position is taken back to the capture.
+_LANDING_TARGET_BACK_MAX_S = 0.5
 
 
 #: Every counter of :meth:`MavlinkAutopilot.counters`: received messages dropped, by why.
@@ -322,9 +324,22 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
 
 
+#: PX4 modes perch names, as pymavlink's ``px4_map`` (name: main mode, sub mode), plus
+#: ``PRECLAND`` (AUTO.PRECLAND, main 4 / sub 9, PX4's ``px4_custom_mode.h``), which
+#: pymavlink does not know: the precision landing on LANDING_TARGET.
+PX4_MODES: dict[str, tuple[int, int]] = {
+    **{name: (int(main), int(sub)) for name, (_, main, sub) in mavutil.px4_map.items()},
+    "PRECLAND": (4, 9),
+}
+_PX4_MODE_BY_CUSTOM = {px4_custom_mode(main, sub): name
+                       for name, (main, sub) in PX4_MODES.items()}
+
+
 def px4_mode_name(custom_mode: int) -> str:
-    """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``, ...)."""
-    return str(mavutil.interpret_px4_mode(0, custom_mode))
+    """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``,
+    ``"PRECLAND"``, ...); pymavlink's reading for one not in :data:`PX4_MODES`."""
+    named = _PX4_MODE_BY_CUSTOM.get(int(custom_mode) & 0xFFFF0000)
+    return named if named is not None else str(mavutil.interpret_px4_mode(0, custom_mode))
 
 
 #: perch's final phase on PX4 before it hands over to AUTO.LAND anyway (s): centring
@@ -496,14 +511,15 @@ def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float
 
     param1 = ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; ArduCopter: param2 = its mode number
     (``GUIDED`` 4, ``LOITER`` 5, ``LAND`` 9, ...); PX4: param2 = main mode, param3 = sub
-    mode (``OFFBOARD`` = 6/0, ``LAND`` = AUTO 4 / 6). Unknown names: :class:`ValueError`.
+    mode (``OFFBOARD`` = 6/0, ``LAND`` = AUTO 4 / 6, ``PRECLAND`` = AUTO 4 / 9:
+    :data:`PX4_MODES`). Unknown names: :class:`ValueError`.
     """
     name = name.upper()
     flag = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
     if kind is AutopilotKind.PX4:
-        if name not in mavutil.px4_map:
-            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(mavutil.px4_map)}")
-        _, main, sub = mavutil.px4_map[name]
+        if name not in PX4_MODES:
+            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(PX4_MODES)}")
+        main, sub = PX4_MODES[name]
         return (flag, float(main), float(sub))
     if name not in _ARDU_NUMBER:
         raise ValueError(f"unknown ArduCopter mode {name!r}; known: {sorted(_ARDU_NUMBER)}")
@@ -729,6 +745,8 @@ class MavlinkAutopilot:
         #: time it was last integrated at (None: restart, nothing to integrate yet).
         self._px4_accel_int_s = (0.0, 0.0)
         self._px4_accel_int_t: float | None = None
+        #: :meth:`land` is the autopilot's precision landing (:meth:`use_precision_landing`).
+        self._precision_land = False
         self._last_sp_local = -math.inf
         self._last_sp_clock = -math.inf  # the same, on the adapter's clock
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
@@ -1560,17 +1578,27 @@ class MavlinkAutopilot:
         is silent (``px4_keepalive_s``), until a non-zero velocity set-point."""
         self.send_velocity(VelocitySetpoint.zero(self.time_s()))
 
+    def use_precision_landing(self, enabled: bool = True) -> None:
+        """Make :meth:`land` the autopilot's precision landing on perch's LANDING_TARGETs
+        (``--guidance precland``): PX4 ``AUTO.PRECLAND`` (its ``AUTO.LAND`` ignores the
+        target); ArduCopter's LAND is already precise when ``PLND_ENABLED`` (unchanged)."""
+        with self._lock:
+            self._precision_land = bool(enabled)
+
     def land(self) -> None:
-        """Hand over to the autopilot's own landing (ArduCopter LAND, PX4 AUTO.LAND);
-        perch stops commanding first, so the mode change is not a pilot override."""
+        """Hand over to the autopilot's own landing (ArduCopter LAND, PX4 AUTO.LAND, or
+        AUTO.PRECLAND after :meth:`use_precision_landing`); perch stops commanding first,
+        so the mode change is not a pilot override."""
         with self._lock:
             was = (self._want_control, self._in_control)
             self._want_control = self._in_control = False
             self._px4_stream = False
             self._px4_hold = None
             self._px4_accel_int_s, self._px4_accel_int_t = (0.0, 0.0), None
+            mode = "PRECLAND" if self._precision_land and self.kind is AutopilotKind.PX4 \
+                else "LAND"
         try:
-            self.set_mode("LAND")
+            self.set_mode(mode)
         except BaseException:
             with self._lock:
                 self._want_control, self._in_control = was
@@ -1595,7 +1623,10 @@ class MavlinkAutopilot:
         ``distance`` = its norm, ``angle_x = atan2(y, z)``, ``angle_y = atan2(-x, z)``
         (the inverse of ArduPilot's ``(-tan(angle_y), tan(angle_x), 1)``).
         PX4: ``frame = MAV_FRAME_LOCAL_NED``, ``x, y, z`` = the pattern origin's absolute
-        position in the local frame (the vehicle's LOCAL_POSITION_NED plus the offset).
+        position in the local frame: the vehicle's newest LOCAL_POSITION_NED taken back to
+        the capture time along its velocity (and heading along the yaw rate; at most
+        0.5 s), plus the offset rotated by that heading (PX4's precision landing reads
+        only this, ``position_valid = 1``; AUTO.PRECLAND: :meth:`use_precision_landing`).
         Both: ``time_usec`` = capture time on the autopilot's boot clock (µs),
         ``position_valid = 1``, ``type = LANDING_TARGET_TYPE_VISION_FIDUCIAL``,
         ``q`` = identity, sizes 0. Raises :class:`AutopilotError` without the
@@ -1604,12 +1635,22 @@ class MavlinkAutopilot:
         with self._lock:
             boot = self._boot_from_local(estimate.t_s)
             local_ned = self._local_ned
+            local_boot = self._local_boot_s
             yaw_ned = self._yaw_ned
+            yawspeed = self._yawspeed or 0.0
         attitude = self.attitude_at(estimate.t_s) or self.latest_attitude()
         time_usec = max(round((boot or 0.0) * 1e6), 0)
         kind = self.kind if self.kind is not None else AutopilotKind.ARDUPILOT
+        vehicle_ned: tuple[float, float, float] | None = None
+        if local_ned is not None:
+            n, e, d, vn, ve, vd = local_ned
+            back = 0.0 if boot is None or local_boot is None else \
+                min(max(local_boot - boot, 0.0), _LANDING_TARGET_BACK_MAX_S)
+            vehicle_ned = (n - vn * back, e - ve * back, d - vd * back)
+            if yaw_ned is not None:
+                yaw_ned = float(wrap_angle(yaw_ned - yawspeed * back))
         msg = landing_target_message(self._conn.mav, kind, estimate, time_usec, attitude,
-                                     yaw_ned, None if local_ned is None else local_ned[:3])
+                                     yaw_ned, vehicle_ned)
         self._send(self._conn.mav.send, msg)
 
     # ------------------------------------------------------------------ parameters

@@ -319,10 +319,9 @@ def _fly(args: argparse.Namespace) -> int:
         if args.guidance == "precland":
             from perch.flight.precland import PrecisionLandingGuidance, check_precland_params
 
-            check_precland_params(autopilot)
-            print("perch fly: --guidance precland: PLND_ENABLED=1, PLND_TYPE=1 on the "
-                  "autopilot; perch sends LANDING_TARGET and hands the landing to LAND",
-                  flush=True)
+            found = check_precland_params(autopilot)
+            print(f"perch fly: --guidance precland: {found}; perch sends LANDING_TARGET and "
+                  f"hands the landing to LAND", flush=True)
             controller = PrecisionLandingGuidance(controller, autopilot.send_landing_target)
         estimator = PoseEstimator(camera, loaded["pattern"])
         config = OnboardConfig(

@@ -21,6 +21,18 @@ Copter documentation). :class:`PrecisionLandingGuidance` wraps perch's controlle
 ArduPilot creates its precision-landing backend once, at boot (``AC_PrecLand::init``):
 :func:`check_precland_params` reads ``PLND_ENABLED`` and ``PLND_TYPE`` and, if they are
 not 1 and 1, sets them and refuses to fly (a reboot is needed before they act).
+
+PX4 (flown on SIH, ``docs/mavlink.md``, "PX4"): a ``LANDING_TARGET`` in
+``MAV_FRAME_LOCAL_NED`` with ``position_valid`` goes straight to ``landing_target_pose``
+(``MavlinkReceiver::handle_message_landing_target``; PX4's ``landing_target_estimator``
+serves IR-LOCK, not MAVLink), which only the navigator's precision landing reads, in
+``AUTO.PRECLAND`` (``AUTO.LAND`` ignores it). Nothing to enable: :func:`check_precland_params`
+reads its ``PLD_*`` parameters (refusing a firmware without them) and makes the
+adapter's LAND ``AUTO.PRECLAND``
+(:meth:`~perch.autopilot.mavlink.MavlinkAutopilot.use_precision_landing`). PX4 flies
+to the target at the height it is at, descends once within ``PLD_HACC_RAD`` of it for
+2 s, and searches (``PLD_SRCH_ALT``, ``PLD_SRCH_TOUT``, ``PLD_MAX_SRCH`` times) when no
+target came for ``PLD_BTOUT``, then lands where it is.
 """
 
 from __future__ import annotations
@@ -34,8 +46,8 @@ from perch.messages import PoseEstimate, VehicleStatus
 from perch.mission.commands import Command, CommandResult
 from perch.mission.types import Action, ControllerOutput
 
-__all__ = ["GUIDANCE", "PRECLAND_PARAMS", "PrecisionLandingGuidance", "PreclandNotEnabled",
-           "check_precland_params"]
+__all__ = ["GUIDANCE", "PRECLAND_PARAMS", "PX4_PRECLAND_PARAMS", "PrecisionLandingGuidance",
+           "PreclandNotEnabled", "check_precland_params"]
 
 _log = logging.getLogger(__name__)
 
@@ -43,6 +55,8 @@ _log = logging.getLogger(__name__)
 GUIDANCE = ("perch", "precland")
 #: What ArduPilot needs for a companion computer's LANDING_TARGET (read at boot).
 PRECLAND_PARAMS = {"PLND_ENABLED": 1.0, "PLND_TYPE": 1.0}
+#: PX4's precision-landing parameters perch reads (and reports): none needs setting.
+PX4_PRECLAND_PARAMS = ("PLD_HACC_RAD", "PLD_BTOUT", "PLD_FAPPR_ALT")
 #: The controller's states in which its own landing has begun (a Land accepted).
 _PERCH_LANDING = frozenset({"land_align", "land_descend", "land_final"})
 #: This guidance's state while the autopilot lands.
@@ -59,13 +73,40 @@ class _Params(Protocol):
     def set_param(self, name: str, value: float) -> None: ...
 
 
-def check_precland_params(ap: _Params) -> None:
-    """Refuse (:class:`PreclandNotEnabled`) unless ``PLND_ENABLED = 1`` and ``PLND_TYPE = 1``.
+def _is_px4(ap: object) -> bool:
+    kind = getattr(ap, "kind", None)
+    return getattr(kind, "value", None) == "px4"
 
-    Values that differ are set (``PARAM_SET``) before refusing, so a reboot of the
-    autopilot is all that is left to do: ArduPilot reads them only at boot. The
-    adapter's :class:`~perch.autopilot.base.AutopilotError` (no answer) propagates.
+
+def _check_px4(ap: Any) -> str:
+    values: dict[str, float] = {}
+    for name in PX4_PRECLAND_PARAMS:
+        try:
+            values[name] = ap.get_param(name)
+        except AutopilotError as exc:
+            raise PreclandNotEnabled(
+                f"--guidance precland on PX4 needs its precision landing (the navigator's "
+                f"AUTO.PRECLAND, parameters PLD_*): {exc}") from exc
+    ap.use_precision_landing()
+    found = ", ".join(f"{k} {v:g}" for k, v in values.items())
+    return (f"PX4: LANDING_TARGET in MAV_FRAME_LOCAL_NED, LAND is AUTO.PRECLAND "
+            f"({found})")
+
+
+def check_precland_params(ap: _Params) -> str:
+    """Check that the autopilot lands on perch's LANDING_TARGET; what was found, one line.
+
+    ArduPilot: refuse (:class:`PreclandNotEnabled`) unless ``PLND_ENABLED = 1`` and
+    ``PLND_TYPE = 1``. Values that differ are set (``PARAM_SET``) before refusing, so a
+    reboot of the autopilot is all that is left to do: ArduPilot reads them only at boot.
+    PX4 (``ap.kind``): read ``PLD_HACC_RAD``, ``PLD_BTOUT``, ``PLD_FAPPR_ALT`` (no answer:
+    :class:`PreclandNotEnabled`, a firmware without the precision landing) and make the
+    adapter's LAND ``AUTO.PRECLAND`` (``ap.use_precision_landing()``); nothing is set.
+    Otherwise the adapter's :class:`~perch.autopilot.base.AutopilotError` (no answer)
+    propagates.
     """
+    if _is_px4(ap):
+        return _check_px4(ap)
     enabled = ap.get_param("PLND_ENABLED")
     if enabled != 1.0:
         ap.set_param("PLND_ENABLED", 1.0)  # PLND_TYPE appears once PLND_ENABLED is 1
@@ -78,6 +119,7 @@ def check_precland_params(ap: _Params) -> None:
             f"computer); the autopilot had PLND_ENABLED={enabled:g}, PLND_TYPE={kind:g}: "
             f"perch has set them, and ArduPilot reads them at boot: reboot the autopilot "
             f"(restart SITL) and run again")
+    return "PLND_ENABLED=1, PLND_TYPE=1 on the vehicle"
 
 
 class PrecisionLandingGuidance:
@@ -150,7 +192,8 @@ class PrecisionLandingGuidance:
         if out.state in _PERCH_LANDING:
             self.handed_over = True
             events.append("precland: LAND, the autopilot lands on perch's LANDING_TARGET "
-                          "(PLND_STRICT and PLND_RET_MAX decide its retries)")
+                          "(its retries: ArduPilot's PLND_STRICT and PLND_RET_MAX, PX4's "
+                          "PLD_MAX_SRCH)")
             return ControllerOutput(t_s=t_s, action=Action.LAND, setpoint=None,
                                     mode=out.mode, state=STATE,
                                     events=out.events + tuple(events))

@@ -582,8 +582,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
                 f"the ground (land and disarm it, or restart SITL)")
         say(f"connected: {ap.kind.value if ap.kind else '?'} in {ap.mode}")
         if guidance == "precland":
-            check_precland_params(ap)
-            say("precision landing: PLND_ENABLED=1, PLND_TYPE=1 on the vehicle")
+            say(f"precision landing: {check_precland_params(ap)}")
         wait_until_armable(ap, cfg, say, early)
         if ap.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
             scenario = replace(scenario, mission=px4_mission_config(scenario.mission))

@@ -98,6 +98,15 @@ PX4 (``EndpointConfig(autopilot="px4")``): what PX4 SIH showed that matters to p
   estimate's drift ``px4_velocity_drift_ned_m_s`` added (SIH: a zero-velocity stream
   wandered metres in a minute), a position set-point holds the point.
 - ``LOITER`` (AUTO.LOITER) holds where it is.
+- Parameters: PX4's defaults of its precision landing's (:data:`PX4_DEFAULTS`,
+  ``PLD_*``) instead of ArduPilot's table, overridden by ``EndpointConfig.params``.
+- ``LANDING_TARGET`` as ``handle_message_landing_target``: only ``MAV_FRAME_LOCAL_NED``
+  with ``position_valid`` (else one "Landing target: coordinate frame N unsupported"),
+  ``x, y`` the target's absolute position in the local frame; ``AUTO.PRECLAND``
+  (``PRECLAND``, main 4 / sub 9) descends moving toward the newest one while it is at
+  most ``PLD_BTOUT`` old (as ArduPilot's LAND above; else straight down). Not modelled:
+  PX4's horizontal approach at the height it is at, the ``PLD_HACC_RAD`` gate and the
+  search (``PLD_SRCH_*``).
 
 Driving: :meth:`MavlinkSimEndpoint.step` / :meth:`~MavlinkSimEndpoint.advance` in
 lockstep (the caller owns the clock), or :meth:`~MavlinkSimEndpoint.start` for a
@@ -132,6 +141,7 @@ from perch.autopilot.frames import (
 )
 from perch.autopilot.mavlink import (
     ARDUCOPTER_MODES,
+    PX4_MODES,
     parse_connection,
     px4_custom_mode,
     px4_mode_name,
@@ -141,7 +151,7 @@ from perch.messages import VelocitySetpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorState
 from perch.sim.world import World
 
-__all__ = ["ARDUPILOT_DEFAULTS", "EndpointConfig", "MavlinkSimEndpoint"]
+__all__ = ["ARDUPILOT_DEFAULTS", "PX4_DEFAULTS", "EndpointConfig", "MavlinkSimEndpoint"]
 
 _log = logging.getLogger(__name__)
 mavlink: Any = mavutil.mavlink
@@ -151,7 +161,7 @@ _HOLD_MODES = frozenset({"LOITER", "BRAKE", "POSHOLD", "ALT_HOLD", "STABILIZE"})
 #: Modes ArduCopter lets you arm in (``Mode::allows_arming``), among the simulated ones.
 _ARMABLE = frozenset({"GUIDED", "LOITER", "POSHOLD", "ALT_HOLD", "STABILIZE"})
 #: PX4 modes simulated (``mavutil.px4_map`` names) and those it arms in.
-_PX4_MODES = frozenset({"OFFBOARD", "LOITER", "LAND", "POSCTL"})
+_PX4_MODES = frozenset({"OFFBOARD", "LOITER", "LAND", "PRECLAND", "POSCTL"})
 _PX4_ARMABLE = frozenset({"OFFBOARD", "LOITER", "POSCTL"})
 #: PX4's boot mode on SIH without RC (AUTO.LOITER, "Hold").
 _PX4_BOOT_MODE = "LOITER"
@@ -179,6 +189,11 @@ ARDUPILOT_DEFAULTS: Mapping[str, float] = {
     "PLND_ENABLED": 0.0, "PLND_TYPE": 0.0, "PLND_STRICT": 1.0, "PLND_RET_MAX": 4.0,
     "PLND_TIMEOUT": 4.0, "PLND_LAG": 0.02, "PLND_XY_DIST_MAX": 2.5, "PLND_OPTIONS": 0.0,
     "GUID_TIMEOUT": 3.0,
+}
+#: PX4's defaults of its precision landing's parameters (``navigator/precland_params.c``).
+PX4_DEFAULTS: Mapping[str, float] = {
+    "PLD_BTOUT": 5.0, "PLD_HACC_RAD": 0.2, "PLD_FAPPR_ALT": 0.1, "PLD_SRCH_ALT": 10.0,
+    "PLD_SRCH_TOUT": 10.0, "PLD_MAX_SRCH": 3.0,
 }
 _SITL_DEFAULTS: Mapping[str, float] = {
     "SIM_WIND_SPD": 0.0, "SIM_WIND_DIR": 180.0, "SIM_WIND_TURB": 0.0, "SIM_WIND_TC": 5.0,
@@ -277,7 +292,7 @@ class EndpointConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"EndpointConfig.{name} must be > 0, got {value!r}")
-        known = {**ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if self.sitl else {})}
+        known = _default_params(self)
         for name, value in self.params.items():
             if name not in known:
                 raise ValueError(f"EndpointConfig.params: unknown parameter {name!r}; "
@@ -285,6 +300,14 @@ class EndpointConfig:
             if not (isinstance(value, (int, float)) and math.isfinite(value)):
                 raise ValueError(f"EndpointConfig.params[{name!r}] must be a finite number, "
                                  f"got {value!r}")
+
+
+def _default_params(config: EndpointConfig) -> dict[str, float]:
+    """The parameter table at boot before ``config.params``: ArduPilot's (and SITL's), or
+    PX4's."""
+    if config.autopilot == "px4":
+        return dict(PX4_DEFAULTS)
+    return {**ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if config.sitl else {})}
 
 
 class MavlinkSimEndpoint:
@@ -364,13 +387,13 @@ class MavlinkSimEndpoint:
         self.landing_targets: list[Any] = []
         #: Parameter values now (boot values, then what PARAM_SET changed).
         self.params: dict[str, float] = {
-            **ARDUPILOT_DEFAULTS, **(_SITL_DEFAULTS if self.config.sitl else {}),
+            **_default_params(self.config),
             **{k: float(v) for k, v in self.config.params.items()}}
         #: Every PARAM_SET taken: (vehicle t_s, name, value), oldest first.
         self.param_sets: list[tuple[float, str, float]] = []
         #: Precision landing on LANDING_TARGET, as enabled at boot (PLND_ENABLED, PLND_TYPE).
-        self.precland_enabled = (self.params["PLND_ENABLED"] == 1.0
-                                 and self.params["PLND_TYPE"] == 1.0)
+        self.precland_enabled = self._px4 or (self.params["PLND_ENABLED"] == 1.0
+                                              and self.params["PLND_TYPE"] == 1.0)
         #: The newest usable landing target: (vehicle t_s, x, y in w, m), or None.
         self.precland_target_w: tuple[float, float, float] | None = None
         #: LANDING_TARGETs used by the precision landing, and refused for their frame.
@@ -617,6 +640,9 @@ class MavlinkSimEndpoint:
         """AC_PrecLand_MAVLink::handle_msg, and the target placed in w (module docstring)."""
         if not self.precland_enabled:
             return
+        if self._px4:
+            self._landing_target_px4(msg)
+            return
         if int(msg.frame) not in _PLND_FRAMES:
             self.landing_targets_wrong_frame += 1
             self._say_once("Plnd: Frame not supported")
@@ -643,6 +669,21 @@ class MavlinkSimEndpoint:
         n, e = float(ned[0]) * distance, float(ned[1]) * distance
         x, y, _ = st.position_w
         self.precland_target_w = (v.t_s, x + e, y + n)
+        self.landing_targets_used += 1
+
+    def _landing_target_px4(self, msg: Any) -> None:
+        """PX4's ``handle_message_landing_target``: LOCAL_NED absolute, position_valid."""
+        if not int(msg.position_valid):
+            return  # PX4: an IR-LOCK report (angles), not simulated
+        if int(msg.frame) != MAV_FRAME_LOCAL_NED:
+            self.landing_targets_wrong_frame += 1
+            self._say_once(f"Landing target: coordinate frame {int(msg.frame)} unsupported")
+            return
+        north, east = float(msg.x), float(msg.y)
+        if not (math.isfinite(north) and math.isfinite(east)):
+            return
+        x0, y0, _ = self._origin_w
+        self.precland_target_w = (self.vehicle.t_s, x0 + east, y0 + north)
         self.landing_targets_used += 1
 
     def _timesync(self, msg: Any) -> None:
@@ -743,9 +784,10 @@ class MavlinkSimEndpoint:
         self._statustext(mavlink.MAV_SEVERITY_WARNING, f"perch sim: {name} not simulated")
         return mavlink.MAV_RESULT_UNSUPPORTED
 
-    def _enter_land(self) -> int:
-        """LAND, as both autopilots do it: the target stream stops, the vehicle descends."""
-        self._mode = "LAND"
+    def _enter_land(self, name: str = "LAND") -> int:
+        """LAND (or PX4's PRECLAND), as both autopilots do it: the target stream stops,
+        the vehicle descends."""
+        self._mode = name
         self._target_active = False
         if not self.vehicle.landed:
             self.vehicle.land()
@@ -765,8 +807,8 @@ class MavlinkSimEndpoint:
                 self._px4_point = None
                 self._hold()
             return mavlink.MAV_RESULT_ACCEPTED
-        if name == "LAND":
-            return self._enter_land()
+        if name in ("LAND", "PRECLAND"):
+            return self._enter_land(name)
         if v.mode is FlightMode.LAND:
             return mavlink.MAV_RESULT_FAILED
         self._mode = name
@@ -916,7 +958,7 @@ class MavlinkSimEndpoint:
         v = self.vehicle
         if self._px4:
             self._px4_failsafe()
-        if self._mode == "LAND" and self.precland_enabled:
+        if self._mode == ("PRECLAND" if self._px4 else "LAND") and self.precland_enabled:
             self._steer_landing()
         if self._target_active and v.mode in (FlightMode.GUIDED, FlightMode.TAKEOFF):
             self._feed()  # a velocity target during a take-off ends it, as in ArduCopter
@@ -942,7 +984,8 @@ class MavlinkSimEndpoint:
         """In LAND: toward the newest landing target (at most 1 s old), else straight down."""
         v = self.vehicle
         target = self.precland_target_w
-        if target is None or v.t_s - target[0] > _PLND_VALID_S:
+        valid_s = self.params["PLD_BTOUT"] if self._px4 else _PLND_VALID_S
+        if target is None or v.t_s - target[0] > valid_s:
             v.steer_landing(0.0, 0.0)
             return
         x, y, _ = v.state.position_w
@@ -997,7 +1040,7 @@ class MavlinkSimEndpoint:
         v = self.vehicle
         mav = self._conn.mav
         if msg_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT and self._px4:
-            _, main, sub = mavutil.px4_map[self._mode]
+            main, sub = PX4_MODES[self._mode]
             base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
             if self._armed:
                 base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
