@@ -11,8 +11,10 @@ k >= 2: PX4 sends its offboard MAVLink to UDP 14540 + k and listens on 14580 + k
 system id is k + 1) in its own temporary working directory (fresh parameters), and fly
 shipped scenarios through ``perch sim --vehicle external``'s code path (the CLI, or
 :func:`perch.sim.external.run_external`) on ``udpin:127.0.0.1:14540+k``. They assert
-what the ArduPilot SITL tests assert (tests/test_sitl.py): landed on the platform,
-touchdown under 5 cm, follow RMS under 15 cm where the scenario follows. Without
+what the ArduPilot SITL tests assert (tests/test_sitl.py) and issue 17 asks: landed on
+the platform, touchdown under 5 cm, follow RMS under 15 cm where the scenario follows;
+land-static also with ``--guidance precland`` (PX4's AUTO.PRECLAND on perch's
+LANDING_TARGETs). real-land flies without its breeze: SIH has no wind model. Without
 ``PERCH_PX4_BINARY`` they are skipped, with one reason. Slow: SIH is ready to arm
 after ~7 s, and the scenarios fly in real time.
 
@@ -197,6 +199,18 @@ def test_px4_follow_circle_at_1_m_s(px4: Px4) -> None:
 
 
 def test_px4_real_land_from_an_airborne_start(px4: Px4) -> None:
-    # SIH cannot start in the air: perch arms and takes off to 2 m first, off-centre.
-    result = run_external(load_scenario("real-land"), px4.url)
+    # SIH cannot start in the air: perch arms and takes off to 2 m first, off-centre. SIH
+    # has no wind model (no SIM_WIND_*): the scenario's 2 m/s breeze is not flown
+    # (wind=False, as --external-wind off; a windy scenario is refused otherwise).
+    result = run_external(load_scenario("real-land"), px4.url, wind=False)
+    _landed_well(result.metrics, px4)
+
+
+def test_px4_precland_land_static_with_auto_precland(px4: Px4) -> None:
+    # --guidance precland: perch sends LANDING_TARGET (MAV_FRAME_LOCAL_NED) from every
+    # estimate and, at the Land, switches PX4 to AUTO.PRECLAND, which lands on them.
+    result = run_external(load_scenario("land-static"), px4.url, guidance="precland")
+    assert result.metrics["guidance"] == "precland"
+    targets = result.metrics["landing_targets_sent"]
+    assert isinstance(targets, int) and targets > 100
     _landed_well(result.metrics, px4)

@@ -72,8 +72,11 @@ and stays put without a set-point stream). PX4's velocity control does not hold 
 position, so :meth:`MavlinkAutopilot.hold` (and every exactly-zero set-point) is an
 OFFBOARD position set-point where the hold began. Take-off is a climb in OFFBOARD on a
 rising position set-point, ended by :func:`perch.mission.takeoff.takeoff_reached` (the
-controller's own test) and held at the height; LAND is ``AUTO.LAND``;
-``LANDING_TARGET`` goes in ``MAV_FRAME_LOCAL_NED`` as the target's absolute position
+controller's own test) and held at the height. Velocity set-points carry a horizontal
+acceleration feed-forward (a P and an I on the velocity error: SIH's drag kept PX4
+short of the command). LAND is ``AUTO.LAND`` (``AUTO.PRECLAND`` after
+:meth:`MavlinkAutopilot.use_precision_landing`); ``LANDING_TARGET`` goes in
+``MAV_FRAME_LOCAL_NED`` as the target's absolute position
 (``MavlinkReceiver::handle_message_landing_target`` accepts only that frame).
 
 The pilot always wins: when the mode leaves GUIDED (OFFBOARD) while perch holds the
