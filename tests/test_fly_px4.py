@@ -14,8 +14,10 @@ import pytest
 from test_fly_cli import _world, frames  # noqa: F401  (frames is a fixture)
 
 import perch.mission.controller as controller_module
+from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import PX4_FINAL_HANDOFF_XY_M, PX4_FINAL_TIMEOUT_S, mavutil
 from perch.cli import main as cli_main
+from perch.flight.precland import PreclandNotEnabled, check_precland_params
 from perch.mission.config import MissionConfig
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 
@@ -107,3 +109,29 @@ def test_fly_precland_on_px4_lands_with_auto_precland_on_local_ned_targets(
     assert {int(m.position_valid) for m in px4.landing_targets} == {1}
     # the recorded camera saw the pattern from 1.5 m: the range PX4 is told
     assert all(1.3 < m.distance < 1.7 for m in px4.landing_targets)
+
+
+class _Px4WithoutPrecland:
+    """A PX4 that answers no PLD_* parameter (precision landing not in its firmware)."""
+
+    kind = type("Kind", (), {"value": "px4"})()
+
+    def __init__(self) -> None:
+        self.precision = False
+
+    def get_param(self, name: str) -> float:
+        raise AutopilotError(f"reading {name}: no PARAM_VALUE for {name} after 3 tries")
+
+    def set_param(self, name: str, value: float) -> None:
+        raise AssertionError("nothing is set on PX4")
+
+    def use_precision_landing(self) -> None:
+        self.precision = True
+
+
+def test_precland_on_a_px4_without_its_precision_landing_is_refused_by_name() -> None:
+    ap = _Px4WithoutPrecland()
+    with pytest.raises(PreclandNotEnabled, match=r"--guidance precland on PX4 needs its "
+                                                 r"precision landing .*PLD_HACC_RAD"):
+        check_precland_params(ap)
+    assert not ap.precision  # LAND stays AUTO.LAND
