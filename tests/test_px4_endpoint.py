@@ -21,7 +21,7 @@ import pytest
 
 from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
-from perch.messages import VelocitySetpoint
+from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
@@ -108,6 +108,29 @@ def test_px4_takeoff_holds_its_height_and_a_hold_holds_its_position() -> None:
         p2 = np.array(ep.state().position_w)
         assert np.linalg.norm(p2 - p1) < 0.15, (p1, p2)
         assert ep.mode == "OFFBOARD"  # the keep-alive beat the offboard-loss failsafe
+
+
+def test_px4_landing_target_is_where_the_pattern_was_at_the_capture() -> None:
+    # PX4 takes LANDING_TARGET as an absolute local position: the vehicle's position at
+    # the image's capture time plus the offset, not its newest (0.3 m further at 1 m/s)
+    with linked(config=replace(FAST, px4_keepalive_s=0.45), speedup=SLOW) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        for _ in range(30):  # ~1 m/s forward
+            ap.send_velocity(VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.0))
+            vehicle_s(ep, 0.05)
+        local, boot = ap._local_ned, ap._local_boot_s
+        assert local is not None and boot is not None and math.hypot(*local[3:5]) > 0.7
+        below = RelativePose(0.0, 0.0, -1.0, 0.0)  # the pattern straight below, 1 m
+        ap.send_landing_target(PoseEstimate(
+            t_s=boot - 0.3, pattern_in_stabilized=below, uav_in_pattern=below,
+            method="board", marker_ids=(1,), marker_areas_px=(100.0,),
+            reprojection_error_px=0.1))
+        assert wait_for(lambda: len(ep.landing_targets) == 1)
+        m = ep.landing_targets[0]
+        n, e, _, vn, ve, _ = local
+        then = (n - 0.3 * vn, e - 0.3 * ve)
+        assert math.hypot(m.x - then[0], m.y - then[1]) < 0.1, (m.x, m.y, then)
+        assert math.hypot(m.x - n, m.y - e) > 0.15  # not the newest position
 
 
 def test_px4_offboard_loss_without_the_keepalive_lands() -> None:
