@@ -21,13 +21,16 @@ import pytest
 
 from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
-from perch.messages import VelocitySetpoint
+from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
 from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
 
 mavlink: Any = mavutil.mavlink
 SPEEDUP = 10.0
+#: For tests that pause between set-points: the keep-alive's hold (px4_keepalive_s of
+#: vehicle time) must not come between them on a loaded machine.
+SLOW = 3.0
 PX4 = EndpointConfig(autopilot="px4", heartbeat_rate_hz=4.0)
 FAST = MavlinkConfig(clock="vehicle", connect_timeout_s=5.0, link_timeout_s=2.0,
                      command_timeout_s=0.5, arm_timeout_s=5.0, takeoff_timeout_s=20.0,
@@ -46,11 +49,11 @@ def wait_for(condition: Callable[[], bool], timeout_s: float = 5.0) -> bool:
 
 @contextmanager
 def linked(endpoint_config: EndpointConfig = PX4, config: MavlinkConfig = FAST,
-           ) -> Iterator[tuple[MavlinkSimEndpoint, MavlinkAutopilot]]:
+           speedup: float = SPEEDUP) -> Iterator[tuple[MavlinkSimEndpoint, MavlinkAutopilot]]:
     v = Multirotor(MultirotorConfig.default(), np.random.default_rng(0),
                    position_w=(0.0, 0.0, 0.0), yaw_rad=0.6, airborne=False)
     with MavlinkSimEndpoint(v, "udpin:127.0.0.1:0", endpoint_config) as ep:
-        ep.start(SPEEDUP)
+        ep.start(speedup)
         with MavlinkAutopilot(ep.connect_url, config) as ap:
             assert wait_for(lambda: ap.local_pose() is not None)
             yield ep, ap
@@ -107,6 +110,29 @@ def test_px4_takeoff_holds_its_height_and_a_hold_holds_its_position() -> None:
         assert ep.mode == "OFFBOARD"  # the keep-alive beat the offboard-loss failsafe
 
 
+def test_px4_landing_target_is_where_the_pattern_was_at_the_capture() -> None:
+    # PX4 takes LANDING_TARGET as an absolute local position: the vehicle's position at
+    # the image's capture time plus the offset, not its newest (0.3 m further at 1 m/s)
+    with linked(config=replace(FAST, px4_keepalive_s=0.45), speedup=SLOW) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        for _ in range(30):  # ~1 m/s forward
+            ap.send_velocity(VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.0))
+            vehicle_s(ep, 0.05)
+        local, boot = ap._local_ned, ap._local_boot_s
+        assert local is not None and boot is not None and math.hypot(*local[3:5]) > 0.7
+        below = RelativePose(0.0, 0.0, -1.0, 0.0)  # the pattern straight below, 1 m
+        ap.send_landing_target(PoseEstimate(
+            t_s=boot - 0.3, pattern_in_stabilized=below, uav_in_pattern=below,
+            method="board", marker_ids=(1,), marker_areas_px=(100.0,),
+            reprojection_error_px=0.1))
+        assert wait_for(lambda: len(ep.landing_targets) == 1)
+        m = ep.landing_targets[0]
+        n, e, _, vn, ve, _ = local
+        then = (n - 0.3 * vn, e - 0.3 * ve)
+        assert math.hypot(m.x - then[0], m.y - then[1]) < 0.1, (m.x, m.y, then)
+        assert math.hypot(m.x - n, m.y - e) > 0.15  # not the newest position
+
+
 def test_px4_offboard_loss_without_the_keepalive_lands() -> None:
     with linked() as (ep, ap):
         ap.arm_and_takeoff(1.5)
@@ -144,7 +170,8 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
     # PX4's velocity loop follows 0.55 s late at 0.74-0.81 of the command (SIH): perch adds
     # gain x (commanded - measured velocity) as PX4's acceleration feed-forward, level, in
     # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
-    with linked(config=replace(FAST, px4_xy_accel_gain_per_s=gain)) as (ep, ap):
+    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0)
+    with linked(config=config) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
         n = len(ep.accepted_targets)
@@ -161,6 +188,48 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
         assert ax == pytest.approx(gain * 1.0, abs=0.3)  # forward: hovering, 1 m/s short
         assert ay == pytest.approx(gain * 0.5, abs=0.3)  # right = -left
         assert abs(az) < 0.2  # no vertical feed-forward (level, small tilt)
+
+
+def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_hold() -> None:
+    # SIH's drag (SIH_KDV) kept PX4 16-26 % slower than commanded: PX4's own integrator
+    # (MPC_XY_VEL_I_ACC 0.4) takes ~10 s to learn it, so perch's feed-forward carries
+    # ki x the integral of (commanded - measured velocity), in s, restarted at every hold.
+    ki = 2.0
+    config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=ki,
+                     px4_keepalive_s=0.45)
+    with linked(config=config, speedup=SLOW) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        vehicle_s(ep, 0.5)
+        forward = VelocitySetpoint(0.0, 1.0, 0.0, 0.0, 0.0)  # 1 m/s forward from a hover
+        n = len(ep.px4_accelerations)
+        t0 = ap.time_s()
+        ap.send_velocity(forward)
+        assert wait_for(lambda: len(ep.px4_accelerations) > n)
+        assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+        ax_prev = 0.0
+        for _ in range(4):
+            vehicle_s(ep, 0.05)
+            n = len(ep.px4_accelerations)
+            ap.send_velocity(forward)
+            assert wait_for(lambda n=n: len(ep.px4_accelerations) > n)
+            ax, ay, _ = ep.px4_accelerations[-1][2]
+            assert ax > ax_prev  # the vehicle is still short of 1 m/s forward: it grows
+            ax_prev = ax
+        assert ax_prev <= ki * 1.05 * (ap.time_s() - t0) + 0.05  # |shortfall| <= 1 m/s
+        assert abs(ay) < 0.2 * ax_prev  # along the shortfall, forward
+        ap.hold()  # a hold restarts it
+        vehicle_s(ep, 0.2)
+        n = len(ep.px4_accelerations)
+        ap.send_velocity(forward)
+        assert wait_for(lambda: len(ep.px4_accelerations) > n)
+        assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])
+def test_px4_accel_int_gain_out_of_range_is_refused(gain: float) -> None:
+    with pytest.raises(ValueError, match=r"px4_xy_accel_int_gain_per_s2 must be a number "
+                                         r"in \[0, 10\]"):
+        MavlinkConfig(px4_xy_accel_int_gain_per_s2=gain)
 
 
 @pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])

@@ -72,8 +72,11 @@ and stays put without a set-point stream). PX4's velocity control does not hold 
 position, so :meth:`MavlinkAutopilot.hold` (and every exactly-zero set-point) is an
 OFFBOARD position set-point where the hold began. Take-off is a climb in OFFBOARD on a
 rising position set-point, ended by :func:`perch.mission.takeoff.takeoff_reached` (the
-controller's own test) and held at the height; LAND is ``AUTO.LAND``;
-``LANDING_TARGET`` goes in ``MAV_FRAME_LOCAL_NED`` as the target's absolute position
+controller's own test) and held at the height. Velocity set-points carry a horizontal
+acceleration feed-forward (a P and an I on the velocity error: SIH's drag kept PX4
+short of the command). LAND is ``AUTO.LAND`` (``AUTO.PRECLAND`` after
+:meth:`MavlinkAutopilot.use_precision_landing`); ``LANDING_TARGET`` goes in
+``MAV_FRAME_LOCAL_NED`` as the target's absolute position
 (``MavlinkReceiver::handle_message_landing_target`` accepts only that frame).
 
 The pilot always wins: when the mode leaves GUIDED (OFFBOARD) while perch holds the
@@ -126,7 +129,7 @@ from perch.autopilot.link import (
 )
 from perch.autopilot.timesync import ClockSyncInfo, TimesyncEstimator, TimesyncReply
 from perch.checks import positive, whole_number
-from perch.geometry import AttitudeHistory
+from perch.geometry import AttitudeHistory, wrap_angle
 from perch.messages import Attitude, PoseEstimate, VehicleStatus, VelocitySetpoint
 from perch.mission.config import MissionConfig
 from perch.mission.takeoff import TAKEOFF_TOLERANCE_M, takeoff_reached
@@ -185,7 +188,14 @@ _REBOOT_CONFIRM = 3  # reboot candidates in a row (a running new clock) that con
 _TIMESYNC_PERIOD_S = 1.0  # s between TIMESYNC requests (clock="companion" only)
 _PX4_KEEPALIVE_MAX_S = 0.5  # s: PX4 wants OFFBOARD set-points at > 2 Hz
 _PX4_ACCEL_GAIN_MAX = 10.0  # 1/s: a sanity bound on the feed-forward gain
+_PX4_ACCEL_INT_GAIN_MAX = 10.0  # 1/s^2: a sanity bound on its integral gain
+#: |integral part| of PX4's acceleration feed-forward (m/s^2): anti-windup bound, about
+#: the drag of 2 m/s on SIH (``SIH_KDV`` 1 N s/m on 1 kg)
+PX4_ACCEL_INT_MAX_M_S2 = 2.0
+_PX4_ACCEL_INT_STEP_MAX_S = 0.2  # s: longest time step integrated at once
 _PX4_SETPOINT_PERIOD_S = 0.05  # s between set-points of PX4's take-off climb
+#: Longest time (s) a PX4 LANDING_TARGET's vehicle position is taken back to the capture.
+_LANDING_TARGET_BACK_MAX_S = 0.5
 
 
 #: Every counter of :meth:`MavlinkAutopilot.counters`: received messages dropped, by why.
@@ -317,9 +327,22 @@ def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
     return ((main_mode & 0xFF) << 16) | ((sub_mode & 0xFF) << 24)
 
 
+#: PX4 modes perch names, as pymavlink's ``px4_map`` (name: main mode, sub mode), plus
+#: ``PRECLAND`` (AUTO.PRECLAND, main 4 / sub 9, PX4's ``px4_custom_mode.h``), which
+#: pymavlink does not know: the precision landing on LANDING_TARGET.
+PX4_MODES: dict[str, tuple[int, int]] = {
+    **{name: (int(main), int(sub)) for name, (_, main, sub) in mavutil.px4_map.items()},
+    "PRECLAND": (4, 9),
+}
+_PX4_MODE_BY_CUSTOM = {px4_custom_mode(main, sub): name
+                       for name, (main, sub) in PX4_MODES.items()}
+
+
 def px4_mode_name(custom_mode: int) -> str:
-    """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``, ...)."""
-    return str(mavutil.interpret_px4_mode(0, custom_mode))
+    """The PX4 mode name of a ``custom_mode`` (``"OFFBOARD"``, ``"LAND"``,
+    ``"PRECLAND"``, ...); pymavlink's reading for one not in :data:`PX4_MODES`."""
+    named = _PX4_MODE_BY_CUSTOM.get(int(custom_mode) & 0xFFFF0000)
+    return named if named is not None else str(mavutil.interpret_px4_mode(0, custom_mode))
 
 
 #: perch's final phase on PX4 before it hands over to AUTO.LAND anyway (s): centring
@@ -402,6 +425,12 @@ class MavlinkConfig:
         SIH 0.55 s late at 0.74-0.81 of the speed, and perch's vision loop oscillated;
         the default 1.8 doubles that gain from outside (SIH aligned and landed with
         ``MPC_XY_VEL_P_ACC`` 3.6), so no PX4 parameter needs changing.
+    px4_xy_accel_int_gain_per_s2 : PX4 only: the feed-forward also carries this x the
+        time integral of (commanded - measured velocity) in ``s`` (1/s^2; 0: off; its
+        magnitude at most :data:`PX4_ACCEL_INT_MAX_M_S2`, zeroed at every hold). PX4's own
+        velocity integrator (``MPC_XY_VEL_I_ACC`` 0.4 1/s^2) takes ~10 s to learn a drag,
+        so on SIH (drag 1 m/s^2 per m/s, ``SIH_KDV``) the vehicle kept flying 16-26 % slower
+        than commanded and fell 0.2-0.6 m behind a robot that had started or turned.
     px4_mode_timeout_s : PX4 only: how long (s) :meth:`MavlinkAutopilot.set_mode` waits for
         the HEARTBEAT to show the mode after PX4 accepted it (PX4 acknowledges OFFBOARD
         ``ACCEPTED`` even when it stays where it is).
@@ -431,6 +460,7 @@ class MavlinkConfig:
     px4_takeoff_speed_m_s: float = 1.0
     px4_mode_timeout_s: float = 3.0
     px4_xy_accel_gain_per_s: float = 1.8
+    px4_xy_accel_int_gain_per_s2: float = 2.0
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     stale_after_s: float | None = None
 
@@ -462,6 +492,10 @@ class MavlinkConfig:
         if not (isinstance(gain, (int, float)) and 0.0 <= gain <= _PX4_ACCEL_GAIN_MAX):
             raise ValueError(f"MavlinkConfig.px4_xy_accel_gain_per_s must be a number in "
                              f"[0, {_PX4_ACCEL_GAIN_MAX:g}] 1/s (0: off), got {gain!r}")
+        ki = self.px4_xy_accel_int_gain_per_s2
+        if not (isinstance(ki, (int, float)) and 0.0 <= ki <= _PX4_ACCEL_INT_GAIN_MAX):
+            raise ValueError(f"MavlinkConfig.px4_xy_accel_int_gain_per_s2 must be a number "
+                             f"in [0, {_PX4_ACCEL_INT_GAIN_MAX:g}] 1/s^2 (0: off), got {ki!r}")
         if self.px4_keepalive_s >= _PX4_KEEPALIVE_MAX_S:
             raise ValueError(f"MavlinkConfig.px4_keepalive_s must be below "
                              f"{_PX4_KEEPALIVE_MAX_S:g} s (PX4 needs OFFBOARD set-points at "
@@ -480,14 +514,15 @@ def set_mode_params(kind: AutopilotKind, name: str) -> tuple[float, float, float
 
     param1 = ``MAV_MODE_FLAG_CUSTOM_MODE_ENABLED``; ArduCopter: param2 = its mode number
     (``GUIDED`` 4, ``LOITER`` 5, ``LAND`` 9, ...); PX4: param2 = main mode, param3 = sub
-    mode (``OFFBOARD`` = 6/0, ``LAND`` = AUTO 4 / 6). Unknown names: :class:`ValueError`.
+    mode (``OFFBOARD`` = 6/0, ``LAND`` = AUTO 4 / 6, ``PRECLAND`` = AUTO 4 / 9:
+    :data:`PX4_MODES`). Unknown names: :class:`ValueError`.
     """
     name = name.upper()
     flag = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
     if kind is AutopilotKind.PX4:
-        if name not in mavutil.px4_map:
-            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(mavutil.px4_map)}")
-        _, main, sub = mavutil.px4_map[name]
+        if name not in PX4_MODES:
+            raise ValueError(f"unknown PX4 mode {name!r}; known: {sorted(PX4_MODES)}")
+        main, sub = PX4_MODES[name]
         return (flag, float(main), float(sub))
     if name not in _ARDU_NUMBER:
         raise ValueError(f"unknown ArduCopter mode {name!r}; known: {sorted(_ARDU_NUMBER)}")
@@ -718,6 +753,12 @@ class MavlinkAutopilot:
         #: PX4: the point held (north, east, down m; yaw NED rad) while perch wants the
         #: vehicle still; None while it flies velocity set-points.
         self._px4_hold: tuple[float, float, float, float] | None = None
+        #: PX4: the feed-forward's integral part (x, y in ``s``, m/s^2) and the adapter
+        #: time it was last integrated at (None: restart, nothing to integrate yet).
+        self._px4_accel_int_s = (0.0, 0.0)
+        self._px4_accel_int_t: float | None = None
+        #: :meth:`land` is the autopilot's precision landing (:meth:`use_precision_landing`).
+        self._precision_land = False
         self._last_sp_local = -math.inf
         self._last_sp_clock = -math.inf  # the same, on the adapter's clock
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
@@ -1460,6 +1501,7 @@ class MavlinkAutopilot:
         the first time after velocity set-points); a zero velocity without a position
         yet. True if a position was sent."""
         with self._lock:
+            self._px4_accel_int_s, self._px4_accel_int_t = (0.0, 0.0), None
             if self._px4_hold is None and self._local_ned is not None \
                     and self._yaw_ned is not None:
                 n, e, d = self._local_ned[:3]
@@ -1473,17 +1515,29 @@ class MavlinkAutopilot:
 
     def _px4_accel_feedforward(self, setpoint: VelocitySetpoint,
                                ) -> tuple[float, float, float] | None:
-        """PX4's horizontal acceleration feed-forward for ``setpoint`` (body FRD, m/s^2):
-        ``px4_xy_accel_gain_per_s`` x (commanded - measured velocity) in ``s``, level,
-        no vertical part; None when off or when the velocity or attitude is not fresh."""
+        """PX4's horizontal acceleration feed-forward for ``setpoint`` (body FRD, m/s^2), in
+        ``s``, level, no vertical part: ``px4_xy_accel_gain_per_s`` x (commanded - measured
+        velocity), plus ``px4_xy_accel_int_gain_per_s2`` x its time integral (on the
+        adapter's clock, at most :data:`PX4_ACCEL_INT_MAX_M_S2`). None when both gains are
+        0 or when the velocity or attitude is not fresh (then nothing is integrated)."""
         gain = self.config.px4_xy_accel_gain_per_s
-        if gain == 0.0:
+        ki = self.config.px4_xy_accel_int_gain_per_s2
+        if gain == 0.0 and ki == 0.0:
             return None
         status = self.status()
         if status.velocity_s is None or status.attitude is None:
             return None
         vx, vy, _ = status.velocity_s
-        a_s = (gain * (setpoint.vx_m_s - vx), gain * (setpoint.vy_m_s - vy), 0.0)
+        ex, ey = setpoint.vx_m_s - vx, setpoint.vy_m_s - vy
+        now = self.time_s()
+        with self._lock:
+            ix, iy = self._px4_accel_int_s
+            if self._px4_accel_int_t is not None and ki > 0.0:
+                dt = min(max(now - self._px4_accel_int_t, 0.0), _PX4_ACCEL_INT_STEP_MAX_S)
+                ix, iy = _clip_norm(ix + ki * ex * dt, iy + ki * ey * dt,
+                                    PX4_ACCEL_INT_MAX_M_S2)
+            self._px4_accel_int_s, self._px4_accel_int_t = (ix, iy), now
+        a_s = (gain * ex + ix, gain * ey + iy, 0.0)
         return body_frd_from_stabilized(a_s, status.attitude)
 
     def _send_setpoint(self, setpoint: VelocitySetpoint,
@@ -1536,16 +1590,27 @@ class MavlinkAutopilot:
         is silent (``px4_keepalive_s``), until a non-zero velocity set-point."""
         self.send_velocity(VelocitySetpoint.zero(self.time_s()))
 
+    def use_precision_landing(self, enabled: bool = True) -> None:
+        """Make :meth:`land` the autopilot's precision landing on perch's LANDING_TARGETs
+        (``--guidance precland``): PX4 ``AUTO.PRECLAND`` (its ``AUTO.LAND`` ignores the
+        target); ArduCopter's LAND is already precise when ``PLND_ENABLED`` (unchanged)."""
+        with self._lock:
+            self._precision_land = bool(enabled)
+
     def land(self) -> None:
-        """Hand over to the autopilot's own landing (ArduCopter LAND, PX4 AUTO.LAND);
-        perch stops commanding first, so the mode change is not a pilot override."""
+        """Hand over to the autopilot's own landing (ArduCopter LAND, PX4 AUTO.LAND, or
+        AUTO.PRECLAND after :meth:`use_precision_landing`); perch stops commanding first,
+        so the mode change is not a pilot override."""
         with self._lock:
             was = (self._want_control, self._in_control)
             self._want_control = self._in_control = False
             self._px4_stream = False
             self._px4_hold = None
+            self._px4_accel_int_s, self._px4_accel_int_t = (0.0, 0.0), None
+            mode = "PRECLAND" if self._precision_land and self.kind is AutopilotKind.PX4 \
+                else "LAND"
         try:
-            self.set_mode("LAND")
+            self.set_mode(mode)
         except BaseException:
             with self._lock:
                 self._want_control, self._in_control = was
@@ -1570,7 +1635,10 @@ class MavlinkAutopilot:
         ``distance`` = its norm, ``angle_x = atan2(y, z)``, ``angle_y = atan2(-x, z)``
         (the inverse of ArduPilot's ``(-tan(angle_y), tan(angle_x), 1)``).
         PX4: ``frame = MAV_FRAME_LOCAL_NED``, ``x, y, z`` = the pattern origin's absolute
-        position in the local frame (the vehicle's LOCAL_POSITION_NED plus the offset).
+        position in the local frame: the vehicle's newest LOCAL_POSITION_NED taken back to
+        the capture time along its velocity (and heading along the yaw rate; at most
+        0.5 s), plus the offset rotated by that heading (PX4's precision landing reads
+        only this, ``position_valid = 1``; AUTO.PRECLAND: :meth:`use_precision_landing`).
         Both: ``time_usec`` = capture time on the autopilot's boot clock (µs),
         ``position_valid = 1``, ``type = LANDING_TARGET_TYPE_VISION_FIDUCIAL``,
         ``q`` = identity, sizes 0. Raises :class:`AutopilotError` without the
@@ -1579,12 +1647,22 @@ class MavlinkAutopilot:
         with self._lock:
             boot = self._boot_from_local(estimate.t_s)
             local_ned = self._local_ned
+            local_boot = self._local_boot_s
             yaw_ned = self._yaw_ned
+            yawspeed = self._yawspeed or 0.0
         attitude = self.attitude_at(estimate.t_s) or self.latest_attitude()
         time_usec = max(round((boot or 0.0) * 1e6), 0)
         kind = self.kind if self.kind is not None else AutopilotKind.ARDUPILOT
+        vehicle_ned: tuple[float, float, float] | None = None
+        if local_ned is not None:
+            n, e, d, vn, ve, vd = local_ned
+            back = 0.0 if boot is None or local_boot is None else \
+                min(max(local_boot - boot, 0.0), _LANDING_TARGET_BACK_MAX_S)
+            vehicle_ned = (n - vn * back, e - ve * back, d - vd * back)
+            if yaw_ned is not None:
+                yaw_ned = float(wrap_angle(yaw_ned - yawspeed * back))
         msg = landing_target_message(self._conn.mav, kind, estimate, time_usec, attitude,
-                                     yaw_ned, None if local_ned is None else local_ned[:3])
+                                     yaw_ned, vehicle_ned)
         self._send(self._conn.mav.send, msg)
 
     # ------------------------------------------------------------------ parameters
@@ -1663,6 +1741,14 @@ class MavlinkAutopilot:
                 self._target_system, self._target_component, name.encode(), want,
                 mavlink.MAV_PARAM_TYPE_REAL32),
             lambda v: abs(v - want) <= 1e-4 * max(1.0, abs(want)), f"setting {name} = {want:g}")
+
+
+def _clip_norm(x: float, y: float, limit: float) -> tuple[float, float]:
+    """(x, y) scaled down to a norm of at most ``limit``."""
+    norm = math.hypot(x, y)
+    if norm <= limit:
+        return x, y
+    return x * limit / norm, y * limit / norm
 
 
 def _param_name(param_id: Any) -> str:
