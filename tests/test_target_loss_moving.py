@@ -113,3 +113,17 @@ def test_an_accelerated_prediction_keeps_to_the_top_speed_and_never_reverses():
     # slowing down at 2 m/s^2 from 0.5 m/s: stops after ~0.3 s, does not drive backwards
     assert np.allclose(stopping.prediction.v_s, 0.0)
     assert 0.05 < stopping.prediction.r_s[0] < 0.25
+
+
+def test_the_search_says_the_trend_it_follows():
+    policy, cfg = _lose_accelerating(np.array([0.0, 1.2]))
+    t, state, d = 0.0, State.LOST_COAST, None
+    while state is State.LOST_COAST:
+        t = round(t + DT, 9)
+        policy.advance(DT, np.zeros(3), 0.0)
+        d = policy.step(t, state, seen=False)
+        state = d.enter or state
+    assert d is not None and "seen speeding up or slowing down at 1.2 m/s^2" in d.why
+    steady, _ = _lose_accelerating(None)
+    d = steady.step(cfg.coast_s + 0.1, State.LOST_COAST, seen=False)
+    assert d.enter is State.LOST_SEARCH and "speeding up" not in d.why

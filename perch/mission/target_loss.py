@@ -58,6 +58,7 @@ class TargetLossPolicy:
         self._search_t0 = 0.0
         self._seen_t_s = 0.0  # capture time of the estimate the prediction started from
         self._offset_m = 0.0  # the searched point's distance from the pattern's origin
+        self._trend_m_s2 = 0.0  # the robot's acceleration when it was lost (m/s^2)
         self._prediction: Prediction | None = None
         self._uncertainty = self.known_uncertainty(0.0)
 
@@ -122,6 +123,7 @@ class TargetLossPolicy:
         self._prediction = None
         self._seen_t_s = t_s if estimate is None else estimate.t_s
         self._offset_m = math.hypot(point_p[0], point_p[1])
+        self._trend_m_s2 = 0.0 if robot_a_s is None else float(np.hypot(*robot_a_s))
         speed = 0.0 if robot_v_s is None else float(np.hypot(robot_v_s[0], robot_v_s[1]))
         self._uncertainty = uncertainty if uncertainty is not None else \
             self.known_uncertainty(speed)
@@ -173,8 +175,10 @@ class TargetLossPolicy:
                 return Decision(Fly.COAST)
             self._search_t0 = t_s
             enter = State.LOST_SEARCH
+            trend = "" if self._trend_m_s2 == 0.0 else \
+                f"; seen speeding up or slowing down at {self._trend_m_s2:.1f} m/s^2"
             why = (f"searching towards the robot's predicted position (it may be "
-                   f"{self.uncertainty_m(t_s):.2f} m from it), climbing as the view needs "
+                   f"{self.uncertainty_m(t_s):.2f} m from it{trend}), climbing as the view needs "
                    f"(at most to {cfg.search_height_m} m), for at most {cfg.search_s} s")
         give_up = None if enter is not None else self.give_up_reason(t_s, lost_s)
         if give_up is not None:
