@@ -4,7 +4,10 @@
 ``real-land`` (wind up to 5 m/s with gusts, sensor noise, estimator rate and
 delay, start offset, robot path when the robot moves) on 2 processes and
 writes ``report.json``, ``summary.md``, ``trials.csv``, the touchdown error
-histogram and each trial's scenario file (``docs/evaluation.md``). ``--out`` is
+histogram and each trial's scenario file (``docs/evaluation.md``); a fleet
+scenario (``--scenario fleet-land``) flies fleet trials, each UAV randomized, success
+judged for the whole fleet (:func:`perch.evaluation.campaign.fleet_failure_reason`).
+``--out`` is
 checked before the first trial (an earlier campaign there is refused unless
 ``--overwrite``: :mod:`perch.commands.outputs`); each finished trial is appended
 to ``trials.jsonl`` at once; Ctrl-C or SIGTERM stops the workers and writes the
@@ -198,8 +201,14 @@ def run(args: argparse.Namespace) -> int:
 
     print(f"{report['successes']}/{report['trials']} trials succeeded "
           f"({100 * report['success_rate']:.1f} %, 95 % CI {100 * low:.1f}-{100 * high:.1f} %); "
-          f"touchdown error p50 {cm(td['p50'])}, p95 {cm(td['p95'])}, max {cm(td['max'])}; "
+          f"touchdown error{' (every UAV)' if report.get('fleet') else ''} "
+          f"p50 {cm(td['p50'])}, p95 {cm(td['p95'])}, max {cm(td['max'])}; "
           f"{wall:.0f} s on {workers} workers")
+    if report.get("fleet"):
+        sep = report["min_separation_m"]
+        print(f"fleet: all UAVs on their own robot in {report['all_landed_on_own_robot']} "
+              f"trials, separation kept in {report['separation_kept']}; minimum separation "
+              f"per trial: min {sep['min']} m, p5 {sep['p5']} m, p50 {sep['p50']} m")
     failures = [w for w in report["worst"] if not w["reason"].startswith("success")]
     for w in failures[:5]:
         print(f"  seed {w['seed']}: {w['reason']}")

@@ -23,6 +23,14 @@ holds), validated by :func:`perch.sim.scenario.scenario_from_dict`; the
 simulator itself is not touched. Lighting (exposure gain and offset) is not a
 scenario field of the simulator's camera, so it is not randomized; the ground
 texture (solar farm or grass) is.
+
+A fleet scenario (``fleet-land``: several UAVs and robots, :mod:`perch.sim.fleet`) makes
+a fleet campaign: each trial is one fleet run (:func:`perch.sim.fleet.run_fleet`),
+randomized by :func:`randomize_fleet_scenario` (the world's wind, estimator and ground
+once; each UAV's camera noise, lighting, attitude noise, start offset and robot speed
+its own), judged by :func:`fleet_failure_reason` (every UAV meets the single-vehicle
+rule and the fleet kept its minimum separation) and reported by the same files with the
+fleet's columns (:func:`aggregate_fleet`).
 """
 
 from __future__ import annotations
@@ -44,6 +52,13 @@ import yaml
 
 from perch.checks import is_finite_number, whole_number
 from perch.errors import ConfigError
+from perch.sim.fleet_scenario import (
+    CAMERA_PER_UAV,
+    PATTERNS_DIR,
+    fleet_from_dict,
+    fleet_member_data,
+    load_fleet_scenario,
+)
 from perch.sim.scenario import (
     Scenario,
     load_scenario_text_data,
@@ -60,9 +75,13 @@ __all__ = [
     "TrialOutcome",
     "TrialSpec",
     "aggregate",
+    "aggregate_fleet",
     "check_backend",
+    "fleet_failure_reason",
+    "is_fleet_data",
     "load_scenario_data",
     "make_trials",
+    "randomize_fleet_scenario",
     "randomize_scenario",
     "run_campaign",
     "run_sitl_trial",
@@ -283,8 +302,31 @@ def load_scenario_data(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     unreadable file or an invalid scenario (validated once here).
     """
     data, source = load_scenario_text_data(name_or_path)
+    if is_fleet_data(data):
+        return _fleet_base(name_or_path, data), source
     scenario_from_dict(data, source)  # validate the base before randomizing it
     return dict(data), source
+
+
+def is_fleet_data(data: Any) -> bool:
+    """True for the plain data of a fleet scenario (a ``fleet`` list of UAVs)."""
+    return isinstance(data, Mapping) and "fleet" in data
+
+
+def _fleet_base(name_or_path: str | Path, data: Mapping[str, Any]) -> dict[str, Any]:
+    """A fleet scenario's data, validated, with every pattern file that is not a shipped
+    one (``perch/data/patterns/``) made an absolute path: the trials' scenario files are
+    written to the report folder, away from the patterns beside the base file."""
+    from importlib import resources
+
+    fleet = load_fleet_scenario(name_or_path)
+    shipped = Path(str(resources.files("perch").joinpath(*PATTERNS_DIR))).resolve()
+    out = copy.deepcopy(dict(data))
+    for entry, member in zip(out["fleet"], fleet.members, strict=True):
+        path = Path(member.pattern_source).resolve()
+        if path.parent != shipped:
+            entry["pattern"] = str(path)
+    return out
 
 
 def _u(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
@@ -393,6 +435,44 @@ def _scaled_segments(segments: Sequence[Mapping[str, Any]], scale: float
     return out
 
 
+def _member_seed(seed: int, k: int) -> int:
+    """The seed of UAV ``k``'s own draws in the fleet trial of ``seed``."""
+    state = np.random.SeedSequence([int(seed), int(k), 1]).generate_state(1)
+    return int(state[0] % (2**31))
+
+
+def randomize_fleet_scenario(base: Mapping[str, Any], seed: int, r: Randomization
+                             ) -> dict[str, Any]:
+    """A randomized copy of the fleet scenario data ``base`` for the trial of ``seed``.
+
+    The world's draws are a single trial's (:func:`randomize_scenario` of the shared keys
+    with ``seed``): one wind and its gusts for every UAV, the estimator's rate and delay
+    (one schedule) and the ground. Each UAV ``k`` draws its own as a single trial does,
+    from its merged scenario (:func:`perch.sim.fleet_scenario.fleet_member_data`) and a
+    seed of its own (``SeedSequence([seed, k, 1])``): its camera's noise and lighting
+    (written in its entry's ``camera``), its attitude noise and start offset (its
+    ``vehicle``), and its robot's speed jitter or random path (its ``robot``). Pure, as
+    :func:`randomize_scenario` is; the result's ``name`` is ``<base name>-<seed>``, its
+    ``seed`` is ``seed``.
+    """
+    shared = {k: v for k, v in base.items() if k != "fleet"}
+    world = randomize_scenario(shared, seed, r)
+    d: dict[str, Any] = copy.deepcopy(dict(base))
+    d["name"], d["seed"] = world["name"], world["seed"]
+    d["wind"], d["estimator"] = world["wind"], world["estimator"]
+    camera = dict(base.get("camera", {}) or {})
+    camera["ground"] = world["camera"]["ground"]
+    d["camera"] = camera
+    for k, entry in enumerate(d["fleet"]):
+        own = randomize_scenario(fleet_member_data(base, k), _member_seed(seed, k), r)
+        entry["camera"] = {**(entry.get("camera") or {}),
+                           **{key: own["camera"][key] for key in CAMERA_PER_UAV}}
+        entry["vehicle"] = own["vehicle"]
+        if _robot_moves(own.get("robot", {}) or {}):
+            entry["robot"] = own["robot"]
+    return d
+
+
 @dataclass(frozen=True)
 class TrialSpec:
     """One trial: its index, seed and randomized scenario data (picklable)."""
@@ -404,11 +484,20 @@ class TrialSpec:
 
 def make_trials(base: Mapping[str, Any], config: CampaignConfig) -> list[TrialSpec]:
     """The campaign's trials, each validated (raises ScenarioError naming the trial)."""
+    fleet = is_fleet_data(base)
+    if fleet and config.sitl is not None:
+        raise CampaignError(f"{base.get('name')}: a fleet scenario flies perch's own "
+                            f"simulated vehicles; --vehicle external flies one SITL")
     specs = []
     for i in range(config.trials):
         seed = trial_seed(config.seed, i)
-        data = randomize_scenario(base, seed, config.randomization)
-        scenario_from_dict(data, f"trial {i} (seed {seed})")
+        where = f"trial {i} (seed {seed})"
+        if fleet:
+            data = randomize_fleet_scenario(base, seed, config.randomization)
+            fleet_from_dict(data, where)
+        else:
+            data = randomize_scenario(base, seed, config.randomization)
+            scenario_from_dict(data, where)
         specs.append(TrialSpec(i, seed, data))
     return specs
 
@@ -458,6 +547,23 @@ def _parameters(data: Mapping[str, Any]) -> dict[str, Any]:
     }
 
 
+#: A fleet trial's drawn values per UAV (``trials.csv`` columns ``<uav>.<key>``).
+_PER_UAV_PARAMETERS = ("camera_noise_sigma", "exposure_gain", "exposure_offset",
+                       "attitude_noise_std_deg", "start_offset_x_m", "start_offset_y_m",
+                       "robot_speed_m_s")
+
+
+def _fleet_parameters(data: Mapping[str, Any]) -> dict[str, Any]:
+    """The drawn values of a fleet trial, flat: the world's, then each UAV's."""
+    shared = {k: v for k, v in data.items() if k != "fleet"}
+    out = {k: v for k, v in _parameters(shared).items()
+           if k not in _PER_UAV_PARAMETERS and k not in ("robot_path",)}
+    for k, entry in enumerate(data["fleet"]):
+        own = _parameters(fleet_member_data(data, k))
+        out.update({f"{entry['name']}.{key}": own[key] for key in _PER_UAV_PARAMETERS})
+    return out
+
+
 def _pool_context() -> Any:
     """The start method of the pool's workers: ``forkserver`` where there is one (Linux,
     macOS), else ``spawn``; never a plain ``fork``. A process forked from a parent whose
@@ -481,6 +587,8 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     """Fly one trial (no rendering of outputs); never raises for a failed run."""
     from perch.sim.runner import run_scenario
 
+    if is_fleet_data(spec.data):
+        return _run_fleet_trial(spec)
     params = _parameters(spec.data)
     try:
         scenario: Scenario = scenario_from_dict(spec.data, f"trial {spec.index}")
@@ -488,6 +596,20 @@ def run_trial(spec: TrialSpec) -> TrialOutcome:
     except Exception as exc:  # a crash is a failed trial, reported with its seed
         return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
     return TrialOutcome(spec.index, spec.seed, result.metrics.to_dict(), None, params)
+
+
+def _run_fleet_trial(spec: TrialSpec) -> TrialOutcome:
+    """Fly one fleet trial (:func:`perch.sim.fleet.run_fleet`, no outputs written); its
+    metrics are the fleet run's ``metrics.json``. Never raises for a failed run."""
+    from perch.sim.fleet import run_fleet
+
+    params = _fleet_parameters(spec.data)
+    try:
+        fleet = fleet_from_dict(spec.data, f"trial {spec.index}")
+        result = run_fleet(fleet, spec.seed)
+    except Exception as exc:  # a crash is a failed trial, reported with its seed
+        return TrialOutcome(spec.index, spec.seed, {}, _error_text(exc), params)
+    return TrialOutcome(spec.index, spec.seed, dict(result.metrics), None, params)
 
 
 #: This worker process's SITL instance (set by :func:`_init_sitl_worker`).
@@ -791,9 +913,15 @@ def _stats(values: Iterable[float | None]) -> dict[str, float | int | None]:
 
 def failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
     """Why a trial failed (None: it succeeded)."""
-    m = outcome.metrics
     if outcome.error is not None:
         return f"error: {outcome.error}"
+    if "vehicles" in outcome.metrics:
+        return fleet_failure_reason(outcome, max_error_m)
+    return _vehicle_failure(outcome.metrics, max_error_m)
+
+
+def _vehicle_failure(m: Mapping[str, Any], max_error_m: float) -> str | None:
+    """Why one vehicle's metrics ``m`` fail the single-vehicle rule (None: they pass)."""
     if m.get("goal", "land") != "land":  # a scenario that expects no landing: its own goal
         return None if m.get("goal_met") else f"goal {m['goal']} not met: " \
             f"{m.get('goal_reason')}"
@@ -807,8 +935,115 @@ def failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
     return None
 
 
-def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst: int = 10
-              ) -> dict[str, Any]:
+def fleet_failure_reason(outcome: TrialOutcome, max_error_m: float) -> str | None:
+    """Why a fleet trial failed (None: it succeeded). The rule: every UAV meets the
+    single-vehicle rule (one that is to land touched down on its own robot's platform,
+    touchdown error < ``max_error_m``; any other meets its own goal), no UAV touched down
+    anywhere but on its own robot (``all_landed_on_own_robot`` not false), and no two
+    UAVs came closer than the fleet's minimum separation
+    (:data:`perch.sim.fleet.MIN_SEPARATION_M`, 2 m) at any time."""
+    from perch.sim.fleet import MIN_SEPARATION_M
+
+    if outcome.error is not None:
+        return f"error: {outcome.error}"
+    m = outcome.metrics
+    reasons = []
+    for v in m["vehicles"]:
+        why = _vehicle_failure(v, max_error_m)
+        if why is not None:
+            reasons.append(f"{v['id']}: {why}")
+    if not reasons and m.get("all_landed_on_own_robot") is False:
+        off = [v["id"] for v in m["vehicles"] if v.get("landed")
+               and not v.get("landed_on_platform")]
+        reasons.append(f"{', '.join(off) or 'a UAV'} touched down off its own robot")
+    sep = m.get("min_separation_m")
+    if sep is not None and sep < MIN_SEPARATION_M:
+        reasons.append(f"min separation {sep:.2f} m < {MIN_SEPARATION_M:g} m "
+                       f"(at {m.get('min_separation_t_s')} s)")
+    return "; ".join(reasons) or None
+
+
+def _touchdown_errors(metrics: Mapping[str, Any]) -> list[float]:
+    """A fleet trial's touchdown errors (m), one per UAV that touched down."""
+    return [float(v["touchdown_error_m"]) for v in metrics.get("vehicles", [])
+            if v.get("touchdown_error_m") is not None]
+
+
+def _low_stats(values: Iterable[float | None]) -> dict[str, float | int | None]:
+    """Percentiles of a figure whose small values are the bad ones (a separation)."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=float)
+    if not len(v):
+        return {"min": None, "p5": None, "p50": None, "n": 0}
+    return {"min": float(v.min()), "p5": float(np.percentile(v, 5)),
+            "p50": float(np.percentile(v, 50)), "n": len(v)}
+
+
+def aggregate_fleet(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10,
+                    worst: int = 10) -> dict[str, Any]:
+    """A fleet campaign's statistics (``report.json``): success by
+    :func:`fleet_failure_reason`; touchdown error percentiles over every UAV's touchdown
+    of every trial (``touchdown_error_m``; ``max_touchdown_error_m``: of each trial's
+    worst UAV); the per-trial minimum separation (``min_separation_m``: min, p5, p50);
+    time to land all; follow and detection over every UAV; ``worst``: the failures
+    first, then the successes closest to failing (largest worst-UAV touchdown error),
+    each with its seed, reason, worst touchdown error and minimum separation."""
+    from perch.sim.fleet import MIN_SEPARATION_M
+
+    if not outcomes:
+        raise ValueError("no trials to aggregate")
+    reasons = [failure_reason(o, max_error_m) for o in outcomes]
+    successes = sum(r is None for r in reasons)
+    n = len(outcomes)
+    vehicles = [v for o in outcomes for v in o.metrics.get("vehicles", [])]
+    worst_td = [max(_touchdown_errors(o.metrics), default=None) for o in outcomes]
+    separations = [o.metrics.get("min_separation_m") for o in outcomes]
+
+    def key(i: int) -> tuple[int, float]:
+        e = worst_td[i]
+        return (0 if reasons[i] is not None else 1, -(e if e is not None else math.inf))
+
+    worst_list = []
+    for i in sorted(range(n), key=key)[:worst]:
+        o, e = outcomes[i], worst_td[i]
+        worst_list.append({
+            "seed": o.seed, "index": o.index,
+            "reason": reasons[i] if reasons[i] is not None
+            else f"success, worst touchdown error {e:.3f} m" if e is not None
+            else "success",
+            "touchdown_error_m": e, "min_separation_m": separations[i],
+        })
+    low, high = wilson_interval(successes, n)
+    return {
+        "fleet": True,
+        "trials": n,
+        "successes": successes,
+        "success_rate": successes / n,
+        "success_rate_ci95": [low, high],
+        "success_criterion": (
+            f"every UAV landed on its own robot with touchdown error < {max_error_m:g} m "
+            f"(a UAV not to land: its own goal met), none touched down elsewhere, and no "
+            f"two UAVs closer than {MIN_SEPARATION_M:g} m at any time"),
+        "uavs": len(vehicles) // n if n else 0,
+        "all_landed_on_own_robot": sum(o.metrics.get("all_landed_on_own_robot") is True
+                                       for o in outcomes),
+        "landed_on_platform": sum(bool(v.get("landed_on_platform")) for v in vehicles),
+        "separation_kept": sum(s is not None and s >= MIN_SEPARATION_M for s in separations),
+        "errors": sum(o.error is not None for o in outcomes),
+        "touchdown_error_m": _stats(e for o in outcomes for e in _touchdown_errors(o.metrics)),
+        "max_touchdown_error_m": _stats(worst_td),
+        "min_separation_m": _low_stats(separations),
+        "time_to_land_all_s": _stats(o.metrics.get("time_to_land_all_s") for o in outcomes),
+        "time_to_land_s": _stats(v.get("time_to_land_s") for v in vehicles),
+        "follow_rms_error_m": _stats(v.get("follow_rms_error_m") for v in vehicles),
+        "follow_max_error_m": _stats(v.get("follow_max_error_m") for v in vehicles),
+        "detection_fraction": _stats(v.get("detection_fraction") for v in vehicles),
+        "realtime_factor": _stats(o.metrics.get("realtime_factor") for o in outcomes),
+        "worst": worst_list,
+    }
+
+
+def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst: int = 10,
+              fleet: bool | None = None) -> dict[str, Any]:
     """The campaign's statistics from its trials (the keys of ``report.json``).
 
     Success: landed on the platform with touchdown error < ``max_error_m``.
@@ -816,9 +1051,15 @@ def aggregate(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10, worst
     lists the failures first (those that did not land, then by touchdown error,
     largest first), then the successes with the largest touchdown errors, at
     most ``worst`` entries, each ``{"seed", "index", "reason", "touchdown_error_m"}``.
+    A fleet campaign's (``fleet``; None: any trial's metrics have ``vehicles``) are
+    :func:`aggregate_fleet`'s.
     """
     if not outcomes:
         raise ValueError("no trials to aggregate")
+    if fleet is None:
+        fleet = any("vehicles" in o.metrics for o in outcomes)
+    if fleet:
+        return aggregate_fleet(outcomes, max_error_m, worst)
     reasons = [failure_reason(o, max_error_m) for o in outcomes]
     successes = sum(r is None for r in reasons)
     n = len(outcomes)
@@ -871,8 +1112,9 @@ def _histogram(outcomes: Sequence[TrialOutcome], max_error_m: float, path: Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    values = np.array([o.metrics["touchdown_error_m"] for o in outcomes
-                       if o.metrics.get("touchdown_error_m") is not None], dtype=float)
+    values = np.array([e for o in outcomes for e in (
+        _touchdown_errors(o.metrics) if "vehicles" in o.metrics
+        else [o.metrics.get("touchdown_error_m")]) if e is not None], dtype=float)
     fig, ax = plt.subplots(figsize=(6.4, 3.6), layout="constrained")
     if len(values):
         top = max(float(values.max()), max_error_m) * 1.05
@@ -882,7 +1124,9 @@ def _histogram(outcomes: Sequence[TrialOutcome], max_error_m: float, path: Path)
                label=f"success limit {max_error_m * 100:g} cm")
     ax.set_xlabel("touchdown error (cm, horizontal, from the pattern centre)")
     ax.set_ylabel("trials")
-    ax.set_title(f"{len(values)} landings of {len(outcomes)} trials")
+    ax.set_title(f"{len(values)} landings of {len(outcomes)} trials"
+                 + (" (every UAV's)" if any("vehicles" in o.metrics for o in outcomes)
+                    else ""))
     ax.legend()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -909,6 +1153,8 @@ def _summary_md(report: Mapping[str, Any], outdir: Path) -> str:
              f"(seed {report['seed']})")
     if report["trials"] == 0:
         return "\n".join([title, "", _partial_line(report), "", "No trial finished.", ""])
+    if report.get("fleet"):
+        return _fleet_summary_md(report, outdir, title)
     td, tl = report["touchdown_error_m"], report["time_to_land_s"]
     fr, fm = report["follow_rms_error_m"], report["follow_max_error_m"]
     low, high = report["success_rate_ci95"]
@@ -944,6 +1190,51 @@ def _summary_md(report: Mapping[str, Any], outdir: Path) -> str:
     return "\n".join(lines)
 
 
+def _fleet_summary_md(report: Mapping[str, Any], outdir: Path, title: str) -> str:
+    low, high = report["success_rate_ci95"]
+    sep = report["min_separation_m"]
+
+    def row(label: str, stats: Mapping[str, Any], scale: float = 1.0, digits: int = 3) -> str:
+        return (f"| {label} | {_fmt(stats['p50'], scale, '', digits)} | "
+                f"{_fmt(stats['p95'], scale, '', digits)} | "
+                f"{_fmt(stats['max'], scale, '', digits)} | {stats['n']} |")
+
+    lines = [
+        title,
+        "",
+        *([_partial_line(report), ""] if report.get("partial") else []),
+        f"Success ({report['success_criterion']}): **{report['successes']} / "
+        f"{report['trials']} = {100 * report['success_rate']:.1f} %** "
+        f"(95 % Wilson interval {100 * low:.1f} to {100 * high:.1f} %); all "
+        f"{report['uavs']} UAVs on their own robot in {report['all_landed_on_own_robot']} "
+        f"trials; separation kept in {report['separation_kept']}.",
+        "",
+        f"Minimum separation per trial (m): min {_fmt(sep['min'], 1, '', 2)}, "
+        f"p5 {_fmt(sep['p5'], 1, '', 2)}, p50 {_fmt(sep['p50'], 1, '', 2)} "
+        f"({sep['n']} trials).",
+        "",
+        "| metric | p50 | p95 | max | n |",
+        "|---|---|---|---|---|",
+        row("touchdown error, every UAV (cm)", report["touchdown_error_m"], 100, 1),
+        row("worst UAV's touchdown error per trial (cm)", report["max_touchdown_error_m"],
+            100, 1),
+        row("time to land all (s)", report["time_to_land_all_s"], 1, 1),
+        row("follow RMS error, every UAV (m)", report["follow_rms_error_m"]),
+        row("detection fraction, every UAV", report["detection_fraction"]),
+        row("real-time factor per trial", report["realtime_factor"], 1, 2),
+        "",
+        "Worst trials (replay: `perch sim --scenario "
+        f"{outdir}/scenarios/seed-SEED.yaml --seed SEED`):",
+        "",
+        "| seed | trial | min separation (m) | outcome |",
+        "|---|---|---|---|",
+    ]
+    lines += [f"| {w['seed']} | {w['index']} | {_fmt(w['min_separation_m'], 1, '', 2)} | "
+              f"{_md_cell(w['reason'])} |" for w in report["worst"]]
+    lines += ["", "![touchdown error](touchdown_error.png)", ""]
+    return "\n".join(lines)
+
+
 def write_trial_scenarios(outdir: Path, specs: Sequence[TrialSpec]) -> None:
     """Write ``scenarios/seed-<seed>.yaml`` for every trial (each replayable with
     ``perch sim --scenario FILE --seed SEED``)."""
@@ -952,6 +1243,27 @@ def write_trial_scenarios(outdir: Path, specs: Sequence[TrialSpec]) -> None:
     for spec in specs:
         (scen_dir / f"seed-{spec.seed}.yaml").write_text(
             yaml.safe_dump(spec.data, sort_keys=False), encoding="utf-8")
+
+
+#: A fleet trial's columns in ``trials.csv``, then ``<uav>.<key>`` for each UAV.
+_FLEET_CSV = ("all_landed_on_own_robot", "min_separation_m", "min_separation_t_s",
+              "separation_violations", "max_touchdown_error_m", "time_to_land_all_s",
+              "goal_met", "realtime_factor", "sim_time_s", "wall_time_s")
+_FLEET_CSV_PER_UAV = ("landed", "landed_on_platform", "touchdown_error_m",
+                      "follow_rms_error_m", "detection_fraction", "time_to_land_s")
+
+
+def _fleet_csv_row(metrics: Mapping[str, Any]) -> dict[str, Any]:
+    """A fleet trial's ``trials.csv`` values (``_FLEET_CSV`` and per UAV); empty for a
+    trial that raised."""
+    if "vehicles" not in metrics:
+        return {}
+    row = {k: metrics.get(k) for k in _FLEET_CSV}
+    row["separation_violations"] = len(metrics.get("separation_violations") or [])
+    row["max_touchdown_error_m"] = max(_touchdown_errors(metrics), default=None)
+    for v in metrics["vehicles"]:
+        row.update({f"{v['id']}.{k}": v.get(k) for k in _FLEET_CSV_PER_UAV})
+    return row
 
 
 def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec],
@@ -963,6 +1275,10 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
     Files: ``report.json`` (:func:`aggregate` plus the settings), ``trials.csv``
     (one row per trial: seed, drawn parameters, metrics), ``touchdown_error.png``,
     ``summary.md`` and ``scenarios/seed-<seed>.yaml`` for every trial of ``specs``.
+    A fleet campaign's (``specs`` of a fleet scenario): :func:`aggregate_fleet`'s report,
+    ``trials.csv`` with the world's and each UAV's drawn values and the fleet's columns
+    (``all_landed_on_own_robot``, ``min_separation_m``, ..., then ``<uav>.landed``,
+    ``<uav>.touchdown_error_m``, ...), the histogram of every UAV's touchdown.
     interrupted_by : the campaign was stopped (``"SIGINT"``, ``"SIGTERM"``) and
         ``outcomes`` are the trials that finished (possibly none): the report says
         ``"partial": true`` with ``trials_planned`` and ``interrupted_by``, and so does
@@ -972,8 +1288,9 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
     partial = interrupted_by is not None
     if not outcomes and not partial:
         raise ValueError("no trials to report")
-    stats: dict[str, Any] = (aggregate(outcomes, config.max_error_m, config.worst)
-                             if outcomes else {"trials": 0, "successes": 0})
+    fleet = bool(specs) and is_fleet_data(specs[0].data)
+    stats: dict[str, Any] = (aggregate(outcomes, config.max_error_m, config.worst, fleet)
+                             if outcomes else {"trials": 0, "successes": 0, "fleet": fleet})
     report = {
         "scenario": config.scenario,
         "seed": config.seed,
@@ -990,21 +1307,25 @@ def write_report(outdir: Path, config: CampaignConfig, specs: Sequence[TrialSpec
     }
     (outdir / "report.json").write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
     write_trial_scenarios(outdir, specs)
-    metric_keys = ("landed", "landed_on_platform", "touchdown_error_m",
-                   "touchdown_yaw_error_rad", "follow_rms_error_m", "follow_max_error_m",
-                   "detection_fraction", "longest_loss_s", "time_to_land_s", "sim_time_s",
-                   "wall_time_s")
+    metric_keys: tuple[str, ...] = (
+        "landed", "landed_on_platform", "touchdown_error_m", "touchdown_yaw_error_rad",
+        "follow_rms_error_m", "follow_max_error_m", "detection_fraction", "longest_loss_s",
+        "time_to_land_s", "sim_time_s", "wall_time_s")
+    rows: list[dict[str, Any]] = [o.metrics for o in outcomes]
+    if fleet:
+        names = [str(e["name"]) for e in specs[0].data["fleet"]]
+        metric_keys = (*_FLEET_CSV, *(f"{n}.{k}" for n in names for k in _FLEET_CSV_PER_UAV))
+        rows = [_fleet_csv_row(o.metrics) for o in outcomes]
     param_keys = list(outcomes[0].parameters) if outcomes else []
     with (outdir / "trials.csv").open("w", newline="", encoding="utf-8") as f:
         writer = csv.writer(f)
         writer.writerow(["index", "seed", "success", *param_keys, *metric_keys, "error"])
-        for o in outcomes:
+        for o, row in zip(outcomes, rows, strict=True):
             ok = failure_reason(o, config.max_error_m) is None
             writer.writerow([o.index, o.seed, int(ok),
                              *("" if o.parameters.get(k) is None else o.parameters[k]
                                for k in param_keys),
-                             *("" if o.metrics.get(k) is None else o.metrics[k]
-                               for k in metric_keys),
+                             *("" if row.get(k) is None else row[k] for k in metric_keys),
                              o.error or ""])
     if outcomes:
         _histogram(outcomes, config.max_error_m, outdir / "touchdown_error.png")

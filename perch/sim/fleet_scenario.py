@@ -23,11 +23,14 @@ pattern::
 Each entry with the shared keys under it is one ordinary scenario (every check of
 :func:`perch.sim.scenario.scenario_from_dict` applies, messages prefixed with
 ``fleet[k] (name)``): an entry may set ``robot``, ``vehicle``, ``timeline``, ``end``,
-``goal``, ``mission``, ``control`` and ``reach`` (``robot``, ``vehicle``, ``mission`` and
-``control`` are merged one level over the shared ones; the others replace them); the
-world's keys (``seed``, ``duration_s``, ``wind``, ``camera``, ``estimator``) are the
-fleet's only. The patterns must be of one dictionary with disjoint ids (``perch pattern
---design``): each UAV's estimator reports the others' markers as foreign.
+``goal``, ``mission``, ``control``, ``reach`` and its own camera's sensor and exposure,
+``camera: {noise_sigma, exposure_gain, exposure_offset}`` (``robot``, ``vehicle``,
+``mission``, ``control`` and ``camera`` are merged one level over the shared ones; the
+others replace them); the world's keys (``seed``, ``duration_s``, ``wind``,
+``estimator``, and the camera's rate, exposure time, blur and ground) are the fleet's
+only: one schedule, one ground. The patterns must be of one dictionary with disjoint
+ids (``perch pattern --design``): each UAV's estimator reports the others' markers as
+foreign.
 """
 
 from __future__ import annotations
@@ -47,10 +50,12 @@ from perch.sim.scenario import (
 )
 
 __all__ = [
+    "CAMERA_PER_UAV",
     "PATTERNS_DIR",
     "FleetMember",
     "FleetScenario",
     "fleet_from_dict",
+    "fleet_member_data",
     "is_fleet_scenario",
     "load_fleet_scenario",
 ]
@@ -59,9 +64,12 @@ __all__ = [
 PATTERNS_DIR = ("data", "patterns")
 
 _ENTRY = ("name", "pattern", "robot", "vehicle", "timeline", "end", "goal", "mission",
-          "control", "reach")
-_MERGED = ("robot", "vehicle", "mission", "control")
-_FLEET_ONLY = ("seed", "duration_s", "wind", "camera", "estimator")
+          "control", "reach", "camera")
+_MERGED = ("robot", "vehicle", "mission", "control", "camera")
+_FLEET_ONLY = ("seed", "duration_s", "wind", "estimator")
+#: The camera keys a UAV may set for itself (its sensor and exposure); the others (rate,
+#: exposure time, blur, ground) are the world's.
+CAMERA_PER_UAV = ("noise_sigma", "exposure_gain", "exposure_offset")
 
 
 @dataclass(frozen=True)
@@ -150,16 +158,17 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
         if "pattern" not in entry:
             raise ScenarioError(f"{source}: {where}: missing key 'pattern' (its robot's "
                                 f"pattern file, e.g. from perch pattern --design)")
-        merged: dict[str, Any] = dict(shared)
-        for key, value in entry.items():
-            if key in ("name", "pattern"):
-                continue
-            if key in _MERGED and isinstance(value, Mapping) and isinstance(
-                    shared.get(key), Mapping):
-                merged[key] = {**shared[key], **value}
-            else:
-                merged[key] = value
-        merged["name"] = f"{name}-{member}" if isinstance(name, str) else name
+        camera = entry.get("camera")
+        if camera is not None:
+            if not isinstance(camera, Mapping):
+                raise ScenarioError(f"{source}: {where}.camera: expected a mapping of "
+                                    f"{', '.join(CAMERA_PER_UAV)}, got {camera!r}")
+            world_keys = sorted(set(camera) - set(CAMERA_PER_UAV))
+            if world_keys:
+                raise ScenarioError(f"{source}: {where}.camera: {world_keys} are the "
+                                    f"fleet's (one schedule, one ground); a UAV sets only "
+                                    f"{', '.join(CAMERA_PER_UAV)}")
+        merged = _merged(shared, entry)
         try:
             scenario = scenario_from_dict(merged, f"{source}: {where}")
         except ScenarioError as exc:
@@ -183,6 +192,30 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
     first = members[0].scenario
     return FleetScenario(name=str(name), description=first.description, seed=first.seed,
                          duration_s=first.duration_s, members=tuple(members), source=source)
+
+
+def _merged(shared: Mapping[str, Any], entry: Mapping[str, Any]) -> dict[str, Any]:
+    """The scenario data of one entry: the shared keys with the entry's over them (the
+    ``_MERGED`` ones one level deep), named ``<fleet name>-<entry name>``."""
+    merged: dict[str, Any] = {k: v for k, v in shared.items() if k != "fleet"}
+    for key, value in entry.items():
+        if key in ("name", "pattern"):
+            continue
+        if key in _MERGED and isinstance(value, Mapping) and isinstance(
+                shared.get(key), Mapping):
+            merged[key] = {**shared[key], **value}
+        else:
+            merged[key] = value
+    name = shared.get("name")
+    merged["name"] = f"{name}-{entry.get('name')}" if isinstance(name, str) else name
+    return merged
+
+
+def fleet_member_data(data: Mapping[str, Any], k: int) -> dict[str, Any]:
+    """The plain scenario data UAV ``k`` of the fleet scenario data ``data`` flies: the
+    shared keys with its entry's merged over them, as :func:`fleet_from_dict` validates
+    it (not validated here)."""
+    return _merged(data, data["fleet"][k])
 
 
 def load_fleet_scenario(name_or_path: str | Path) -> FleetScenario:
