@@ -4,6 +4,7 @@ level frame (metres): they run on a ground station or in the simulator alike
 (``docs/fleet.md``)."""
 
 from perch.fleet.assignment import Assignment, assign_robots, distance_costs
+from perch.fleet.landing import LandingCoordinator, LandingPhase
 from perch.fleet.separation import (
     AltitudeLayers,
     SeparationMonitor,
@@ -14,6 +15,8 @@ from perch.fleet.separation import (
 __all__ = [
     "AltitudeLayers",
     "Assignment",
+    "LandingCoordinator",
+    "LandingPhase",
     "SeparationMonitor",
     "SeparationViolation",
     "assign_robots",

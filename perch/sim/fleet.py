@@ -16,6 +16,15 @@ world:
   (:class:`perch.vision.estimator.PoseEstimator` ``foreign``): it never takes another
   robot's markers for its own robot's.
 
+The fleet coordinates the landings at run time (:class:`perch.fleet.LandingCoordinator`):
+a UAV's Land is held (refused with the reason, resent by its timeline every ``retry_s``)
+while a UAV of higher priority (earlier in the fleet: a lower altitude layer) whose
+robot is within 2 m of its own is still to land or landing; it goes on once that one
+has landed or failed. Each hold, release and failure is an event (source ``fleet``) in
+the UAVs' ``events.jsonl``. A failed UAV (failsafe, the autopilot landing it blind, a
+touchdown anywhere but on its own robot, its run ended unlanded) changes nothing for the
+others but the landing order: they keep their layers and timelines.
+
 The loops are stepped in lockstep, physics step by physics step, in the order of
 :meth:`SimulationLoop.run`: first every world steps (so every robot is where it is at
 that time before any camera renders it), then, UAV by UAV, the camera, the estimates
@@ -35,8 +44,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.camera import CameraModel
-from perch.fleet import SeparationMonitor, SeparationViolation
+from perch.fleet import LandingCoordinator, LandingPhase, SeparationMonitor, SeparationViolation
 from perch.geometry import invert_transform
+from perch.mission.commands import Command, CommandResult, Land
+from perch.mission.controller import HighLevelController
+from perch.mission.states import State
 from perch.sim.clock import LockstepClock
 from perch.sim.fleet_scenario import FleetScenario
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
@@ -84,6 +96,77 @@ class _Member:
     loop: SimulationLoop
     foreign_frames: int = 0
     ended_t_s: float | None = None
+    #: The UAVs its Land is held for now (empty when it is not held).
+    held_for: tuple[int, ...] = ()
+
+
+class _LandingGate:
+    """What UAV ``k``'s timeline sends its commands to: its controller, except that a
+    Land the landing order holds is refused (the timeline resends it), with an event
+    when the hold starts and when it ends."""
+
+    def __init__(self, controller: HighLevelController, k: int, members: list[_Member],
+                 coordinator: LandingCoordinator, worlds: list[World]) -> None:
+        self.controller = controller
+        self.k = k
+        self.members = members
+        self.coordinator = coordinator
+        self.worlds = worlds
+
+    def command(self, cmd: Command, t_s: float) -> CommandResult:
+        member, coordinator = self.members[self.k], self.coordinator
+        if isinstance(cmd, Land):
+            points = np.array([w.robot.T_w_p()[:2, 3] for w in self.worlds])
+            waits = coordinator.waits_for(self.k, points)
+            if waits:
+                why = coordinator.describe_wait(waits)
+                if set(waits) != set(member.held_for):
+                    member.loop.event("fleet", f"holds its Land: {why}")
+                member.held_for = waits
+                return CommandResult(False, f"held by the landing order: {why}")
+            if member.held_for:
+                member.loop.event("fleet", "Land released: "
+                                  + coordinator.describe_release(member.held_for))
+                member.held_for = ()
+        return self.controller.command(cmd, t_s)
+
+
+def _landing_phase(member: _Member, ended: bool) -> tuple[LandingPhase, str]:
+    """Where UAV ``member`` is with its landing now, and why if it failed."""
+    loop = member.loop
+    timeline, vehicle = loop.timeline, loop.world.vehicle
+    touchdown = vehicle.touchdown
+    if vehicle.landed and timeline.flown and touchdown is not None:
+        if touchdown.surface == "platform":
+            return LandingPhase.LANDED, ""
+        return LandingPhase.FAILED, f"touched down on the {touchdown.surface}"
+    state = loop.controller.state
+    if state == State.FAILSAFE.value:
+        return LandingPhase.FAILED, "its target-loss policy gave up (failsafe)"
+    if state == State.AUTOPILOT_LAND.value:
+        return LandingPhase.FAILED, "the autopilot lands it without the pattern"
+    if timeline.land_command_t is not None:
+        phase = LandingPhase.LANDING
+    elif any(isinstance(e.command, Land)
+             for e in timeline.scenario.timeline[timeline.next_entry:]):
+        phase = LandingPhase.TO_LAND
+    else:
+        return LandingPhase.NOT_LANDING, ""
+    if ended:
+        return LandingPhase.FAILED, "its run ended before it landed"
+    return phase, ""
+
+
+def _update_landing(coordinator: LandingCoordinator, members: list[_Member], k: int) -> None:
+    """UAV ``k``'s landing phase into ``coordinator``; when it has just failed, an event
+    for every other UAV (what they do: keep their layers, stop waiting for it)."""
+    member = members[k]
+    phase, reason = _landing_phase(member, member.ended_t_s is not None)
+    if coordinator.set_phase(k, phase, reason) and phase is LandingPhase.FAILED:
+        for j, other in enumerate(members):
+            if j != k:
+                other.loop.event("fleet", f"{member.name} failed ({reason}): keeping my "
+                                          f"layer; the landing order no longer waits for it")
 
 
 @dataclass(frozen=True)
@@ -154,6 +237,12 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             foreign=foreign)
         member.loop = loop
         members.append(member)
+    coordinator = LandingCoordinator(tuple(mb.name for mb in members),
+                                     conflict_radius_m=MIN_SEPARATION_M)
+    for k, mb in enumerate(members):
+        mb.loop.timeline.controller = _LandingGate(  # type: ignore[assignment]
+            mb.loop.controller, k, members, coordinator, worlds)
+        _update_landing(coordinator, members, k)
     renderers = [mb.loop.pipeline.renderer for mb in members]
     for k, mb in enumerate(members):
         own = renderers[k]
@@ -162,9 +251,10 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 own, [(r, worlds[j]) for j, r in enumerate(renderers)
                       if j != k and r is not None])
     setup_s = time.perf_counter() - wall0
-    for mb in members:
+    for k, mb in enumerate(members):
         mb.loop.setup_time_s = setup_s / len(members)
         mb.loop.start()
+        _update_landing(coordinator, members, k)
     first = members[0].loop
     dt = first.dt_s
     control_steps, camera_steps = first.control_steps, first.camera_steps
@@ -188,11 +278,12 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             for mb in members:
                 mb.loop.n = n
                 times.append(mb.loop.vehicle.step(n))
-            for mb, t in zip(members, times, strict=True):
+            for k, (mb, t) in enumerate(zip(members, times, strict=True)):
                 loop = mb.loop
-                if loop.sense_and_control(n, t) and mb.ended_t_s is None \
-                        and loop.timeline.finished(t, loop.flight.status()):
-                    mb.ended_t_s = t
+                if loop.sense_and_control(n, t):
+                    if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
+                        mb.ended_t_s = t
+                    _update_landing(coordinator, members, k)
             if n % control_steps == 0:
                 monitor.update(times[0], [w.vehicle.position_w for w in worlds])
                 _say_separation(monitor, open_spans, members)

@@ -41,6 +41,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from perch.mission.commands import Land
 from perch.pattern import Pattern, PatternError, load_pattern
 from perch.sim.scenario import (
     Scenario,
@@ -173,6 +174,12 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
             scenario = scenario_from_dict(merged, f"{source}: {where}")
         except ScenarioError as exc:
             raise ScenarioError(str(exc)) from None
+        for entry_t in scenario.timeline if k else ():
+            if isinstance(entry_t.command, Land) and entry_t.retry_s <= 0:
+                raise ScenarioError(
+                    f"{source}: {where}: timeline[{entry_t.index}]: a Land with retry_s 0 "
+                    f"is dropped when the landing order holds it (a UAV of higher priority "
+                    f"lands near it); give it retry_s > 0 (default 1 s)")
         path = _pattern_path(entry["pattern"], f"{source}: {where}", folder)
         try:
             pattern = load_pattern(path)
