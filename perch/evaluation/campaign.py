@@ -57,7 +57,7 @@ from perch.sim.fleet_scenario import (
     PATTERNS_DIR,
     fleet_from_dict,
     fleet_member_data,
-    load_fleet_scenario,
+    resolve_robots,
 )
 from perch.sim.scenario import (
     Scenario,
@@ -303,7 +303,8 @@ def load_scenario_data(name_or_path: str | Path) -> tuple[dict[str, Any], str]:
     """
     data, source = load_scenario_text_data(name_or_path)
     if is_fleet_data(data):
-        return _fleet_base(name_or_path, data), source
+        path = Path(name_or_path)
+        return _fleet_base(data, source, path.parent if source == str(path) else None), source
     scenario_from_dict(data, source)  # validate the base before randomizing it
     return dict(data), source
 
@@ -313,19 +314,30 @@ def is_fleet_data(data: Any) -> bool:
     return isinstance(data, Mapping) and "fleet" in data
 
 
-def _fleet_base(name_or_path: str | Path, data: Mapping[str, Any]) -> dict[str, Any]:
-    """A fleet scenario's data, validated, with every pattern file that is not a shipped
-    one (``perch/data/patterns/``) made an absolute path: the trials' scenario files are
-    written to the report folder, away from the patterns beside the base file."""
+def _fleet_base(data: Mapping[str, Any], source: str, folder: Path | None
+                ) -> dict[str, Any]:
+    """A fleet scenario's data, validated, in the one-robot-per-entry form (a ``robots``
+    list resolved: :func:`perch.sim.fleet_scenario.resolve_robots`, so every trial flies
+    the assignment made here, and each ``start`` made the vehicle's offsets), with every
+    pattern file that is not a shipped one (``perch/data/patterns/``) made an absolute
+    path: the trials' scenario files are written to the report folder, away from the
+    patterns beside the base file (``folder``: the base file's). Data already in that
+    form comes back the same."""
     from importlib import resources
 
-    fleet = load_fleet_scenario(name_or_path)
+    fleet = fleet_from_dict(data, source, folder)
     shipped = Path(str(resources.files("perch").joinpath(*PATTERNS_DIR))).resolve()
-    out = copy.deepcopy(dict(data))
+    out = copy.deepcopy(resolve_robots(data))
     for entry, member in zip(out["fleet"], fleet.members, strict=True):
         path = Path(member.pattern_source).resolve()
         if path.parent != shipped:
             entry["pattern"] = str(path)
+        if "start" in entry:
+            vehicle = member.scenario.vehicle
+            entry["vehicle"] = {**(entry.get("vehicle") or {}),
+                                "offset_x_m": vehicle.offset_x_m,
+                                "offset_y_m": vehicle.offset_y_m}
+            del entry["start"]
     return out
 
 
@@ -451,7 +463,10 @@ def randomize_fleet_scenario(base: Mapping[str, Any], seed: int, r: Randomizatio
     from its merged scenario (:func:`perch.sim.fleet_scenario.fleet_member_data`) and a
     seed of its own (``SeedSequence([seed, k, 1])``): its camera's noise and lighting
     (written in its entry's ``camera``), its attitude noise and start offset (its
-    ``vehicle``), and its robot's speed jitter or random path (its ``robot``). Pure, as
+    ``vehicle``; added to the entry's own offset, so a UAV that starts away from its
+    robot stays there, jittered), and its robot's speed jitter or random path (its
+    ``robot``). ``base`` is in the one-robot-per-entry form (a ``robots`` list resolved,
+    as :func:`load_scenario_data` gives it). Pure, as
     :func:`randomize_scenario` is; the result's ``name`` is ``<base name>-<seed>``, its
     ``seed`` is ``seed``.
     """
@@ -464,10 +479,16 @@ def randomize_fleet_scenario(base: Mapping[str, Any], seed: int, r: Randomizatio
     camera["ground"] = world["camera"]["ground"]
     d["camera"] = camera
     for k, entry in enumerate(d["fleet"]):
-        own = randomize_scenario(fleet_member_data(base, k), _member_seed(seed, k), r)
+        member = fleet_member_data(base, k)
+        own = randomize_scenario(member, _member_seed(seed, k), r)
         entry["camera"] = {**(entry.get("camera") or {}),
                            **{key: own["camera"][key] for key in CAMERA_PER_UAV}}
-        entry["vehicle"] = own["vehicle"]
+        vehicle = own["vehicle"]
+        start = member.get("vehicle", {}) or {}
+        for key in ("offset_x_m", "offset_y_m"):  # a UAV that starts away from its robot
+            if key in vehicle and start.get(key):  # stays there, jittered
+                vehicle[key] = round(vehicle[key] + float(start[key]), 4)
+        entry["vehicle"] = vehicle
         if _robot_moves(own.get("robot", {}) or {}):
             entry["robot"] = own["robot"]
     return d
@@ -488,6 +509,8 @@ def make_trials(base: Mapping[str, Any], config: CampaignConfig) -> list[TrialSp
     if fleet and config.sitl is not None:
         raise CampaignError(f"{base.get('name')}: a fleet scenario flies perch's own "
                             f"simulated vehicles; --vehicle external flies one SITL")
+    if fleet:  # a robots list resolved, starts made offsets (as load_scenario_data does)
+        base = _fleet_base(base, f"{base.get('name')}", None)
     specs = []
     for i in range(config.trials):
         seed = trial_seed(config.seed, i)

@@ -186,6 +186,8 @@ class FleetResult:
     separation_violations: tuple[SeparationViolation, ...]
     sim_time_s: float
     wall_time_s: float
+    #: With a ``robots`` list: each UAV's robot name and how it got it.
+    assignment: dict[str, dict[str, str]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
@@ -251,8 +253,10 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 own, [(r, worlds[j]) for j, r in enumerate(renderers)
                       if j != k and r is not None])
     setup_s = time.perf_counter() - wall0
-    for k, mb in enumerate(members):
+    for k, (mb, m) in enumerate(zip(members, fleet.members, strict=True)):
         mb.loop.setup_time_s = setup_s / len(members)
+        if m.robot_name:  # chosen from the scenario's robots list
+            mb.loop.event("fleet", f"follows {m.robot_name} ({m.assignment})")
         mb.loop.start()
         _update_landing(coordinator, members, k)
     first = members[0].loop
@@ -299,6 +303,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     results = {mb.name: mb.loop.result(mb.loop.scenario, mb.ended_t_s is not None, sim_time,
                                        wall / len(members)) for mb in members}
     robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
+    assignment = {m.name: {"robot": m.robot_name, "how": m.assignment}
+                  for m in fleet.members if m.robot_name}
     out = FleetResult(fleet=fleet, seed=seed, results=results, robots=robots,
                       foreign_frames={mb.name: mb.foreign_frames for mb in members},
                       shared_view_frames={
@@ -308,7 +314,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                       min_separation_m=monitor.closest_m,
                       min_separation_t_s=monitor.closest_t_s,
                       separation_violations=tuple(monitor.all_violations()),
-                      sim_time_s=sim_time, wall_time_s=wall)
+                      sim_time_s=sim_time, wall_time_s=wall, assignment=assignment)
     out.metrics.update(fleet_metrics(out))
     return out
 
@@ -358,6 +364,8 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
     - ``time_to_land_all_s``: the last of the landing UAVs' touchdowns (s; null unless
       ``all_landed_on_own_robot``);
     - ``goal_met``: every UAV met its own goal;
+    - ``assignment`` (only with a ``robots`` list): for each UAV, ``robot`` (its robot's
+      name) and ``how`` (``named``, or ``auto: ...`` with its distance);
     - ``realtime_factor``: simulated over wall seconds for the whole fleet."""
     names = list(result.results)
     vehicles = []
@@ -394,6 +402,7 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
              "t_end_s": None if v.t_end_s is None else round(v.t_end_s, 4),
              "min_m": round(v.min_m, 4)} for v in result.separation_violations],
         "time_to_land_all_s": round(max(touchdowns), 4) if landers and all_own else None,
+        **({"assignment": result.assignment} if result.assignment else {}),
         "realtime_factor": round(result.sim_time_s / result.wall_time_s, 3)
         if result.wall_time_s > 0 else None,
         "sim_time_s": round(result.sim_time_s, 4),

@@ -31,6 +31,26 @@ others replace them); the world's keys (``seed``, ``duration_s``, ``wind``,
 only: one schedule, one ground. The patterns must be of one dictionary with disjoint
 ids (``perch pattern --design``): each UAV's estimator reports the others' markers as
 foreign.
+
+**Robots chosen at the start** (:func:`resolve_robots`): instead of one robot per entry,
+a ``robots`` list names the robots, and each UAV names its robot or leaves the choice to
+the fleet (``robot: auto``) with the point it hovers over at the start::
+
+    robots:
+      - {name: robot-a, pattern: fleet-1.yaml, robot: {x_m: 0, y_m: 0, segments: [...]}}
+      - {name: robot-b, pattern: fleet-2.yaml, robot: {x_m: 6, y_m: 0}}
+    fleet:
+      - name: uav-1
+        robot: auto              # or a robot's name
+        start: {x_m: 5, y_m: 1}  # w, m: where it hovers at the start (vehicle.height_m up)
+        vehicle: {airborne: true, height_m: 3}
+        timeline: [...]
+
+The UAVs with ``robot: auto`` get the robots no UAV names, by the least total distance
+from their starts to the robots' (:func:`perch.fleet.assign_robots` on
+:func:`perch.fleet.distance_costs`); there is one robot per UAV. ``start`` (allowed for a
+named robot too) needs an airborne start and becomes the vehicle's offset from its
+robot's pattern. Each member says how it got its robot (:attr:`FleetMember.assignment`).
 """
 
 from __future__ import annotations
@@ -41,8 +61,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from perch.checks import is_finite_number
+from perch.fleet import assign_robots, distance_costs
+from perch.geometry import invert_transform
 from perch.mission.commands import Land
 from perch.pattern import Pattern, PatternError, load_pattern
+from perch.sim.robot import Robot
 from perch.sim.scenario import (
     Scenario,
     ScenarioError,
@@ -59,15 +85,17 @@ __all__ = [
     "fleet_member_data",
     "is_fleet_scenario",
     "load_fleet_scenario",
+    "resolve_robots",
 ]
 
 #: Package folder of the shipped patterns (inside ``perch``).
 PATTERNS_DIR = ("data", "patterns")
 
 _ENTRY = ("name", "pattern", "robot", "vehicle", "timeline", "end", "goal", "mission",
-          "control", "reach", "camera")
+          "control", "reach", "camera", "start")
+_ROBOT_ENTRY = ("name", "pattern", "robot")
 _MERGED = ("robot", "vehicle", "mission", "control", "camera")
-_FLEET_ONLY = ("seed", "duration_s", "wind", "estimator")
+_FLEET_ONLY = ("seed", "duration_s", "wind", "estimator", "robots")
 #: The camera keys a UAV may set for itself (its sensor and exposure); the others (rate,
 #: exposure time, blur, ground) are the world's.
 CAMERA_PER_UAV = ("noise_sigma", "exposure_gain", "exposure_offset")
@@ -80,12 +108,18 @@ class FleetMember:
     name : the UAV's name (unique in the fleet).
     pattern : the pattern on its robot; ``pattern_source`` the file it came from.
     scenario : the UAV's own scenario (robot, vehicle start, timeline, ...).
+    robot_name, assignment : with a ``robots`` list, its robot's name and how it was
+        chosen (module docstring).
     """
 
     name: str
     pattern: Pattern
     pattern_source: str
     scenario: Scenario
+    #: The name of its robot in the scenario's ``robots`` list ("" without one), and how
+    #: it got it ("" without one; ``auto: ...`` with the distance, or ``named``).
+    robot_name: str = ""
+    assignment: str = ""
 
 
 @dataclass(frozen=True)
@@ -124,6 +158,133 @@ def _pattern_path(value: Any, where: str, folder: Path | None) -> Path:
                         f"({' nor '.join(str(p) for p in candidates)})")
 
 
+def _start_xy(value: Any, where: str) -> tuple[float, float]:
+    if not isinstance(value, Mapping) or set(value) != {"x_m", "y_m"} or not all(
+            is_finite_number(value[k]) for k in ("x_m", "y_m")):
+        raise ScenarioError(f"{where}.start: expected {{x_m, y_m}} (finite, m, w), "
+                            f"got {value!r}")
+    return float(value["x_m"]), float(value["y_m"])
+
+
+def resolve_robots(data: Mapping[str, Any], source: str = "<dict>") -> dict[str, Any]:
+    """Fleet scenario data with a ``robots`` list in the one-robot-per-entry form: each
+    entry gets its robot's ``pattern`` and ``robot``, the named ones as named and the
+    ``robot: auto`` ones by the least total distance from their ``start`` to the robots'
+    start positions (module docstring). Data without ``robots`` is returned as it is.
+    Raises :class:`ScenarioError` naming the entry."""
+    return _resolve(data, source)[0]
+
+
+def _resolve(data: Mapping[str, Any], source: str
+             ) -> tuple[dict[str, Any], list[tuple[str, str]]]:
+    """:func:`resolve_robots`, and for each entry its robot's name and how it was chosen
+    (empty without a ``robots`` list)."""
+    if "robots" not in data:
+        return dict(data), []
+    robots, fleet = data["robots"], data.get("fleet")
+    if not isinstance(robots, list) or not robots:
+        raise ScenarioError(f"{source}: robots: expected a non-empty list of robots, "
+                            f"got {robots!r}")
+    if not isinstance(fleet, list) or not fleet:
+        raise ScenarioError(f"{source}: fleet: expected a non-empty list of UAVs, got {fleet!r}")
+    index: dict[str, int] = {}
+    for i, robot in enumerate(robots):
+        where = f"{source}: robots[{i}]"
+        if not isinstance(robot, Mapping):
+            raise ScenarioError(f"{where}: expected a mapping, got {robot!r}")
+        unknown = sorted(set(robot) - set(_ROBOT_ENTRY))
+        if unknown:
+            raise ScenarioError(f"{where}: unknown key(s) {unknown}; a robot has "
+                                f"{', '.join(_ROBOT_ENTRY)}")
+        rname = robot.get("name")
+        if not isinstance(rname, str) or not rname.strip() or rname == "auto":
+            raise ScenarioError(f"{where}.name: a non-empty text other than 'auto', "
+                                f"got {rname!r}")
+        if rname in index:
+            raise ScenarioError(f"{where}: name {rname!r} used by robots[{index[rname]}] too")
+        if "pattern" not in robot:
+            raise ScenarioError(f"{where} ({rname}): missing key 'pattern'")
+        if not isinstance(robot.get("robot", {}), Mapping):
+            raise ScenarioError(f"{where} ({rname}).robot: expected a mapping, "
+                                f"got {robot['robot']!r}")
+        index[rname] = i
+    if len(robots) != len(fleet):
+        raise ScenarioError(f"{source}: robots: {len(robots)} robots for {len(fleet)} UAVs: "
+                            f"a fleet simulates one robot per UAV")
+    taken: dict[str, int] = {}
+    auto: list[int] = []
+    starts: dict[int, tuple[float, float]] = {}
+    for k, entry in enumerate(fleet):
+        where = f"{source}: fleet[{k}]" + (f" ({entry.get('name')})"
+                                           if isinstance(entry, Mapping) else "")
+        if not isinstance(entry, Mapping):
+            raise ScenarioError(f"{where}: expected a mapping, got {entry!r}")
+        if "pattern" in entry:
+            raise ScenarioError(f"{where}.pattern: with a robots list, a UAV names its robot "
+                                f"(robot: NAME or auto); the pattern is the robot's")
+        choice = entry.get("robot")
+        if choice == "auto":
+            auto.append(k)
+            if "start" not in entry:
+                raise ScenarioError(f"{where}: robot auto needs start: {{x_m, y_m}} (where it "
+                                    f"hovers at the start, w, m): the fleet assigns by "
+                                    f"distance from there")
+        elif isinstance(choice, str) and choice in index:
+            if choice in taken:
+                raise ScenarioError(f"{where}.robot: {choice} is followed by "
+                                    f"fleet[{taken[choice]}] too")
+            taken[choice] = k
+        else:
+            raise ScenarioError(f"{where}.robot: expected a robot's name "
+                                f"({', '.join(index)}) or auto, got {choice!r}")
+        if "start" in entry:
+            starts[k] = _start_xy(entry["start"], where)
+    free = [i for i, r in enumerate(robots) if r["name"] not in taken]
+    chosen: dict[int, tuple[int, str]] = {k: (index[fleet[k]["robot"]], "named")
+                                          for k in range(len(fleet)) if k not in auto}
+    if auto:
+        shared_robot = data.get("robot", {}) or {}
+        robot_xy = []
+        for i in free:
+            spec = {**shared_robot, **(robots[i].get("robot", {}) or {})}
+            x, y = spec.get("x_m", 0.0), spec.get("y_m", 0.0)
+            if not (is_finite_number(x) and is_finite_number(y)):
+                raise ScenarioError(f"{source}: robots[{i}] ({robots[i]['name']}).robot: x_m "
+                                    f"and y_m must be finite numbers, got {x!r}, {y!r}")
+            robot_xy.append((float(x), float(y)))
+        costs = distance_costs([starts[k] for k in auto], robot_xy)
+        result = assign_robots(costs)
+        for row, k in enumerate(auto):
+            col = result.robot_of[row]
+            chosen[k] = (free[col], f"auto: {costs[row, col]:.2f} m from its start "
+                                    f"(least total distance {result.cost:.2f} m)")
+    out = {key: value for key, value in data.items() if key != "robots"}
+    out["fleet"] = []
+    notes = []
+    for k, entry in enumerate(fleet):
+        i, how = chosen[k]
+        converted = {key: value for key, value in entry.items() if key != "robot"}
+        converted["pattern"] = robots[i]["pattern"]
+        converted["robot"] = dict(robots[i].get("robot", {}) or {})
+        out["fleet"].append(converted)
+        notes.append((str(robots[i]["name"]), how))
+    return out, notes
+
+
+def _start_offset(scenario: Scenario, start: tuple[float, float], where: str
+                  ) -> dict[str, float]:
+    """The airborne start over ``start`` (w, m) as the vehicle's offset in its robot's
+    pattern frame at time 0."""
+    if not scenario.vehicle.airborne:
+        raise ScenarioError(f"{where}.start: needs an airborne start (vehicle: {{airborne: "
+                            f"true, height_m: ...}}): on the ground a UAV stands on its robot")
+    rs = scenario.robot
+    T_w_p = Robot(rs.config, scenario.vehicle.config.dt_s, (), rs.x_m, rs.y_m,
+                  rs.heading_rad).T_w_p()
+    p = invert_transform(T_w_p) @ np.array([start[0], start[1], T_w_p[2, 3], 1.0])
+    return {"offset_x_m": round(float(p[0]), 6), "offset_y_m": round(float(p[1]), 6)}
+
+
 def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = None
                     ) -> FleetScenario:
     """Validate plain data into a :class:`FleetScenario`; pattern files are looked for in
@@ -131,6 +292,7 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
     :class:`ScenarioError` naming ``source`` and the entry."""
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: expected a mapping, got {type(data).__name__}")
+    data, notes = _resolve(data, source)
     fleet = data.get("fleet")
     if not isinstance(fleet, list) or not fleet:
         raise ScenarioError(f"{source}: fleet: expected a non-empty list of UAVs, got {fleet!r}")
@@ -150,6 +312,7 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
         if member in seen:
             raise ScenarioError(f"{source}: {where}: name used by fleet[{seen[member]}] too")
         seen[member] = k
+        robot_name, assignment = notes[k] if notes else ("", "")
         unknown = sorted(set(entry) - set(_ENTRY))
         if unknown:
             fleet_only = [u for u in unknown if u in _FLEET_ONLY]
@@ -170,8 +333,19 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
                                     f"fleet's (one schedule, one ground); a UAV sets only "
                                     f"{', '.join(CAMERA_PER_UAV)}")
         merged = _merged(shared, entry)
+        merged.pop("start", None)
         try:
             scenario = scenario_from_dict(merged, f"{source}: {where}")
+            if "start" in entry:
+                start = _start_xy(entry["start"], f"{source}: {where}")
+                vehicle = dict(merged.get("vehicle", {}) or {})
+                both = sorted({"offset_x_m", "offset_y_m"} & set(vehicle))
+                if both:
+                    raise ScenarioError(f"{source}: {where}: start and vehicle.{both[0]}: "
+                                        f"give one of them")
+                vehicle.update(_start_offset(scenario, start, f"{source}: {where}"))
+                merged["vehicle"] = vehicle
+                scenario = scenario_from_dict(merged, f"{source}: {where}")
         except ScenarioError as exc:
             raise ScenarioError(str(exc)) from None
         for entry_t in scenario.timeline if k else ():
@@ -195,7 +369,8 @@ def fleet_from_dict(data: Any, source: str = "<dict>", folder: Path | None = Non
                 raise ScenarioError(f"{source}: {where}.pattern: marker ids {shared_ids} are "
                                     f"also on {other.name}'s robot: a fleet's patterns need "
                                     f"disjoint ids (perch pattern --design)")
-        members.append(FleetMember(member, pattern, str(path), scenario))
+        members.append(FleetMember(member, pattern, str(path), scenario,
+                                   robot_name=str(robot_name), assignment=str(assignment)))
     first = members[0].scenario
     return FleetScenario(name=str(name), description=first.description, seed=first.seed,
                          duration_s=first.duration_s, members=tuple(members), source=source)
