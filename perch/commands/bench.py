@@ -1,10 +1,13 @@
 """``perch bench``: the estimator's throughput against plain OpenCV, its accuracy and
 detection range, the simulator's speed relative to real time (``perch sim`` with and
-without its outputs) and a small campaign's trials per hour (1 and 2 workers), in one run.
+without its outputs), a small campaign's trials per hour (1 and 2 workers) and the 3-UAV
+fleet-land's real-time factor with its default outputs and per-UAV cost against its first
+UAV flown alone (median of 3 runs each), in one run.
 
 OpenCV is held to one thread. ``--quick`` is a smoke run (fewer frames, a 20 s cut of the
-paper scenario, a 2-trial smoke campaign). ``--json FILE`` also writes the figures as JSON
-(:func:`perch.evaluation.bench.bench_json`) so that a regression is visible. Exit status 0;
+paper scenario, a 2-trial smoke campaign, one 10 s cut of fleet-land). ``--json FILE``
+also writes the figures as JSON (:func:`perch.evaluation.bench.bench_json`) so that a
+regression is visible. Exit status 0;
 2 for a ``--json`` path that cannot be written (refused before anything is measured).
 """
 
@@ -21,11 +24,12 @@ from typing import Any
 def register(subparsers: Any) -> None:
     p = subparsers.add_parser(
         "bench", help="benchmarks: estimator speed, accuracy, detection range, simulator "
-                      "speed, campaign trials per hour",
+                      "speed, campaign trials per hour, fleet speed",
         description="Print the estimator's throughput and its ratio to plain OpenCV, the "
                     "accuracy table, the detection range, the simulator's speed relative "
-                    "to real time with and without its outputs and a small campaign's "
-                    "trials per hour at 1 and 2 workers (docs/evaluation.md).")
+                    "to real time with and without its outputs, a small campaign's "
+                    "trials per hour at 1 and 2 workers and the 3-UAV fleet-land's "
+                    "real-time factor and per-UAV cost (docs/evaluation.md).")
     p.add_argument("--quick", action="store_true", help="fewer frames (a smoke run)")
     p.add_argument("--json", type=Path, default=None, metavar="FILE",
                    help="also write the figures to FILE as JSON (schema perch-bench/1)")

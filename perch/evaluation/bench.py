@@ -1,5 +1,6 @@
 """Benchmarks in one place: estimator throughput against plain OpenCV, accuracy,
-detection range, and the simulator's speed relative to real time.
+detection range, the simulator's speed relative to real time, and a fleet's (its
+real-time factor and per-UAV cost against a lone UAV's).
 
 Each ``measure_*`` function returns plain data (frozen dataclasses) and each
 ``format_*`` turns it into a markdown table; :func:`run_all` does all of them
@@ -31,12 +32,14 @@ from .views import View, ViewRenderer, yaw_error_rad
 
 __all__ = [
     "BENCH_JSON_SCHEMA",
+    "FLEET_TARGET_REALTIME_FACTOR",
     "FULL",
     "QUICK",
     "SEQUENCES",
     "AccuracyRow",
     "BenchConfig",
     "CampaignRate",
+    "FleetFactor",
     "PlainBaseline",
     "RangeRow",
     "SimFactor",
@@ -46,6 +49,7 @@ __all__ = [
     "detection_limits",
     "format_accuracy",
     "format_campaign_rates",
+    "format_fleet_factor",
     "format_range",
     "format_sim_factors",
     "format_sim_speed",
@@ -53,6 +57,7 @@ __all__ = [
     "measure_accuracy",
     "measure_campaign_rate",
     "measure_detection_range",
+    "measure_fleet_factor",
     "measure_sim_factor",
     "measure_sim_speed",
     "measure_throughput",
@@ -552,6 +557,141 @@ def format_sim_factors(results: Sequence[SimFactor]) -> str:
     return "\n".join(lines)
 
 
+# --------------------------------------------------------------------------- fleets
+
+#: Issue 16: a 3-UAV fleet runs at least this many times real time (default outputs).
+FLEET_TARGET_REALTIME_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class FleetFactor:
+    """A fleet scenario's ``perch sim`` runs (:func:`measure_sim_factor`, default outputs),
+    against one-UAV runs of its first UAV measured in the same bench run (a one-UAV fleet
+    flies exactly as ``perch sim`` flies that UAV's scenario alone).
+
+    fleet, single : the runs (``repeats`` each, alternated); ``uavs`` the fleet's UAVs.
+    """
+
+    scenario: str
+    seed: int
+    uavs: int
+    fleet: tuple[SimFactor, ...]
+    single: tuple[SimFactor, ...]
+
+    @property
+    def realtime_factor(self) -> float:
+        """The fleet's median real-time factor (simulated s per wall s, whole command)."""
+        return statistics.median(r.realtime_factor for r in self.fleet)
+
+    @property
+    def single_realtime_factor(self) -> float:
+        return statistics.median(r.realtime_factor for r in self.single)
+
+    @property
+    def cpu_s_per_sim_s_per_uav(self) -> float:
+        """Median CPU seconds (user + sys) per simulated second and UAV of the fleet."""
+        return statistics.median(r.cpu_s / max(r.sim_time_s, 1e-9) / self.uavs
+                                 for r in self.fleet)
+
+    @property
+    def single_cpu_s_per_sim_s(self) -> float:
+        """The same of the one-UAV runs."""
+        return statistics.median(r.cpu_s / max(r.sim_time_s, 1e-9) for r in self.single)
+
+    @property
+    def per_uav_cost_ratio(self) -> float:
+        """A fleet UAV's CPU cost over a lone UAV's (1: a fleet costs the sum of its UAVs)."""
+        return self.cpu_s_per_sim_s_per_uav / max(self.single_cpu_s_per_sim_s, 1e-12)
+
+    @property
+    def meets_target(self) -> bool:
+        return self.realtime_factor >= FLEET_TARGET_REALTIME_FACTOR
+
+
+def _fleet_file(folder: str, scenario: str, uavs: int | None,
+                duration_s: float | None) -> str:
+    """A copy of fleet scenario ``scenario`` in ``folder``: its first ``uavs`` UAVs (None:
+    all), cut to ``duration_s`` (None: whole); its path."""
+    from pathlib import Path
+
+    import yaml
+
+    from perch.evaluation.campaign import is_fleet_data, load_scenario_data
+
+    data, source = load_scenario_data(scenario)
+    if not is_fleet_data(data):
+        raise ValueError(f"{source}: not a fleet scenario (a fleet list of UAVs)")
+    data = dict(data)
+    if uavs is not None:
+        data["fleet"] = data["fleet"][:uavs]
+    if duration_s is not None:
+        data["duration_s"] = float(duration_s)
+    path = Path(folder) / f"{data['name']}-{uavs or 'all'}.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return str(path)
+
+
+def measure_fleet_factor(scenario: str = "fleet-land", seed: int = 0, *, repeats: int = 3,
+                         duration_s: float | None = None) -> FleetFactor:
+    """Time ``perch sim --scenario SCENARIO`` (default outputs) ``repeats`` times, and as
+    often the same with its first UAV alone, alternated so that a change of load touches
+    both; medians in :class:`FleetFactor`. ``duration_s`` cuts both short."""
+    import tempfile
+
+    if not (isinstance(repeats, int) and repeats >= 1):
+        raise ValueError(f"repeats must be a whole number >= 1, got {repeats!r}")
+    with tempfile.TemporaryDirectory(prefix="perch-bench-fleet-") as tmp:
+        whole = _fleet_file(tmp, scenario, None, duration_s)
+        alone = _fleet_file(tmp, scenario, 1, duration_s)
+        fleet, single = [], []
+        for _ in range(repeats):
+            fleet.append(measure_sim_factor(whole, seed, outputs=True))
+            single.append(measure_sim_factor(alone, seed, outputs=True))
+    uavs = len(fleet[0].metrics["vehicles"])  # type: ignore[arg-type]
+    return FleetFactor(str(fleet[0].metrics["scenario"]), seed, uavs, tuple(fleet),
+                       tuple(single))
+
+
+def format_fleet_factor(r: FleetFactor) -> str:
+    """The fleet's real-time factor and per-UAV cost against a lone UAV's."""
+    n = len(r.fleet)
+    return "\n".join([
+        f"## Fleet: {r.scenario}, seed {r.seed}, {r.uavs} UAVs, perch sim with its default "
+        f"outputs (median of {n} run{'s' if n > 1 else ''})",
+        "| run | UAVs | simulated s | wall s | real-time factor | CPU s per simulated s "
+        "and UAV |",
+        "|---|---|---|---|---|---|",
+        f"| fleet | {r.uavs} | {statistics.median(x.sim_time_s for x in r.fleet):.1f} | "
+        f"{statistics.median(x.wall_s for x in r.fleet):.1f} | {r.realtime_factor:.2f}x | "
+        f"{r.cpu_s_per_sim_s_per_uav:.3f} |",
+        f"| its first UAV alone | 1 | {statistics.median(x.sim_time_s for x in r.single):.1f}"
+        f" | {statistics.median(x.wall_s for x in r.single):.1f} | "
+        f"{r.single_realtime_factor:.2f}x | {r.single_cpu_s_per_sim_s:.3f} |",
+        f"per-UAV cost in the fleet / alone: {r.per_uav_cost_ratio:.2f}; fleet real-time "
+        f"factor / alone: {r.realtime_factor / max(r.single_realtime_factor, 1e-9):.2f}",
+        f"[{'pass' if r.meets_target else 'FAIL'}] {r.uavs} UAVs >= "
+        f"{FLEET_TARGET_REALTIME_FACTOR:g}x real time ({r.realtime_factor:.2f}x)",
+    ])
+
+
+def _fleet_json(r: FleetFactor | None) -> dict[str, object] | None:
+    if r is None:
+        return None
+
+    def runs(rs: Sequence[SimFactor]) -> list[dict[str, object]]:
+        return [{"sim_time_s": x.sim_time_s, **_sim_json(x)} for x in rs]
+
+    return {"scenario": r.scenario, "seed": r.seed, "uavs": r.uavs, "outputs": "default",
+            "realtime_factor": r.realtime_factor,
+            "single_realtime_factor": r.single_realtime_factor,
+            "cpu_s_per_sim_s_per_uav": r.cpu_s_per_sim_s_per_uav,
+            "single_cpu_s_per_sim_s": r.single_cpu_s_per_sim_s,
+            "per_uav_cost_ratio": r.per_uav_cost_ratio,
+            "target_realtime_factor": FLEET_TARGET_REALTIME_FACTOR,
+            "meets_target": r.meets_target,
+            "fleet_runs": runs(r.fleet), "single_runs": runs(r.single)}
+
+
 # --------------------------------------------------------------------------- campaigns
 
 
@@ -618,6 +758,8 @@ class BenchConfig:
         outputs; ``sim_duration_s`` cuts the scenario, None: whole).
     campaign_scenario, campaign_trials, campaign_duration_s, campaign_workers : the small
         campaign timed at each worker count.
+    fleet_scenario, fleet_repeats, fleet_duration_s : the fleet's ``perch sim`` runs
+        against its first UAV alone (:func:`measure_fleet_factor`; None: no fleet).
     """
 
     throughput_frames: int = 300
@@ -632,14 +774,19 @@ class BenchConfig:
     campaign_trials: int = 4
     campaign_duration_s: float | None = None
     campaign_workers: tuple[int, ...] = (1, 2)
+    fleet_scenario: str | None = None
+    fleet_repeats: int = 3
+    fleet_duration_s: float | None = None
 
 
 #: ``perch bench``.
-FULL = BenchConfig()
-#: ``perch bench --quick``: a smoke run (fewer frames, a 20 s cut of the paper scenario).
+FULL = BenchConfig(fleet_scenario="fleet-land")
+#: ``perch bench --quick``: a smoke run (fewer frames, a 20 s cut of the paper scenario, a
+#: 10 s cut of fleet-land once).
 QUICK = BenchConfig(throughput_frames=60, throughput_repeats=1, accuracy_views=10,
                     range_frames=5, range_heights_m=(0.25, 0.3, 1.0, 4.0, 8.0, 12.0, 13.0),
-                    sim_duration_s=20.0, campaign_scenario="smoke", campaign_trials=2)
+                    sim_duration_s=20.0, campaign_scenario="smoke", campaign_trials=2,
+                    fleet_scenario="fleet-land", fleet_repeats=1, fleet_duration_s=10.0)
 
 #: The ``schema`` value of :func:`bench_json`'s document (bumped when a key changes).
 BENCH_JSON_SCHEMA = "perch-bench/1"
@@ -667,7 +814,11 @@ def bench_json(results: dict[str, object]) -> dict[str, object]:
     ms figures, frames), ``accuracy`` and ``range`` (rows), ``simulator`` (``scenario``,
     ``seed``, ``sim_time_s``, ``with_outputs`` and ``without_outputs``: ``wall_s``,
     ``cpu_s``, ``realtime_factor``, ``cpu_realtime_factor``), ``campaign`` (``runs``:
-    ``backend``, ``workers``, ``trials``, ``wall_s``, ``trials_per_hour``).
+    ``backend``, ``workers``, ``trials``, ``wall_s``, ``trials_per_hour``), ``fleet``
+    (null without a fleet measurement; else ``scenario``, ``uavs``, the medians
+    ``realtime_factor``, ``single_realtime_factor``, ``cpu_s_per_sim_s_per_uav``,
+    ``single_cpu_s_per_sim_s``, ``per_uav_cost_ratio``, ``meets_target`` against
+    ``target_realtime_factor`` and every run in ``fleet_runs`` / ``single_runs``).
     """
     import os
     import platform
@@ -697,6 +848,7 @@ def bench_json(results: dict[str, object]) -> dict[str, object]:
                      "runs": [{"backend": r.backend, "workers": r.workers, "trials": r.trials,
                                "wall_s": r.wall_s, "trials_per_hour": r.trials_per_hour,
                                "failed_trials": r.failed_trials} for r in rates]},
+        "fleet": _fleet_json(results.get("fleet")),  # type: ignore[arg-type]
     }
 
 
@@ -732,5 +884,11 @@ def run_all(quick: bool = False, echo: Callable[[str], None] = print,
                                    duration_s=cfg.campaign_duration_s)
              for w in cfg.campaign_workers]
     echo(format_campaign_rates(rates))
+    fleet = None
+    if cfg.fleet_scenario is not None:
+        fleet = measure_fleet_factor(cfg.fleet_scenario, cfg.sim_seed,
+                                     repeats=cfg.fleet_repeats,
+                                     duration_s=cfg.fleet_duration_s)
+        echo("\n" + format_fleet_factor(fleet))
     return {"throughput": thr, "accuracy": acc, "range": rng_rows, "sim": sims,
-            "campaign": rates, "config": cfg}
+            "campaign": rates, "config": cfg, "fleet": fleet}
