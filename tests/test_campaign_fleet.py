@@ -118,7 +118,7 @@ def test_the_fleet_success_rule_names_the_uav_and_the_separation():
     assert failure_reason(crashed, 0.10) == "error: RuntimeError: boom"
 
     report = aggregate([ok, close, off, wide, crashed], 0.10, fleet=True)
-    assert report["successes"] == 1 and report["trials"] == 5 and report["uavs"] == 1
+    assert report["successes"] == 1 and report["trials"] == 5 and report["uavs"] == 2
     assert report["separation_kept"] == 3 and report["all_landed_on_own_robot"] == 2
     assert report["min_separation_m"]["min"] == 1.95 and report["min_separation_m"]["n"] == 4
     assert report["touchdown_error_m"]["n"] == 7 and report["touchdown_error_m"]["max"] == 0.4

@@ -1046,7 +1046,7 @@ def aggregate_fleet(outcomes: Sequence[TrialOutcome], max_error_m: float = 0.10,
             f"every UAV landed on its own robot with touchdown error < {max_error_m:g} m "
             f"(a UAV not to land: its own goal met), none touched down elsewhere, and no "
             f"two UAVs closer than {MIN_SEPARATION_M:g} m at any time"),
-        "uavs": len(vehicles) // n if n else 0,
+        "uavs": max(len(o.metrics.get("vehicles", [])) for o in outcomes),
         "all_landed_on_own_robot": sum(o.metrics.get("all_landed_on_own_robot") is True
                                        for o in outcomes),
         "landed_on_platform": sum(bool(v.get("landed_on_platform")) for v in vehicles),
