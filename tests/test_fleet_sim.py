@@ -178,3 +178,21 @@ def test_other_robots_are_the_worlds_robots_now_also_after_start_robot():
     assert worlds[0].other_robots == (worlds[1].robot,)
     view.render_from_body(T_w_b, np.eye(4))
     assert view.shared_view_frames == 1
+
+
+@pytest.mark.slow
+def test_the_cameras_on_two_threads_fly_the_same_fleet_run():
+    fleet = fleet_from_dict(_fleet(n=2, duration_s=1.5), "two.yaml")
+    one, two = run_fleet(fleet, 3), run_fleet(fleet, 3, threads=2)
+    for name in ("uav-1", "uav-2"):
+        a, b = one.results[name], two.results[name]
+        assert len(a.frames) > 10
+        for table in ("log", "frames"):
+            x, y = getattr(a, table), getattr(b, table)
+            assert list(x.columns) == list(y.columns)
+            for column in x.columns:
+                equal_nan = x[column].dtype != object
+                assert np.array_equal(x[column], y[column], equal_nan=equal_nan), (
+                    name, table, column)
+    with pytest.raises(ValueError, match="threads must be a whole number >= 1"):
+        run_fleet(fleet, 3, threads=0)

@@ -4,7 +4,9 @@ world, :mod:`perch.sim.fleet`) and write its outputs.
 ``--out DIR`` (default ``runs/NAME-SEED``) gets the fleet's ``metrics.json``
 (:func:`perch.sim.fleet.fleet_metrics`) and one folder per UAV with that UAV's
 ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and ``figure.png``, as a
-single run writes them. A fleet run writes no camera video and no MCAP flight log (it
+single run writes them. The UAVs' cameras and estimators run on as many threads as
+there are UAVs and cores (:func:`perch.sim.fleet.run_fleet` ``threads``: the same run
+whatever the number). A fleet run writes no camera video and no MCAP flight log (it
 says so unless ``--no-video --no-log``); it runs in perch's own simulator only. Exit
 status as ``perch sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or
 option.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -65,8 +68,9 @@ def run_fleet_command(args: argparse.Namespace) -> int:
         return 2
     if note := prepared.note("perch sim"):
         print(note, file=sys.stderr)
+    threads = min(len(fleet.members), os.cpu_count() or 1)  # the cameras at once
     try:
-        result = run_fleet(fleet, seed, progress=not args.quiet)
+        result = run_fleet(fleet, seed, progress=not args.quiet, threads=threads)
     except ValueError as exc:  # rates that differ between the UAVs, or do not divide
         print(f"perch sim: {fleet.source}: {exc}", file=sys.stderr)
         return 2

@@ -27,9 +27,14 @@ others but the landing order: they keep their layers and timelines.
 
 The loops are stepped in lockstep, physics step by physics step, in the order of
 :meth:`SimulationLoop.run`: first every world steps (so every robot is where it is at
-that time before any camera renders it), then, UAV by UAV, the camera, the estimates
-due and the control step. The run ends when every UAV's scenario end has held, or at the
-fleet's ``duration_s``.
+that time before any camera renders it), then every UAV's camera and the estimates due
+(:meth:`SimulationLoop.sense`; with ``threads`` > 1 on that many threads at once: they
+share nothing but the read-only ground texture and the robots' poses, which do not change
+until the next world step), then, UAV by UAV in the fleet's order, the control steps
+(:meth:`SimulationLoop.control_step`: the landing order reads the UAVs before). The run
+is the same whatever ``threads`` (tested); rendering and detection spend most of their
+time in OpenCV and NumPy, which release the GIL, so the threads use several cores. The
+run ends when every UAV's scenario end has held, or at the fleet's ``duration_s``.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -206,15 +212,19 @@ def _member_seeds(seed: int, k: int) -> RunSeeds:
 
 def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool = False,
               camera: CameraModel | None = None,
-              on_frame: Callable[[str, FrameRecord], None] | None = None) -> FleetResult:
+              on_frame: Callable[[str, FrameRecord], None] | None = None,
+              threads: int = 1) -> FleetResult:
     """Fly every UAV of ``fleet`` in one world (module docstring); ``seed`` defaults to
     the fleet's. ``on_frame(name, record)`` is called with every frame a UAV's estimator
-    consumed."""
+    consumed (from a worker thread when ``threads`` > 1: the UAVs' cameras and estimators
+    run on that many threads; the same run whatever the number)."""
     from tqdm import tqdm
 
     seed = fleet.seed if seed is None else int(seed)
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed!r}")
+    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
     camera = camera if camera is not None else CameraModel.paper_default()
     wall0 = time.perf_counter()
     worlds = [build_world(m.scenario, _member_seeds(seed, k))
@@ -274,6 +284,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                desc=fleet.name, dynamic_ncols=True)
     shown = 0
     n = first.n
+    pool = ThreadPoolExecutor(min(threads, len(members))) if threads > 1 else None
     try:
         while n < n_end and any(mb.ended_t_s is None for mb in members):
             n += 1
@@ -282,9 +293,10 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             for mb in members:
                 mb.loop.n = n
                 times.append(mb.loop.vehicle.step(n))
+            _sense(pool, members, n, times)
             for k, (mb, t) in enumerate(zip(members, times, strict=True)):
                 loop = mb.loop
-                if loop.sense_and_control(n, t):
+                if loop.control_step(n, t):
                     if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
                         mb.ended_t_s = t
                     _update_landing(coordinator, members, k)
@@ -296,6 +308,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 shown = int(times[0])
     finally:
         bar.close()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         for mb in members:
             mb.loop.vehicle.close()
     wall = time.perf_counter() - wall0
@@ -317,6 +331,20 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                       sim_time_s=sim_time, wall_time_s=wall, assignment=assignment)
     out.metrics.update(fleet_metrics(out))
     return out
+
+
+def _sense(pool: ThreadPoolExecutor | None, members: list[_Member], n: int,
+           times: list[float]) -> None:
+    """Every UAV's camera and estimates due after physics step ``n`` (at ``times``), on
+    ``pool``'s threads when more than one has something to do."""
+    work = [(mb.loop, t) for mb, t in zip(members, times, strict=True)
+            if n % mb.loop.camera_steps == 0 or mb.loop.pipeline.due(t)]
+    if pool is None or len(work) < 2:
+        for loop, t in work:
+            loop.sense(n, t)
+        return
+    for future in [pool.submit(loop.sense, n, t) for loop, t in work]:
+        future.result()
 
 
 def _link_robots(worlds: list[World]) -> None:

@@ -281,12 +281,22 @@ class SimulationLoop:
         camera rate, the estimates due, and at the control rate the control step.
         True when it was a control step. :meth:`run` calls it after each step; a fleet
         (``sim/fleet.py``) steps every UAV's vehicle first, then calls it for each."""
+        self.sense(n, t)
+        return self.control_step(n, t)
+
+    def sense(self, n: int, t: float) -> None:
+        """The first half of :meth:`sense_and_control`: the capture at the camera rate
+        and the estimates due (what a fleet may run for several UAVs at once)."""
         pipeline = self.pipeline
         if n % self.camera_steps == 0:
             pipeline.capture(t)
         if pipeline.due(t):
             self.vehicle.sync()
             pipeline.deliver(t)
+
+    def control_step(self, n: int, t: float) -> bool:
+        """The second half of :meth:`sense_and_control`: the control step at the control
+        rate; True when it was one."""
         if n % self.control_steps == 0:
             self.vehicle.sync()
             self.control(t)
