@@ -69,9 +69,13 @@ def _fake_member(name: str, *, state: str = "hold", landed: bool = False,
     ({"landed": True, "surface": "other platform"}, P.FAILED,
      "touched down on the other platform"),
     ({"state": "failsafe", "land_t": 3.0}, P.FAILED,
-     "its target-loss policy gave up (failsafe)"),
-    ({"state": "autopilot_land", "land_t": 3.0}, P.FAILED,
-     "the autopilot lands it without the pattern"),
+     "its target-loss policy gave up (failsafe: hovering)"),
+    ({"state": "teleop", "land_t": 3.0}, P.FAILED,
+     "control handed back to the operator (failsafe)"),
+    ({"state": "teleop"}, P.NOT_LANDING, ""),  # flown by hand before any Land
+    # The centred hand-off of the final metres (or the failsafe's autopilot landing):
+    # still landing until the touchdown says where.
+    ({"state": "autopilot_land", "land_t": 3.0}, P.LANDING, ""),
 ])
 def test_what_counts_as_landed_landing_and_failed(kwargs, phase, reason):
     assert _landing_phase(_fake_member("uav-1", **kwargs), ended=False) == (phase, reason)
@@ -90,8 +94,8 @@ def test_when_a_uav_fails_the_others_are_told_and_keep_their_layers():
     for k in range(3):
         _update_landing(c, members, k)
     assert c.phases == [P.FAILED, P.TO_LAND, P.NOT_LANDING]
-    said = ("fleet", "uav-1 failed (its target-loss policy gave up (failsafe)): keeping my "
-                     "layer; the landing order no longer waits for it")
+    said = ("fleet", "uav-1 failed (its target-loss policy gave up (failsafe: hovering)): "
+                     "keeping my layer; the landing order no longer waits for it")
     assert members[1].loop.events == [said] and members[2].loop.events == [said]  # type: ignore[attr-defined]
     assert members[0].loop.events == []  # type: ignore[attr-defined]
     _update_landing(c, members, 0)  # said once

@@ -8,8 +8,10 @@ rule of :func:`perch.fleet.separation.landing_order`, on the landing points *now
 robots move) is still to land or landing. A UAV that has landed, has failed or is not to
 land at all does not hold anyone.
 
-When a UAV fails (its target-loss policy gave up, the autopilot lands it blind, it
-touched down anywhere but on its own robot, or its run ended unlanded), the others carry
+When a UAV fails (its target-loss policy gave up and it hovers or is handed back to
+the operator, it touched down anywhere but on its own robot, or its run ended unlanded;
+an autopilot landing, the centred hand-off or the failsafe's, is still landing until
+its touchdown says where), the others carry
 on: each keeps its layer (the failed UAV's layer stays reserved: nobody moves into it),
 and the landing order skips the failed one, so a UAV held behind it may land at once.
 

@@ -21,9 +21,10 @@ a UAV's Land is held (refused with the reason, resent by its timeline every ``re
 while a UAV of higher priority (earlier in the fleet: a lower altitude layer) whose
 robot is within 2 m of its own is still to land or landing; it goes on once that one
 has landed or failed. Each hold, release and failure is an event (source ``fleet``) in
-the UAVs' ``events.jsonl``. A failed UAV (failsafe, the autopilot landing it blind, a
-touchdown anywhere but on its own robot, its run ended unlanded) changes nothing for the
-others but the landing order: they keep their layers and timelines.
+the UAVs' ``events.jsonl``. A failed UAV (its target-loss failsafe hovering or handing
+control back, a touchdown anywhere but on its own robot, its run ended unlanded)
+changes nothing for the others but the landing order: they keep their layers and
+timelines.
 
 The loops are stepped in lockstep, physics step by physics step, in the order of
 :meth:`SimulationLoop.run`: first every world steps (so every robot is where it is at
@@ -148,9 +149,11 @@ def _landing_phase(member: _Member, ended: bool) -> tuple[LandingPhase, str]:
         return LandingPhase.FAILED, f"touched down on the {touchdown.surface}"
     state = loop.controller.state
     if state == State.FAILSAFE.value:
-        return LandingPhase.FAILED, "its target-loss policy gave up (failsafe)"
-    if state == State.AUTOPILOT_LAND.value:
-        return LandingPhase.FAILED, "the autopilot lands it without the pattern"
+        return LandingPhase.FAILED, "its target-loss policy gave up (failsafe: hovering)"
+    if state == State.TELEOP.value and timeline.land_command_t is not None:
+        return LandingPhase.FAILED, "control handed back to the operator (failsafe)"
+    # autopilot_land is still landing: the centred hand-off of the final metres, or the
+    # failsafe "land where it is"; its touchdown says whether it landed on its robot.
     if timeline.land_command_t is not None:
         phase = LandingPhase.LANDING
     elif any(isinstance(e.command, Land)
