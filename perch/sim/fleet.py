@@ -16,11 +16,26 @@ world:
   (:class:`perch.vision.estimator.PoseEstimator` ``foreign``): it never takes another
   robot's markers for its own robot's.
 
+The fleet coordinates the landings at run time (:class:`perch.fleet.LandingCoordinator`):
+a UAV's Land is held (refused with the reason, resent by its timeline every ``retry_s``)
+while a UAV of higher priority (earlier in the fleet: a lower altitude layer) whose
+robot is within 2 m of its own is still to land or landing; it goes on once that one
+has landed or failed. Each hold, release and failure is an event (source ``fleet``) in
+the UAVs' ``events.jsonl``. A failed UAV (its target-loss failsafe hovering or handing
+control back, a touchdown anywhere but on its own robot, its run ended unlanded)
+changes nothing for the others but the landing order: they keep their layers and
+timelines.
+
 The loops are stepped in lockstep, physics step by physics step, in the order of
 :meth:`SimulationLoop.run`: first every world steps (so every robot is where it is at
-that time before any camera renders it), then, UAV by UAV, the camera, the estimates
-due and the control step. The run ends when every UAV's scenario end has held, or at the
-fleet's ``duration_s``.
+that time before any camera renders it), then every UAV's camera and the estimates due
+(:meth:`SimulationLoop.sense`; with ``threads`` > 1 on that many threads at once: they
+share nothing but the read-only ground texture and the robots' poses, which do not change
+until the next world step), then, UAV by UAV in the fleet's order, the control steps
+(:meth:`SimulationLoop.control_step`: the landing order reads the UAVs before). The run
+is the same whatever ``threads`` (tested); rendering and detection spend most of their
+time in OpenCV and NumPy, which release the GIL, so the threads use several cores. The
+run ends when every UAV's scenario end has held, or at the fleet's ``duration_s``.
 """
 
 from __future__ import annotations
@@ -28,6 +43,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,8 +51,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from perch.camera import CameraModel
-from perch.fleet import SeparationMonitor, SeparationViolation
+from perch.fleet import LandingCoordinator, LandingPhase, SeparationMonitor, SeparationViolation
 from perch.geometry import invert_transform
+from perch.mission.commands import Command, CommandResult, Land
+from perch.mission.controller import HighLevelController
+from perch.mission.states import State
 from perch.sim.clock import LockstepClock
 from perch.sim.fleet_scenario import FleetScenario
 from perch.sim.loop import RunSeeds, SimulationLoop, build_world
@@ -84,6 +103,79 @@ class _Member:
     loop: SimulationLoop
     foreign_frames: int = 0
     ended_t_s: float | None = None
+    #: The UAVs its Land is held for now (empty when it is not held).
+    held_for: tuple[int, ...] = ()
+
+
+class _LandingGate:
+    """What UAV ``k``'s timeline sends its commands to: its controller, except that a
+    Land the landing order holds is refused (the timeline resends it), with an event
+    when the hold starts and when it ends."""
+
+    def __init__(self, controller: HighLevelController, k: int, members: list[_Member],
+                 coordinator: LandingCoordinator, worlds: list[World]) -> None:
+        self.controller = controller
+        self.k = k
+        self.members = members
+        self.coordinator = coordinator
+        self.worlds = worlds
+
+    def command(self, cmd: Command, t_s: float) -> CommandResult:
+        member, coordinator = self.members[self.k], self.coordinator
+        if isinstance(cmd, Land):
+            points = np.array([w.robot.T_w_p()[:2, 3] for w in self.worlds])
+            waits = coordinator.waits_for(self.k, points)
+            if waits:
+                why = coordinator.describe_wait(waits)
+                if set(waits) != set(member.held_for):
+                    member.loop.event("fleet", f"holds its Land: {why}")
+                member.held_for = waits
+                return CommandResult(False, f"held by the landing order: {why}")
+            if member.held_for:
+                member.loop.event("fleet", "Land released: "
+                                  + coordinator.describe_release(member.held_for))
+                member.held_for = ()
+        return self.controller.command(cmd, t_s)
+
+
+def _landing_phase(member: _Member, ended: bool) -> tuple[LandingPhase, str]:
+    """Where UAV ``member`` is with its landing now, and why if it failed."""
+    loop = member.loop
+    timeline, vehicle = loop.timeline, loop.world.vehicle
+    touchdown = vehicle.touchdown
+    if vehicle.landed and timeline.flown and touchdown is not None:
+        if touchdown.surface == "platform":
+            return LandingPhase.LANDED, ""
+        return LandingPhase.FAILED, f"touched down on the {touchdown.surface}"
+    state = loop.controller.state
+    if state == State.FAILSAFE.value:
+        return LandingPhase.FAILED, "its target-loss policy gave up (failsafe: hovering)"
+    if state == State.TELEOP.value and timeline.land_command_t is not None:
+        return LandingPhase.FAILED, "control handed back to the operator (failsafe)"
+    # autopilot_land is still landing: the centred hand-off of the final metres, or the
+    # failsafe "land where it is"; its touchdown says whether it landed on its robot.
+    if timeline.land_command_t is not None:
+        phase = LandingPhase.LANDING
+    elif any(isinstance(e.command, Land)
+             for e in timeline.scenario.timeline[timeline.next_entry:]):
+        phase = LandingPhase.TO_LAND
+    else:
+        return LandingPhase.NOT_LANDING, ""
+    if ended:
+        return LandingPhase.FAILED, "its run ended before it landed"
+    return phase, ""
+
+
+def _update_landing(coordinator: LandingCoordinator, members: list[_Member], k: int) -> None:
+    """UAV ``k``'s landing phase into ``coordinator``; when it has just failed, an event
+    for every other UAV (what they do: keep their layers, stop waiting for it)."""
+    member = members[k]
+    phase, reason = _landing_phase(member, member.ended_t_s is not None)
+    if coordinator.set_phase(k, phase, reason) and phase is LandingPhase.FAILED:
+        for j, other in enumerate(members):
+            if j != k:
+                other.loop.event("fleet", f"{member.name} failed ({reason}): keeping my "
+                                          f"layer; the landing order no longer waits for it")
 
 
 @dataclass(frozen=True)
@@ -103,6 +195,8 @@ class FleetResult:
     separation_violations: tuple[SeparationViolation, ...]
     sim_time_s: float
     wall_time_s: float
+    #: With a ``robots`` list: each UAV's robot name and how it got it.
+    assignment: dict[str, dict[str, str]] = field(default_factory=dict)
     metrics: dict[str, Any] = field(default_factory=dict)
 
 
@@ -121,15 +215,19 @@ def _member_seeds(seed: int, k: int) -> RunSeeds:
 
 def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool = False,
               camera: CameraModel | None = None,
-              on_frame: Callable[[str, FrameRecord], None] | None = None) -> FleetResult:
+              on_frame: Callable[[str, FrameRecord], None] | None = None,
+              threads: int = 1) -> FleetResult:
     """Fly every UAV of ``fleet`` in one world (module docstring); ``seed`` defaults to
     the fleet's. ``on_frame(name, record)`` is called with every frame a UAV's estimator
-    consumed."""
+    consumed (from a worker thread when ``threads`` > 1: the UAVs' cameras and estimators
+    run on that many threads; the same run whatever the number)."""
     from tqdm import tqdm
 
     seed = fleet.seed if seed is None else int(seed)
     if seed < 0:
         raise ValueError(f"seed must be >= 0, got {seed!r}")
+    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+        raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
     camera = camera if camera is not None else CameraModel.paper_default()
     wall0 = time.perf_counter()
     worlds = [build_world(m.scenario, _member_seeds(seed, k))
@@ -154,6 +252,12 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             foreign=foreign)
         member.loop = loop
         members.append(member)
+    coordinator = LandingCoordinator(tuple(mb.name for mb in members),
+                                     conflict_radius_m=MIN_SEPARATION_M)
+    for k, mb in enumerate(members):
+        mb.loop.timeline.controller = _LandingGate(  # type: ignore[assignment]
+            mb.loop.controller, k, members, coordinator, worlds)
+        _update_landing(coordinator, members, k)
     renderers = [mb.loop.pipeline.renderer for mb in members]
     for k, mb in enumerate(members):
         own = renderers[k]
@@ -162,9 +266,12 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 own, [(r, worlds[j]) for j, r in enumerate(renderers)
                       if j != k and r is not None])
     setup_s = time.perf_counter() - wall0
-    for mb in members:
+    for k, (mb, m) in enumerate(zip(members, fleet.members, strict=True)):
         mb.loop.setup_time_s = setup_s / len(members)
+        if m.robot_name:  # chosen from the scenario's robots list
+            mb.loop.event("fleet", f"follows {m.robot_name} ({m.assignment})")
         mb.loop.start()
+        _update_landing(coordinator, members, k)
     first = members[0].loop
     dt = first.dt_s
     control_steps, camera_steps = first.control_steps, first.camera_steps
@@ -180,6 +287,7 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                desc=fleet.name, dynamic_ncols=True)
     shown = 0
     n = first.n
+    pool = ThreadPoolExecutor(min(threads, len(members))) if threads > 1 else None
     try:
         while n < n_end and any(mb.ended_t_s is None for mb in members):
             n += 1
@@ -188,11 +296,13 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
             for mb in members:
                 mb.loop.n = n
                 times.append(mb.loop.vehicle.step(n))
-            for mb, t in zip(members, times, strict=True):
+            _sense(pool, members, n, times)
+            for k, (mb, t) in enumerate(zip(members, times, strict=True)):
                 loop = mb.loop
-                if loop.sense_and_control(n, t) and mb.ended_t_s is None \
-                        and loop.timeline.finished(t, loop.flight.status()):
-                    mb.ended_t_s = t
+                if loop.control_step(n, t):
+                    if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
+                        mb.ended_t_s = t
+                    _update_landing(coordinator, members, k)
             if n % control_steps == 0:
                 monitor.update(times[0], [w.vehicle.position_w for w in worlds])
                 _say_separation(monitor, open_spans, members)
@@ -201,6 +311,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                 shown = int(times[0])
     finally:
         bar.close()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
         for mb in members:
             mb.loop.vehicle.close()
     wall = time.perf_counter() - wall0
@@ -208,6 +320,8 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     results = {mb.name: mb.loop.result(mb.loop.scenario, mb.ended_t_s is not None, sim_time,
                                        wall / len(members)) for mb in members}
     robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
+    assignment = {m.name: {"robot": m.robot_name, "how": m.assignment}
+                  for m in fleet.members if m.robot_name}
     out = FleetResult(fleet=fleet, seed=seed, results=results, robots=robots,
                       foreign_frames={mb.name: mb.foreign_frames for mb in members},
                       shared_view_frames={
@@ -217,9 +331,23 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
                       min_separation_m=monitor.closest_m,
                       min_separation_t_s=monitor.closest_t_s,
                       separation_violations=tuple(monitor.all_violations()),
-                      sim_time_s=sim_time, wall_time_s=wall)
+                      sim_time_s=sim_time, wall_time_s=wall, assignment=assignment)
     out.metrics.update(fleet_metrics(out))
     return out
+
+
+def _sense(pool: ThreadPoolExecutor | None, members: list[_Member], n: int,
+           times: list[float]) -> None:
+    """Every UAV's camera and estimates due after physics step ``n`` (at ``times``), on
+    ``pool``'s threads when more than one has something to do."""
+    work = [(mb.loop, t) for mb, t in zip(members, times, strict=True)
+            if n % mb.loop.camera_steps == 0 or mb.loop.pipeline.due(t)]
+    if pool is None or len(work) < 2:
+        for loop, t in work:
+            loop.sense(n, t)
+        return
+    for future in [pool.submit(loop.sense, n, t) for loop, t in work]:
+        future.result()
 
 
 def _link_robots(worlds: list[World]) -> None:
@@ -267,6 +395,8 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
     - ``time_to_land_all_s``: the last of the landing UAVs' touchdowns (s; null unless
       ``all_landed_on_own_robot``);
     - ``goal_met``: every UAV met its own goal;
+    - ``assignment`` (only with a ``robots`` list): for each UAV, ``robot`` (its robot's
+      name) and ``how`` (``named``, or ``auto: ...`` with its distance);
     - ``realtime_factor``: simulated over wall seconds for the whole fleet."""
     names = list(result.results)
     vehicles = []
@@ -303,6 +433,7 @@ def fleet_metrics(result: FleetResult) -> dict[str, Any]:
              "t_end_s": None if v.t_end_s is None else round(v.t_end_s, 4),
              "min_m": round(v.min_m, 4)} for v in result.separation_violations],
         "time_to_land_all_s": round(max(touchdowns), 4) if landers and all_own else None,
+        **({"assignment": result.assignment} if result.assignment else {}),
         "realtime_factor": round(result.sim_time_s / result.wall_time_s, 3)
         if result.wall_time_s > 0 else None,
         "sim_time_s": round(result.sim_time_s, 4),
