@@ -256,28 +256,31 @@ def _connect(args: argparse.Namespace) -> Any:
 def _serve(args: argparse.Namespace, session: Any) -> Any:
     """The ground station's server, started, or None (after saying why)."""
     try:
-        from perch.groundstation.server import (
-            LOCAL_HOSTS,
-            BackgroundServer,
-            create_app,
-            generate_token,
-        )
+        from perch.groundstation.server import LOCAL_HOSTS, create_app, generate_token
     except ImportError as exc:  # pragma: no cover - the ground station is part of perch
         print(f"perch fly: no ground station ({exc})", file=sys.stderr)
         return None
     token = generate_token()
     local = args.gs_host in LOCAL_HOSTS
     app = create_app(session, token, allowed_hosts=LOCAL_HOSTS if local else None)
+    return _start_server(args, app, token, "ground station")
+
+
+def _start_server(args: argparse.Namespace, app: Any, token: str, name: str) -> Any:
+    """Serve ``app`` on ``--gs-host``/``--gs-port`` in the background and print its URL
+    with the ``token`` once (a warning when it listens beyond localhost)."""
+    from perch.groundstation.server import LOCAL_HOSTS, BackgroundServer
+
     try:
         server = BackgroundServer(app, args.gs_host, args.gs_port)
     except OSError as exc:
         raise FlyError(f"the ground station cannot listen on {args.gs_host}:{args.gs_port}: "
                        f"{exc} (--gs-port, or --no-ground-station)") from None
-    if not local:
+    if args.gs_host not in LOCAL_HOSTS:
         print(f"perch fly: WARNING: the ground station listens on {args.gs_host}, not on "
               f"localhost: the token is all that guards the controls", file=sys.stderr)
     server.start()
-    print(f"ground station: {server.url}#token={token}")
+    print(f"{name}: {server.url}#token={token}")
     print(f"command token (printed once): {token}", flush=True)
     return server
 

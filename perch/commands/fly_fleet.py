@@ -46,6 +46,7 @@ from perch.commands.fly import (
     _open_log,
     _read,
     _restore_signals,
+    _start_server,
     _warnings,
 )
 
@@ -329,22 +330,11 @@ def _summary(vehicles: list[Any], parts: list[dict[str, Any]], ended: dict[str, 
 def _serve_fleet(args: argparse.Namespace, sessions: dict[str, Any], flight: Any) -> Any:
     """The fleet ground station, started (one token for every vehicle)."""
     from perch.groundstation.fleet import create_fleet_app
-    from perch.groundstation.server import LOCAL_HOSTS, BackgroundServer, generate_token
+    from perch.groundstation.server import LOCAL_HOSTS, generate_token
 
     token = generate_token()
     local = args.gs_host in LOCAL_HOSTS
     app = create_fleet_app(sessions, token, plan=flight.snapshot,
                            info={"fleet": str(args.fleet)},
                            allowed_hosts=LOCAL_HOSTS if local else None)
-    try:
-        server = BackgroundServer(app, args.gs_host, args.gs_port)
-    except OSError as exc:
-        raise FlyError(f"the ground station cannot listen on {args.gs_host}:{args.gs_port}: "
-                       f"{exc} (--gs-port, or --no-ground-station)") from None
-    if not local:
-        print(f"perch fly: WARNING: the ground station listens on {args.gs_host}, not on "
-              f"localhost: the token is all that guards the controls", file=sys.stderr)
-    server.start()
-    print(f"fleet ground station: {server.url}#token={token}")
-    print(f"command token (printed once): {token}", flush=True)
-    return server
+    return _start_server(args, app, token, "fleet ground station")
