@@ -963,3 +963,31 @@ def test_importing_the_package_is_cheap() -> None:
     code = ("import sys, perch.mission as m; assert 'scipy' not in sys.modules; "
             "assert m.HighLevelController.__name__ == 'HighLevelController'")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+@pytest.mark.parametrize("memory_s", [4.0, 0.01])
+def test_a_loss_soon_after_the_target_filter_restarted_searches_with_the_motion_from_before(
+        memory_s: float) -> None:
+    """Seen again for a moment after a gap (the target filter restarts: not ready), then
+    lost: the search predicts the robot at the velocity known from before the gap
+    (search_motion_memory_s), not standing still with its whole speed uncertain (which
+    gave up at once, in an abort's climb over a 1.5 m/s robot)."""
+    cfg = MissionConfig(search_motion_memory_s=memory_s)
+    ctrl, plant = airborne(cfg, at=P_A, robot_v_p=(0.0, 0.8, 0.0))
+    fly(ctrl, plant, 8.0)  # following: the filter is ready
+    plant.occluded = True
+    fly(ctrl, plant, 0.7)  # a gap over target.max_gap_s: the next estimate restarts it
+    plant.occluded = False
+    fly(ctrl, plant, 0.15)
+    assert ctrl.state == "goto"
+    plant.occluded = True
+    log = fly(ctrl, plant, cfg.estimate_max_age_s + cfg.coast_s + 0.2)
+    start = next(e for e in log.events if "lost_coast -> lost_search" in e)
+    pred = ctrl._loss.prediction
+    assert pred is not None
+    speed = float(np.hypot(*pred.v_s))
+    radius = float(start.split("it may be ")[1].split(" m")[0])
+    if memory_s > 1.0:
+        assert abs(speed - 0.8) < 0.15 and radius < 0.5, (speed, start)
+    else:  # the old behaviour: a robot taken as stopped, its whole speed uncertain
+        assert speed < 0.05 and radius > 0.8, (speed, start)

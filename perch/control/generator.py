@@ -223,14 +223,22 @@ class SetpointGenerator:
             return None
         return motion
 
-    def robot_velocity_s(self, t_s: float, uav_in_pattern: RelativePose) -> NDArray[np.float64]:
+    @property
+    def last_ready_motion(self) -> TargetMotion | None:
+        """The newest motion estimate the target filter gave while ready (None since the
+        last :meth:`reset`): what was known of the robot's motion before the filter
+        restarted (a gap, outliers). Read-only; the target-loss search's fallback."""
+        return self._last_ready_motion
+
+    def robot_velocity_s(self, t_s: float, uav_in_pattern: RelativePose,
+                         motion: TargetMotion | None = None) -> NDArray[np.float64]:
         """Velocity (x, y) m/s in ``s`` of the pattern's point under the UAV at
         ``uav_in_pattern`` (``T_p_s``): the robot's velocity plus its yaw rate times the
         offset, clipped as the feed-forward is (``target.max_speed_m_s``); zero when
         :meth:`robot_motion` is None. With ``T_p_s`` at the pattern's origin (x = y = 0):
         the robot's own velocity. Exactly ``GeneratorOutput.carried_s`` for the pose the
-        generator used."""
-        motion = self.robot_motion(t_s)
+        generator used. ``motion``: that motion instead of :meth:`robot_motion`'s."""
+        motion = self.robot_motion(t_s) if motion is None else motion
         if motion is None:
             return np.zeros(2)
         return self._feedforward_s(motion, uav_in_pattern, lead=False)[:2]
@@ -254,6 +262,7 @@ class SetpointGenerator:
         self._reported.clear()
         self._sent.clear()
         self._target_estimator.reset()
+        self._last_ready_motion: TargetMotion | None = None
         self._ff_p: NDArray[np.float64] | None = None  # feed-forward applied last, p axes
 
     @property
@@ -397,6 +406,9 @@ class SetpointGenerator:
         if t_prev is not None and t_prev < estimate.t_s:
             own = self._history().motion(t_prev, estimate.t_s)
         self._target_estimator.update(estimate.t_s, estimate.pattern_in_stabilized, own)
+        motion = self._target_estimator.motion()
+        if motion is not None and motion.ready:
+            self._last_ready_motion = motion
 
     def _usable_motion(self, t_s: float, motion: TargetMotion | None) -> TargetMotion | None:
         """``motion`` if feed-forward is on and :meth:`robot_motion` gives it, else None."""

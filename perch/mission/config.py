@@ -199,6 +199,12 @@ class MissionConfig:
     - ``search_robot_accel_min_m_s2`` (0.3): a trend under this is taken as none:
       the estimates' noise makes one of 0.07 m/s^2 (median; 0.21 at most) on a robot
       at a steady speed (2 cm estimates at 14 Hz, ``target.accel_window_s`` 1 s).
+    - ``search_motion_memory_s`` (4.0: a blind final phase, 3 s, and an abort): a
+      loss within this of the target filter's last ready estimate, after the filter
+      restarted (a gap or outliers, e.g. low over the platform), searches with that
+      estimate's motion (its velocity's
+      1-sigma grown by ``search_robot_accel_m_s2`` over its age) instead of taking
+      the robot as stopped with its whole speed uncertain.
     - ``search_give_up_view_fraction`` (0.5): the search gives up once the view at
       ``search_height_m`` covers less than this fraction of that uncertainty's
       radius (or after ``search_s``); docs/mission.md, "Target loss". At 0.5 the
@@ -255,6 +261,7 @@ class MissionConfig:
     search_give_up_view_fraction: float = 0.5
     search_robot_accel_tau_s: float = 1.0
     search_robot_accel_min_m_s2: float = 0.3
+    search_motion_memory_s: float = 4.0
     failsafe: Failsafe = Failsafe.HOVER
 
     def __post_init__(self) -> None:

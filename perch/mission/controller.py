@@ -138,6 +138,7 @@ import numpy as np
 from perch.camera import CameraModel
 from perch.checks import is_finite_number
 from perch.control import ControlConfig, GeneratorOutput, SetpointGenerator
+from perch.control.target import TargetMotion
 from perch.messages import PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
 from perch.mission.commands import (
     AbortLanding,
@@ -449,9 +450,11 @@ class HighLevelController:
             tgt = self._target
             if tgt is not None:
                 point = (tgt.x_m, tgt.y_m)
-            robot_v = self._gen.robot_velocity_s(
-                est.t_s, RelativePose(point[0], point[1], 0.0, est.uav_in_pattern.yaw_rad))
             m = self._gen.robot_motion(est.t_s)
+            remembered = None if m is not None else self._remembered_motion(est.t_s)
+            m = m if remembered is None else remembered
+            robot_v = self._gen.robot_velocity_s(
+                est.t_s, RelativePose(point[0], point[1], 0.0, est.uav_in_pattern.yaw_rad), m)
             robot_wz = 0.0 if m is None else m.wz_rad_s
             if m is not None and math.hypot(m.ax_m_s2, m.ay_m_s2) >= \
                     self._cfg.search_robot_accel_min_m_s2:  # its velocity's trend, in s
@@ -459,18 +462,36 @@ class HighLevelController:
                 c, s = math.cos(yaw), math.sin(yaw)
                 robot_a = np.array([c * m.ax_m_s2 - s * m.ay_m_s2,
                                     s * m.ax_m_s2 + c * m.ay_m_s2])
-            unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)))
+            unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)), remembered)
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
                                                     self._u_s, self._wz, robot_wz, unc,
                                                     point, robot_a))
 
-    def _prediction_uncertainty(self, t_s: float, speed_m_s: float) -> PredictionUncertainty:
+    def _remembered_motion(self, t_s: float) -> TargetMotion | None:
+        """The robot's motion from before the target filter restarted (its newest ready
+        estimate), if no older than ``search_motion_memory_s`` at ``t_s``: a loss soon
+        after a restart (low over the platform, in an abort's climb) then still knows
+        how the robot drives, instead of taking it as stopped."""
+        m = self._gen.last_ready_motion
+        if m is None or not 0.0 <= t_s - m.t_s <= self._cfg.search_motion_memory_s:
+            return None
+        return m
+
+    def _prediction_uncertainty(self, t_s: float, speed_m_s: float,
+                                remembered: TargetMotion | None = None) -> PredictionUncertainty:
         """The target filter's 1-sigma at ``t_s`` for the search's prediction. Not ready
         (its velocity is then not used: taken as 0), its whole estimated motion is
         uncertain too; no estimate within ``target.max_gap_s``: the robot's velocity is
-        unknown up to its top speed."""
+        unknown up to its top speed. ``remembered``: the motion used instead
+        (:meth:`_remembered_motion`), its velocity's 1-sigma grown by
+        ``search_robot_accel_m_s2`` over its age."""
         cfg = self._cfg
         accel, vmax = cfg.search_robot_accel_m_s2, cfg.search_robot_max_speed_m_s
+        if remembered is not None:
+            age = max(t_s - remembered.t_s, 0.0)
+            return PredictionUncertainty(
+                remembered.position_std_m, math.hypot(remembered.speed_std_m_s, accel * age),
+                remembered.yaw_rate_std_rad_s, speed_m_s, accel, vmax)
         m = self._gen.target_motion
         if m is None or t_s - m.t_s > self._ccfg.target.max_gap_s:
             return PredictionUncertainty(0.0, vmax, 0.0, 0.0, accel, vmax)
