@@ -22,13 +22,11 @@ bodies are limited; an unknown vehicle is 404 ``not_found``.
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import math
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
-from fastapi import FastAPI, WebSocket, WebSocketDisconnect
+from fastapi import FastAPI, WebSocket
 from fastapi.middleware.trustedhost import TrustedHostMiddleware
 from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
@@ -41,8 +39,7 @@ from perch.groundstation.server import (
     _AsciiJSONResponse,
     _clean,
     _error,
-    _json_text,
-    _origin_ok,
+    _stream_json,
     create_app,
 )
 from perch.groundstation.session import FlightSession
@@ -108,16 +105,8 @@ def create_fleet_app(sessions: Mapping[str, FlightSession], token: str, *,
 
     @app.websocket("/ws/fleet")
     async def fleet_ws(websocket: WebSocket) -> None:
-        if not _origin_ok(websocket):
-            await websocket.close(code=_POLICY_VIOLATION, reason="cross-origin")
-            return
-        await websocket.accept()
-        with contextlib.suppress(WebSocketDisconnect, RuntimeError, ConnectionError):
-            while True:
-                await websocket.send_text(_json_text(
-                    {"type": "fleet", **fleet_snapshot(sessions, plan),
-                     "info": _clean(static)}))
-                await asyncio.sleep(period_s)
+        await _stream_json(websocket, lambda: {"type": "fleet", **fleet_snapshot(sessions, plan),
+                                               "info": _clean(static)}, period_s)
 
     for vid, session in sessions.items():  # before the catch-all below: routes match in order
         app.mount(f"/vehicles/{vid}", create_app(

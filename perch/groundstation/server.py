@@ -203,6 +203,20 @@ def _origin_ok(websocket: WebSocket) -> bool:
     return urlsplit(origin).netloc == websocket.headers.get("host", "")
 
 
+async def _stream_json(websocket: WebSocket, message: Callable[[], Any],
+                       period_s: float) -> None:
+    """Send ``message()`` as JSON every ``period_s`` until the client leaves (a browser only
+    from the page's own origin)."""
+    if not _origin_ok(websocket):
+        await websocket.close(code=_POLICY_VIOLATION, reason="cross-origin")
+        return
+    await websocket.accept()
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError, ConnectionError):
+        while True:
+            await websocket.send_text(_json_text(message()))
+            await asyncio.sleep(period_s)
+
+
 class _Auth:
     def __init__(self, token: str) -> None:
         if not isinstance(token, str) or len(token) < 16:
@@ -308,15 +322,9 @@ def create_app(session: FlightSession, token: str, *,
 
     @app.websocket("/ws/telemetry")
     async def telemetry_ws(websocket: WebSocket) -> None:
-        if not _origin_ok(websocket):
-            await websocket.close(code=_POLICY_VIOLATION, reason="cross-origin")
-            return
-        await websocket.accept()
-        with contextlib.suppress(WebSocketDisconnect, RuntimeError, ConnectionError):
-            while True:
-                await websocket.send_text(_json_text(
-                    {"type": "telemetry", **_clean(session.telemetry().as_dict())}))
-                await asyncio.sleep(telemetry_period_s)
+        await _stream_json(websocket, lambda: {"type": "telemetry",
+                                               **_clean(session.telemetry().as_dict())},
+                           telemetry_period_s)
 
     @app.websocket("/ws/camera")
     async def camera_ws(websocket: WebSocket) -> None:
