@@ -42,7 +42,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from perch.checks import finite_number, whole_number
+from perch.checks import finite_number, keys, whole_number
 from perch.errors import ConfigError
 
 __all__ = [
@@ -138,12 +138,7 @@ def _vehicle(entry: Any, k: int, source: str, folder: Path) -> FleetVehicleSpec:
     name = entry.get("id")
     if isinstance(name, str) and ID_PATTERN.fullmatch(name):
         where = f"{where} ({name})"
-    unknown = sorted(set(entry) - set(_VEHICLE))
-    if unknown:
-        raise FleetFileError(f"{where}: unknown key(s) {unknown}; allowed: {sorted(_VEHICLE)}")
-    missing = [key for key in _REQUIRED if key not in entry]
-    if missing:
-        raise FleetFileError(f"{where}: missing {missing}")
+    keys(where, entry, tuple(_VEHICLE), tuple(_REQUIRED), FleetFileError)
     if not (isinstance(name, str) and ID_PATTERN.fullmatch(name)):
         raise FleetFileError(f"{where}.id: expected 1-32 letters, digits, '-' or '_' "
                              f"(starting with a letter or digit), got {name!r}")
@@ -187,9 +182,7 @@ def fleet_from_dict(data: Any, source: str = "<fleet>", folder: Path = Path(".")
     if not isinstance(data, dict):
         raise FleetFileError(f"{source}: expected a mapping with 'vehicles', got "
                              f"{type(data).__name__}")
-    unknown = sorted(set(data) - set(_TOP))
-    if unknown:
-        raise FleetFileError(f"{source}: unknown key(s) {unknown}; allowed: {sorted(_TOP)}")
+    keys(source, data, tuple(_TOP), (), FleetFileError)
     entries = data.get("vehicles")
     if not isinstance(entries, list) or not entries:
         raise FleetFileError(f"{source}: vehicles: expected a list of one or more vehicles, "
