@@ -26,6 +26,9 @@ from perch.evaluation.campaign import (
 
 HOVER = ("name: hover\nduration_s: 3\nvehicle: {airborne: true, height_m: 1.0}\n"
          "timeline: [{at_s: 0.1, command: hold}]\n")
+# Two workers: when the first trial's line appears, two trials run and three have not started,
+# so the signal always lands in an unfinished campaign however slow the machine is.
+TRIALS = 6
 
 
 def _alive(pid: int) -> bool:
@@ -58,7 +61,7 @@ def test_stopped_campaign_writes_a_partial_report_and_stops_its_workers(
     out = tmp_path / "camp"
     proc = subprocess.Popen(
         [sys.executable, "-m", "perch", "campaign", "--scenario", str(scenario), "--trials",
-         "3", "--workers", "2", "--out", str(out), "--quiet"],
+         str(TRIALS), "--workers", "2", "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     workers: list[int] = []
     try:
@@ -78,7 +81,10 @@ def test_stopped_campaign_writes_a_partial_report_and_stops_its_workers(
             for pid in workers:
                 if _alive(pid):
                     os.kill(pid, signal.SIGKILL)
-    time.sleep(0.2)
+    # the pool's workers get SIGTERM on the way out; under load they may take a moment to go
+    deadline = time.monotonic() + 20.0
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
     orphans = [pid for pid in workers if _alive(pid)]
     for pid in orphans:
         os.kill(pid, signal.SIGKILL)
@@ -89,12 +95,12 @@ def test_stopped_campaign_writes_a_partial_report_and_stops_its_workers(
     report = json.loads((out / "report.json").read_text())
     lines = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     assert report["partial"] is True and report["interrupted_by"] == name
-    assert report["trials_planned"] == 3 and 1 <= report["trials"] < 3
+    assert report["trials_planned"] == TRIALS and 1 <= report["trials"] < TRIALS
     assert report["trials"] == len(lines)
     assert {line["seed"] for line in lines} <= {w["seed"] for w in report["worst"]}
     summary = (out / "summary.md").read_text()
-    assert f"Partial: interrupted by {name} after {report['trials']} of 3 trials" in summary
-    assert len(list((out / "scenarios").glob("seed-*.yaml"))) == 3
+    assert f"Partial: interrupted by {name} after {report['trials']} of {TRIALS} trials" in summary
+    assert len(list((out / "scenarios").glob("seed-*.yaml"))) == TRIALS
 
 
 def test_out_is_checked_before_the_first_trial(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
