@@ -28,6 +28,7 @@ from perch.geometry import (
     wrap_angle,
 )
 from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
+from perch.mission.config import MissionConfig
 
 P_F = RelativePose(0.0, 0.5, 3.0, math.pi / 2)  # the paper's follow set-point
 
@@ -428,23 +429,28 @@ def test_target_config_from_a_file(tmp_path):
     assert ControlConfig.from_dict(cfg.to_dict()) == cfg
 
 
-def test_velocity_trend_is_the_robots_acceleration_and_none_at_a_steady_speed():
-    """The velocity's trend (TargetMotion.ax/ay_m_s2, p axes) while the robot speeds up
-    at 1 m/s^2 is about 1 m/s^2 along its forward axis (+y); at a steady speed and on
-    a circle (a constant body velocity) it is small: only the estimates' noise."""
+def test_acceleration_fit_is_the_robots_acceleration_and_none_at_a_steady_speed():
+    """The constant-acceleration fit (TargetMotion.ax/ay_m_s2, fit_vx/vy_m_s, p axes)
+    while the robot speeds up at 1 m/s^2 is about 1 m/s^2 along its forward axis (+y)
+    with the robot's true speed, where the filter's velocity lags; at a steady speed
+    and on a circle (the turn taken out) the acceleration along the track is small:
+    only the estimates' noise, under search_robot_accel_min_m_s2."""
     est = TargetEstimator()
     accelerating = Robot(2.0, start_s=1.0, accel_m_s2=1.0)
     motions, _ = _feed(est, accelerating, np.zeros(4), 2.6, np.random.default_rng(3))
-    m = motions[-1]  # 1.6 s into the ramp, before its 2 m/s top
-    assert 0.7 < m.ay_m_s2 < 1.3 and abs(m.ax_m_s2) < 0.3, m
+    m = motions[-1]  # 1.6 s into the ramp, before its 2 m/s top; true speed 1.6 - one step
+    true_speed = accelerating.speed(2.6 - 1 / 14)
+    assert 0.7 < m.ay_m_s2 < 1.3 and 0.7 < m.along_track_accel_m_s2 < 1.3, m
+    assert abs(m.fit_vy_m_s - true_speed) < 0.15 < true_speed - m.vy_m_s, m  # the filter lags
     for robot in (Robot(1.5, start_s=0.0, accel_m_s2=1e9),
                   Robot(1.5, radius_m=6.0, start_s=0.0, accel_m_s2=1e9)):
         est = TargetEstimator()
         motions, _ = _feed(est, robot, np.zeros(4), 12.0, np.random.default_rng(4))
-        trend = np.array([math.hypot(m.ax_m_s2, m.ay_m_s2) for m in motions[-100:]])
-        # under MissionConfig.search_robot_accel_min_m_s2 (0.3): taken as no trend
-        assert np.median(trend) < 0.12 and trend.max() < 0.3, trend.max()
-    # a fresh filter has no trend until its window is filled
+        along = np.abs([m.along_track_accel_m_s2 for m in motions[-100:]])
+        fit_speed = np.array([math.hypot(m.fit_vx_m_s, m.fit_vy_m_s) for m in motions[-100:]])
+        assert np.median(along) < 0.15 and along.max() < MissionConfig().search_robot_accel_min_m_s2
+        assert np.abs(fit_speed - 1.5).max() < 0.3
+    # a fresh filter has no fit until its window is filled
     est = TargetEstimator()
     motions, _ = _feed(est, accelerating, np.zeros(4), 0.6, np.random.default_rng(5))
-    assert motions[-1].ax_m_s2 == 0.0 and motions[-1].ay_m_s2 == 0.0
+    assert motions[-1].ax_m_s2 == 0.0 and motions[-1].fit_vy_m_s == 0.0

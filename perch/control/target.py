@@ -75,11 +75,16 @@ class TargetMotion:
     - ``ready``: whether both 1-sigma are below the configured ``ready_*``
       thresholds (feed-forward may be applied).
     - ``updates``: estimates used since the filter (re)started.
-    - ``ax_m_s2``, ``ay_m_s2``: the trend of the velocity (in ``p`` axes) over the
-      last ``accel_window_s``: the slope of a straight line fitted to the filter's
-      velocities there (0 until the window is filled). Not part of the filter's
-      model (constant velocity): the target-loss search uses it to predict a robot
-      that was still speeding up or slowing down when it was lost.
+    - ``ax_m_s2``, ``ay_m_s2``: the robot's acceleration in its own axes ``p`` (its
+      turn taken out: on a circle at a steady speed it is 0), and ``fit_vx_m_s``,
+      ``fit_vy_m_s`` its velocity at ``t_s``, both from a constant-acceleration fit
+      (least squares, ``x(t) = x0 + v t + a t^2 / 2``) of the measured positions of
+      the last ``accel_window_s`` (0 until the window is 80 % filled). Not part of
+      the filter's model (constant velocity), whose velocity lags a robot that speeds
+      up (by ``2 zeta a / omega_n``: 0.23 s times the acceleration with the defaults)
+      where the fit's does not: the target-loss search uses them to predict a robot
+      that was still speeding up or slowing down when it was lost
+      (:attr:`along_track_accel_m_s2`).
     """
 
     t_s: float
@@ -93,6 +98,19 @@ class TargetMotion:
     position_std_m: float = 0.0
     ax_m_s2: float = 0.0
     ay_m_s2: float = 0.0
+    fit_vx_m_s: float = 0.0
+    fit_vy_m_s: float = 0.0
+
+    @property
+    def along_track_accel_m_s2(self) -> float:
+        """The fit's acceleration along its velocity (m/s^2; + speeding up, - slowing
+        down; 0 below 0.1 m/s, where the track has no direction): the part that a
+        straight-driving robot's noise-free acceleration has, the cross-track part of
+        the fit being mostly its noise."""
+        speed = math.hypot(self.fit_vx_m_s, self.fit_vy_m_s)
+        if speed < 0.1:
+            return 0.0
+        return (self.ax_m_s2 * self.fit_vx_m_s + self.ay_m_s2 * self.fit_vy_m_s) / speed
 
 
 @dataclass(frozen=True)
@@ -167,24 +185,32 @@ class TargetEstimator:
         self._P: NDArray[np.float64] | None = None
         self._updates = 0
         self._rejections = 0
-        self._velocities: deque[tuple[float, float, float]] = deque()  # (t, ux, uy)
+        self._positions: deque[tuple[float, float, float]] = deque()  # (t, x, y) in o
 
-    def _remember_velocity(self) -> None:
-        assert self._x is not None and self._t_s is not None
-        self._velocities.append((self._t_s, float(self._x[3]), float(self._x[4])))
-        while self._velocities[0][0] < self._t_s - self._cfg.accel_window_s - 1e-9:
-            self._velocities.popleft()
+    def _remember_position(self, z: NDArray[np.float64]) -> None:
+        """Keep the measured position ``z`` (in ``o``) of the newest accepted estimate."""
+        assert self._t_s is not None
+        self._positions.append((self._t_s, float(z[0]), float(z[1])))
+        while self._positions[0][0] < self._t_s - self._cfg.accel_window_s - 1e-9:
+            self._positions.popleft()
 
-    def _velocity_trend(self) -> tuple[float, float]:
-        """Least-squares slope (m/s^2, ``p`` axes) of the velocities of the last
-        ``accel_window_s``; (0, 0) until they span at least 80 % of it."""
-        v = self._velocities
-        if len(v) < 4 or v[-1][0] - v[0][0] < 0.8 * self._cfg.accel_window_s:
-            return 0.0, 0.0
-        a = np.array(v)
-        t = a[:, 0] - a[:, 0].mean()
-        den = float(t @ t)
-        return float(t @ a[:, 1]) / den, float(t @ a[:, 2]) / den
+    def _acceleration_fit(self) -> tuple[float, float, float, float]:
+        """The constant-acceleration fit of the positions of the last ``accel_window_s``:
+        ``(vx, vy, ax, ay)`` at the newest one, in ``p`` axes (m/s, m/s^2), the
+        acceleration of the turn (``w J v``, the filter's yaw rate) taken out; zeros
+        until 6 positions span at least 80 % of the window."""
+        pts = self._positions
+        if len(pts) < 6 or pts[-1][0] - pts[0][0] < 0.8 * self._cfg.accel_window_s:
+            return 0.0, 0.0, 0.0, 0.0
+        assert self._x is not None
+        a = np.array(pts)
+        t = a[:, 0] - a[-1, 0]
+        design = np.stack([np.ones_like(t), t, 0.5 * t * t], axis=1)
+        coef = np.linalg.lstsq(design, a[:, 1:], rcond=None)[0]
+        to_p = _rot(-float(self._x[2]))
+        v_p = to_p @ coef[1]
+        a_p = to_p @ coef[2] - float(self._x[5]) * (_J @ v_p)
+        return float(v_p[0]), float(v_p[1]), float(a_p[0]), float(a_p[1])
 
     # -- filter ---------------------------------------------------------------------------
     def _start(self, t_s: float, z: NDArray[np.float64]) -> TargetUpdate:
@@ -196,7 +222,8 @@ class TargetEstimator:
         self._t_s = t_s
         self._updates = 1
         self._rejections = 0
-        self._velocities.clear()
+        self._positions.clear()
+        self._remember_position(z)
         return TargetUpdate(accepted=True, restarted=True, mahalanobis2=math.nan)
 
     def _predict(self, h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -267,7 +294,7 @@ class TargetEstimator:
         self._x, self._P, self._t_s = x, 0.5 * (P + P.T), t_s
         self._updates += 1
         self._rejections = 0
-        self._remember_velocity()
+        self._remember_position(z)
         return TargetUpdate(accepted=True, restarted=False, mahalanobis2=d2)
 
     def motion(self) -> TargetMotion | None:
@@ -278,13 +305,13 @@ class TargetEstimator:
         speed_std = math.sqrt(max(float(self._P[3, 3]), float(self._P[4, 4])))
         w_std = math.sqrt(float(self._P[5, 5]))
         ready = speed_std <= c.ready_speed_std_m_s and w_std <= c.ready_yaw_rate_std_rad_s
-        ax, ay = self._velocity_trend()
+        fvx, fvy, ax, ay = self._acceleration_fit()
         return TargetMotion(t_s=self._t_s, vx_m_s=float(self._x[3]), vy_m_s=float(self._x[4]),
                             wz_rad_s=float(self._x[5]), speed_std_m_s=speed_std,
                             yaw_rate_std_rad_s=w_std, ready=ready, updates=self._updates,
                             position_std_m=math.sqrt(max(float(self._P[0, 0]),
                                                          float(self._P[1, 1]))),
-                            ax_m_s2=ax, ay_m_s2=ay)
+                            ax_m_s2=ax, ay_m_s2=ay, fit_vx_m_s=fvx, fit_vy_m_s=fvy)
 
 
 def carried_velocity_s(motion: TargetMotion, uav_in_pattern: RelativePose,

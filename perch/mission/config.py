@@ -191,14 +191,17 @@ class MissionConfig:
       is not seen, and its top speed: how fast the uncertainty of its predicted
       position grows (:class:`perch.mission.prediction.PredictionUncertainty`).
     - ``search_robot_accel_tau_s`` (1.0): a robot lost while speeding up or
-      slowing down (the target filter's velocity trend) is predicted to go on doing
-      so, its acceleration fading as ``exp(-t / tau)`` (a robot accelerating from
-      rest to its cruise speed), up to ``search_robot_max_speed_m_s``; before, the
-      prediction kept the lagging velocity of the moment it was lost, and the
-      search fell behind a robot speeding away.
-    - ``search_robot_accel_min_m_s2`` (0.3): a trend under this is taken as none:
-      the estimates' noise makes one of 0.07 m/s^2 (median; 0.21 at most) on a robot
-      at a steady speed (2 cm estimates at 14 Hz, ``target.accel_window_s`` 1 s).
+      slowing down (the target filter's constant-acceleration fit,
+      :attr:`perch.control.target.TargetMotion.along_track_accel_m_s2`) is predicted
+      from the fit's velocity (the filter's own lags 0.23 s times the acceleration)
+      to go on doing so, its acceleration fading as ``exp(-t / tau)`` (a robot
+      accelerating from rest to its cruise speed), up to ``search_robot_max_speed_m_s``;
+      before, the prediction kept the lagging velocity of the moment it was lost, and
+      the search fell behind a robot speeding away.
+    - ``search_robot_accel_min_m_s2`` (0.5): an acceleration along the track under
+      this is taken as none: the estimates' noise makes one of about 0.1 m/s^2
+      (median; 0.4 at most) on a robot at a steady speed, straight or on a 6 m
+      circle (2 cm estimates at 14 Hz, ``target.accel_window_s`` 1 s).
     - ``search_motion_memory_s`` (4.0: a blind final phase, 3 s, and an abort): a
       loss within this of the target filter's last ready estimate, after the filter
       restarted (a gap or outliers, e.g. low over the platform), searches with that
@@ -260,7 +263,7 @@ class MissionConfig:
     search_robot_max_speed_m_s: float = 2.5
     search_give_up_view_fraction: float = 0.5
     search_robot_accel_tau_s: float = 1.0
-    search_robot_accel_min_m_s2: float = 0.3
+    search_robot_accel_min_m_s2: float = 0.5
     search_motion_memory_s: float = 4.0
     failsafe: Failsafe = Failsafe.HOVER
 

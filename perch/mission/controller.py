@@ -453,15 +453,19 @@ class HighLevelController:
             m = self._gen.robot_motion(est.t_s)
             remembered = None if m is not None else self._remembered_motion(est.t_s)
             m = m if remembered is None else remembered
+            along = 0.0 if m is None else m.along_track_accel_m_s2
+            if m is not None and abs(along) >= self._cfg.search_robot_accel_min_m_s2:
+                # speeding up or slowing down: the constant-acceleration fit's velocity
+                # (the filter's lags) and its acceleration along the track, in s
+                speed = math.hypot(m.fit_vx_m_s, m.fit_vy_m_s)
+                m = replace(m, vx_m_s=m.fit_vx_m_s, vy_m_s=m.fit_vy_m_s)
+                yaw = est.pattern_in_stabilized.yaw_rad
+                c, s = math.cos(yaw), math.sin(yaw)
+                ax, ay = along * m.fit_vx_m_s / speed, along * m.fit_vy_m_s / speed
+                robot_a = np.array([c * ax - s * ay, s * ax + c * ay])
             robot_v = self._gen.robot_velocity_s(
                 est.t_s, RelativePose(point[0], point[1], 0.0, est.uav_in_pattern.yaw_rad), m)
             robot_wz = 0.0 if m is None else m.wz_rad_s
-            if m is not None and math.hypot(m.ax_m_s2, m.ay_m_s2) >= \
-                    self._cfg.search_robot_accel_min_m_s2:  # its velocity's trend, in s
-                yaw = est.pattern_in_stabilized.yaw_rad
-                c, s = math.cos(yaw), math.sin(yaw)
-                robot_a = np.array([c * m.ax_m_s2 - s * m.ay_m_s2,
-                                    s * m.ax_m_s2 + c * m.ay_m_s2])
             unc = self._prediction_uncertainty(est.t_s, float(np.hypot(*robot_v)), remembered)
         return self._apply(t_s, g, self._loss.start(t_s, self._state, self._est, robot_v,
                                                     self._u_s, self._wz, robot_wz, unc,
