@@ -127,3 +127,30 @@ def test_the_search_says_the_trend_it_follows():
     steady, _ = _lose_accelerating(None)
     d = steady.step(cfg.coast_s + 0.1, State.LOST_COAST, seen=False)
     assert d.enter is State.LOST_SEARCH and "speeding up" not in d.why
+
+
+def test_a_robot_lost_while_starting_off_is_in_view_when_the_camera_sees_again() -> None:
+    """The robot starts from rest at 1 m/s^2 towards 1.6 m/s (land-moving-gusty's start)
+    under a UAV following 3 m above; the camera goes blind 0.6 s into the ramp for 2.5 s.
+    The search predicts the robot from the target filter's constant-acceleration fit,
+    whose velocity does not lag as the filter's does: when the camera sees again, the
+    robot is in view and the UAV resumes following. Before (the filter's lagging
+    velocity and its velocities' slope), the UAV was 2.1 m behind its set-point, the
+    robot out of view, still searching."""
+    from test_mission import P_F, airborne, fly
+
+    ctrl, plant = airborne(at=P_F)
+    fly(ctrl, plant, 3.0)
+    speed, t_ramp = 0.0, 0.0
+    while t_ramp < 3.1:
+        plant.occluded = plant.occluded or t_ramp >= 0.6 - 1e-9
+        speed = min(speed + 1.0 * DT, 1.6)
+        plant.robot_v_p = np.array([0.0, speed, 0.0])
+        fly(ctrl, plant, DT)
+        t_ramp = round(t_ramp + DT, 9)
+    assert ctrl.state == "lost_search"
+    behind_m = P_F.y_m - plant.uav_in_pattern().y_m
+    plant.occluded = False
+    assert plant.visible() and behind_m < 1.5, behind_m
+    log = fly(ctrl, plant, 0.5)
+    assert log.states[-1] == "goto"
