@@ -9,7 +9,8 @@ there are UAVs and cores (:func:`perch.sim.fleet.run_fleet` ``threads``: the sam
 whatever the number). A fleet run writes no camera video and no MCAP flight log (it
 says so unless ``--no-video --no-log``); it runs in perch's own simulator only. Exit
 status as ``perch sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or
-option.
+option. ``--ground-station`` flies the fleet in real time instead, every UAV on the fleet
+ground station's page (:func:`perch.sim.live_fleet.serve_live_fleet`), until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -29,8 +30,11 @@ EXIT_GOAL_NOT_MET = 3  # as perch.commands.sim
 
 def _refusal(args: argparse.Namespace) -> str:
     """Why these options cannot fly a fleet ("" if they can)."""
-    if args.ground_station:
-        return "a fleet scenario runs in batch; --ground-station shows one vehicle"
+    if args.ground_station and (args.out is not None or args.overwrite):
+        return ("--ground-station writes no output folder; --out and --overwrite are for "
+                "batch runs")
+    if args.ground_station and not (0 < args.speedup < float("inf")):
+        return f"--speedup must be > 0, got {args.speedup}"
     if args.autopilot != "sim" or args.vehicle != "sim":
         return ("a fleet scenario flies perch's own simulated vehicles; --autopilot and "
                 "--vehicle are for one vehicle")
@@ -52,6 +56,11 @@ def run_fleet_command(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         print(f"perch sim: --seed must be >= 0, got {args.seed}", file=sys.stderr)
         return 2
+    if args.ground_station:  # real time, every UAV on the fleet page
+        from perch.sim.live_fleet import serve_live_fleet
+
+        return serve_live_fleet(fleet, args.seed, host=args.host, port=args.port,
+                                speedup=args.speedup)
     if not (args.no_video and args.no_log):
         print("perch sim: a fleet run writes no camera video and no flight log (yet): "
               "only metrics and each UAV's log, frames, events and figure", file=sys.stderr)

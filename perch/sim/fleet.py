@@ -65,7 +65,7 @@ from perch.sim.vehicle import BuiltinVehicle
 from perch.sim.world import World
 from perch.vision import EstimatorConfig, PoseEstimator
 
-__all__ = ["MIN_SEPARATION_M", "FleetResult", "fleet_metrics", "run_fleet"]
+__all__ = ["MIN_SEPARATION_M", "FleetResult", "FleetRun", "fleet_metrics", "run_fleet"]
 
 #: The separation the fleet's rule keeps (perch.fleet.separation), m: closer is recorded.
 MIN_SEPARATION_M = 2.0
@@ -223,117 +223,170 @@ def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool =
     run on that many threads; the same run whatever the number)."""
     from tqdm import tqdm
 
-    seed = fleet.seed if seed is None else int(seed)
-    if seed < 0:
-        raise ValueError(f"seed must be >= 0, got {seed!r}")
-    if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
-        raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
-    camera = camera if camera is not None else CameraModel.paper_default()
-    wall0 = time.perf_counter()
-    worlds = [build_world(m.scenario, _member_seeds(seed, k))
-              for k, m in enumerate(fleet.members)]
-    _link_robots(worlds)
-    members: list[_Member] = []
-    for k, (m, world) in enumerate(zip(fleet.members, worlds, strict=True)):
-        member = _Member(m.name, None)  # type: ignore[arg-type]
-
-        def frame(record: FrameRecord, member: _Member = member) -> None:
-            if record.result is not None and record.result.foreign_ids:
-                member.foreign_frames += 1
-            if on_frame is not None:
-                on_frame(member.name, record)
-
-        loop = SimulationLoop(m.scenario, seed, world=world,
-                              vehicle=BuiltinVehicle(world, camera), clock=LockstepClock(),
-                              camera=camera, pattern=m.pattern, on_frame=frame)
-        foreign = [o.pattern for j, o in enumerate(fleet.members) if j != k]
-        loop.flight.estimator = PoseEstimator(
-            camera, m.pattern, EstimatorConfig(method=m.scenario.estimator.method),  # type: ignore[arg-type]
-            foreign=foreign)
-        member.loop = loop
-        members.append(member)
-    coordinator = LandingCoordinator(tuple(mb.name for mb in members),
-                                     conflict_radius_m=MIN_SEPARATION_M)
-    for k, mb in enumerate(members):
-        mb.loop.timeline.controller = _LandingGate(  # type: ignore[assignment]
-            mb.loop.controller, k, members, coordinator, worlds)
-        _update_landing(coordinator, members, k)
-    renderers = [mb.loop.pipeline.renderer for mb in members]
-    for k, mb in enumerate(members):
-        own = renderers[k]
-        if own is not None:
-            mb.loop.pipeline.renderer = _FleetRenderer(  # type: ignore[assignment]
-                own, [(r, worlds[j]) for j, r in enumerate(renderers)
-                      if j != k and r is not None])
-    setup_s = time.perf_counter() - wall0
-    for k, (mb, m) in enumerate(zip(members, fleet.members, strict=True)):
-        mb.loop.setup_time_s = setup_s / len(members)
-        if m.robot_name:  # chosen from the scenario's robots list
-            mb.loop.event("fleet", f"follows {m.robot_name} ({m.assignment})")
-        mb.loop.start()
-        _update_landing(coordinator, members, k)
-    first = members[0].loop
-    dt = first.dt_s
-    control_steps, camera_steps = first.control_steps, first.camera_steps
-    for mb in members[1:]:
-        if (mb.loop.dt_s, mb.loop.control_steps, mb.loop.camera_steps) != (
-                dt, control_steps, camera_steps):
-            raise ValueError(f"{mb.name}: its physics, control or camera rate differs from "
-                             f"{members[0].name}'s: a fleet runs one schedule")
-    n_end = round(fleet.duration_s * first.physics_hz)
-    monitor = SeparationMonitor(min_separation_m=MIN_SEPARATION_M)
-    open_spans: set[tuple[int, int]] = set()
+    run = FleetRun(fleet, seed, camera=camera, on_frame=on_frame, threads=threads)
     bar = tqdm(total=round(fleet.duration_s), unit="sim s", disable=not progress, leave=False,
                desc=fleet.name, dynamic_ncols=True)
     shown = 0
-    n = first.n
-    pool = ThreadPoolExecutor(min(threads, len(members))) if threads > 1 else None
     try:
-        while n < n_end and any(mb.ended_t_s is None for mb in members):
-            n += 1
-            _link_robots(worlds)  # a timeline's start_robot replaces its world's robot
-            times = []
-            for mb in members:
-                mb.loop.n = n
-                times.append(mb.loop.vehicle.step(n))
-            _sense(pool, members, n, times)
-            for k, (mb, t) in enumerate(zip(members, times, strict=True)):
-                loop = mb.loop
-                if loop.control_step(n, t):
-                    if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
-                        mb.ended_t_s = t
-                    _update_landing(coordinator, members, k)
-            if n % control_steps == 0:
-                monitor.update(times[0], [w.vehicle.position_w for w in worlds])
-                _say_separation(monitor, open_spans, members)
-            if progress and int(times[0]) > shown:
-                bar.update(int(times[0]) - shown)
-                shown = int(times[0])
+        while not run.done():
+            t = run.step()
+            if progress and int(t) > shown:
+                bar.update(int(t) - shown)
+                shown = int(t)
     finally:
         bar.close()
-        if pool is not None:
-            pool.shutdown(wait=True, cancel_futures=True)
+        run.close()
+    return run.result()
+
+
+class FleetRun:
+    """The fleet's world and its UAVs' loops, stepped one physics step at a time
+    (:meth:`step`) until :meth:`done`; :func:`run_fleet` in batch, the live fleet
+    (:mod:`perch.sim.live_fleet`) paced to the wall clock (each UAV loop's own clock is
+    lockstep: the fleet's stepping paces them all); ``keep_records``, ``render``: as
+    :class:`~perch.sim.loop.SimulationLoop`'s."""
+
+    def __init__(self, fleet: FleetScenario, seed: int | None = None, *,
+                 camera: CameraModel | None = None,
+                 on_frame: Callable[[str, FrameRecord], None] | None = None,
+                 threads: int = 1, keep_records: int | None = None,
+                 render: bool = True) -> None:
+        seed = fleet.seed if seed is None else int(seed)
+        if seed < 0:
+            raise ValueError(f"seed must be >= 0, got {seed!r}")
+        if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
+            raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
+        self.fleet, self.seed = fleet, seed
+        camera = camera if camera is not None else CameraModel.paper_default()
+        self._wall0 = time.perf_counter()
+        worlds = [build_world(m.scenario, _member_seeds(seed, k))
+                  for k, m in enumerate(fleet.members)]
+        _link_robots(worlds)
+        members: list[_Member] = []
+        for k, (m, world) in enumerate(zip(fleet.members, worlds, strict=True)):
+            member = _Member(m.name, None)  # type: ignore[arg-type]
+
+            def frame(record: FrameRecord, member: _Member = member) -> None:
+                if record.result is not None and record.result.foreign_ids:
+                    member.foreign_frames += 1
+                if on_frame is not None:
+                    on_frame(member.name, record)
+
+            loop = SimulationLoop(m.scenario, seed, world=world,
+                                  vehicle=BuiltinVehicle(world, camera), clock=LockstepClock(),
+                                  camera=camera, pattern=m.pattern, on_frame=frame,
+                                  render=render, keep_records=keep_records)
+            foreign = [o.pattern for j, o in enumerate(fleet.members) if j != k]
+            loop.flight.estimator = PoseEstimator(
+                camera, m.pattern, EstimatorConfig(method=m.scenario.estimator.method),  # type: ignore[arg-type]
+                foreign=foreign)
+            member.loop = loop
+            members.append(member)
+        coordinator = LandingCoordinator(tuple(mb.name for mb in members),
+                                         conflict_radius_m=MIN_SEPARATION_M)
+        for k, mb in enumerate(members):
+            mb.loop.timeline.controller = _LandingGate(  # type: ignore[assignment]
+                mb.loop.controller, k, members, coordinator, worlds)
+            _update_landing(coordinator, members, k)
+        renderers = [mb.loop.pipeline.renderer for mb in members]
+        for k, mb in enumerate(members):
+            own = renderers[k]
+            if own is not None:
+                mb.loop.pipeline.renderer = _FleetRenderer(  # type: ignore[assignment]
+                    own, [(r, worlds[j]) for j, r in enumerate(renderers)
+                          if j != k and r is not None])
+        setup_s = time.perf_counter() - self._wall0
+        for k, (mb, m) in enumerate(zip(members, fleet.members, strict=True)):
+            mb.loop.setup_time_s = setup_s / len(members)
+            if m.robot_name:  # chosen from the scenario's robots list
+                mb.loop.event("fleet", f"follows {m.robot_name} ({m.assignment})")
+            mb.loop.start()
+            _update_landing(coordinator, members, k)
+        first = members[0].loop
+        self._dt_s = first.dt_s
+        self.control_steps, camera_steps = first.control_steps, first.camera_steps
+        for mb in members[1:]:
+            if (mb.loop.dt_s, mb.loop.control_steps, mb.loop.camera_steps) != (
+                    self._dt_s, self.control_steps, camera_steps):
+                raise ValueError(f"{mb.name}: its physics, control or camera rate differs "
+                                 f"from {members[0].name}'s: a fleet runs one schedule")
+        self.worlds, self.members, self.coordinator = worlds, members, coordinator
+        self._n_end = round(fleet.duration_s * first.physics_hz)
+        self.monitor = SeparationMonitor(min_separation_m=MIN_SEPARATION_M)
+        self._open_spans: set[tuple[int, int]] = set()
+        self.n = first.n
+        self._pool = ThreadPoolExecutor(min(threads, len(members))) if threads > 1 else None
+
+    @property
+    def loops(self) -> list[SimulationLoop]:
+        """Each UAV's loop, in the fleet's order."""
+        return [mb.loop for mb in self.members]
+
+    def now_s(self) -> float:
+        """Simulated time of the last physics step (s)."""
+        return self.members[0].loop.now_s()
+
+    def done(self, to_end: bool = True) -> bool:
+        """The fleet's ``duration_s`` is reached, or (``to_end``) every UAV's end held."""
+        return self.n >= self._n_end or (
+            to_end and all(mb.ended_t_s is not None for mb in self.members))
+
+    def step(self) -> float:
+        """One physics step of every world, the cameras and estimates due, then the control
+        steps due, UAV by UAV (module docstring); returns the step's simulated time."""
+        members, worlds = self.members, self.worlds
+        self.n += 1
+        n = self.n
+        _link_robots(worlds)  # a timeline's start_robot replaces its world's robot
+        times = []
         for mb in members:
+            mb.loop.n = n
+            times.append(mb.loop.vehicle.step(n))
+        _sense(self._pool, members, n, times)
+        for k, (mb, t) in enumerate(zip(members, times, strict=True)):
+            loop = mb.loop
+            if loop.control_step(n, t):
+                if mb.ended_t_s is None and loop.timeline.finished(t, loop.flight.status()):
+                    mb.ended_t_s = t
+                _update_landing(self.coordinator, members, k)
+        if n % self.control_steps == 0:
+            self.monitor.update(times[0], [w.vehicle.position_w for w in worlds])
+            _say_separation(self.monitor, self._open_spans, members)
+        return times[0]
+
+    def close(self) -> None:
+        """Stop the camera threads and every vehicle (once; :meth:`result` still works)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+        for mb in self.members:
             mb.loop.vehicle.close()
-    wall = time.perf_counter() - wall0
-    sim_time = first.now_s()
-    results = {mb.name: mb.loop.result(mb.loop.scenario, mb.ended_t_s is not None, sim_time,
-                                       wall / len(members)) for mb in members}
-    robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
-    assignment = {m.name: {"robot": m.robot_name, "how": m.assignment}
-                  for m in fleet.members if m.robot_name}
-    out = FleetResult(fleet=fleet, seed=seed, results=results, robots=robots,
-                      foreign_frames={mb.name: mb.foreign_frames for mb in members},
-                      shared_view_frames={
-                          mb.name: getattr(mb.loop.pipeline.renderer, "shared_view_frames", 0)
-                          for mb in members},
-                      touchdown_t_s={mb.name: _touchdown_t_s(mb.loop) for mb in members},
-                      min_separation_m=monitor.closest_m,
-                      min_separation_t_s=monitor.closest_t_s,
-                      separation_violations=tuple(monitor.all_violations()),
-                      sim_time_s=sim_time, wall_time_s=wall, assignment=assignment)
-    out.metrics.update(fleet_metrics(out))
-    return out
+
+    def result(self) -> FleetResult:
+        """The run so far as a :class:`FleetResult` (each UAV's result and the fleet's
+        figures, :func:`fleet_metrics`)."""
+        fleet, members = self.fleet, self.members
+        wall = time.perf_counter() - self._wall0
+        sim_time = self.now_s()
+        results = {mb.name: mb.loop.result(mb.loop.scenario, mb.ended_t_s is not None,
+                                           sim_time, wall / len(members)) for mb in members}
+        robots = {m.name: m.pattern_source.rsplit("/", 1)[-1] for m in fleet.members}
+        assignment = {m.name: {"robot": m.robot_name, "how": m.assignment}
+                      for m in fleet.members if m.robot_name}
+        monitor = self.monitor
+        out = FleetResult(fleet=fleet, seed=self.seed, results=results, robots=robots,
+                          foreign_frames={mb.name: mb.foreign_frames for mb in members},
+                          shared_view_frames={
+                              mb.name: getattr(mb.loop.pipeline.renderer,
+                                               "shared_view_frames", 0)
+                              for mb in members},
+                          touchdown_t_s={mb.name: _touchdown_t_s(mb.loop) for mb in members},
+                          min_separation_m=monitor.closest_m,
+                          min_separation_t_s=monitor.closest_t_s,
+                          separation_violations=tuple(monitor.all_violations()),
+                          sim_time_s=sim_time, wall_time_s=wall, assignment=assignment)
+        out.metrics.update(fleet_metrics(out))
+        return out
 
 
 def _sense(pool: ThreadPoolExecutor | None, members: list[_Member], n: int,
