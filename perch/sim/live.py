@@ -32,7 +32,7 @@ import sys
 import threading
 import time
 from collections.abc import Callable
-from typing import TextIO
+from typing import Any, Self, TextIO
 
 from perch.camera import CameraModel
 from perch.checks import is_number
@@ -46,7 +46,7 @@ from perch.sim.results import FrameRecord, SimEvent
 from perch.sim.scenario import Scenario
 from perch.sim.vehicle import BuiltinVehicle
 
-__all__ = ["LiveSimulation", "serve_live"]
+__all__ = ["BackgroundRun", "LiveSimulation", "serve_live", "serve_until_stopped"]
 
 #: Records kept by a live run (rows of the runner's log, frames, events), the newest.
 _KEEP_ROWS = 2000
@@ -54,7 +54,67 @@ _KEEP_ROWS = 2000
 _MAX_LAG_S = 0.5
 
 
-class LiveSimulation:
+class BackgroundRun:
+    """A live run that can fly in a daemon thread: :meth:`start`, :meth:`stop`,
+    :attr:`error`, :attr:`running`, a context manager. A subclass sets ``_stop`` (a
+    :class:`threading.Event` its :meth:`run` watches), ``_thread = None`` and
+    ``_error = None``, and says a failure where its pages show it (:meth:`_failed`)."""
+
+    _stop: threading.Event
+    _thread: threading.Thread | None
+    _error: BaseException | None
+    _thread_name = "perch-live"
+
+    def run(self, max_time_s: float | None = None) -> float:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    def _failed(self, exc: BaseException) -> None:  # pragma: no cover - abstract
+        raise NotImplementedError
+
+    @property
+    def t_s(self) -> float:  # pragma: no cover - abstract
+        """Simulated time reached (s)."""
+        raise NotImplementedError
+
+    def start(self, max_time_s: float | None = None) -> Self:
+        """Run in a daemon thread (:meth:`stop` ends it; :attr:`error` tells if it failed)."""
+        if self._thread is not None:
+            raise RuntimeError(f"this {type(self).__name__} was already started")
+
+        def target() -> None:
+            try:
+                self.run(max_time_s)
+            except BaseException as exc:  # reported by stop() and error
+                self._error = exc
+                self._failed(exc)
+
+        self._thread = threading.Thread(target=target, name=self._thread_name, daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def error(self) -> BaseException | None:
+        """What ended the background run, if it failed."""
+        return self._error
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
+
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the run (and wait for the background thread)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class LiveSimulation(BackgroundRun):
     """``scenario`` flown in real time; :attr:`session` is what the ground station serves.
 
     seed : default the scenario's.
@@ -143,43 +203,10 @@ class LiveSimulation:
                        should_stop=self._stop.is_set)
         return self._loop.now_s()
 
-    def start(self, max_time_s: float | None = None) -> LiveSimulation:
-        """Run in a daemon thread (:meth:`stop` ends it; :attr:`error` tells if it failed)."""
-        if self._thread is not None:
-            raise RuntimeError("this live simulation was already started")
+    _thread_name = "perch-live-sim"
 
-        def target() -> None:
-            try:
-                self.run(max_time_s)
-            except BaseException as exc:  # reported by stop() and error
-                self._error = exc
-                self.session.add_event(self.session.t_s, "world",
-                                       f"the simulation stopped: {exc!r}")
-
-        self._thread = threading.Thread(target=target, name="perch-live-sim", daemon=True)
-        self._thread.start()
-        return self
-
-    @property
-    def error(self) -> BaseException | None:
-        """What ended the background run, if it failed."""
-        return self._error
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
-
-    def stop(self, timeout_s: float = 10.0) -> None:
-        """Stop the run (and wait for the background thread)."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
-
-    def __enter__(self) -> LiveSimulation:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
+    def _failed(self, exc: BaseException) -> None:
+        self.session.add_event(self.session.t_s, "world", f"the simulation stopped: {exc!r}")
 
 
 def serve_live(scenario: Scenario, seed: int | None = None, *, host: str = "127.0.0.1",
@@ -188,41 +215,50 @@ def serve_live(scenario: Scenario, seed: int | None = None, *, host: str = "127.
     """``perch sim --ground-station``: fly ``scenario`` in real time and serve the ground
     station on ``host:port`` until Ctrl-C. Prints the page's address with the token once.
     Returns the exit status (2: the port cannot be opened)."""
-    from perch.groundstation.server import (
-        LOCAL_HOSTS,
-        BackgroundServer,
-        create_app,
-        generate_token,
-    )
+    from perch.groundstation.server import LOCAL_HOSTS, create_app, generate_token
 
     sim = LiveSimulation(scenario, seed, speedup=speedup)
     token = generate_token()
-    local = host in LOCAL_HOSTS
-    app = create_app(sim.session, token, allowed_hosts=LOCAL_HOSTS if local else None)
+    app = create_app(sim.session, token,
+                     allowed_hosts=LOCAL_HOSTS if host in LOCAL_HOSTS else None)
+    return serve_until_stopped(
+        sim, app, token, host, port, "ground station",
+        f"flying {scenario.name!r} (seed {sim.seed}) at {speedup:g}x real time", out, err)
+
+
+def serve_until_stopped(live: BackgroundRun, app: Any, token: str, host: str, port: int,
+                        page: str, flying: str, out: TextIO, err: TextIO) -> int:
+    """Serve ``app`` (the ground station of ``live``, ``page`` its name) on ``host:port``
+    while ``live`` flies in this thread until Ctrl-C or SIGTERM; prints the page's address
+    with ``token`` once, and ``flying``. Returns the exit status (2: the port cannot be
+    opened; ``live`` is then stopped)."""
+    from perch.groundstation.server import LOCAL_HOSTS, BackgroundServer
+
     try:
         server = BackgroundServer(app, host, port)
     except OSError as exc:
+        live.stop()
         print(f"perch sim: cannot listen on {host}:{port}: {exc}", file=err)
         return 2
-    if not local:
-        print(f"perch sim: WARNING: the ground station listens on {host}, not on localhost: "
+    if host not in LOCAL_HOSTS:
+        print(f"perch sim: WARNING: the {page} listens on {host}, not on localhost: "
               f"anyone who can reach it sees the flight, and the token is all that stands "
               f"between them and the controls", file=err)
     server.start()
     restore = None
     if threading.current_thread() is threading.main_thread():  # stop cleanly on SIGTERM too
-        restore = signal.signal(signal.SIGTERM, lambda *_: sim.stop())
-    print(f"ground station: {server.url}#token={token}", file=out)
+        restore = signal.signal(signal.SIGTERM, lambda *_: live._stop.set())
+    print(f"{page}: {server.url}#token={token}", file=out)
     print(f"command token (printed once): {token}", file=out)
-    print(f"flying {scenario.name!r} (seed {sim.seed}) at {speedup:g}x real time; "
-          f"Ctrl-C stops", file=out, flush=True)
+    print(f"{flying}; Ctrl-C stops", file=out, flush=True)
     try:
-        sim.run()
+        live.run()
     except KeyboardInterrupt:
         pass
     finally:
         server.stop()
+        live.stop()
         if restore is not None:
             signal.signal(signal.SIGTERM, restore)
-    print(f"perch sim: stopped at {sim.t_s:.1f} s simulated", file=err)
+    print(f"perch sim: stopped at {live.t_s:.1f} s simulated", file=err)
     return 0

@@ -26,7 +26,6 @@ in this thread, the web server in another, until Ctrl-C.
 from __future__ import annotations
 
 import math
-import signal
 import sys
 import threading
 import time
@@ -41,14 +40,14 @@ from perch.mission.types import ControllerOutput
 from perch.sim.clock import WallClock
 from perch.sim.fleet import FleetRun
 from perch.sim.fleet_scenario import FleetScenario
-from perch.sim.live import _KEEP_ROWS, _MAX_LAG_S
+from perch.sim.live import _KEEP_ROWS, _MAX_LAG_S, BackgroundRun, serve_until_stopped
 from perch.sim.outputs import annotate_frame
 from perch.sim.results import FrameRecord, SimEvent
 
 __all__ = ["LiveFleet", "serve_live_fleet"]
 
 
-class LiveFleet:
+class LiveFleet(BackgroundRun):
     """``fleet`` flown in real time; :attr:`sessions` (UAV name -> its session, in the
     fleet's order) and :meth:`plan` are what the fleet ground station serves.
 
@@ -89,8 +88,10 @@ class LiveFleet:
         self._plan_lock = threading.Lock()
         self._plan: dict[str, Any] = {}
         self._update_plan()
-        self._thread: threading.Thread | None = None
-        self._error: BaseException | None = None
+        self._thread = None
+        self._error = None
+
+    _thread_name = "perch-live-fleet"
 
     # -- what the ground station reads ------------------------------------------------------
     def plan(self) -> dict[str, Any]:
@@ -177,44 +178,14 @@ class LiveFleet:
                 break
         return run.now_s()
 
-    def start(self, max_time_s: float | None = None) -> LiveFleet:
-        """Run in a daemon thread (:meth:`stop` ends it; :attr:`error` tells if it failed)."""
-        if self._thread is not None:
-            raise RuntimeError("this live fleet was already started")
-
-        def target() -> None:
-            try:
-                self.run(max_time_s)
-            except BaseException as exc:  # reported by error, and on every vehicle's page
-                self._error = exc
-                for session in self.sessions.values():
-                    session.add_event(self.t_s, "world", f"the simulation stopped: {exc!r}")
-
-        self._thread = threading.Thread(target=target, name="perch-live-fleet", daemon=True)
-        self._thread.start()
-        return self
-
-    @property
-    def error(self) -> BaseException | None:
-        """What ended the background run, if it failed."""
-        return self._error
-
-    @property
-    def running(self) -> bool:
-        return self._thread is not None and self._thread.is_alive()
+    def _failed(self, exc: BaseException) -> None:  # on every vehicle's page
+        for session in self.sessions.values():
+            session.add_event(self.t_s, "world", f"the simulation stopped: {exc!r}")
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop the run (wait for the background thread) and the UAVs' vehicles."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout_s)
+        super().stop(timeout_s)
         self._run.close()
-
-    def __enter__(self) -> LiveFleet:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.stop()
 
 
 def serve_live_fleet(fleet: FleetScenario, seed: int | None = None, *,
@@ -224,41 +195,15 @@ def serve_live_fleet(fleet: FleetScenario, seed: int | None = None, *,
     serve the fleet ground station on ``host:port`` until Ctrl-C. Prints the page's
     address with the token once. Returns the exit status (2: the port cannot be opened)."""
     from perch.groundstation.fleet import create_fleet_app
-    from perch.groundstation.server import LOCAL_HOSTS, BackgroundServer, generate_token
+    from perch.groundstation.server import LOCAL_HOSTS, generate_token
 
     live = LiveFleet(fleet, seed, speedup=speedup, threads=len(fleet.members))
     token = generate_token()
-    local = host in LOCAL_HOSTS
     app = create_fleet_app(live.sessions, token, plan=live.plan,
                            info={"flight": "simulator (fleet)", "fleet": fleet.name,
                                  "seed": live.seed, "speedup": speedup},
-                           allowed_hosts=LOCAL_HOSTS if local else None)
-    try:
-        server = BackgroundServer(app, host, port)
-    except OSError as exc:
-        live.stop()
-        print(f"perch sim: cannot listen on {host}:{port}: {exc}", file=err)
-        return 2
-    if not local:
-        print(f"perch sim: WARNING: the fleet ground station listens on {host}, not on "
-              f"localhost: anyone who can reach it sees the flight, and the token is all "
-              f"that stands between them and the controls", file=err)
-    server.start()
-    restore = None
-    if threading.current_thread() is threading.main_thread():  # stop cleanly on SIGTERM too
-        restore = signal.signal(signal.SIGTERM, lambda *_: live._stop.set())
-    print(f"fleet ground station: {server.url}#token={token}", file=out)
-    print(f"command token (printed once): {token}", file=out)
-    print(f"flying {fleet.name!r} ({len(fleet.members)} UAVs, seed {live.seed}) at "
-          f"{speedup:g}x real time; Ctrl-C stops", file=out, flush=True)
-    try:
-        live.run()
-    except KeyboardInterrupt:
-        pass
-    finally:
-        server.stop()
-        live.stop()
-        if restore is not None:
-            signal.signal(signal.SIGTERM, restore)
-    print(f"perch sim: stopped at {live.t_s:.1f} s simulated", file=err)
-    return 0
+                           allowed_hosts=LOCAL_HOSTS if host in LOCAL_HOSTS else None)
+    return serve_until_stopped(
+        live, app, token, host, port, "fleet ground station",
+        f"flying {fleet.name!r} ({len(fleet.members)} UAVs, seed {live.seed}) at "
+        f"{speedup:g}x real time", out, err)
