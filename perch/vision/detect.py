@@ -10,8 +10,8 @@ Strategies, chosen per frame from where the pattern was last seen:
   markers are small in the image (far away): the upsampled binarization keeps
   the marker borders and the narrow white gaps between markers apart longer,
   which extends the detection range.
-- ``roi-down``: the window downscaled by 2 when every marker in view is large
-  (low altitude); corners are then refined on the full-resolution image.
+- ``roi-down``: the window downscaled by 2 (or 4) when every marker in view is
+  large (low altitude); corners are then refined on the full-resolution image.
 
 A tracked strategy is accepted only if it confirms the prediction (it finds
 the largest marker of the previous frame, and every marker near where it was
@@ -63,7 +63,11 @@ class DetectorConfig:
         in view has a side shorter than this (pixels).
     upsample_factor : the upsampling factor for ``roi-up``.
     downscale_above_px : detect on a half-size window when the smallest
-        marker expected in view has a side longer than this (pixels).
+        marker expected in view has a side longer than this (pixels), on a
+        quarter-size one above twice this (0 disables); the corners are then
+        refined on the full-resolution image. 40 px keeps Table 1's 2.95 mm gap
+        between markers 55 and 168 about a pixel wide in the downscaled window
+        (a low window costs 4 to 16 times less: its cost goes with its area).
     min_marker_perimeter_px : the smallest marker perimeter searched for in
         a full-image detection, pixels (OpenCV's default ``minMarkerPerimeterRate``
         of 0.03 is 25 px on an 848 px image; 20 px reaches a 5 px marker).
@@ -91,7 +95,7 @@ class DetectorConfig:
     roi_margin_min_px: float = 24.0
     upsample_below_px: float = 22.0
     upsample_factor: float = 3.0
-    downscale_above_px: float = 90.0
+    downscale_above_px: float = 40.0
     min_marker_perimeter_px: float = 20.0
     window_perimeter_fraction: float = 0.4
     adaptive_window_min_px: int = 3
@@ -332,6 +336,14 @@ class MarkerDetector:
                 return False
         return True
 
+    def _downscale_factor(self, smallest_side_px: float) -> int:
+        """The window's downscale factor (1, 2 or 4) for the smallest marker expected
+        in it: 2 above ``downscale_above_px``, 4 above twice that."""
+        limit = self.config.downscale_above_px
+        if limit <= 0 or smallest_side_px <= limit:
+            return 1
+        return 4 if smallest_side_px > 2.0 * limit else 2
+
     def _detect_window(self, gray: NDArray[np.uint8], prediction: Prediction
                        ) -> Detections | None:
         cfg = self.config
@@ -368,10 +380,11 @@ class MarkerDetector:
             corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
-        elif sides.min() > cfg.downscale_above_px:
-            small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-            corners, ids = self._run(small, min_perimeter * 0.5, threshold_window(0.5))
-            corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
+        elif (f := self._downscale_factor(float(sides.min()))) > 1:
+            small = cv2.resize(window, None, fx=1.0 / f, fy=1.0 / f,
+                               interpolation=cv2.INTER_AREA)
+            corners, ids = self._run(small, min_perimeter / f, threshold_window(1.0 / f))
+            corners = [(c + 0.5) * f - 0.5 for c in corners]
             strategy = "roi-down"
         else:
             corners, ids = self._run(window, min_perimeter, threshold_window(1.0))

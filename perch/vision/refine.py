@@ -25,7 +25,13 @@ from numpy.typing import NDArray
 __all__ = ["refine_corners_from_edges", "refine_markers_from_edges"]
 
 _FRACTIONS = np.linspace(0.12, 0.88, 16)
-_N_OFFSETS = 9
+# Samples across an edge, over +-reach: the reach is half a cell, at most
+# _MAX_REACH_PX, so the samples are at most 1 px apart. (With 9 samples over half
+# a cell they were 2.5 to 9 px apart below 1 m: the half-level crossing,
+# interpolated between samples that far apart, depended on where the edge fell
+# between them, corner RMS 0.3 px at 1 m and 1 to 2.7 px at 0.35 to 0.6 m.)
+_N_OFFSETS = 17
+_MAX_REACH_PX = 8.0
 _UNIT = np.linspace(-1.0, 1.0, _N_OFFSETS)  # offsets across an edge, in units of its reach
 _NEXT = np.array([1, 2, 3, 0])  # corner k+1 (np.roll(-1) over the 4 corners, without its cost)
 _PREV = np.array([3, 0, 1, 2])  # corner k-1
@@ -47,8 +53,10 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     """Refine the corners (n, 4, 2) of n markers from their edges; returns (n, 4, 2).
 
     cells : marker cells per side including the black border (6 for 4x4).
-    The search across each edge reaches half a cell inwards and outwards, so
-    it stays inside the black border and inside the white gap. A marker too
+    The search across each edge reaches half a cell inwards and outwards (at
+    most 8 px, sampled at most 1 px apart), so it stays inside the black border
+    and inside the white gap; it converges from starting corners up to about
+    3 px off (a window detected at a quarter of the resolution). A marker too
     small (cells under 1.5 px), with an edge of too little contrast, or whose
     refined corners move more than half a cell keeps its corners.
     All markers are sampled with one ``cv2.remap``.
@@ -62,7 +70,7 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     length = np.linalg.norm(edge, axis=2, keepdims=True)  # (n, 4, 1)
     side = length[..., 0].mean(axis=1)  # (n,)
     cell = side / cells
-    reach = 0.5 * cell
+    reach = np.minimum(0.5 * cell, _MAX_REACH_PX)
     n_off = _N_OFFSETS
     unit = _UNIT
     direction = edge / length
