@@ -78,11 +78,25 @@ class DetectorConfig:
         window sizes.
     quick_search_min_side_px : when the pattern was lost a moment ago with its
         largest marker at least this long a side (pixels), the whole image is
-        searched with the one threshold window ``quick_search_window_px``
-        instead of the three (5 times cheaper; on rendered frames it finds every
-        marker of 20 px or more that the three find; markers smaller than that
-        need the wider windows). 0 disables the quick search.
+        searched with the one threshold window ``quick_search_window_px`` and the
+        threshold constant ``quick_search_threshold_constant`` instead of the three
+        windows and OpenCV's 7 (7 to 10 times cheaper; on rendered frames it finds
+        every marker of 17 px or more that the three find, smaller ones need the
+        wider windows). 0 disables the quick search.
     quick_search_window_px : that window (odd, >= 3).
+    quick_search_threshold_constant : the quick search's adaptive threshold
+        constant, gray levels (a pixel is dark when under its window's mean minus
+        this): 15 leaves out most of the ground's texture, whose contours are the
+        cost of a search, and keeps a printed marker's black border, about
+        100 gray levels under its white surround (20 missed none either on the
+        benchmark's frames, 25 missed large ones).
+    quick_acquisition : before the pattern is first seen (at the start and after
+        :meth:`perch.vision.estimator.PoseEstimator.reset`), the first frame and
+        every ``full_search_every_frames``-th are searched with the full search,
+        the others with the quick one: an empty view then costs a quick search
+        (the full search costs what plain OpenCV does), and a pattern that comes
+        into view with markers under ``quick_search_min_side_px`` is found
+        within ``full_search_every_frames`` frames.
     full_search_every_frames : while the pattern stays lost, every this many
         frames (the first frame after the loss, then every n-th) the full
         three-window search is made instead of the quick one, so that a pattern
@@ -102,13 +116,16 @@ class DetectorConfig:
     adaptive_window_max_px: int = 23
     adaptive_window_step_px: int = 10
     quick_search_min_side_px: float = 20.0
-    quick_search_window_px: int = 3
+    quick_search_window_px: int = 5
+    quick_search_threshold_constant: float = 15.0
+    quick_acquisition: bool = True
     full_search_every_frames: int = 10
 
     def __post_init__(self) -> None:
         for name in ("roi_margin", "roi_margin_min_px", "upsample_below_px", "upsample_factor",
                      "downscale_above_px", "min_marker_perimeter_px",
-                     "window_perimeter_fraction", "quick_search_min_side_px"):
+                     "window_perimeter_fraction", "quick_search_min_side_px",
+                     "quick_search_threshold_constant"):
             value = getattr(self, name)
             if not (is_finite_number(value) and value >= 0):
                 raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
@@ -119,6 +136,10 @@ class DetectorConfig:
         if not 3 <= self.adaptive_window_min_px <= self.adaptive_window_max_px:
             raise ValueError("DetectorConfig adaptive window sizes must satisfy "
                              "3 <= adaptive_window_min_px <= adaptive_window_max_px")
+        for name in ("tracking", "refine_edges", "quick_acquisition"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DetectorConfig.{name} must be true or false, "
+                                 f"got {getattr(self, name)!r}")
         n = self.full_search_every_frames
         if not (isinstance(n, int) and n >= 1):
             raise ValueError(f"DetectorConfig.full_search_every_frames must be an integer "
@@ -165,6 +186,10 @@ class Detections:
     def ids(self) -> tuple[int, ...]:
         return tuple(m.marker_id for m in self.markers)
 
+
+#: OpenCV's default adaptive threshold constant (gray levels), kept by every search
+#: but the quick one.
+_OPENCV_THRESHOLD_CONSTANT = 7.0
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
 
@@ -214,10 +239,12 @@ class MarkerDetector:
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
-             threshold_window_px: int | None = None, passes: int = 2
+             threshold_window_px: int | None = None, passes: int = 2,
+             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT
              ) -> tuple[list[NDArray[np.float64]], list[int]]:
         """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
-        adaptive threshold windows, 10 px apart, instead of the configured range."""
+        adaptive threshold windows, 10 px apart, instead of the configured range;
+        ``threshold_constant`` is the adaptive threshold's constant (gray levels)."""
         cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
         if threshold_window_px is None:
@@ -228,8 +255,10 @@ class MarkerDetector:
         p = self._params
         if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
                                                            p.adaptiveThreshWinSizeMax,
-                                                           p.adaptiveThreshWinSizeStep)):
+                                                           p.adaptiveThreshWinSizeStep)
+                or threshold_constant != p.adaptiveThreshConstant):
             p.minMarkerPerimeterRate = rate
+            p.adaptiveThreshConstant = threshold_constant
             p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = windows[0], windows[1]
             p.adaptiveThreshWinSizeStep = windows[2]
             self._detector.setDetectorParameters(p)
@@ -282,10 +311,12 @@ class MarkerDetector:
 
     def detect_quick(self, gray: NDArray[np.uint8]) -> Detections:
         """Detect in the whole image with one adaptive threshold window
-        (``quick_search_window_px``): for markers expected large enough
-        (``quick_search_min_side_px``), 5 times cheaper than :meth:`detect_full`."""
+        (``quick_search_window_px``, ``quick_search_threshold_constant``): for markers
+        expected large enough (``quick_search_min_side_px``), 7 to 10 times cheaper
+        than :meth:`detect_full`."""
         corners, ids = self._run(gray, self.config.min_marker_perimeter_px,
-                                 self.config.quick_search_window_px, passes=1)
+                                 self.config.quick_search_window_px, passes=1,
+                                 threshold_constant=self.config.quick_search_threshold_constant)
         return self._refined(gray, self._split(corners, ids, "full-quick"))
 
     def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None,

@@ -268,9 +268,7 @@ class PoseEstimator:
             raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
         prediction = self._predict(self._last, T_s_c) if self._last is not None else None
-        every = self.config.detector.full_search_every_frames
-        recent = self._recent_side_px if self._lost_frames % every != 1 % every else None
-        detections = self.detector.detect(gray, prediction, recent)
+        detections = self.detector.detect(gray, prediction, self._search_size_px())
         diagnostics = _Diagnostics()
         estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
         foreign = tuple(i for i in detections.unknown_ids if i in self.foreign_ids)
@@ -288,6 +286,24 @@ class PoseEstimator:
                            duplicates=tuple(diagnostics.duplicates),
                            unsolved_ids=tuple(sorted(diagnostics.unsolved_ids)),
                            foreign_ids=foreign)
+
+    def _search_size_px(self) -> float | None:
+        """The marker side (px) a full-image search may assume this frame
+        (:meth:`MarkerDetector.detect`'s ``recent_side_px``), or None for the full search.
+
+        After a loss: the largest marker's side when the pattern was last seen, but
+        None on the first frame after a failed quick search and every
+        ``full_search_every_frames``-th. Before the pattern is first seen
+        (``quick_acquisition``): None on the first frame and every n-th, the quick
+        search's own size limit on the others.
+        """
+        cfg = self.config.detector
+        every = cfg.full_search_every_frames
+        if self._recent_side_px is not None:
+            return self._recent_side_px if self._lost_frames % every != 1 % every else None
+        if cfg.quick_acquisition and self._lost_frames % every != 0:
+            return cfg.quick_search_min_side_px
+        return None
 
     # -- fusion -------------------------------------------------------------------------------
 
