@@ -76,8 +76,8 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     #   u = (1/d) R2(yaw) X + (t_xy - c_xy) / d,
     # a 2D similarity u = [[a, -b], [b, a]] X + tau, linear in (a, b, tau).
     u = rays_s[:, :2] / rays_s[:, 2:3]
-    A, Xh = _similarity_design(X)
-    (a, b, tau_x, tau_y), *_ = np.linalg.lstsq(A, u.reshape(-1), rcond=None)
+    A_pinv, Xh = _similarity_design(X)
+    a, b, tau_x, tau_y = (A_pinv @ u.reshape(-1)).tolist()
     scale = math.hypot(a, b)
     if not scale > 0:
         raise ValueError("degenerate corner configuration")
@@ -108,10 +108,18 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
         D[:, 0, :] = Xh @ (R_c_s @ dRz).T
         J[:n] = (D[:, :, 0] - proj[:, 0:1] * D[:, :, 2]) * inv_z[:, None]
         J[n:] = (D[:, :, 1] - proj[:, 1:2] * D[:, :, 2]) * inv_z[:, None]
-        step = np.linalg.solve(J.T @ J, -(J.T @ r))
+        # The normal equations (4 x 4, symmetric positive definite for n >= 2 points
+        # not on one ray): OpenCV's Cholesky, a tenth of np.linalg.solve's overhead.
+        ok, step_col = cv2.solve(J.T @ J, -(J.T @ r), flags=cv2.DECOMP_CHOLESKY)
+        if not ok:
+            raise ValueError("degenerate corner configuration")
+        step = step_col.ravel()
         yaw += float(step[0])
         t = t + step[1:]
-        if np.abs(step).max() < 1e-9:
+        # The closed form is within about 1e-4 (m, rad) and each step squares the
+        # error: the second step is under 1e-7 (measured on the benchmark's
+        # sequences), after which a third changes nothing above 1e-12.
+        if np.abs(step).max() < 1e-7:
             break
     cy, sy = math.cos(yaw), math.sin(yaw)
     Rz[0, 0], Rz[0, 1], Rz[1, 0], Rz[1, 1] = cy, -sy, sy, cy
@@ -126,10 +134,10 @@ _DESIGN_CACHE: dict[bytes, tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
 
 def _similarity_design(X: NDArray[np.float64]
                        ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The least-squares design matrix (2 n, 4) of the 2D similarity
-    ``u = [[a, -b], [b, a]] X + tau`` in ``(a, b, tau_x, tau_y)``, rows interleaved
-    (u_x, u_y per point), and the points with z = 0 (n, 3); cached by the points
-    (read-only arrays)."""
+    """The least-squares solution operator (4, 2 n) of the 2D similarity
+    ``u = [[a, -b], [b, a]] X + tau`` in ``(a, b, tau_x, tau_y)`` (the pseudo-inverse
+    of its design matrix, rows interleaved: u_x, u_y per point), and the points with
+    z = 0 (n, 3); cached by the points (read-only arrays)."""
     key = X.tobytes()
     cached = _DESIGN_CACHE.get(key)
     if cached is not None and len(cached[1]) == len(X):
@@ -138,12 +146,13 @@ def _similarity_design(X: NDArray[np.float64]
     A = np.zeros((2 * n, 4))
     A[0::2] = np.column_stack([X[:, 0], -X[:, 1], np.ones(n), np.zeros(n)])
     A[1::2] = np.column_stack([X[:, 1], X[:, 0], np.zeros(n), np.ones(n)])
+    A_pinv: NDArray[np.float64] = np.asarray(np.linalg.pinv(A), dtype=np.float64)
     Xh = np.column_stack([X, np.zeros(n)])
-    A.setflags(write=False)
+    A_pinv.setflags(write=False)
     Xh.setflags(write=False)
     if len(_DESIGN_CACHE) < 4096:
-        _DESIGN_CACHE[key] = (A, Xh)
-    return A, Xh
+        _DESIGN_CACHE[key] = (A_pinv, Xh)
+    return A_pinv, Xh
 
 
 def reprojection_rms_px(T_c_p: NDArray[np.float64], points_p: NDArray[np.float64],

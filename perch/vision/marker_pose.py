@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import cv2
 import numpy as np
@@ -58,22 +59,27 @@ def solve_marker(marker: Marker, corners_px: NDArray[np.float64], camera: Camera
         camera.distortion, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     if not ok or len(rvecs) == 0:
         return None
-    best: tuple[float, int, NDArray[np.float64]] | None = None
+    # The tilt of each solution from the bottom row of R_s_c and the marker's normal
+    # in c; the 4 x 4 transform only for the one kept (the same product as before).
+    up_c = T_s_c[2, :3]
+    best: tuple[float, int, NDArray[Any], NDArray[Any]] | None = None
     for k, (rvec, tvec) in enumerate(zip(rvecs, tvecs, strict=True)):
-        t_c_i = tvec.ravel()
+        values = rvec.ravel().tolist() + tvec.ravel().tolist()
         # tvec[2] <= 0: behind the camera (also False for NaN, dropped below).
-        if not t_c_i[2] > 0 or not (np.isfinite(rvec).all() and np.isfinite(t_c_i).all()):
+        if not values[5] > 0 or not all(map(math.isfinite, values)):
             continue
-        T_c_i = _EYE4.copy()
-        T_c_i[:3, :3] = cv2.Rodrigues(rvec)[0]
-        T_c_i[:3, 3] = t_c_i
-        T_s_i = T_s_c @ T_c_i
-        cos_tilt = min(max(float(T_s_i[2, 2]), -1.0), 1.0)
+        R_c_i = cv2.Rodrigues(rvec)[0]
+        cos_tilt = float(up_c @ R_c_i[:, 2])
         if best is None or cos_tilt > best[0]:
-            best = (cos_tilt, k, T_s_i)
+            best = (cos_tilt, k, R_c_i, tvec)
     if best is None:
         return None
-    cos_tilt, k, T_s_i = best
+    _, k, R_c_i, tvec = best
+    T_c_i = _EYE4.copy()
+    T_c_i[:3, :3] = R_c_i
+    T_c_i[:3, 3] = tvec.ravel()
+    T_s_i = T_s_c @ T_c_i
+    cos_tilt = min(max(float(T_s_i[2, 2]), -1.0), 1.0)
     error = float(np.asarray(errors).ravel()[k]) if errors is not None else math.nan
     return MarkerSolution(
         T_s_i=T_s_i,
