@@ -76,6 +76,13 @@ class DetectorConfig:
         at least 16 px), so the window does not drown in noise contours.
     adaptive_window_min_px / _max_px / _step_px : ArUco adaptive threshold
         window sizes.
+    second_pass_every_frames : a window at full or reduced resolution (``roi``,
+        ``roi-down``) is searched with its second, wider threshold window on the
+        first tracked frame and every this many frames after, and on any frame whose
+        first pass misses a marker found the frame before; otherwise the first pass
+        alone (0.6 of the window's cost). A marker the first pass cannot find (one
+        that comes into view or out of a merge) is then found within this many
+        frames. 1: always both passes.
     quick_search_min_side_px : when the pattern was lost a moment ago with its
         largest marker at least this long a side (pixels), the whole image is
         searched with the one threshold window ``quick_search_window_px`` and the
@@ -112,6 +119,7 @@ class DetectorConfig:
     downscale_above_px: float = 40.0
     min_marker_perimeter_px: float = 20.0
     window_perimeter_fraction: float = 0.4
+    second_pass_every_frames: int = 5
     adaptive_window_min_px: int = 3
     adaptive_window_max_px: int = 23
     adaptive_window_step_px: int = 10
@@ -140,10 +148,10 @@ class DetectorConfig:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DetectorConfig.{name} must be true or false, "
                                  f"got {getattr(self, name)!r}")
-        n = self.full_search_every_frames
-        if not (isinstance(n, int) and n >= 1):
-            raise ValueError(f"DetectorConfig.full_search_every_frames must be an integer "
-                             f">= 1, got {n!r}")
+        for name in ("full_search_every_frames", "second_pass_every_frames"):
+            n = getattr(self, name)
+            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+                raise ValueError(f"DetectorConfig.{name} must be an integer >= 1, got {n!r}")
         q = self.quick_search_window_px
         if not (isinstance(q, int) and q >= 3 and q % 2 == 1):
             raise ValueError(f"DetectorConfig.quick_search_window_px must be an odd "
@@ -214,11 +222,15 @@ class Prediction:
     outline_px : (n, 2) projected pattern corners (all markers), pixels.
     marker_corners_px : predicted corners of each marker, by id.
     expected_ids : markers found last frame and predicted fully inside the image.
+    both_passes : search a window (``roi``, ``roi-down``) with both threshold windows;
+        when False, the second (10 px wider) only if the first misses an expected
+        marker (:attr:`DetectorConfig.second_pass_every_frames`).
     """
 
     outline_px: NDArray[np.float64]
     marker_corners_px: dict[int, NDArray[np.float64]]
     expected_ids: frozenset[int]
+    both_passes: bool = True
 
 
 class MarkerDetector:
@@ -237,6 +249,7 @@ class MarkerDetector:
         params.minDistanceToBorder = 1
         self._params = params
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
+        self._cells = pattern.marker_bits + 2  # marker cells per side, black border included
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
              threshold_window_px: int | None = None, passes: int = 2,
@@ -295,9 +308,8 @@ class MarkerDetector:
         found = detections.markers + detections.duplicates
         if not found:
             return detections
-        cells = self.pattern.marker_bits + 2
         refined = refine_markers_from_edges(
-            gray, np.array([m.corners_px for m in found]), cells)
+            gray, np.array([m.corners_px for m in found]), self._cells)
         markers = tuple(MarkerDetection(m.marker_id, c)
                         for m, c in zip(found, refined, strict=True))
         n = len(detections.markers)
@@ -367,6 +379,22 @@ class MarkerDetector:
                 return False
         return True
 
+    def _run_passes(self, window: NDArray[Any], min_perimeter_px: float,
+                    threshold_window_px: int, prediction: Prediction
+                    ) -> tuple[list[NDArray[np.float64]], list[int]]:
+        """The window's two threshold passes, the second only when it is due
+        (``prediction.both_passes``) or when the first missed a marker found last
+        frame (``prediction.expected_ids``); copies of one marker found by both are
+        merged by :meth:`_split`."""
+        if prediction.both_passes:
+            return self._run(window, min_perimeter_px, threshold_window_px)
+        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1)
+        if prediction.expected_ids <= set(ids):
+            return corners, ids
+        more_corners, more_ids = self._run(window, min_perimeter_px, threshold_window_px + 10,
+                                           passes=1)
+        return corners + more_corners, ids + more_ids
+
     def _downscale_factor(self, smallest_side_px: float) -> int:
         """The window's downscale factor (1, 2 or 4) for the smallest marker expected
         in it: 2 above ``downscale_above_px``, 4 above twice that."""
@@ -399,7 +427,7 @@ class MarkerDetector:
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
         # markers open), the second 10 px wider, instead of the three passes.
-        cell_px = float(sides.min()) / (self.pattern.marker_bits + 2)
+        cell_px = float(sides.min()) / self._cells
 
         def threshold_window(scale: float) -> int:
             size = min(max(int(1.5 * cell_px * scale), 3), 23)
@@ -414,11 +442,13 @@ class MarkerDetector:
         elif (f := self._downscale_factor(float(sides.min()))) > 1:
             small = cv2.resize(window, None, fx=1.0 / f, fy=1.0 / f,
                                interpolation=cv2.INTER_AREA)
-            corners, ids = self._run(small, min_perimeter / f, threshold_window(1.0 / f))
+            corners, ids = self._run_passes(small, min_perimeter / f, threshold_window(1.0 / f),
+                                            prediction)
             corners = [(c + 0.5) * f - 0.5 for c in corners]
             strategy = "roi-down"
         else:
-            corners, ids = self._run(window, min_perimeter, threshold_window(1.0))
+            corners, ids = self._run_passes(window, min_perimeter, threshold_window(1.0),
+                                            prediction)
             strategy = "roi"
         offset = np.array([x0, y0], dtype=np.float64)
         return self._split([c + offset for c in corners], ids, strategy)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import cv2
@@ -244,12 +244,16 @@ class PoseEstimator:
         # (MarkerDetector.detect, recent_side_px).
         self._recent_side_px: float | None = None
         self._lost_frames = 0
+        # Consecutive frames with a pose: the window's second threshold pass is due
+        # on every DetectorConfig.second_pass_every_frames-th (MarkerDetector).
+        self._tracked_frames = 0
 
     def reset(self) -> None:
         """Forget the tracked pattern (the next frame is searched whole)."""
         self._last = None
         self._recent_side_px = None
         self._lost_frames = 0
+        self._tracked_frames = 0
 
     def process(self, image: NDArray[Any], attitude: Attitude,
                 t_s: float | None = None) -> FrameResult:
@@ -268,6 +272,10 @@ class PoseEstimator:
             raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
         prediction = self._predict(self._last, T_s_c) if self._last is not None else None
+        if prediction is not None:
+            every = self.config.detector.second_pass_every_frames
+            prediction = replace(prediction,
+                                 both_passes=self._tracked_frames % every == 1 % every)
         detections = self.detector.detect(gray, prediction, self._search_size_px())
         diagnostics = _Diagnostics()
         estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
@@ -276,6 +284,7 @@ class PoseEstimator:
                 and not detections.duplicates:
             reason = (f"only other robots' pattern markers (foreign, not used): "
                       f"{list(foreign)}")
+        self._tracked_frames = self._tracked_frames + 1 if estimate is not None else 0
         self._last = estimate
         if estimate is not None:
             self._recent_side_px = math.sqrt(max(estimate.marker_areas_px))
