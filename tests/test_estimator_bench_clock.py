@@ -37,3 +37,18 @@ def test_measure_throughput_reads_the_given_clock():
     assert result.baseline_mean_ms == pytest.approx(1.0)
     assert result.mean_ratios == pytest.approx((1.0,))
     assert next(ticks) == 3 * 3
+
+
+def test_measure_throughput_alternates_which_goes_first(monkeypatch):
+    # The first to read a frame pays for bringing it into the cache (perch's time
+    # was 15 % higher first than second), so neither may always go first.
+    from perch.evaluation import bench
+
+    order = []
+    real_perch, real_base = bench.PoseEstimator.process, bench.PlainBaseline.process
+    monkeypatch.setattr(bench.PoseEstimator, "process",
+                        lambda self, *a: order.append("perch") or real_perch(self, *a))
+    monkeypatch.setattr(bench.PlainBaseline, "process",
+                        lambda self, *a: order.append("opencv") or real_base(self, *a))
+    measure_throughput(_BlankViews(), n_frames=4, repeats=1, sequence="following")
+    assert order == ["perch", "opencv", "opencv", "perch"] * 2

@@ -172,9 +172,11 @@ def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 
         other jobs it leaves out the time the thread waits for a core).
     """
     frames = sequence_frames(views, sequence, n_frames)
-    # Interleaved: each frame goes through perch, then the baseline, so that a
+    # Interleaved: each frame goes through perch and the baseline in turn, so that a
     # change of machine load during the run affects both alike (the machine
-    # is shared; the ratio is the figure that counts).
+    # is shared; the ratio is the figure that counts). The order alternates from
+    # frame to frame: the first to read a frame pays for bringing its 400 kB
+    # into the cache (perch's time was 15 % higher first than second).
     runs = []
     found_ours = found_base = lost = 0
     for _ in range(repeats):
@@ -182,14 +184,23 @@ def measure_throughput(views: ViewRenderer, n_frames: int = 300, repeats: int = 
         baseline = PlainBaseline(views.camera, views.pattern)
         t_ours, t_base = [], []
         found_ours = found_base = lost = 0
-        for f in frames:
-            t0 = clock()
-            ours = estimator.process(f.image, f.attitude).estimate is not None
-            t1 = clock()
-            base = baseline.process(f.image) > 0
-            t2 = clock()
-            t_ours.append(t1 - t0)
-            t_base.append(t2 - t1)
+        for k, f in enumerate(frames):
+            if k % 2:
+                t0 = clock()
+                base = baseline.process(f.image) > 0
+                t1 = clock()
+                ours = estimator.process(f.image, f.attitude).estimate is not None
+                t2 = clock()
+                t_base.append(t1 - t0)
+                t_ours.append(t2 - t1)
+            else:
+                t0 = clock()
+                ours = estimator.process(f.image, f.attitude).estimate is not None
+                t1 = clock()
+                base = baseline.process(f.image) > 0
+                t2 = clock()
+                t_ours.append(t1 - t0)
+                t_base.append(t2 - t1)
             found_ours += ours
             found_base += base
             lost += base and not ours
