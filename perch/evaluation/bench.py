@@ -216,7 +216,8 @@ def format_throughput(results: Sequence[Throughput]) -> str:
     """One table for all sequences, then the ratios of each run."""
     r0 = results[0]
     lines = [f"## Throughput: {r0.frames} frames per sequence at 30 fps, one thread, each "
-             f"frame through perch then plain OpenCV, median of {r0.repeats} runs",
+             f"frame through perch and plain OpenCV in turn (alternating which goes first), "
+             f"median of {r0.repeats} runs",
              "| sequence | estimator | mean ms/frame | p95 ms/frame | frames with a pose "
              "(OpenCV: >= 1 marker) |",
              "|---|---|---|---|---|"]
