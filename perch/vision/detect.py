@@ -97,6 +97,12 @@ class DetectorConfig:
         cost of a search, and keeps a printed marker's black border, about
         100 gray levels under its white surround (20 missed none either on the
         benchmark's frames, 25 missed large ones).
+    quick_search_half_size : the quick search also searches the image at half size
+        (one 5 px threshold window, constant 10) and keeps what either finds:
+        robust to motion blur (on rendered views with 4 to 8 px of blur the
+        full-size pass alone finds a third fewer frames' markers than the full
+        search, with the half-size one all of them) at about twice the quick
+        search's cost. Off by default.
     quick_acquisition : before the pattern is first seen (at the start and after
         :meth:`perch.vision.estimator.PoseEstimator.reset`), the first frame and
         every ``full_search_every_frames``-th are searched with the full search,
@@ -126,6 +132,7 @@ class DetectorConfig:
     quick_search_min_side_px: float = 20.0
     quick_search_window_px: int = 5
     quick_search_threshold_constant: float = 15.0
+    quick_search_half_size: bool = False
     quick_acquisition: bool = True
     full_search_every_frames: int = 10
 
@@ -144,7 +151,7 @@ class DetectorConfig:
         if not 3 <= self.adaptive_window_min_px <= self.adaptive_window_max_px:
             raise ValueError("DetectorConfig adaptive window sizes must satisfy "
                              "3 <= adaptive_window_min_px <= adaptive_window_max_px")
-        for name in ("tracking", "refine_edges", "quick_acquisition"):
+        for name in ("tracking", "refine_edges", "quick_search_half_size", "quick_acquisition"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"DetectorConfig.{name} must be true or false, "
                                  f"got {getattr(self, name)!r}")
@@ -198,6 +205,11 @@ class Detections:
 #: OpenCV's default adaptive threshold constant (gray levels), kept by every search
 #: but the quick one.
 _OPENCV_THRESHOLD_CONSTANT = 7.0
+
+#: The quick search's half-size pass (``quick_search_half_size``): its threshold
+#: window (px of the half-size image, about 10 px of the full one) and constant.
+_HALF_SIZE_WINDOW_PX = 5
+_HALF_SIZE_THRESHOLD_CONSTANT = 10.0
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
 
@@ -326,9 +338,17 @@ class MarkerDetector:
         (``quick_search_window_px``, ``quick_search_threshold_constant``): for markers
         expected large enough (``quick_search_min_side_px``), 7 to 10 times cheaper
         than :meth:`detect_full`."""
-        corners, ids = self._run(gray, self.config.min_marker_perimeter_px,
-                                 self.config.quick_search_window_px, passes=1,
-                                 threshold_constant=self.config.quick_search_threshold_constant)
+        cfg = self.config
+        corners, ids = self._run(gray, cfg.min_marker_perimeter_px, cfg.quick_search_window_px,
+                                 passes=1, threshold_constant=cfg.quick_search_threshold_constant)
+        if cfg.quick_search_half_size:
+            half = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            more_corners, more_ids = self._run(half, cfg.min_marker_perimeter_px,
+                                               _HALF_SIZE_WINDOW_PX, passes=1,
+                                               threshold_constant=_HALF_SIZE_THRESHOLD_CONSTANT)
+            # Two outlines of one marker (both passes found it) are merged by _split.
+            corners = corners + [(c + 0.5) * 2.0 - 0.5 for c in more_corners]
+            ids = ids + more_ids
         return self._refined(gray, self._split(corners, ids, "full-quick"))
 
     def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None,
