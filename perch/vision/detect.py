@@ -10,8 +10,8 @@ Strategies, chosen per frame from where the pattern was last seen:
   markers are small in the image (far away): the upsampled binarization keeps
   the marker borders and the narrow white gaps between markers apart longer,
   which extends the detection range.
-- ``roi-down``: the window downscaled by 2 when every marker in view is large
-  (low altitude); corners are then refined on the full-resolution image.
+- ``roi-down``: the window downscaled by 2 (or 4) when every marker in view is
+  large (low altitude); corners are then refined on the full-resolution image.
 
 A tracked strategy is accepted only if it confirms the prediction (it finds
 the largest marker of the previous frame, and every marker near where it was
@@ -63,7 +63,11 @@ class DetectorConfig:
         in view has a side shorter than this (pixels).
     upsample_factor : the upsampling factor for ``roi-up``.
     downscale_above_px : detect on a half-size window when the smallest
-        marker expected in view has a side longer than this (pixels).
+        marker expected in view has a side longer than this (pixels), on a
+        quarter-size one above twice this (0 disables); the corners are then
+        refined on the full-resolution image. 40 px keeps Table 1's 2.95 mm gap
+        between markers 55 and 168 about a pixel wide in the downscaled window
+        (a low window costs 4 to 16 times less: its cost goes with its area).
     min_marker_perimeter_px : the smallest marker perimeter searched for in
         a full-image detection, pixels (OpenCV's default ``minMarkerPerimeterRate``
         of 0.03 is 25 px on an 848 px image; 20 px reaches a 5 px marker).
@@ -72,13 +76,40 @@ class DetectorConfig:
         at least 16 px), so the window does not drown in noise contours.
     adaptive_window_min_px / _max_px / _step_px : ArUco adaptive threshold
         window sizes.
+    second_pass_every_frames : a window at full or reduced resolution (``roi``,
+        ``roi-down``) is searched with its second, wider threshold window on the
+        first tracked frame and every this many frames after, and on any frame whose
+        first pass misses a marker found the frame before; otherwise the first pass
+        alone (0.6 of the window's cost). A marker the first pass cannot find (one
+        that comes into view or out of a merge) is then found within this many
+        frames. 1: always both passes.
     quick_search_min_side_px : when the pattern was lost a moment ago with its
         largest marker at least this long a side (pixels), the whole image is
-        searched with the one threshold window ``quick_search_window_px``
-        instead of the three (5 times cheaper; on rendered frames it finds every
-        marker of 20 px or more that the three find; markers smaller than that
-        need the wider windows). 0 disables the quick search.
+        searched with the one threshold window ``quick_search_window_px`` and the
+        threshold constant ``quick_search_threshold_constant`` instead of the three
+        windows and OpenCV's 7 (7 to 10 times cheaper; on rendered frames it finds
+        every marker of 17 px or more that the three find, smaller ones need the
+        wider windows). 0 disables the quick search.
     quick_search_window_px : that window (odd, >= 3).
+    quick_search_threshold_constant : the quick search's adaptive threshold
+        constant, gray levels (a pixel is dark when under its window's mean minus
+        this): 15 leaves out most of the ground's texture, whose contours are the
+        cost of a search, and keeps a printed marker's black border, about
+        100 gray levels under its white surround (20 missed none either on the
+        benchmark's frames, 25 missed large ones).
+    quick_search_half_size : the quick search also searches the image at half size
+        (one 5 px threshold window, constant 10) and keeps what either finds:
+        robust to motion blur (on rendered views with 4 to 8 px of blur the
+        full-size pass alone finds a third fewer frames' markers than the full
+        search, with the half-size one all of them) at about twice the quick
+        search's cost. Off by default.
+    quick_acquisition : before the pattern is first seen (at the start and after
+        :meth:`perch.vision.estimator.PoseEstimator.reset`), the first frame and
+        every ``full_search_every_frames``-th are searched with the full search,
+        the others with the quick one: an empty view then costs a quick search
+        (the full search costs what plain OpenCV does), and a pattern that comes
+        into view with markers under ``quick_search_min_side_px`` is found
+        within ``full_search_every_frames`` frames.
     full_search_every_frames : while the pattern stays lost, every this many
         frames (the first frame after the loss, then every n-th) the full
         three-window search is made instead of the quick one, so that a pattern
@@ -91,20 +122,25 @@ class DetectorConfig:
     roi_margin_min_px: float = 24.0
     upsample_below_px: float = 22.0
     upsample_factor: float = 3.0
-    downscale_above_px: float = 90.0
+    downscale_above_px: float = 40.0
     min_marker_perimeter_px: float = 20.0
     window_perimeter_fraction: float = 0.4
+    second_pass_every_frames: int = 5
     adaptive_window_min_px: int = 3
     adaptive_window_max_px: int = 23
     adaptive_window_step_px: int = 10
     quick_search_min_side_px: float = 20.0
-    quick_search_window_px: int = 3
+    quick_search_window_px: int = 5
+    quick_search_threshold_constant: float = 15.0
+    quick_search_half_size: bool = False
+    quick_acquisition: bool = True
     full_search_every_frames: int = 10
 
     def __post_init__(self) -> None:
         for name in ("roi_margin", "roi_margin_min_px", "upsample_below_px", "upsample_factor",
                      "downscale_above_px", "min_marker_perimeter_px",
-                     "window_perimeter_fraction", "quick_search_min_side_px"):
+                     "window_perimeter_fraction", "quick_search_min_side_px",
+                     "quick_search_threshold_constant"):
             value = getattr(self, name)
             if not (is_finite_number(value) and value >= 0):
                 raise ValueError(f"DetectorConfig.{name} must be a finite number >= 0, "
@@ -115,10 +151,14 @@ class DetectorConfig:
         if not 3 <= self.adaptive_window_min_px <= self.adaptive_window_max_px:
             raise ValueError("DetectorConfig adaptive window sizes must satisfy "
                              "3 <= adaptive_window_min_px <= adaptive_window_max_px")
-        n = self.full_search_every_frames
-        if not (isinstance(n, int) and n >= 1):
-            raise ValueError(f"DetectorConfig.full_search_every_frames must be an integer "
-                             f">= 1, got {n!r}")
+        for name in ("tracking", "refine_edges", "quick_search_half_size", "quick_acquisition"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"DetectorConfig.{name} must be true or false, "
+                                 f"got {getattr(self, name)!r}")
+        for name in ("full_search_every_frames", "second_pass_every_frames"):
+            n = getattr(self, name)
+            if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+                raise ValueError(f"DetectorConfig.{name} must be an integer >= 1, got {n!r}")
         q = self.quick_search_window_px
         if not (isinstance(q, int) and q >= 3 and q % 2 == 1):
             raise ValueError(f"DetectorConfig.quick_search_window_px must be an odd "
@@ -162,6 +202,15 @@ class Detections:
         return tuple(m.marker_id for m in self.markers)
 
 
+#: OpenCV's default adaptive threshold constant (gray levels), kept by every search
+#: but the quick one.
+_OPENCV_THRESHOLD_CONSTANT = 7.0
+
+#: The quick search's half-size pass (``quick_search_half_size``): its threshold
+#: window (px of the half-size image, about 10 px of the full one) and constant.
+_HALF_SIZE_WINDOW_PX = 5
+_HALF_SIZE_THRESHOLD_CONSTANT = 10.0
+
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
 
 
@@ -185,11 +234,15 @@ class Prediction:
     outline_px : (n, 2) projected pattern corners (all markers), pixels.
     marker_corners_px : predicted corners of each marker, by id.
     expected_ids : markers found last frame and predicted fully inside the image.
+    both_passes : search a window (``roi``, ``roi-down``) with both threshold windows;
+        when False, the second (10 px wider) only if the first misses an expected
+        marker (:attr:`DetectorConfig.second_pass_every_frames`).
     """
 
     outline_px: NDArray[np.float64]
     marker_corners_px: dict[int, NDArray[np.float64]]
     expected_ids: frozenset[int]
+    both_passes: bool = True
 
 
 class MarkerDetector:
@@ -208,12 +261,15 @@ class MarkerDetector:
         params.minDistanceToBorder = 1
         self._params = params
         self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
+        self._cells = pattern.marker_bits + 2  # marker cells per side, black border included
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
-             threshold_window_px: int | None = None, passes: int = 2
+             threshold_window_px: int | None = None, passes: int = 2,
+             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT
              ) -> tuple[list[NDArray[np.float64]], list[int]]:
         """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
-        adaptive threshold windows, 10 px apart, instead of the configured range."""
+        adaptive threshold windows, 10 px apart, instead of the configured range;
+        ``threshold_constant`` is the adaptive threshold's constant (gray levels)."""
         cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
         if threshold_window_px is None:
@@ -224,8 +280,10 @@ class MarkerDetector:
         p = self._params
         if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
                                                            p.adaptiveThreshWinSizeMax,
-                                                           p.adaptiveThreshWinSizeStep)):
+                                                           p.adaptiveThreshWinSizeStep)
+                or threshold_constant != p.adaptiveThreshConstant):
             p.minMarkerPerimeterRate = rate
+            p.adaptiveThreshConstant = threshold_constant
             p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = windows[0], windows[1]
             p.adaptiveThreshWinSizeStep = windows[2]
             self._detector.setDetectorParameters(p)
@@ -262,9 +320,8 @@ class MarkerDetector:
         found = detections.markers + detections.duplicates
         if not found:
             return detections
-        cells = self.pattern.marker_bits + 2
         refined = refine_markers_from_edges(
-            gray, np.array([m.corners_px for m in found]), cells)
+            gray, np.array([m.corners_px for m in found]), self._cells)
         markers = tuple(MarkerDetection(m.marker_id, c)
                         for m, c in zip(found, refined, strict=True))
         n = len(detections.markers)
@@ -278,10 +335,20 @@ class MarkerDetector:
 
     def detect_quick(self, gray: NDArray[np.uint8]) -> Detections:
         """Detect in the whole image with one adaptive threshold window
-        (``quick_search_window_px``): for markers expected large enough
-        (``quick_search_min_side_px``), 5 times cheaper than :meth:`detect_full`."""
-        corners, ids = self._run(gray, self.config.min_marker_perimeter_px,
-                                 self.config.quick_search_window_px, passes=1)
+        (``quick_search_window_px``, ``quick_search_threshold_constant``): for markers
+        expected large enough (``quick_search_min_side_px``), 7 to 10 times cheaper
+        than :meth:`detect_full`."""
+        cfg = self.config
+        corners, ids = self._run(gray, cfg.min_marker_perimeter_px, cfg.quick_search_window_px,
+                                 passes=1, threshold_constant=cfg.quick_search_threshold_constant)
+        if cfg.quick_search_half_size:
+            half = cv2.resize(gray, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+            more_corners, more_ids = self._run(half, cfg.min_marker_perimeter_px,
+                                               _HALF_SIZE_WINDOW_PX, passes=1,
+                                               threshold_constant=_HALF_SIZE_THRESHOLD_CONSTANT)
+            # Two outlines of one marker (both passes found it) are merged by _split.
+            corners = corners + [(c + 0.5) * 2.0 - 0.5 for c in more_corners]
+            ids = ids + more_ids
         return self._refined(gray, self._split(corners, ids, "full-quick"))
 
     def detect(self, gray: NDArray[np.uint8], prediction: Prediction | None = None,
@@ -332,6 +399,30 @@ class MarkerDetector:
                 return False
         return True
 
+    def _run_passes(self, window: NDArray[Any], min_perimeter_px: float,
+                    threshold_window_px: int, prediction: Prediction
+                    ) -> tuple[list[NDArray[np.float64]], list[int]]:
+        """The window's two threshold passes, the second only when it is due
+        (``prediction.both_passes``) or when the first missed a marker found last
+        frame (``prediction.expected_ids``); copies of one marker found by both are
+        merged by :meth:`_split`."""
+        if prediction.both_passes:
+            return self._run(window, min_perimeter_px, threshold_window_px)
+        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1)
+        if prediction.expected_ids <= set(ids):
+            return corners, ids
+        more_corners, more_ids = self._run(window, min_perimeter_px, threshold_window_px + 10,
+                                           passes=1)
+        return corners + more_corners, ids + more_ids
+
+    def _downscale_factor(self, smallest_side_px: float) -> int:
+        """The window's downscale factor (1, 2 or 4) for the smallest marker expected
+        in it: 2 above ``downscale_above_px``, 4 above twice that."""
+        limit = self.config.downscale_above_px
+        if limit <= 0 or smallest_side_px <= limit:
+            return 1
+        return 4 if smallest_side_px > 2.0 * limit else 2
+
     def _detect_window(self, gray: NDArray[np.uint8], prediction: Prediction
                        ) -> Detections | None:
         cfg = self.config
@@ -356,7 +447,7 @@ class MarkerDetector:
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
         # markers open), the second 10 px wider, instead of the three passes.
-        cell_px = float(sides.min()) / (self.pattern.marker_bits + 2)
+        cell_px = float(sides.min()) / self._cells
 
         def threshold_window(scale: float) -> int:
             size = min(max(int(1.5 * cell_px * scale), 3), 23)
@@ -368,13 +459,16 @@ class MarkerDetector:
             corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
-        elif sides.min() > cfg.downscale_above_px:
-            small = cv2.resize(window, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
-            corners, ids = self._run(small, min_perimeter * 0.5, threshold_window(0.5))
-            corners = [(c + 0.5) * 2.0 - 0.5 for c in corners]
+        elif (f := self._downscale_factor(float(sides.min()))) > 1:
+            small = cv2.resize(window, None, fx=1.0 / f, fy=1.0 / f,
+                               interpolation=cv2.INTER_AREA)
+            corners, ids = self._run_passes(small, min_perimeter / f, threshold_window(1.0 / f),
+                                            prediction)
+            corners = [(c + 0.5) * f - 0.5 for c in corners]
             strategy = "roi-down"
         else:
-            corners, ids = self._run(window, min_perimeter, threshold_window(1.0))
+            corners, ids = self._run_passes(window, min_perimeter, threshold_window(1.0),
+                                            prediction)
             strategy = "roi"
         offset = np.array([x0, y0], dtype=np.float64)
         return self._split([c + offset for c in corners], ids, strategy)
