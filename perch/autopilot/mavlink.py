@@ -763,6 +763,9 @@ class MavlinkAutopilot:
         self._last_sp_clock = -math.inf  # the same, on the adapter's clock
         self._ack_waiters: dict[int, queue.Queue[int]] = {}
         self._param_waiters: dict[str, queue.Queue[float]] = {}
+        #: Messages perch's flight code does not read, handed to whoever subscribed
+        #: (:meth:`subscribe`: the simulator's ground truth of a SITL), by type.
+        self._subscribers: dict[str, list[Callable[[Any], None]]] = {}
         self.setpoints_sent = 0
         self.setpoints_dropped = 0
 
@@ -986,7 +989,13 @@ class MavlinkAutopilot:
             if self._from_autopilot(msg):
                 self._on_heartbeat(msg)
             return
-        if kind not in _CONSUMED or not self._from_autopilot(msg):
+        if kind not in _CONSUMED:
+            subscribers = self._subscribers.get(kind)
+            if subscribers and self._from_autopilot(msg):
+                for fn in subscribers:
+                    fn(msg)  # a failure counts the message malformed (_handle)
+            return
+        if not self._from_autopilot(msg):
             return
         bad = _bad_field(kind, msg)
         if bad is not None:
@@ -1215,6 +1224,18 @@ class MavlinkAutopilot:
                 return None
             _, enabled, health = self._sys_status
         return bool(health & bit) or not enabled & bit
+
+    def subscribe(self, kind: str, callback: Callable[[Any], None]) -> None:
+        """Hand every ``kind`` message (pymavlink's type name, e.g. ``"HIL_STATE_QUATERNION"``)
+        of the locked autopilot to ``callback``, on the receive thread (keep it short; an
+        exception counts the message ``malformed``). Only for messages the adapter does not
+        read itself (ValueError otherwise): the flight code never sees them; the
+        simulator's ground truth of a SITL is one (:mod:`perch.sim.sih_truth`)."""
+        if kind in _CONSUMED or kind == "HEARTBEAT":
+            raise ValueError(f"{kind!r} is read by the adapter itself; subscribe is for "
+                             f"messages it does not read")
+        with self._lock:
+            self._subscribers.setdefault(kind, []).append(callback)
 
     def set_message_interval(self, msg_id: int, rate_hz: float) -> None:
         """Ask for the message ``msg_id`` (a ``MAVLINK_MSG_ID_*``) at ``rate_hz``

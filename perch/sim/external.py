@@ -23,11 +23,11 @@ binary, MAVLink on ``tcp:127.0.0.1:5760``). perch
    physics-step times the vehicle's clock has passed, so SITL's ``--speedup``
    speeds the whole run up and a slow perch falls behind (said as an event)
    rather than bending time;
-4. renders each frame from the vehicle's reported pose at the capture time
-   (``LOCAL_POSITION_NED`` position and heading interpolated,
-   :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`; roll and pitch
-   from :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.attitude_at`, the very
-   attitude the estimator is given), the flight loop
+4. renders each frame from the vehicle's pose at the capture time (PX4 SIH: its ground
+   truth; otherwise the reported pose: ``LOCAL_POSITION_NED`` position and heading
+   interpolated, :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`, roll and
+   pitch from :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.attitude_at`, the very
+   attitude the estimator is given; see "Truth"), the flight loop
    (:class:`perch.flight.loop.FlightLoop`) commanding the vehicle with take-off
    and LAND on a worker thread, as ``perch fly`` does.
 
@@ -43,16 +43,28 @@ Placement
     ``vehicle.height_m`` before the scenario's time starts.
 
 Truth
-    There is none: the log's ``true_*`` columns, the frames' ``true_*`` and every
-    metric come from the vehicle's *reported* pose (the autopilot's EKF estimate),
-    the pose the camera was rendered from (``metrics["pose_source"]`` says so).
+    The pose the camera is rendered from, the touchdown and every metric (the log's
+    ``true_*`` columns, the frames' ``true_*``) come from one pose source, named in
+    ``metrics["pose_source"]``:
+
+    - PX4 SITL (SIH): the simulator's own state, ``HIL_STATE_QUATERNION``
+      (:mod:`perch.sim.sih_truth`, :func:`px4_ground_truth`), position and attitude:
+      SIH's EKF strays from it by 0.37 m RMS, so rendering from the estimate made the
+      run land in the estimate's frame and scored it against a wrong truth. The camera
+      now sees the vehicle's attitude error as a real one would, and the touchdown is
+      SIH's real contact. Without the stream (refused, or none within
+      ``ExternalConfig.truth_timeout_s``) the estimate, said at the start.
+    - ArduPilot SITL: the autopilot's reported pose (``LOCAL_POSITION_NED`` and
+      ``ATTITUDE``, its EKF estimate), as before; the camera's roll and pitch are the
+      estimator's, so SITL's attitude error is not in the images.
+
+    perch's flight code (estimator, controller) reads only what a real vehicle sends
+    (``ATTITUDE``, ``LOCAL_POSITION_NED``, ...), never the truth.
     Touchdown is the first control step after flying at which the autopilot reports
     the vehicle landed, or, once a landing was commanded, its landing gear is 5 cm or
-    less above the platform plane. The vehicle's dynamics and attitude noise are its
+    less above the platform plane (by the pose source). The vehicle's dynamics are its
     own (of the scenario's ``vehicle.config`` only the physics step, with which the
-    robot is stepped, and ``gear_height_m`` are used). The camera is rendered with the
-    reported roll and pitch, the ones the estimator is given: SITL's attitude error is
-    not in the images.
+    robot is stepped, and ``gear_height_m`` are used).
 
 Wind
     The scenario's ``wind`` reaches an ArduPilot SITL as its ``SIM_WIND_*`` parameters,
@@ -115,18 +127,22 @@ from perch.sim.records import Touchdown, VehicleRow
 from perch.sim.results import FrameRecord, SimResult
 from perch.sim.robot import Robot
 from perch.sim.scenario import Scenario
+from perch.sim.sih_truth import GroundTruth
 from perch.sim.sitl_wind import GustSchedule, sitl_wind_limits, sitl_wind_params
 from perch.sim.wind import WindConfig
 from perch.sim.world import World
 
 __all__ = [
+    "ESTIMATE_POSE_SOURCE",
     "EXTERNAL_MAVLINK_CONFIG",
+    "TRUTH_POSE_SOURCE",
     "Anchor",
     "ExternalConfig",
     "ExternalVehicle",
     "ExternalVehicleError",
     "WorldPose",
     "anchor_for",
+    "px4_ground_truth",
     "run_external",
     "send_sitl_wind",
     "wait_until_armable",
@@ -146,6 +162,12 @@ _CONTACT_M = 0.05
 _POSE_HISTORY_S = 5.0
 #: Longest extrapolation of the newest pose along its velocity (s).
 _MAX_EXTRAPOLATION_S = 0.2
+#: ``metrics["pose_source"]``: the run rendered from and scored against the estimate.
+ESTIMATE_POSE_SOURCE = ("the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
+                        "not ground truth")
+#: ``metrics["pose_source"]``: the run rendered from and scored against the simulator.
+TRUTH_POSE_SOURCE = ("the simulator's ground truth (PX4 HIL_STATE_QUATERNION); the flight "
+                     "code flew on the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE)")
 
 
 class ExternalVehicleError(AutopilotError):
@@ -165,6 +187,8 @@ class ExternalConfig:
     stall_timeout_s : wall seconds the vehicle's clock may stand still in the run.
     lag_warning_s : perch behind the vehicle's clock by more than this (vehicle s) is
         said once as an event (a sped-up SITL faster than perch can render and estimate).
+    truth_timeout_s : wall seconds to wait for PX4's first ground-truth sample
+        (``HIL_STATE_QUATERNION``) before going on with its estimate.
     """
 
     armable_timeout_s: float = 180.0
@@ -173,10 +197,12 @@ class ExternalConfig:
     sys_status_grace_s: float = 10.0
     stall_timeout_s: float = 10.0
     lag_warning_s: float = 1.0
+    truth_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("armable_timeout_s", "progress_every_s", "sys_status_rate_hz",
-                     "sys_status_grace_s", "stall_timeout_s", "lag_warning_s"):
+                     "sys_status_grace_s", "stall_timeout_s", "lag_warning_s",
+                     "truth_timeout_s"):
             positive(f"ExternalConfig.{name}", getattr(self, name))
 
 
@@ -339,14 +365,20 @@ class ExternalVehicle:
     camera : the camera model (its mounting, for the motion blur).
     gear_height_m : the body origin's height above the landing gear (m).
     on_event : called with ``("world", text)`` at touchdown.
+    truth : the simulator's ground truth (:class:`~perch.sim.sih_truth.GroundTruth`, PX4
+        SIH) to render from and score against; None: the autopilot's estimate (``ap``).
     """
 
     background_commands = True
 
     def __init__(self, ap: MavlinkAutopilot, world: World, camera: CameraModel,
                  gear_height_m: float,
-                 on_event: Callable[[str, str], None] | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None,
+                 truth: GroundTruth | None = None) -> None:
         self.ap = ap
+        self.truth = truth
+        #: Where the camera is and the vehicle touches down: the truth, else the estimate.
+        self.source: GroundTruth | MavlinkAutopilot = truth if truth is not None else ap
         self.autopilot: Autopilot = ap
         self.world = world
         self.camera = camera
@@ -400,8 +432,8 @@ class ExternalVehicle:
     # -- the reported pose -----------------------------------------------------------------------
 
     def poll_pose(self) -> None:
-        """Keep the newest reported pose, if new (5 s of history)."""
-        pose = self.ap.local_pose()
+        """Keep the newest pose of :attr:`source`, if new (5 s of history)."""
+        pose = self.source.local_pose()
         if pose is None or (self._pose_t and pose.t_s <= self._pose_t[-1]):
             return
         self._pose_t.append(pose.t_s)
@@ -437,7 +469,7 @@ class ExternalVehicle:
 
     def _T_w_b_at(self, t_s: float) -> tuple[NDArray[np.float64], WorldPose]:
         pose = self.pose_at(t_s)
-        att = self.ap.attitude_at(t_s) or self.ap.latest_attitude()
+        att = self.source.attitude_at(t_s) or self.source.latest_attitude()
         roll, pitch = (att.roll_rad, att.pitch_rad) if att is not None else (0.0, 0.0)
         return T_w_b_from_attitude(pose.yaw_rad, pitch, roll,
                                    (pose.x_m, pose.y_m, pose.z_m)), pose
@@ -473,10 +505,14 @@ class ExternalVehicle:
             descent = max(0.0, -min(recent)) if recent else max(0.0, -pose.vz_m_s)
             self.touchdown_at = (t, truth, descent, robot.platform_contains(pose.x_m, pose.y_m))
             if self.on_event is not None:
+                whose = ("the simulator's ground truth" if self.truth is not None
+                         else "the autopilot's estimate")
                 self.on_event("world", f"touchdown at {truth.x_m:+.3f}, {truth.y_m:+.3f} m "
-                                       f"from the pattern origin (the autopilot's estimate), "
+                                       f"from the pattern origin ({whose}), "
                                        f"{'on' if self.touchdown_at[3] else 'off'} the platform")
         att = status.attitude
+        if self.truth is not None:
+            att = self.truth.attitude_at(t) or self.truth.latest_attitude()
         return VehicleRow(truth, self.ap.mode,
                           (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s,
                            pose.vz_m_s, None if att is None else att.roll_rad,
@@ -525,6 +561,33 @@ def send_sitl_wind(ap: MavlinkAutopilot, wind: WindConfig, rotation_rad: float,
     for text in sitl_wind_limits(wind):
         say(f"SITL wind: {text}")
     return True
+
+
+# --------------------------------------------------------------------------- ground truth
+
+
+def px4_ground_truth(ap: MavlinkAutopilot, mavlink_config: MavlinkConfig,
+                     config: ExternalConfig, say: Callable[[str], None]) -> GroundTruth | None:
+    """PX4 SITL's ground truth (``HIL_STATE_QUATERNION``, :mod:`perch.sim.sih_truth`) at the
+    position rate, or None (said) when PX4 refuses the stream or sends none within
+    ``config.truth_timeout_s`` (a real vehicle, a simulator without ground-truth topics):
+    then the run renders from and scores against the estimate, as for ArduPilot."""
+    truth = GroundTruth(ap, mavlink_config.history_s)
+    try:
+        truth.start(mavlink_config.position_rate_hz)
+    except CommandRefused as exc:
+        say(f"no ground truth from PX4 (HIL_STATE_QUATERNION refused: {exc}): the camera "
+            f"and the touchdown use its estimate")
+        return None
+    if not truth.wait(config.truth_timeout_s):
+        say(f"no ground truth from PX4 (no HIL_STATE_QUATERNION within "
+            f"{config.truth_timeout_s:g} s: not a simulator?): the camera and the touchdown "
+            f"use its estimate")
+        return None
+    say("ground truth: PX4's HIL_STATE_QUATERNION (the simulator's own state) places the "
+        "camera and the touchdown; perch's flight code reads only ATTITUDE and "
+        "LOCAL_POSITION_NED")
+    return truth
 
 
 # --------------------------------------------------------------------------- entry point
@@ -584,10 +647,14 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         if guidance == "precland":
             say(f"precision landing: {check_precland_params(ap)}")
         wait_until_armable(ap, cfg, say, early)
+        truth = None
+        truth_notes: list[str] = []
         if ap.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
             scenario = replace(scenario, mission=px4_mission_config(scenario.mission))
+            truth = px4_ground_truth(ap, mavlink_config, cfg, truth_notes.append)
         world = build_world(scenario, RunSeeds.from_seed(seed))
-        vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
+        vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m,
+                                  truth=truth)
         clock = VehicleClock(ap.time_s, lambda: ap.link_ok,
                              stall_timeout_s=cfg.stall_timeout_s,
                              lag_warning_s=cfg.lag_warning_s)
@@ -598,14 +665,14 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         if guidance == "precland":
             loop.flight.controller = PrecisionLandingGuidance(loop.controller,
                                                               ap.send_landing_target)
-        pose = ap.local_pose()
-        assert pose is not None  # wait_until_armable saw one
+        pose = vehicle.source.local_pose()
+        assert pose is not None  # wait_until_armable saw one, px4_ground_truth too
         anchor = anchor_for(scenario, world.robot, pose)
         wind_notes: list[str] = []
         if wind and send_sitl_wind(ap, scenario.wind, anchor.rotation_rad,
                                    wind_notes.append) and scenario.wind.gusts:
             vehicle.gusts = GustSchedule(scenario.wind, anchor.rotation_rad)
-        for text in wind_notes:
+        for text in truth_notes + wind_notes:
             say(text)
         if scenario.vehicle.airborne:
             # The scenario's height is the body's above the pattern; SITL's take-off
@@ -628,7 +695,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         for e in early:
             kind = e.kind.value
             loop.event("autopilot", f"{kind}: {e.message}")
-        for text in wind_notes:
+        for text in truth_notes + wind_notes:
             loop.event("world", text)
         if not wind:
             loop.event("world", "the scenario's wind is not sent (--external-wind off): "
@@ -657,8 +724,8 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
     return loop.result(scenario, ended, sim_end - t0, wall, metrics_extra={
         "vehicle": "external",
         "connect": ap.url,
-        "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
-                       "not ground truth",
+        "pose_source": (TRUTH_POSE_SOURCE if vehicle.truth is not None
+                        else ESTIMATE_POSE_SOURCE),
         "t0_s": float(t0),
         "max_lag_s": float(clock.max_lag_s),
         "loop_wall_time_s": float(loop_wall_s),

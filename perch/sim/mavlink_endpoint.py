@@ -176,7 +176,13 @@ _STREAMABLE = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "LOCAL_POSITION_NED",
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "EXTENDED_SYS_STATE",
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: "SYS_STATUS",
+    mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION: "HIL_STATE_QUATERNION",  # PX4 only
 }
+#: PX4 SIH's home (``SIH_LOC_LAT0``, ``SIH_LOC_LON0``: deg; ``SIH_LOC_H0``: m), where the
+#: endpoint's ground truth (HIL_STATE_QUATERNION) puts the vehicle's start.
+_SIH_HOME = (47.397742, 8.545594, 489.4)
+#: PX4's ``CONSTANTS_RADIUS_OF_EARTH`` (m).
+_EARTH_RADIUS_M = 6371000.0
 #: SYS_STATUS sensors reported present, enabled and healthy (not simulated further).
 _SENSORS = (mavlink.MAV_SYS_STATUS_AHRS | mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
             | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -238,6 +244,11 @@ class EndpointConfig:
         set-point this recent to engage, and fails over without one in the air.
     px4_velocity_drift_ned_m_s : PX4: the velocity (north, east, down; m/s) a velocity
         set-point is flown off by (the estimate's drift; position set-points have none).
+    px4_estimate_error_ned_m : PX4: the estimate's error in the air (north, east, down;
+        m): ``LOCAL_POSITION_NED`` is the truth plus this while not landed, and local
+        positions perch sends (position set-points, landing targets) are in that
+        estimate's frame; ``HIL_STATE_QUATERNION`` stays the truth (SIH's EKF strayed
+        0.37 m RMS horizontally, 0.68 m in height from SIH's truth).
     params : parameter values at boot over :data:`ARDUPILOT_DEFAULTS` (e.g.
         ``{"PLND_ENABLED": 1, "PLND_TYPE": 1}``: precision landing on LANDING_TARGET);
         names must be known.
@@ -260,6 +271,7 @@ class EndpointConfig:
     autopilot: str = "ardupilot"
     px4_offboard_loss_s: float = 1.0
     px4_velocity_drift_ned_m_s: tuple[float, float, float] = (0.1, 0.05, -0.04)
+    px4_estimate_error_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     params: Mapping[str, float] = field(default_factory=dict)
     sitl: bool = True
     precland_speed_max_m_s: float = 1.0
@@ -276,6 +288,12 @@ class EndpointConfig:
         if len(drift) != 3 or not all(math.isfinite(c) for c in drift):
             raise ValueError(f"EndpointConfig.px4_velocity_drift_ned_m_s must be 3 finite "
                              f"numbers (north, east, down m/s), got {drift!r}")
+        error = self.px4_estimate_error_ned_m
+        if len(error) != 3 or not all(math.isfinite(c) for c in error):
+            raise ValueError(f"EndpointConfig.px4_estimate_error_ned_m must be 3 finite "
+                             f"numbers (north, east, down m), got {error!r}")
+        if any(error) and self.autopilot != "px4":
+            raise ValueError("EndpointConfig.px4_estimate_error_ned_m is for autopilot='px4'")
         for name in ("prearm_ready_after_s", "position_ready_after_s"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
@@ -682,6 +700,8 @@ class MavlinkSimEndpoint:
         north, east = float(msg.x), float(msg.y)
         if not (math.isfinite(north) and math.isfinite(east)):
             return
+        en, ee, _ = self._estimate_error_ned()
+        north, east = north - en, east - ee  # the estimate's frame -> the truth's
         x0, y0, _ = self._origin_w
         self.precland_target_w = (self.vehicle.t_s, x0 + east, y0 + north)
         self.landing_targets_used += 1
@@ -743,7 +763,7 @@ class MavlinkSimEndpoint:
             return self._set_mode(ARDUCOPTER_MODES.get(custom, f"MODE{custom}"))
         if cmd == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id, interval_us = int(msg.param1), float(msg.param2)
-            if msg_id not in _STREAMABLE:
+            if not self._streamable(msg_id):
                 return mavlink.MAV_RESULT_UNSUPPORTED
             if interval_us < 0:
                 self._intervals_s.pop(msg_id, None)
@@ -755,11 +775,23 @@ class MavlinkSimEndpoint:
             return mavlink.MAV_RESULT_ACCEPTED
         if cmd == mavlink.MAV_CMD_REQUEST_MESSAGE:
             msg_id = int(msg.param1)
-            if msg_id not in _STREAMABLE:
+            if not self._streamable(msg_id):
                 return mavlink.MAV_RESULT_UNSUPPORTED
             self._emit(msg_id)
             return mavlink.MAV_RESULT_ACCEPTED
         return mavlink.MAV_RESULT_UNSUPPORTED
+
+    def _streamable(self, msg_id: int) -> bool:
+        """ArduCopter streams no HIL_STATE_QUATERNION; PX4 SIH does (its ground truth)."""
+        if msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            return self._px4
+        return msg_id in _STREAMABLE
+
+    def _estimate_error_ned(self) -> tuple[float, float, float]:
+        """PX4's estimate minus the truth now (north, east, down; m): in the air only."""
+        if not self._px4 or self.vehicle.landed:
+            return (0.0, 0.0, 0.0)
+        return self.config.px4_estimate_error_ned_m
 
     def _set_mode(self, name: str) -> int:
         if self._px4:
@@ -878,8 +910,8 @@ class MavlinkSimEndpoint:
                 (self.t_s, frame, (float(msg.afx), float(msg.afy), float(msg.afz))))
 
     def _origin_down_now(self) -> float:
-        """The vehicle's local down (m of the origin) now."""
-        return -(self.vehicle.position_w[2] - self._origin_w[2])
+        """The vehicle's local down (m of the origin) now, as its estimate says."""
+        return -(self.vehicle.position_w[2] - self._origin_w[2]) + self._estimate_error_ned()[2]
 
     def _px4_point_velocity_ned(self) -> tuple[float, float, float]:
         """Position control of the held point: NED velocity (m/s), gain and limits."""
@@ -887,7 +919,9 @@ class MavlinkSimEndpoint:
         n_t, e_t, d_t, _, (vn_ff, ve_ff, vd_ff) = self._px4_point
         x, y, z = self.vehicle.position_w
         ox, oy, oz = self._origin_w
+        en, ee, ed = self._estimate_error_ned()  # PX4 flies its estimate to the point
         n, e, d = ned_from_enu(x - ox, y - oy, z - oz)
+        n, e, d = n + en, e + ee, d + ed
         k = _PX4_POSITION_GAIN_1_S
         vn, ve = vn_ff + k * (n_t - n), ve_ff + k * (e_t - e)
         scale = min(1.0, _PX4_MAX_XY_M_S / max(math.hypot(vn, ve), 1e-9))
@@ -1077,8 +1111,12 @@ class MavlinkSimEndpoint:
             x, y, z = st.position_w
             ox, oy, oz = self._origin_w
             n, e, d = ned_from_enu(x - ox, y - oy, z - oz)
+            en, ee, ed = self._estimate_error_ned()
             vn, ve, vd = ned_from_enu(*st.velocity_w)
-            self._send(mav.local_position_ned_send, self._boot_ms(v.t_s), n, e, d, vn, ve, vd)
+            self._send(mav.local_position_ned_send, self._boot_ms(v.t_s), n + en, e + ee,
+                       d + ed, vn, ve, vd)
+        elif msg_id == mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+            self._emit_ground_truth()
         elif msg_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             landed_state = {
                 FlightMode.LANDED: mavlink.MAV_LANDED_STATE_ON_GROUND,
@@ -1095,6 +1133,35 @@ class MavlinkSimEndpoint:
             health = _SENSORS | (prearm if ready else 0)
             self._send(mav.sys_status_send, present, enabled, health, 0, 12600, -1, -1,
                        0, 0, 0, 0, 0, 0)
+
+
+    def _emit_ground_truth(self) -> None:
+        """PX4's HIL_STATE_QUATERNION stream as SIH fills it: the true attitude (body FRD
+        -> NED quaternion), lat/lon (degE7) and alt (mm) of the true position about
+        :data:`_SIH_HOME`, the true NED velocity (cm/s), ``time_usec`` 0."""
+        st = self.vehicle.state
+        x, y, z = st.position_w
+        ox, oy, oz = self._origin_w
+        lat0, lon0, alt0 = _SIH_HOME
+        lat = lat0 + math.degrees((y - oy) / _EARTH_RADIUS_M)
+        lon = lon0 + math.degrees((x - ox) / (_EARTH_RADIUS_M * math.cos(math.radians(lat0))))
+        vn, ve, vd = ned_from_enu(*st.velocity_w)
+        # FLU Euler (pitch + nose down) -> aerospace (pitch + nose up), heading from north.
+        q = _quaternion_ned_from_euler(st.roll_rad, -st.pitch_rad, yaw_ned_from_enu(st.yaw_rad))
+        self._send(self._conn.mav.hil_state_quaternion_send, 0, q, st.roll_rate_rad_s,
+                   -st.pitch_rate_rad_s, yaw_rate_ned_from_flu(st.yaw_rate_rad_s),
+                   round(lat * 1e7), round(lon * 1e7), round((alt0 + z - oz) * 1e3),
+                   round(vn * 100), round(ve * 100), round(vd * 100), 0, 0, 0, 0, 0)
+
+
+def _quaternion_ned_from_euler(roll_rad: float, pitch_rad: float, yaw_rad: float
+                               ) -> list[float]:
+    """(w, x, y, z) of the body FRD -> NED rotation of aerospace Z-Y-X Euler angles."""
+    cr, sr = math.cos(0.5 * roll_rad), math.sin(0.5 * roll_rad)
+    cp, sp = math.cos(0.5 * pitch_rad), math.sin(0.5 * pitch_rad)
+    cy, sy = math.cos(0.5 * yaw_rad), math.sin(0.5 * yaw_rad)
+    return [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 
 
 def _param_name(param_id: Any) -> str:
