@@ -83,6 +83,10 @@ def test_px4_run_renders_and_scores_from_the_truth_while_flying_the_estimate() -
     assert m["touchdown_error_m"] == pytest.approx(true_error, abs=0.03)
     # The flight code flew the estimate: its LOCAL_NED holds were in the estimate's frame.
     assert any(t[1] == 1 for t in ep.accepted_targets)
+    # What limits PX4 SIH, measured in the run: the estimate against the truth in the air.
+    assert m["estimate_vs_truth_xy_rms_m"] == pytest.approx(math.hypot(0.3, 0.2), abs=0.02)
+    assert m["estimate_vs_truth_z_mean_m"] == pytest.approx(-0.1, abs=0.02)  # 0.1 m low
+    assert m["estimate_vs_truth_samples"] > 50
 
 
 def test_ardupilot_keeps_its_estimate_as_the_pose_source() -> None:
@@ -113,6 +117,9 @@ class _NoTruth:
 
     def time_s(self) -> float:
         return 0.0
+
+    def local_pose(self) -> None:
+        return None
 
 
 @pytest.mark.parametrize(("refuse", "said"), [

@@ -394,11 +394,51 @@ class ExternalVehicle:
         self._gear_m = gear_height_m
         #: SITL's wind during the scenario's gusts (set by run_external), or None.
         self.gusts: GustSchedule | None = None
+        self._estimate_anchor: Anchor | None = None
+        self._est_t = -math.inf
+        #: (horizontal m, height m, horizontal velocity m/s): estimate minus truth.
+        self._est_err: list[tuple[float, float, float]] = []
 
-    def begin(self, t0_s: float, anchor: Anchor) -> None:
-        """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``."""
+    def begin(self, t0_s: float, anchor: Anchor,
+              estimate_anchor: Anchor | None = None) -> None:
+        """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``;
+        with a :attr:`truth`, ``estimate_anchor`` places the autopilot's estimate (where it
+        stood at the same moment) to measure the estimate against the truth."""
         self._t = self.t0_s = t0_s
         self.anchor = anchor
+        self._estimate_anchor = estimate_anchor
+
+    def _compare_estimate(self) -> None:
+        """Accumulate the autopilot's estimate minus the truth, in the air (truth more than
+        0.3 m above the platform plane), at the estimate's sample times."""
+        if self._estimate_anchor is None or not self._poses:
+            return
+        est = self.ap.local_pose()
+        if est is None or est.t_s <= self._est_t or est.t_s > self._pose_t[-1]:
+            return
+        self._est_t = est.t_s
+        tr = self.pose_at(est.t_s)
+        if tr.z_m - self.world.robot.config.platform_height_m - self._gear_m < 0.3:
+            return
+        e = world_pose(self._estimate_anchor, est)
+        self._est_err.append((math.hypot(e.x_m - tr.x_m, e.y_m - tr.y_m), e.z_m - tr.z_m,
+                              math.hypot(e.vx_m_s - tr.vx_m_s, e.vy_m_s - tr.vy_m_s)))
+
+    def estimate_vs_truth(self) -> dict[str, float | int | None]:
+        """The autopilot's estimate against the truth in the air (metrics; all None
+        without a truth): horizontal position error RMS and max (m), height error mean
+        (m, + estimate above the truth), horizontal velocity error RMS (m/s), samples."""
+        err = self._est_err
+        if self._estimate_anchor is None or not err:
+            return {"estimate_vs_truth_xy_rms_m": None, "estimate_vs_truth_xy_max_m": None,
+                    "estimate_vs_truth_z_mean_m": None,
+                    "estimate_vs_truth_v_xy_rms_m_s": None, "estimate_vs_truth_samples": 0}
+        a = np.asarray(err)
+        return {"estimate_vs_truth_xy_rms_m": float(np.sqrt(np.mean(a[:, 0] ** 2))),
+                "estimate_vs_truth_xy_max_m": float(a[:, 0].max()),
+                "estimate_vs_truth_z_mean_m": float(a[:, 1].mean()),
+                "estimate_vs_truth_v_xy_rms_m_s": float(np.sqrt(np.mean(a[:, 2] ** 2))),
+                "estimate_vs_truth_samples": len(err)}
 
     # -- the SimVehicle part -----------------------------------------------------------------------
 
@@ -414,6 +454,8 @@ class ExternalVehicle:
         self._t = n * self.dt_s
         self.world.robot.step()
         self.poll_pose()
+        if self.truth is not None:
+            self._compare_estimate()
         if self.gusts is not None:
             values = self.gusts.due(self._t - self.t0_s)
             for name, value in (values or {}).items():
@@ -668,6 +710,11 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         pose = vehicle.source.local_pose()
         assert pose is not None  # wait_until_armable saw one, px4_ground_truth too
         anchor = anchor_for(scenario, world.robot, pose)
+        estimate_anchor = None  # the estimate placed as the truth is, to compare them
+        if truth is not None:
+            here = ap.local_pose()
+            assert here is not None  # wait_until_armable saw one
+            estimate_anchor = anchor_for(scenario, world.robot, here)
         wind_notes: list[str] = []
         if wind and send_sitl_wind(ap, scenario.wind, anchor.rotation_rad,
                                    wind_notes.append) and scenario.wind.gusts:
@@ -690,7 +737,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         world.robot = Robot(rs.config, world.dt_s,
                             () if scenario.starts_robot_on_timeline else rs.segments,
                             rs.x_m, rs.y_m, rs.heading_rad, t_s=t0)
-        vehicle.begin(t0, anchor)
+        vehicle.begin(t0, anchor, estimate_anchor)
         loop.begin(t0)
         for e in early:
             kind = e.kind.value
@@ -729,6 +776,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         "t0_s": float(t0),
         "max_lag_s": float(clock.max_lag_s),
         "loop_wall_time_s": float(loop_wall_s),
+        **vehicle.estimate_vs_truth(),
         "guidance": guidance,
         "landing_targets_sent": (loop.flight.controller.targets_sent
                                  if isinstance(loop.flight.controller,

@@ -12,9 +12,9 @@ PX4 knows). What PX4 puts in it:
 - ``lat``, ``lon`` (degE7, int: 1.1 cm steps), ``alt`` (mm above mean sea level), from the
   global position truth; ``vx``, ``vy``, ``vz`` (cm/s, NED) from the local one;
 - ``rollspeed``, ``pitchspeed``, ``yawspeed`` (rad/s, body FRD);
-- ``time_usec`` **0** (PX4 leaves it unset): a sample is stamped with the adapter's clock
-  when it arrives (``clock="vehicle"``: the newest ``ATTITUDE``'s ``time_boot_ms``, one
-  stream period at most before the truth's own time).
+- ``time_usec`` **0** (PX4 leaves it unset): a sample is stamped with the vehicle's time
+  when it arrives (``clock="vehicle"``: the newest ``time_boot_ms`` of ``ATTITUDE`` and
+  ``LOCAL_POSITION_NED``, sent in the same pass of PX4's MAVLink loop).
 
 This is the simulator's truth, never the vehicle's: the flight code (estimator,
 controller) keeps reading only ``ATTITUDE`` and ``LOCAL_POSITION_NED``; only the simulated
@@ -104,7 +104,8 @@ class GroundTruth:
 
     def on_message(self, msg: Any) -> None:
         """One ``HIL_STATE_QUATERNION`` (from the adapter's receive thread)."""
-        t_s = self.ap.time_s()
+        est = self.ap.local_pose()
+        t_s = max(self.ap.time_s(), est.t_s if est is not None else -math.inf)
         try:
             q = [float(c) for c in msg.attitude_quaternion]
             roll, pitch, yaw_ned = euler_from_quaternion_ned(*q)
