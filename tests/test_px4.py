@@ -14,7 +14,9 @@ shipped scenarios through ``perch sim --vehicle external``'s code path (the CLI,
 what the ArduPilot SITL tests assert (tests/test_sitl.py) and issue 17 asks: landed on
 the platform, touchdown under 5 cm, follow RMS under 15 cm where the scenario follows;
 land-static also with ``--guidance precland`` (PX4's AUTO.PRECLAND on perch's
-LANDING_TARGETs). real-land flies without its breeze: SIH has no wind model. Without
+LANDING_TARGETs). real-land flies without its breeze: SIH has no wind model. The camera
+and the touchdown are SIH's ground truth (``HIL_STATE_QUATERNION``), the flight code flies
+PX4's estimate; each fresh SIH gets :data:`SIH_PARAMS` (its sensors' real noise). Without
 ``PERCH_PX4_BINARY`` they are skipped, with one reason. Slow: SIH is ready to arm
 after ~7 s, and the scenarios fly in real time.
 
@@ -35,7 +37,7 @@ from pathlib import Path
 import pytest
 
 from perch.cli import main as cli_main
-from perch.sim.external import run_external
+from perch.sim.external import TRUTH_POSE_SOURCE, run_external
 from perch.sim.scenario import load_scenario
 from perch.sim.sitl import bound_udp_ports
 
@@ -105,18 +107,29 @@ def _speed_factor() -> str:
     return f"{value:g}"
 
 
-def _use_baro_height(binary: Path, instance: int, workdir: Path) -> None:
-    """SIH's simulated GPS altitude has 0.5 m of white noise per sample
-    (``sensor_gps_sim``) and its barometer 1 Pa (~8 cm); with the default GPS height
-    reference (``EKF2_HGT_REF`` 1) PX4's height wandered +-0.5 m from SIH's truth, so
-    the ground SIH lands on was 0.5 m above the platform perch draws from the estimate.
-    A simulator setting, not vehicle tuning: the barometer as height reference."""
+#: PX4 parameters set on each fresh SIH: simulator settings that tell PX4's EKF what SIH's
+#: sensors really are (docs/mavlink.md, "PX4"), not vehicle tuning.
+#: - EKF2_HGT_REF 0: SIH's simulated GPS altitude has 0.5 m of white noise per sample
+#:   (``sensor_gps_sim``) and its barometer 1 Pa (~8 cm); with the default GPS height
+#:   reference PX4's height wandered +-0.5 m from SIH's truth.
+#: - EKF2_ACC_NOISE 1.0, EKF2_GYR_NOISE 0.1 (their maxima): SIH's IMU noise once armed is
+#:   0.5/1.7/1.4 m/s^2 and 0.14/0.07/0.03 rad/s per 250 Hz sample (``sih.cpp``), 3-6x what
+#:   EKF2's defaults (0.35, 0.015) assume over its 10 ms step, so it trusted its IMU over
+#:   the GPS: its position strayed 0.13-0.15 m RMS from SIH's truth, its velocity 0.19-0.25
+#:   m/s RMS; with these, 0.08 m and 0.15 m/s.
+SIH_PARAMS: tuple[tuple[str, str], ...] = (
+    ("EKF2_HGT_REF", "0"), ("EKF2_ACC_NOISE", "1.0"), ("EKF2_GYR_NOISE", "0.1"))
+
+
+def _set_sih_params(binary: Path, instance: int, workdir: Path) -> None:
+    """:data:`SIH_PARAMS` on instance ``instance`` through PX4's ``px4-param`` client."""
     client = binary.parent / "px4-param"
-    done = subprocess.run([str(client), "--instance", str(instance), "set", "EKF2_HGT_REF",
-                           "0"], cwd=workdir, capture_output=True, text=True, timeout=30)
-    if done.returncode != 0:
-        pytest.fail(f"{client} could not set EKF2_HGT_REF on instance {instance}: "
-                    f"{(done.stdout + done.stderr)[-300:]}")
+    for name, value in SIH_PARAMS:
+        done = subprocess.run([str(client), "--instance", str(instance), "set", name, value],
+                              cwd=workdir, capture_output=True, text=True, timeout=30)
+        if done.returncode != 0:
+            pytest.fail(f"{client} could not set {name} on instance {instance}: "
+                        f"{(done.stdout + done.stderr)[-300:]}")
 
 
 @pytest.fixture
@@ -147,7 +160,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
                 pytest.fail(f"PX4 not listening on UDP {14580 + instance} within 30 s "
                             f"({log_path})")
             time.sleep(0.1)
-        _use_baro_height(binary, instance, workdir)
+        _set_sih_params(binary, instance, workdir)
         yield Px4(url=f"udpin:127.0.0.1:{14540 + instance}", instance=instance,
                   workdir=workdir, log=log_path)
     finally:
@@ -166,6 +179,8 @@ def _landed_well(metrics: Mapping[str, object], px4: Px4 | None = None) -> None:
         (px4.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
         print(f"PX4 metrics: {px4.workdir / 'metrics.json'}")
     assert metrics["vehicle"] == "external"
+    # scored against SIH's own state (HIL_STATE_QUATERNION), not PX4's estimate
+    assert metrics["pose_source"] == TRUTH_POSE_SOURCE
     assert metrics["landed_on_platform"] is True
     touchdown = metrics["touchdown_error_m"]
     assert isinstance(touchdown, float) and touchdown < 0.05
