@@ -12,13 +12,16 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-from test_mission import _descending, fly
+import test_mission
+from test_mission import Plant, _descending, fly
 
 from perch.autopilot.mavlink import (
+    PX4_FINAL_COMMIT_HEIGHT_M,
     PX4_FINAL_HANDOFF_XY_M,
     PX4_FINAL_TIMEOUT_S,
     px4_mission_config,
 )
+from perch.messages import VehicleStatus
 from perch.mission import Action
 from perch.mission.config import MissionConfig, MissionConfigError
 
@@ -56,3 +59,45 @@ def test_px4_final_phase_timeout_hands_over_instead_of_climbing_away() -> None:
 def test_final_handoff_out_of_range_is_refused_with_its_name(value: float) -> None:
     with pytest.raises(MissionConfigError, match="final_handoff_xy_m"):
         MissionConfig(final_handoff_xy_m=value)
+
+
+class _GroundedPlant(Plant):
+    """PX4 on SIH: on the ground its velocity estimate still drifts (0.1 m/s here) and
+    its vertical speed reads 0."""
+
+    def status(self) -> VehicleStatus:
+        st = super().status()
+        if self.uav_w[2] <= 1e-9:
+            st = replace(st, velocity_s=(0.1, 0.0, 0.0))
+        return st
+
+
+def test_px4_final_phase_keeps_descending_blind_on_the_platform(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # SIH: the pattern leaves the view at ~0.3 m of vision's height and vision reads the
+    # gear on the platform 0.12 m higher than it is, so the blind height stays above the
+    # default final_commit_height_m (0.25 m); with the drifting velocity estimate the
+    # predicted offset grew and perch held its height (0 m/s) on the ground, where PX4's
+    # land detector never fired. On PX4 the final phase commits below 0.32 m.
+    assert px4_mission_config(MissionConfig()).final_commit_height_m == \
+        PX4_FINAL_COMMIT_HEIGHT_M
+    assert px4_mission_config(MissionConfig(marker_min_height_m=0.3)
+                              ).final_commit_height_m == 0.3
+    monkeypatch.setattr(test_mission, "Plant", _GroundedPlant)
+    before = replace(px4_mission_config(MissionConfig()), final_commit_height_m=0.25)
+    for config, held in ((before, True), (px4_mission_config(MissionConfig()), False)):
+        ctrl, plant, log = _descending(replace(config, final_handoff_xy_m=1e-6))
+        plant.detect_touchdown = False  # PX4 reports landed only after a commanded descent
+        plant.pattern_w[2] = -0.27  # vision: 0.27 m high with the gear on the platform
+        on_ground: list[float] = []
+        for _ in range(160):
+            plant.occluded = plant.uav_in_pattern().z_m < 0.30
+            n = len(log.outputs)
+            log = fly(ctrl, plant, 0.05, log=log)
+            if plant.uav_w[2] <= 1e-9:
+                on_ground += [o.setpoint.vz_m_s for o in log.outputs[n:]
+                              if o.setpoint is not None]
+        assert len(on_ground) > 20
+        assert (min(abs(v) for v in on_ground) < 0.05) is held
+        if not held:
+            assert all(v == pytest.approx(-0.5) for v in on_ground)

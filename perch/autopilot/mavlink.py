@@ -353,6 +353,15 @@ PX4_FINAL_TIMEOUT_S = 6.0
 #: Horizontal error (m) under which perch hands the final phase to PX4's AUTO.LAND
 #: (``MissionConfig.final_handoff_xy_m``): PX4 then lands where it is, and reports it.
 PX4_FINAL_HANDOFF_XY_M = 0.025
+#: Height (m, vision's) under which perch's final phase on PX4 descends at full speed
+#: whatever the horizontal error (``MissionConfig.final_commit_height_m``, default 0.25):
+#: on SIH the pattern left the view at 0.24-0.31 m of estimated height, with the gear
+#: 0.12 m lower than vision said, so the blind height stayed above 0.25 m on the ground;
+#: with PX4's drifting velocity estimate the predicted offset grew and the final phase
+#: held its height (0 m/s) on the ground, where PX4's land detector, which needs a
+#: commanded descent, never fired (run 42: 6 s to final_timeout_s, landed 10 s after
+#: contact).
+PX4_FINAL_COMMIT_HEIGHT_M = 0.32
 
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:
@@ -364,12 +373,17 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
 
     - ``final_handoff_xy_m`` :data:`PX4_FINAL_HANDOFF_XY_M`: once centred in the final
       phase (or at ``final_timeout_s``), AUTO.LAND lands the rest (``autopilot_land``);
-    - ``final_timeout_s`` at least :data:`PX4_FINAL_TIMEOUT_S`.
+    - ``final_timeout_s`` at least :data:`PX4_FINAL_TIMEOUT_S`;
+    - ``final_commit_height_m`` at least :data:`PX4_FINAL_COMMIT_HEIGHT_M` (at most
+      ``marker_min_height_m``): no height hold blind just above, or on, the platform.
 
     Values already set in ``config`` (non-zero, or larger) are kept. Used by
-    ``perch sim --vehicle external`` when the vehicle is PX4."""
+    ``perch sim --vehicle external`` and ``perch fly`` when the vehicle is PX4."""
     return replace(config,
                    final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S),
+                   final_commit_height_m=min(max(config.final_commit_height_m,
+                                                 PX4_FINAL_COMMIT_HEIGHT_M),
+                                             config.marker_min_height_m),
                    final_handoff_xy_m=(config.final_handoff_xy_m or
                                        min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)))
 
