@@ -359,7 +359,7 @@ PX4_FINAL_HANDOFF_XY_M = 0.025
 #: 0.12 m lower than vision said, so the blind height stayed above 0.25 m on the ground;
 #: with PX4's drifting velocity estimate the predicted offset grew and the final phase
 #: held its height (0 m/s) on the ground, where PX4's land detector, which needs a
-#: commanded descent, never fired (run 42: 6 s to final_timeout_s, landed 10 s after
+#: commanded descent, never fired (run 43: 6 s to final_timeout_s, landed 10 s after
 #: contact).
 PX4_FINAL_COMMIT_HEIGHT_M = 0.32
 
