@@ -9,20 +9,25 @@ is off in the air (``px4_estimate_error_ned_m``), as SIH's EKF is (0.37 m RMS).
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 from typing import Any
 
 import numpy as np
 import pytest
 
-from perch.autopilot.mavlink import CommandRefused, MavlinkAutopilot, mavlink
+from perch.autopilot.mavlink import CommandRefused, LocalPose, MavlinkAutopilot, mavlink
+from perch.camera import CameraModel
 from perch.sim.external import (
     EXTERNAL_MAVLINK_CONFIG,
     TRUTH_POSE_SOURCE,
     ExternalConfig,
+    ExternalVehicle,
+    anchor_for,
     px4_ground_truth,
     run_external,
 )
+from perch.sim.loop import RunSeeds, build_world
 from perch.sim.mavlink_endpoint import (
     EndpointConfig,
     MavlinkSimEndpoint,
@@ -167,3 +172,50 @@ def test_subscribe_refuses_a_message_the_flight_code_reads() -> None:
     got: list[Any] = []
     ap.subscribe("HIL_STATE_QUATERNION", got.append)
     assert got == []
+
+
+class _StoppedTruth:
+    """A ground truth that sent one sample at t = 10 s, then nothing."""
+
+    def __init__(self) -> None:
+        self.pose = LocalPose(10.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def local_pose(self) -> LocalPose:
+        return self.pose
+
+    def attitude_at(self, t_s: float) -> None:
+        return None
+
+    def latest_attitude(self) -> None:
+        return None
+
+
+class _Clock:
+    def __init__(self) -> None:
+        self.t = 10.0
+
+    def time_s(self) -> float:
+        return self.t
+
+    def local_pose(self) -> None:
+        return None
+
+
+def test_a_stopped_ground_truth_is_said_once_and_its_return_too() -> None:
+    scenario = scenario_from_dict(TAKEOFF_AND_LAND)
+    world = build_world(scenario, RunSeeds.from_seed(0))
+    ap, truth = _Clock(), _StoppedTruth()
+    said: list[tuple[str, str]] = []
+    vehicle = ExternalVehicle(ap, world, CameraModel.paper_default(),  # type: ignore[arg-type]
+                              0.15, lambda src, text: said.append((src, text)),
+                              truth=truth)  # type: ignore[arg-type]
+    vehicle.begin(10.0, anchor_for(scenario, world.robot, truth.pose))
+    n0 = round(10.0 / vehicle.dt_s)
+    for k in range(1, round(3.0 / vehicle.dt_s)):
+        ap.t = (n0 + k) * vehicle.dt_s
+        vehicle.step(n0 + k)
+    assert said == [("world", "no ground truth (HIL_STATE_QUATERNION) for more than 1 s: "
+                              "the camera holds its last pose")]
+    truth.pose = replace(truth.pose, t_s=ap.t)
+    vehicle.step(n0 + k + 1)
+    assert said[-1] == ("world", "ground truth (HIL_STATE_QUATERNION) back")

@@ -162,6 +162,8 @@ _CONTACT_M = 0.05
 _POSE_HISTORY_S = 5.0
 #: Longest extrapolation of the newest pose along its velocity (s).
 _MAX_EXTRAPOLATION_S = 0.2
+#: Vehicle seconds without a ground-truth sample after which the run says so.
+_TRUTH_STALE_S = 1.0
 #: ``metrics["pose_source"]``: the run rendered from and scored against the estimate.
 ESTIMATE_POSE_SOURCE = ("the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
                         "not ground truth")
@@ -395,6 +397,7 @@ class ExternalVehicle:
         #: SITL's wind during the scenario's gusts (set by run_external), or None.
         self.gusts: GustSchedule | None = None
         self._estimate_anchor: Anchor | None = None
+        self._truth_stale = False
         self._est_t = -math.inf
         #: (horizontal m, height m, horizontal velocity m/s): estimate minus truth.
         self._est_err: list[tuple[float, float, float]] = []
@@ -407,6 +410,18 @@ class ExternalVehicle:
         self._t = self.t0_s = t0_s
         self.anchor = anchor
         self._estimate_anchor = estimate_anchor
+
+    def _check_truth_fresh(self) -> None:
+        """Say it (once per gap) when the ground truth stops coming: the camera then holds
+        the last true pose (extrapolated at most 0.2 s) instead of following the vehicle."""
+        newest = self._pose_t[-1] if self._pose_t else self.t0_s
+        stale = self.ap.time_s() - newest > _TRUTH_STALE_S
+        if stale and not self._truth_stale and self.on_event is not None:
+            self.on_event("world", f"no ground truth (HIL_STATE_QUATERNION) for more than "
+                                   f"{_TRUTH_STALE_S:g} s: the camera holds its last pose")
+        elif not stale and self._truth_stale and self.on_event is not None:
+            self.on_event("world", "ground truth (HIL_STATE_QUATERNION) back")
+        self._truth_stale = stale
 
     def _compare_estimate(self) -> None:
         """Accumulate the autopilot's estimate minus the truth, in the air (truth more than
@@ -456,6 +471,7 @@ class ExternalVehicle:
         self.poll_pose()
         if self.truth is not None:
             self._compare_estimate()
+            self._check_truth_fresh()
         if self.gusts is not None:
             values = self.gusts.due(self._t - self.t0_s)
             for name, value in (values or {}).items():
