@@ -219,3 +219,16 @@ def test_a_stopped_ground_truth_is_said_once_and_its_return_too() -> None:
     truth.pose = replace(truth.pose, t_s=ap.t)
     vehicle.step(n0 + k + 1)
     assert said[-1] == ("world", "ground truth (HIL_STATE_QUATERNION) back")
+
+
+@pytest.mark.parametrize(("make", "message"), [
+    (lambda: EndpointConfig(autopilot="px4", px4_estimate_error_ned_m=(0.1, math.nan, 0.0)),
+     r"px4_estimate_error_ned_m must be 3 finite numbers .* got \(0\.1, nan, 0\.0\)"),
+    (lambda: EndpointConfig(px4_estimate_error_ned_m=(0.1, 0.0, 0.0)),
+     r"px4_estimate_error_ned_m is for autopilot='px4'"),
+    (lambda: ExternalConfig(truth_timeout_s=0.0), r"truth_timeout_s"),
+])
+def test_truth_settings_out_of_range_are_refused_with_their_name(make: Any,
+                                                                   message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        make()
