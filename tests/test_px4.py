@@ -117,13 +117,9 @@ def _speed_factor() -> str:
 #:   EKF2's defaults (0.35, 0.015) assume over its 10 ms step, so it trusted its IMU over
 #:   the GPS: its position strayed 0.13-0.15 m RMS from SIH's truth, its velocity 0.19-0.25
 #:   m/s RMS; with these, 0.08 m and 0.15 m/s.
-#: - EKF2_GPS_DELAY 0: SIH's GPS is not delayed (``sensor_gps_sim`` publishes the truth of
-#:   the moment, and EKF2 stamps it with that publication time), but EKF2 assumes 110 ms by
-#:   default: while moving, its position strayed 0.18-0.47 m RMS from SIH's truth
-#:   (follow-circle, real-land); with 0, 0.07-0.09 m.
+#: (SIH's GPS is not delayed: its airframe already sets EKF2_GPS_DELAY 0.)
 SIH_PARAMS: tuple[tuple[str, str], ...] = (
-    ("EKF2_HGT_REF", "0"), ("EKF2_ACC_NOISE", "1.0"), ("EKF2_GYR_NOISE", "0.1"),
-    ("EKF2_GPS_DELAY", "0"))
+    ("EKF2_HGT_REF", "0"), ("EKF2_ACC_NOISE", "1.0"), ("EKF2_GYR_NOISE", "0.1"))
 
 
 def _set_sih_params(binary: Path, instance: int, workdir: Path) -> None:
