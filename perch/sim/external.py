@@ -23,11 +23,11 @@ binary, MAVLink on ``tcp:127.0.0.1:5760``). perch
    physics-step times the vehicle's clock has passed, so SITL's ``--speedup``
    speeds the whole run up and a slow perch falls behind (said as an event)
    rather than bending time;
-4. renders each frame from the vehicle's reported pose at the capture time
-   (``LOCAL_POSITION_NED`` position and heading interpolated,
-   :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`; roll and pitch
-   from :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.attitude_at`, the very
-   attitude the estimator is given), the flight loop
+4. renders each frame from the vehicle's pose at the capture time (PX4 SIH: its ground
+   truth; otherwise the reported pose: ``LOCAL_POSITION_NED`` position and heading
+   interpolated, :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.local_pose`, roll and
+   pitch from :meth:`~perch.autopilot.mavlink.MavlinkAutopilot.attitude_at`, the very
+   attitude the estimator is given; see "Truth"), the flight loop
    (:class:`perch.flight.loop.FlightLoop`) commanding the vehicle with take-off
    and LAND on a worker thread, as ``perch fly`` does.
 
@@ -43,16 +43,28 @@ Placement
     ``vehicle.height_m`` before the scenario's time starts.
 
 Truth
-    There is none: the log's ``true_*`` columns, the frames' ``true_*`` and every
-    metric come from the vehicle's *reported* pose (the autopilot's EKF estimate),
-    the pose the camera was rendered from (``metrics["pose_source"]`` says so).
+    The pose the camera is rendered from, the touchdown and every metric (the log's
+    ``true_*`` columns, the frames' ``true_*``) come from one pose source, named in
+    ``metrics["pose_source"]``:
+
+    - PX4 SITL (SIH): the simulator's own state, ``HIL_STATE_QUATERNION``
+      (:mod:`perch.sim.sih_truth`, :func:`px4_ground_truth`), position and attitude:
+      SIH's EKF strays from it by 0.37 m RMS, so rendering from the estimate made the
+      run land in the estimate's frame and scored it against a wrong truth. The camera
+      now sees the vehicle's attitude error as a real one would, and the touchdown is
+      SIH's real contact. Without the stream (refused, or none within
+      ``ExternalConfig.truth_timeout_s``) the estimate, said at the start.
+    - ArduPilot SITL: the autopilot's reported pose (``LOCAL_POSITION_NED`` and
+      ``ATTITUDE``, its EKF estimate), as before; the camera's roll and pitch are the
+      estimator's, so SITL's attitude error is not in the images.
+
+    perch's flight code (estimator, controller) reads only what a real vehicle sends
+    (``ATTITUDE``, ``LOCAL_POSITION_NED``, ...), never the truth.
     Touchdown is the first control step after flying at which the autopilot reports
     the vehicle landed, or, once a landing was commanded, its landing gear is 5 cm or
-    less above the platform plane. The vehicle's dynamics and attitude noise are its
+    less above the platform plane (by the pose source). The vehicle's dynamics are its
     own (of the scenario's ``vehicle.config`` only the physics step, with which the
-    robot is stepped, and ``gear_height_m`` are used). The camera is rendered with the
-    reported roll and pitch, the ones the estimator is given: SITL's attitude error is
-    not in the images.
+    robot is stepped, and ``gear_height_m`` are used).
 
 Wind
     The scenario's ``wind`` reaches an ArduPilot SITL as its ``SIM_WIND_*`` parameters,
@@ -115,18 +127,22 @@ from perch.sim.records import Touchdown, VehicleRow
 from perch.sim.results import FrameRecord, SimResult
 from perch.sim.robot import Robot
 from perch.sim.scenario import Scenario
+from perch.sim.sih_truth import GroundTruth
 from perch.sim.sitl_wind import GustSchedule, sitl_wind_limits, sitl_wind_params
 from perch.sim.wind import WindConfig
 from perch.sim.world import World
 
 __all__ = [
+    "ESTIMATE_POSE_SOURCE",
     "EXTERNAL_MAVLINK_CONFIG",
+    "TRUTH_POSE_SOURCE",
     "Anchor",
     "ExternalConfig",
     "ExternalVehicle",
     "ExternalVehicleError",
     "WorldPose",
     "anchor_for",
+    "px4_ground_truth",
     "run_external",
     "send_sitl_wind",
     "wait_until_armable",
@@ -146,6 +162,14 @@ _CONTACT_M = 0.05
 _POSE_HISTORY_S = 5.0
 #: Longest extrapolation of the newest pose along its velocity (s).
 _MAX_EXTRAPOLATION_S = 0.2
+#: Vehicle seconds without a ground-truth sample after which the run says so.
+_TRUTH_STALE_S = 1.0
+#: ``metrics["pose_source"]``: the run rendered from and scored against the estimate.
+ESTIMATE_POSE_SOURCE = ("the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
+                        "not ground truth")
+#: ``metrics["pose_source"]``: the run rendered from and scored against the simulator.
+TRUTH_POSE_SOURCE = ("the simulator's ground truth (PX4 HIL_STATE_QUATERNION); the flight "
+                     "code flew on the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE)")
 
 
 class ExternalVehicleError(AutopilotError):
@@ -165,6 +189,8 @@ class ExternalConfig:
     stall_timeout_s : wall seconds the vehicle's clock may stand still in the run.
     lag_warning_s : perch behind the vehicle's clock by more than this (vehicle s) is
         said once as an event (a sped-up SITL faster than perch can render and estimate).
+    truth_timeout_s : wall seconds to wait for PX4's first ground-truth sample
+        (``HIL_STATE_QUATERNION``) before going on with its estimate.
     """
 
     armable_timeout_s: float = 180.0
@@ -173,10 +199,12 @@ class ExternalConfig:
     sys_status_grace_s: float = 10.0
     stall_timeout_s: float = 10.0
     lag_warning_s: float = 1.0
+    truth_timeout_s: float = 3.0
 
     def __post_init__(self) -> None:
         for name in ("armable_timeout_s", "progress_every_s", "sys_status_rate_hz",
-                     "sys_status_grace_s", "stall_timeout_s", "lag_warning_s"):
+                     "sys_status_grace_s", "stall_timeout_s", "lag_warning_s",
+                     "truth_timeout_s"):
             positive(f"ExternalConfig.{name}", getattr(self, name))
 
 
@@ -339,14 +367,20 @@ class ExternalVehicle:
     camera : the camera model (its mounting, for the motion blur).
     gear_height_m : the body origin's height above the landing gear (m).
     on_event : called with ``("world", text)`` at touchdown.
+    truth : the simulator's ground truth (:class:`~perch.sim.sih_truth.GroundTruth`, PX4
+        SIH) to render from and score against; None: the autopilot's estimate (``ap``).
     """
 
     background_commands = True
 
     def __init__(self, ap: MavlinkAutopilot, world: World, camera: CameraModel,
                  gear_height_m: float,
-                 on_event: Callable[[str, str], None] | None = None) -> None:
+                 on_event: Callable[[str, str], None] | None = None,
+                 truth: GroundTruth | None = None) -> None:
         self.ap = ap
+        self.truth = truth
+        #: Where the camera is and the vehicle touches down: the truth, else the estimate.
+        self.source: GroundTruth | MavlinkAutopilot = truth if truth is not None else ap
         self.autopilot: Autopilot = ap
         self.world = world
         self.camera = camera
@@ -362,11 +396,64 @@ class ExternalVehicle:
         self._gear_m = gear_height_m
         #: SITL's wind during the scenario's gusts (set by run_external), or None.
         self.gusts: GustSchedule | None = None
+        self._estimate_anchor: Anchor | None = None
+        self._truth_stale = False
+        self._est_t = -math.inf
+        #: (horizontal m, height m, horizontal velocity m/s): estimate minus truth.
+        self._est_err: list[tuple[float, float, float]] = []
 
-    def begin(self, t0_s: float, anchor: Anchor) -> None:
-        """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``."""
+    def begin(self, t0_s: float, anchor: Anchor,
+              estimate_anchor: Anchor | None = None) -> None:
+        """The run starts at ``t0_s`` (vehicle clock), the vehicle placed by ``anchor``;
+        with a :attr:`truth`, ``estimate_anchor`` places the autopilot's estimate (where it
+        stood at the same moment) to measure the estimate against the truth."""
         self._t = self.t0_s = t0_s
         self.anchor = anchor
+        self._estimate_anchor = estimate_anchor
+
+    def _check_truth_fresh(self) -> None:
+        """Say it (once per gap) when the ground truth stops coming: the camera then holds
+        the last true pose (extrapolated at most 0.2 s) instead of following the vehicle."""
+        newest = self._pose_t[-1] if self._pose_t else self.t0_s
+        stale = self.ap.time_s() - newest > _TRUTH_STALE_S
+        if stale and not self._truth_stale and self.on_event is not None:
+            self.on_event("world", f"no ground truth (HIL_STATE_QUATERNION) for more than "
+                                   f"{_TRUTH_STALE_S:g} s: the camera holds its last pose")
+        elif not stale and self._truth_stale and self.on_event is not None:
+            self.on_event("world", "ground truth (HIL_STATE_QUATERNION) back")
+        self._truth_stale = stale
+
+    def _compare_estimate(self) -> None:
+        """Accumulate the autopilot's estimate minus the truth, in the air (truth more than
+        0.3 m above the platform plane), at the estimate's sample times."""
+        if self._estimate_anchor is None or not self._poses:
+            return
+        est = self.ap.local_pose()
+        if est is None or est.t_s <= self._est_t or est.t_s > self._pose_t[-1]:
+            return
+        self._est_t = est.t_s
+        tr = self.pose_at(est.t_s)
+        if tr.z_m - self.world.robot.config.platform_height_m - self._gear_m < 0.3:
+            return
+        e = world_pose(self._estimate_anchor, est)
+        self._est_err.append((math.hypot(e.x_m - tr.x_m, e.y_m - tr.y_m), e.z_m - tr.z_m,
+                              math.hypot(e.vx_m_s - tr.vx_m_s, e.vy_m_s - tr.vy_m_s)))
+
+    def estimate_vs_truth(self) -> dict[str, float | int | None]:
+        """The autopilot's estimate against the truth in the air (metrics; all None
+        without a truth): horizontal position error RMS and max (m), height error mean
+        (m, + estimate above the truth), horizontal velocity error RMS (m/s), samples."""
+        err = self._est_err
+        if self._estimate_anchor is None or not err:
+            return {"estimate_vs_truth_xy_rms_m": None, "estimate_vs_truth_xy_max_m": None,
+                    "estimate_vs_truth_z_mean_m": None,
+                    "estimate_vs_truth_v_xy_rms_m_s": None, "estimate_vs_truth_samples": 0}
+        a = np.asarray(err)
+        return {"estimate_vs_truth_xy_rms_m": float(np.sqrt(np.mean(a[:, 0] ** 2))),
+                "estimate_vs_truth_xy_max_m": float(a[:, 0].max()),
+                "estimate_vs_truth_z_mean_m": float(a[:, 1].mean()),
+                "estimate_vs_truth_v_xy_rms_m_s": float(np.sqrt(np.mean(a[:, 2] ** 2))),
+                "estimate_vs_truth_samples": len(err)}
 
     # -- the SimVehicle part -----------------------------------------------------------------------
 
@@ -382,6 +469,9 @@ class ExternalVehicle:
         self._t = n * self.dt_s
         self.world.robot.step()
         self.poll_pose()
+        if self.truth is not None:
+            self._compare_estimate()
+            self._check_truth_fresh()
         if self.gusts is not None:
             values = self.gusts.due(self._t - self.t0_s)
             for name, value in (values or {}).items():
@@ -400,8 +490,8 @@ class ExternalVehicle:
     # -- the reported pose -----------------------------------------------------------------------
 
     def poll_pose(self) -> None:
-        """Keep the newest reported pose, if new (5 s of history)."""
-        pose = self.ap.local_pose()
+        """Keep the newest pose of :attr:`source`, if new (5 s of history)."""
+        pose = self.source.local_pose()
         if pose is None or (self._pose_t and pose.t_s <= self._pose_t[-1]):
             return
         self._pose_t.append(pose.t_s)
@@ -437,7 +527,7 @@ class ExternalVehicle:
 
     def _T_w_b_at(self, t_s: float) -> tuple[NDArray[np.float64], WorldPose]:
         pose = self.pose_at(t_s)
-        att = self.ap.attitude_at(t_s) or self.ap.latest_attitude()
+        att = self.source.attitude_at(t_s) or self.source.latest_attitude()
         roll, pitch = (att.roll_rad, att.pitch_rad) if att is not None else (0.0, 0.0)
         return T_w_b_from_attitude(pose.yaw_rad, pitch, roll,
                                    (pose.x_m, pose.y_m, pose.z_m)), pose
@@ -473,10 +563,14 @@ class ExternalVehicle:
             descent = max(0.0, -min(recent)) if recent else max(0.0, -pose.vz_m_s)
             self.touchdown_at = (t, truth, descent, robot.platform_contains(pose.x_m, pose.y_m))
             if self.on_event is not None:
+                whose = ("the simulator's ground truth" if self.truth is not None
+                         else "the autopilot's estimate")
                 self.on_event("world", f"touchdown at {truth.x_m:+.3f}, {truth.y_m:+.3f} m "
-                                       f"from the pattern origin (the autopilot's estimate), "
+                                       f"from the pattern origin ({whose}), "
                                        f"{'on' if self.touchdown_at[3] else 'off'} the platform")
         att = status.attitude
+        if self.truth is not None:
+            att = self.truth.attitude_at(t) or self.truth.latest_attitude()
         return VehicleRow(truth, self.ap.mode,
                           (pose.x_m, pose.y_m, pose.z_m, pose.yaw_rad, pose.vx_m_s, pose.vy_m_s,
                            pose.vz_m_s, None if att is None else att.roll_rad,
@@ -525,6 +619,33 @@ def send_sitl_wind(ap: MavlinkAutopilot, wind: WindConfig, rotation_rad: float,
     for text in sitl_wind_limits(wind):
         say(f"SITL wind: {text}")
     return True
+
+
+# --------------------------------------------------------------------------- ground truth
+
+
+def px4_ground_truth(ap: MavlinkAutopilot, mavlink_config: MavlinkConfig,
+                     config: ExternalConfig, say: Callable[[str], None]) -> GroundTruth | None:
+    """PX4 SITL's ground truth (``HIL_STATE_QUATERNION``, :mod:`perch.sim.sih_truth`) at the
+    position rate, or None (said) when PX4 refuses the stream or sends none within
+    ``config.truth_timeout_s`` (a real vehicle, a simulator without ground-truth topics):
+    then the run renders from and scores against the estimate, as for ArduPilot."""
+    truth = GroundTruth(ap, mavlink_config.history_s)
+    try:
+        truth.start(mavlink_config.position_rate_hz)
+    except CommandRefused as exc:
+        say(f"no ground truth from PX4 (HIL_STATE_QUATERNION refused: {exc}): the camera "
+            f"and the touchdown use its estimate")
+        return None
+    if not truth.wait(config.truth_timeout_s):
+        say(f"no ground truth from PX4 (no HIL_STATE_QUATERNION within "
+            f"{config.truth_timeout_s:g} s: not a simulator?): the camera and the touchdown "
+            f"use its estimate")
+        return None
+    say("ground truth: PX4's HIL_STATE_QUATERNION (the simulator's own state) places the "
+        "camera and the touchdown; perch's flight code reads only ATTITUDE and "
+        "LOCAL_POSITION_NED")
+    return truth
 
 
 # --------------------------------------------------------------------------- entry point
@@ -584,10 +705,14 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         if guidance == "precland":
             say(f"precision landing: {check_precland_params(ap)}")
         wait_until_armable(ap, cfg, say, early)
+        truth = None
+        truth_notes: list[str] = []
         if ap.kind is AutopilotKind.PX4:  # PX4's land detector needs a commanded descent
             scenario = replace(scenario, mission=px4_mission_config(scenario.mission))
+            truth = px4_ground_truth(ap, mavlink_config, cfg, truth_notes.append)
         world = build_world(scenario, RunSeeds.from_seed(seed))
-        vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m)
+        vehicle = ExternalVehicle(ap, world, camera, scenario.vehicle.config.gear_height_m,
+                                  truth=truth)
         clock = VehicleClock(ap.time_s, lambda: ap.link_ok,
                              stall_timeout_s=cfg.stall_timeout_s,
                              lag_warning_s=cfg.lag_warning_s)
@@ -598,14 +723,19 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         if guidance == "precland":
             loop.flight.controller = PrecisionLandingGuidance(loop.controller,
                                                               ap.send_landing_target)
-        pose = ap.local_pose()
-        assert pose is not None  # wait_until_armable saw one
+        pose = vehicle.source.local_pose()
+        assert pose is not None  # wait_until_armable saw one, px4_ground_truth too
         anchor = anchor_for(scenario, world.robot, pose)
+        estimate_anchor = None  # the estimate placed as the truth is, to compare them
+        if truth is not None:
+            here = ap.local_pose()
+            assert here is not None  # wait_until_armable saw one
+            estimate_anchor = anchor_for(scenario, world.robot, here)
         wind_notes: list[str] = []
         if wind and send_sitl_wind(ap, scenario.wind, anchor.rotation_rad,
                                    wind_notes.append) and scenario.wind.gusts:
             vehicle.gusts = GustSchedule(scenario.wind, anchor.rotation_rad)
-        for text in wind_notes:
+        for text in truth_notes + wind_notes:
             say(text)
         if scenario.vehicle.airborne:
             # The scenario's height is the body's above the pattern; SITL's take-off
@@ -623,12 +753,12 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         world.robot = Robot(rs.config, world.dt_s,
                             () if scenario.starts_robot_on_timeline else rs.segments,
                             rs.x_m, rs.y_m, rs.heading_rad, t_s=t0)
-        vehicle.begin(t0, anchor)
+        vehicle.begin(t0, anchor, estimate_anchor)
         loop.begin(t0)
         for e in early:
             kind = e.kind.value
             loop.event("autopilot", f"{kind}: {e.message}")
-        for text in wind_notes:
+        for text in truth_notes + wind_notes:
             loop.event("world", text)
         if not wind:
             loop.event("world", "the scenario's wind is not sent (--external-wind off): "
@@ -657,11 +787,12 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
     return loop.result(scenario, ended, sim_end - t0, wall, metrics_extra={
         "vehicle": "external",
         "connect": ap.url,
-        "pose_source": "the autopilot's estimate (LOCAL_POSITION_NED + ATTITUDE), "
-                       "not ground truth",
+        "pose_source": (TRUTH_POSE_SOURCE if vehicle.truth is not None
+                        else ESTIMATE_POSE_SOURCE),
         "t0_s": float(t0),
         "max_lag_s": float(clock.max_lag_s),
         "loop_wall_time_s": float(loop_wall_s),
+        **vehicle.estimate_vs_truth(),
         "guidance": guidance,
         "landing_targets_sent": (loop.flight.controller.targets_sent
                                  if isinstance(loop.flight.controller,
