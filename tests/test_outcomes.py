@@ -182,8 +182,10 @@ def test_perch_sim_log_options_reach_the_flight_log(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(outputs, "open_flight_log", refuse)
     argv = ["sim", "--scenario", "smoke", "--out", str(tmp_path / "r"), "--quiet"]
     assert cli_main([*argv, "--log-image-rate", "all", "--log-jpeg-quality", "80"]) == 2
+    assert seen.pop("worker") is not None  # written by the output worker process
     assert seen == {"image_rate_hz": None, "jpeg_quality": 80}
     assert cli_main([*argv, "--overwrite"]) == 2
+    assert seen.pop("worker") is not None
     assert seen == {"image_rate_hz": 3.5, "jpeg_quality": 60}
 
 

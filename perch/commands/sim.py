@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 from typing import Any
 
@@ -209,15 +210,16 @@ def run(args: argparse.Namespace) -> int:
     from perch.camera import CameraModel
     from perch.logs import FlightLogError
     from perch.pattern import PAPER_PATTERN
+    from perch.sim.output_worker import OutputWorker, OutputWorkerError
     from perch.sim.outputs import (
         OUTPUT_NAMES,
-        CameraVideo,
         open_flight_log,
         run_summary,
         write_interrupted,
         write_outputs,
     )
     from perch.sim.runner import FrameRecord, run_scenario
+    from perch.sim.video import VideoError
 
     seed = scenario.seed if args.seed is None else args.seed
     out_dir: Path = args.out if args.out is not None else Path("runs") / f"{scenario.name}-{seed}"
@@ -230,68 +232,109 @@ def run(args: argparse.Namespace) -> int:
         print(note, file=sys.stderr)
     camera = CameraModel.paper_default()
     log_path = None if args.no_log else out_dir / "log.mcap"
-    try:
-        recorder = None if log_path is None else open_flight_log(
-            log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)},
-            jpeg_quality=log_jpeg_quality, image_rate_hz=log_image_rate_hz)
-    except FlightLogError as exc:
-        print(f"perch sim: {exc}", file=sys.stderr)
-        return 2
-    video = None if args.no_video else CameraVideo(out_dir / "camera.mp4")
-    last_frame_t_s: list[float] = []  # the newest frame's capture time, for an interruption
-
-    def on_frame(record: FrameRecord) -> None:
-        last_frame_t_s[:] = [record.t_capture_s]
-        if video is not None:
-            video(record)
-
-    interrupted: KeyboardInterrupt | None = None
-    end_s: float | None = None  # the flight's last simulated time: the video lasts until it
-    with sigterm_as_interrupt():  # SIGTERM finishes the log and the video, as Ctrl-C does
+    with ExitStack() as stack:
+        # The video and the log are written by a worker process beside the run
+        # (perch.sim.output_worker): the same files, the run does not wait for them.
+        worker: OutputWorker | None = None
+        if not (args.no_video and args.no_log):
+            try:
+                worker = stack.enter_context(OutputWorker())
+            except OutputWorkerError as exc:
+                print(f"perch sim: {exc}", file=sys.stderr)
+                return 2
         try:
-            if args.vehicle == "external":
-                from perch.sim.external import run_external
-
-                result = run_external(scenario, args.connect, seed, progress=not args.quiet,
-                                      on_frame=on_frame, camera=camera, recorder=recorder,
-                                      guidance=args.guidance,
-                                      wind=args.external_wind == "sitl",
-                                      on_progress=lambda text: print(f"perch sim: {text}",
-                                                                     file=sys.stderr,
-                                                                     flush=True))
-            else:
-                result = run_scenario(scenario, seed, progress=not args.quiet,
-                                      on_frame=on_frame, camera=camera, recorder=recorder,
-                                      autopilot=args.autopilot)
-            end_s = _flight_end_s(result.log, last_frame_t_s)
-        except (ValueError, AutopilotError) as exc:  # a rate that does not divide the physics
-            print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # rate; a dead link
+            recorder = None if log_path is None else open_flight_log(
+                log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)},
+                jpeg_quality=log_jpeg_quality, image_rate_hz=log_image_rate_hz, worker=worker)
+        except FlightLogError as exc:
+            print(f"perch sim: {exc}", file=sys.stderr)
             return 2
-        except KeyboardInterrupt as exc:
-            interrupted = exc
-            if recorder is not None:
-                recorder.event(last_frame_t_s[0] if last_frame_t_s else 0.0, "perch",
-                               f"interrupted by {signal_name(exc)}: the run did not end")
-        finally:
-            video_path = video.close(end_s) if video is not None else None
+        video = None if args.no_video or worker is None else \
+            worker.camera_video(out_dir / "camera.mp4")
+        last_frame_t_s: list[float] = []  # the newest frame's capture time, for an interruption
+
+        def on_frame(record: FrameRecord) -> None:
+            last_frame_t_s[:] = [record.t_capture_s]
+            if video is not None:
+                video(record)
+
+        interrupted: KeyboardInterrupt | None = None
+        end_s: float | None = None  # the flight's last simulated time: the video lasts until it
+        with sigterm_as_interrupt():  # SIGTERM finishes the log and the video, as Ctrl-C does
+            try:
+                if args.vehicle == "external":
+                    from perch.sim.external import run_external
+
+                    result = run_external(scenario, args.connect, seed, progress=not args.quiet,
+                                          on_frame=on_frame, camera=camera, recorder=recorder,
+                                          guidance=args.guidance,
+                                          wind=args.external_wind == "sitl",
+                                          on_progress=lambda text: print(f"perch sim: {text}",
+                                                                         file=sys.stderr,
+                                                                         flush=True))
+                else:
+                    result = run_scenario(scenario, seed, progress=not args.quiet,
+                                          on_frame=on_frame, camera=camera, recorder=recorder,
+                                          autopilot=args.autopilot)
+                end_s = _flight_end_s(result.log, last_frame_t_s)
+            except (ValueError, AutopilotError) as exc:  # a rate that does not divide the
+                print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # physics
+                return 2  # rate; a dead link; the video that failed
+            except KeyboardInterrupt as exc:
+                interrupted = exc
+                if recorder is not None:
+                    recorder.event(last_frame_t_s[0] if last_frame_t_s else 0.0, "perch",
+                                   f"interrupted by {signal_name(exc)}: the run did not end")
+            finally:
+                # The worker finishes both files while this process writes the tables
+                # and the figure; they are waited for below.
+                if video is not None:
+                    video.begin_close(end_s)
+                if recorder is not None:
+                    recorder.writer.begin_close()  # type: ignore[attr-defined]
+
+        failures: list[str] = []
+
+        def finish_outputs() -> Path | None:
+            """Wait for the video and the log; the video's path (None: no frame)."""
+            video_path = None
+            if video is not None:
+                try:
+                    video_path = video.close(end_s)
+                except VideoError as exc:
+                    failures.append(f"the camera video is incomplete: {exc}")
             if recorder is not None:
                 recorder.close()
-    if recorder is not None and recorder.failed:
-        print(f"perch sim: warning: the flight log is incomplete: {recorder.failed}",
-              file=sys.stderr)
-    if interrupted is not None:
-        kept = {name: path for name, path in (("flight_log", log_path), ("video", video_path))
-                if path is not None}
-        t_s = last_frame_t_s[0] if last_frame_t_s else None
-        write_interrupted(out_dir, signal_name(interrupted), t_s, kept)
-        at = "" if t_s is None else f" at t = {t_s:.2f} s"
-        print(f"perch sim: interrupted by {signal_name(interrupted)}{at}; in {out_dir}/: "
-              f"{', '.join(sorted(p.name for p in kept.values())) or 'nothing'} finished up to "
-              f"there, interrupted.json, no metrics", file=sys.stderr)
-        return exit_status(interrupted)
-    files = write_outputs(result, out_dir, video_path, log_path)
+                if recorder.failed:
+                    failures.append(f"the flight log is incomplete: {recorder.failed}")
+            return video_path
+
+        if interrupted is not None:
+            video_path = finish_outputs()
+            kept = {name: path for name, path in (("flight_log", log_path),
+                                                  ("video", video_path))
+                    if path is not None and not any(path.name in f for f in failures)}
+            t_s = last_frame_t_s[0] if last_frame_t_s else None
+            write_interrupted(out_dir, signal_name(interrupted), t_s, kept)
+            at = "" if t_s is None else f" at t = {t_s:.2f} s"
+            for failure in failures:
+                print(f"perch sim: {failure}", file=sys.stderr)
+            print(f"perch sim: interrupted by {signal_name(interrupted)}{at}; in {out_dir}/: "
+                  f"{', '.join(sorted(p.name for p in kept.values())) or 'nothing'} finished "
+                  f"up to there, interrupted.json, no metrics", file=sys.stderr)
+            return exit_status(interrupted)
+        files = write_outputs(result, out_dir)
+        video_path = finish_outputs()
+    if video_path is not None:
+        files["video"] = video_path
+    if log_path is not None:
+        files["flight_log"] = log_path
     print(run_summary(result))
     print(f"outputs in {out_dir}/: {', '.join(sorted(p.name for p in files.values()))}")
+    if failures:  # one line each, naming the file and the reason
+        for failure in failures:
+            print(f"perch sim: {failure}", file=sys.stderr)
+        return 2
     if not result.metrics.goal_met:
         print(f"perch sim: goal not met ({result.metrics.goal}): "
               f"{result.metrics.goal_reason}", file=sys.stderr)

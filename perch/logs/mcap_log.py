@@ -88,11 +88,14 @@ __all__ = [
     "FlightLogError",
     "FlightLogReader",
     "FlightLogWriter",
+    "FrameGate",
     "LogEvent",
     "LogMessage",
     "TruncatedLogError",
     "Truth",
+    "check_writer_options",
     "ns_from_s",
+    "open_log_file",
 ]
 
 #: The topics perch writes, by what they carry.
@@ -194,6 +197,70 @@ def ns_from_s(t_s: float) -> int:
     if not (is_finite_number(t_s) and t_s >= 0):
         raise ValueError(f"log times must be finite seconds >= 0, got {t_s!r}")
     return round(t_s * 1e9)
+
+
+def check_writer_options(path: Path, *, image_format: str, jpeg_quality: int,
+                         image_rate_hz: float | None, chunk_size_bytes: int) -> None:
+    """Raise :class:`FlightLogError` naming ``path`` and the value if one of
+    :class:`FlightLogWriter`'s options is wrong (its docstring says what each is)."""
+    if image_format not in IMAGE_FORMATS:
+        raise FlightLogError(f"{path}: image_format must be one of {IMAGE_FORMATS}, "
+                             f"got {image_format!r}")
+    if isinstance(jpeg_quality, bool) or not (isinstance(jpeg_quality, int)
+                                              and 1 <= jpeg_quality <= 100):
+        raise FlightLogError(f"{path}: jpeg_quality must be an integer 1..100, "
+                             f"got {jpeg_quality!r}")
+    if image_rate_hz is not None and (
+            isinstance(image_rate_hz, bool) or not isinstance(image_rate_hz, int | float)
+            or not (math.isfinite(image_rate_hz) and image_rate_hz > 0)):
+        raise FlightLogError(f"{path}: image_rate_hz must be a finite number > 0 "
+                             f"(or None: every frame), got {image_rate_hz!r}")
+    if isinstance(chunk_size_bytes, bool) or not (isinstance(chunk_size_bytes, int)
+                                                  and chunk_size_bytes > 0):
+        raise FlightLogError(f"{path}: chunk_size_bytes must be a positive integer, "
+                             f"got {chunk_size_bytes!r}")
+
+
+def open_log_file(path: Path) -> IO[bytes]:
+    """``path`` opened for writing (created or emptied); raises :class:`FlightLogError`
+    naming it if it cannot be."""
+    try:
+        return open(path, "wb")
+    except OSError as exc:
+        raise FlightLogError(f"{path}: cannot create the log: {exc.strerror}") from None
+
+
+class FrameGate:
+    """Which camera frames a log keeps: at most ``image_rate_hz`` a second (None: every
+    one). A frame is kept when at least ``1 / image_rate_hz`` s (less 1 ms, for clock
+    jitter) have passed since the last kept one; the others are counted in
+    :attr:`frames_left_out`. Given only the frames it kept, a second gate keeps them
+    all (so a writer in another process, :mod:`perch.sim.output_worker`, can be sent
+    only those)."""
+
+    def __init__(self, path: Path, image_rate_hz: float | None) -> None:
+        self.path = path
+        self.image_rate_hz = None if image_rate_hz is None else float(image_rate_hz)
+        #: Frames :meth:`admit` left out.
+        self.frames_left_out = 0
+        self._next_ns: int | None = None
+
+    def admit(self, t_s: float, image: NDArray[np.uint8]) -> int | None:
+        """The log time (ns) of the frame at ``t_s`` if it is kept, None if it is left out.
+        Raises :class:`FlightLogError` naming the file for a bad time or image."""
+        try:
+            ns = ns_from_s(t_s)
+        except ValueError as exc:
+            raise FlightLogError(f"{self.path}: {TOPICS['image']}: {exc}") from None
+        reason = check_image(image, None)
+        if reason is not None:
+            raise FlightLogError(f"{self.path}: frame at {t_s!r} s: {reason}")
+        if self.image_rate_hz is not None:
+            if self._next_ns is not None and ns < self._next_ns:
+                self.frames_left_out += 1
+                return None
+            self._next_ns = ns + round(1e9 / self.image_rate_hz) - 1_000_000
+        return ns
 
 
 def _timestamp(ns: int) -> Timestamp:
@@ -379,33 +446,15 @@ class FlightLogWriter:
                  image_rate_hz: float | None = None, chunk_size_bytes: int = 1 << 20,
                  metadata: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
-        if image_format not in IMAGE_FORMATS:
-            raise FlightLogError(f"{self.path}: image_format must be one of {IMAGE_FORMATS}, "
-                                 f"got {image_format!r}")
-        if isinstance(jpeg_quality, bool) or not (isinstance(jpeg_quality, int)
-                                                  and 1 <= jpeg_quality <= 100):
-            raise FlightLogError(f"{self.path}: jpeg_quality must be an integer 1..100, "
-                                 f"got {jpeg_quality!r}")
-        if image_rate_hz is not None and (
-                isinstance(image_rate_hz, bool) or not isinstance(image_rate_hz, int | float)
-                or not (math.isfinite(image_rate_hz) and image_rate_hz > 0)):
-            raise FlightLogError(f"{self.path}: image_rate_hz must be a finite number > 0 "
-                                 f"(or None: every frame), got {image_rate_hz!r}")
+        check_writer_options(self.path, image_format=image_format, jpeg_quality=jpeg_quality,
+                             image_rate_hz=image_rate_hz, chunk_size_bytes=chunk_size_bytes)
         self.image_format = image_format
         self.camera = camera
         self.image_rate_hz = None if image_rate_hz is None else float(image_rate_hz)
-        #: Frames given to :meth:`write_frame` that ``image_rate_hz`` left out.
-        self.frames_left_out = 0
-        self._next_frame_ns: int | None = None
+        self._frames = FrameGate(self.path, image_rate_hz)
         self._encode_params = ([cv2.IMWRITE_JPEG_QUALITY, jpeg_quality]
                                if image_format == "jpeg" else [cv2.IMWRITE_PNG_COMPRESSION, 3])
-        try:
-            self._stream: IO[bytes] = open(self.path, "wb")  # closed in close()
-        except OSError as exc:
-            raise FlightLogError(f"{self.path}: cannot create the log: {exc.strerror}") from None
-        if not (isinstance(chunk_size_bytes, int) and chunk_size_bytes > 0):
-            raise FlightLogError(f"{self.path}: chunk_size_bytes must be a positive integer, "
-                                 f"got {chunk_size_bytes!r}")
+        self._stream: IO[bytes] = open_log_file(self.path)  # closed in close()
         self._writer = Writer(self._stream, chunk_size=chunk_size_bytes,
                               compression=COMPRESSION)
         self._writer.start(profile="", library=f"perch {__version__}")
@@ -425,6 +474,11 @@ class FlightLogWriter:
         self._sequence: dict[str, int] = {}
         self._wrote_calibration = False
         self._closed = False
+
+    @property
+    def frames_left_out(self) -> int:
+        """Frames given to :meth:`write_frame` that ``image_rate_hz`` left out."""
+        return self._frames.frames_left_out
 
     # -- life cycle ----------------------------------------------------------------------------
 
@@ -494,15 +548,12 @@ class FlightLogWriter:
     def write_frame(self, t_s: float, image: NDArray[np.uint8]) -> None:
         """A camera image (H, W) gray or (H, W, 3) BGR uint8 captured at ``t_s``
         (left out, and counted, when ``image_rate_hz`` says it comes too soon)."""
-        ns = self._ns(TOPICS["image"], t_s)
-        reason = check_image(image, None)
-        if reason is not None:
-            raise FlightLogError(f"{self.path}: frame at {t_s!r} s: {reason}")
-        if self.image_rate_hz is not None:
-            if self._next_frame_ns is not None and ns < self._next_frame_ns:
-                self.frames_left_out += 1
-                return
-            self._next_frame_ns = ns + round(1e9 / self.image_rate_hz) - 1_000_000
+        if self._closed:
+            raise FlightLogError(f"{self.path}: the log is closed")
+        kept = self._frames.admit(t_s, image)
+        if kept is None:
+            return
+        ns = kept
         if not self._wrote_calibration and self.camera is not None:
             self._wrote_calibration = True
             cal = _camera_calibration(self.camera, ns)

@@ -36,7 +36,7 @@ import math
 import re
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import cv2
 import numpy as np
@@ -56,6 +56,9 @@ from perch.pattern import Pattern
 from perch.sim.runner import FrameRecord, SimEvent, SimResult, Table
 from perch.sim.video import VideoWriter
 from perch.vision.draw import draw_markers
+
+if TYPE_CHECKING:
+    from perch.sim.output_worker import OutputWorker
 
 __all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "notable_events", "open_flight_log",
            "outcome_text", "plot_figure", "run_summary", "write_interrupted", "write_outputs",
@@ -359,18 +362,25 @@ def _fmt(value: Any, unit: str) -> str:
 
 def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
                     metadata: dict[str, str] | None = None,
-                    jpeg_quality: int = 60, image_rate_hz: float | None = 3.5
-                    ) -> FlightRecorder:
+                    jpeg_quality: int = 60, image_rate_hz: float | None = 3.5,
+                    worker: OutputWorker | None = None) -> FlightRecorder:
     """A recorder for the runner's ``recorder``, writing the MCAP flight log ``path``
     (simulator clock; camera and pattern in its metadata, for ``perch replay``).
     Every estimate, attitude and truth record is kept; camera images at most
     ``image_rate_hz`` a second (None: all 14 a second) at ``jpeg_quality``. The
     defaults keep the sensor-noisy paper run near 13 MB (all frames at quality 80:
     81 MB) and replayed estimates within 2 mm RMS of the recorded ones.
+    ``worker``: the log is written by this :class:`~perch.sim.output_worker.OutputWorker`
+    process (the same file), not by a thread of this one.
     Raises :class:`perch.logs.FlightLogError` if the file cannot be created."""
-    return FlightRecorder(FlightLogWriter(path, camera=camera, pattern=pattern, clock="sim",
-                                          jpeg_quality=jpeg_quality,
-                                          image_rate_hz=image_rate_hz, metadata=metadata))
+    options: dict[str, Any] = {"camera": camera, "pattern": pattern, "clock": "sim",
+                               "jpeg_quality": jpeg_quality, "image_rate_hz": image_rate_hz,
+                               "metadata": metadata}
+    if worker is not None:
+        # Duck-typed: the writer's interface, its calls made in the worker (in order).
+        remote = cast(FlightLogWriter, worker.flight_log_writer(path, **options))
+        return FlightRecorder(remote, background=False)
+    return FlightRecorder(FlightLogWriter(path, **options))
 
 
 def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,

@@ -1,0 +1,454 @@
+"""The run's camera video and flight log, written by a worker process beside the run.
+
+Annotating and encoding the camera video (x264) and writing the flight log (JPEG,
+JSON, zstd) cost the paper run about 8 CPU s; done in the simulation's process they
+lengthen it by about that (``docs/simulator.md``, "Where the time goes").
+:class:`OutputWorker` starts one process (:mod:`multiprocessing`, ``spawn``) that owns
+the real :class:`~perch.sim.outputs.CameraVideo` and
+:class:`~perch.logs.FlightLogWriter`; the run talks to it through two stand-ins with
+their interfaces, :class:`RemoteCameraVideo` (the runner's ``on_frame``) and
+:class:`RemoteFlightLogWriter` (the writer of a
+:class:`~perch.flight.record.FlightRecorder`), which send every call, in order, through
+a pipe. The worker makes the same calls in the same order, so the files are those the
+run would write itself (byte for byte: ``tests/test_output_worker.py``).
+
+- **Only what is kept crosses**: the video's every ``every``-th frame and the log's
+  images that its rate keeps (:class:`perch.logs.mcap_log.FrameGate`, decided here).
+- **Order and back-pressure**: calls are gathered in batches (sent at every image and
+  every :data:`BATCH_CALLS` calls) that a sender thread pickles into the pipe, so that
+  the run does not wait for the worker; at most :data:`MAX_BATCHES` batches wait (then
+  the run waits: nothing is dropped).
+- **Errors**: a write that fails in the worker (a full disk, an encoder error, the
+  worker killed) comes back as the error the object itself would raise
+  (:class:`~perch.sim.video.VideoError`, :class:`~perch.logs.FlightLogError`, naming
+  the file and the reason), at the stand-in's next call or at its close; nothing more
+  is written to that file, and ``perch sim`` says so and exits with 2.
+- **Ctrl-C and SIGTERM**: the worker blocks SIGINT (a Ctrl-C reaches the whole process
+  group): the run decides, finishes both files as before (its last event, the video's
+  end) and the worker writes everything it was sent. If the run's process dies without
+  closing, the worker sees the pipe's end and finishes both files.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import queue
+import signal
+import threading
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import replace
+from multiprocessing.connection import Connection
+from pathlib import Path
+from types import TracebackType
+from typing import TYPE_CHECKING, Any
+
+from perch.camera import CameraModel
+from perch.logs.mcap_log import (
+    JPEG_QUALITY_DEFAULT,
+    FlightLogError,
+    FrameGate,
+    check_writer_options,
+    open_log_file,
+)
+from perch.pattern import Pattern
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from perch.sim.results import FrameRecord
+
+__all__ = ["BATCH_CALLS", "MAX_BATCHES", "OutputWorker", "OutputWorkerError",
+           "RemoteCameraVideo", "RemoteFlightLogWriter"]
+
+#: Calls gathered before a batch is sent (a batch with an image is sent at once).
+BATCH_CALLS = 256
+#: Batches that may wait for the worker before the run waits for it.
+MAX_BATCHES = 64
+#: The pipe's buffer (bytes; Linux lets an unprivileged process ask up to 1 MiB).
+PIPE_BYTES = 1 << 20
+#: How often a wait for the worker checks that it still runs (s).
+POLL_S = 0.2
+
+_LOG, _VIDEO = "log", "video"
+
+
+class OutputWorkerError(RuntimeError):
+    """The output worker cannot be started or stopped."""
+
+
+# ------------------------------------------------------------------------ the worker side
+
+
+def _serve(inbox: Connection, outbox: Connection) -> None:
+    """The worker process: make the calls of each batch in order; report every error and
+    every close's result on ``outbox``; at the end of ``inbox`` (or a ``stop``) finish
+    whatever is still open."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run decides (module docstring)
+    from perch.logs import FlightLogWriter
+    from perch.sim.outputs import CameraVideo
+
+    makers: dict[str, Callable[..., Any]] = {_LOG: FlightLogWriter, _VIDEO: CameraVideo}
+    objects: dict[str, Any] = {}
+    failed: set[str] = set()
+
+    def close(name: str, args: tuple[Any, ...]) -> None:
+        obj = objects.pop(name, None)
+        if obj is None:
+            if name not in failed:
+                outbox.send(("closed", name, None))
+            return
+        try:
+            value = obj.close(*args)
+        except Exception as exc:  # reported to the run, whatever it is
+            outbox.send(("error", name, _reason(exc)))
+            return
+        outbox.send(("closed", name, None if name in failed else value))
+
+    while True:
+        try:
+            batch = inbox.recv()
+        except (EOFError, OSError):  # the run's process is gone: finish the files
+            batch = [(name, "close", ()) for name in list(objects)]
+            batch.append(("", "stop", ()))
+        for name, method, args in batch:
+            if method == "stop":
+                for left in list(objects):
+                    close(left, ())
+                outbox.send(("stopped", "", None))
+                return
+            if method == "close":
+                close(name, args)
+                continue
+            if name in failed:
+                continue
+            try:
+                if method == "open":
+                    objects[name] = makers[name](*args[0], **args[1])
+                else:
+                    getattr(objects[name], method)(*args)
+            except Exception as exc:  # reported to the run, whatever it is
+                failed.add(name)
+                outbox.send(("error", name, _reason(exc)))
+                if name == _VIDEO:  # a video that failed is not finished (as in process:
+                    objects.pop(name, None)  # VideoWriter closed it when it failed)
+
+
+def _reason(exc: BaseException) -> str:
+    """The message of a perch error (it names the file), else the exception's type too."""
+    from perch.errors import PerchError
+
+    text = str(exc)
+    return text if isinstance(exc, PerchError) and text else f"{type(exc).__name__}: {text}"
+
+
+# ------------------------------------------------------------------------ the run's side
+
+
+@contextmanager
+def _sigint_blocked() -> Iterator[None]:
+    """SIGINT blocked in this thread (a Ctrl-C in between waits, it is not lost): a
+    process started meanwhile inherits the block."""
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+class OutputWorker:
+    """The worker process and its pipe (see the module docstring). Use as a context
+    manager (or call :meth:`stop`); open its files with :meth:`camera_video` and
+    :meth:`flight_log_writer`.
+
+    Raises :class:`OutputWorkerError` if the process cannot be started.
+    """
+
+    def __init__(self) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        inbox_r, self._inbox = ctx.Pipe(duplex=False)
+        self._replies, outbox_w = ctx.Pipe(duplex=False)
+        self._process = ctx.Process(target=_serve, args=(inbox_r, outbox_w),
+                                    name="perch-outputs", daemon=True)
+        try:
+            with _sigint_blocked():
+                self._process.start()
+        except OSError as exc:
+            raise OutputWorkerError(f"cannot start the output worker: {exc}") from None
+        finally:
+            inbox_r.close()
+            outbox_w.close()
+        _widen_pipe(self._inbox)
+        self._batch: list[tuple[str, str, tuple[Any, ...]]] = []
+        self._queue: queue.Queue[list[tuple[str, str, tuple[Any, ...]]] | None] = \
+            queue.Queue(maxsize=MAX_BATCHES)
+        self._send_error: str | None = None
+        self._sender = threading.Thread(target=self._send_loop, name="perch-outputs-send",
+                                        daemon=True)
+        self._sender.start()
+        self.errors: dict[str, str] = {}  # file -> the first error the worker reported
+        self._closed: dict[str, Any] = {}  # file -> what its close returned
+        self._closing: set[str] = set()
+        self._stopped = False
+
+    @property
+    def pid(self) -> int | None:
+        return self._process.pid
+
+    def __enter__(self) -> OutputWorker:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.stop()
+
+    # -- files ---------------------------------------------------------------------------------
+
+    def camera_video(self, path: Path, **options: Any) -> RemoteCameraVideo:
+        """A :class:`~perch.sim.outputs.CameraVideo` of ``path`` written by the worker."""
+        return RemoteCameraVideo(self, path, **options)
+
+    def flight_log_writer(self, path: Path, **options: Any) -> RemoteFlightLogWriter:
+        """A :class:`~perch.logs.FlightLogWriter` of ``path`` written by the worker."""
+        return RemoteFlightLogWriter(self, path, **options)
+
+    # -- calls ---------------------------------------------------------------------------------
+
+    def call(self, name: str, method: str, *args: Any, now: bool = False) -> bool:
+        """Queue ``method(*args)`` of the file ``name`` (sent with the batch, or at once
+        with ``now``); True if the batch was sent (then :meth:`error` is worth asking)."""
+        self._batch.append((name, method, args))
+        if now or len(self._batch) >= BATCH_CALLS:
+            self.flush()
+            return True
+        return False
+
+    def flush(self) -> None:
+        """Hand the gathered calls to the sender thread; take in the worker's reports."""
+        if self._batch:
+            batch, self._batch = self._batch, []
+            self._queue.put(batch)
+        self._take_reports()
+
+    def error(self, name: str) -> str | None:
+        """The first error of the file ``name`` (the worker's words, naming the file), or
+        None; a worker that died or a pipe that broke is an error of every file."""
+        self._take_reports()
+        if name not in self.errors and name not in self._closed:
+            lost = self._lost()
+            if lost is not None:
+                self.errors[name] = lost
+        return self.errors.get(name)
+
+    def close(self, name: str, *args: Any) -> Any:
+        """Close the file ``name`` in the worker (after every call sent before) and wait:
+        what its ``close`` returned. Raises RuntimeError with the reason if it failed."""
+        self.begin_close(name, *args)
+        while name not in self._closed:
+            reason = self.error(name)
+            if reason is not None:
+                raise RuntimeError(reason)
+            self._replies.poll(POLL_S)
+        if name in self.errors:
+            raise RuntimeError(self.errors[name])
+        return self._closed[name]
+
+    def begin_close(self, name: str, *args: Any) -> None:
+        """Ask the worker to close the file ``name`` without waiting (:meth:`close` then
+        waits); asking twice asks once."""
+        if name not in self._closing:
+            self._closing.add(name)
+            self.call(name, "close", *args, now=True)
+
+    def stop(self, timeout_s: float = 60.0) -> None:
+        """Finish every file still open and end the worker (idempotent). Raises
+        :class:`OutputWorkerError` if it does not end within ``timeout_s``."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self._batch.append(("", "stop", ()))
+        self._queue.put(self._batch)
+        self._batch = []
+        self._queue.put(None)
+        self._sender.join(timeout_s)
+        self._process.join(timeout_s)
+        self._take_reports()
+        if self._process.exitcode is None:
+            self._process.kill()
+            self._process.join()
+            raise OutputWorkerError(f"the output worker (pid {self._process.pid}) did not "
+                                    f"end within {timeout_s:g} s; stopped it")
+        self._inbox.close()
+        self._replies.close()
+
+    # -- internals -----------------------------------------------------------------------------
+
+    def _send_loop(self) -> None:
+        while True:
+            batch = self._queue.get()
+            if batch is None:
+                return
+            if self._send_error is not None:
+                continue  # the pipe is broken: drop, so that the run never waits on it
+            try:
+                self._inbox.send(batch)
+            except Exception as exc:  # a broken pipe, an unpicklable value
+                self._send_error = f"{type(exc).__name__}: {exc}"
+
+    def _take_reports(self) -> None:
+        try:
+            while self._replies.poll():
+                kind, name, value = self._replies.recv()
+                if kind == "error":
+                    self.errors.setdefault(name, value)
+                elif kind == "closed":
+                    self._closed[name] = value
+        except (EOFError, OSError):
+            pass  # the worker is gone: _lost() says why
+
+    def _lost(self) -> str | None:
+        if self._send_error is not None:
+            return f"the output worker cannot be sent to ({self._send_error})"
+        code = self._process.exitcode
+        if code is not None and not self._stopped:
+            self._take_reports()
+            return f"the output worker (pid {self._process.pid}) stopped (exit code {code})"
+        return None
+
+
+def _widen_pipe(conn: Connection) -> None:
+    """Ask for a 1 MiB pipe buffer (Linux; elsewhere, or refused: the default)."""
+    try:
+        import fcntl
+
+        fcntl.fcntl(conn.fileno(), fcntl.F_SETPIPE_SZ, PIPE_BYTES)
+    except (ImportError, AttributeError, OSError):
+        pass
+
+
+class RemoteCameraVideo:
+    """:class:`~perch.sim.outputs.CameraVideo`'s interface, the video written by an
+    :class:`OutputWorker`: the same options (checked here, at once), the same file.
+    :meth:`__call__` raises :class:`~perch.sim.video.VideoError` once the worker failed to
+    write the video; :meth:`close` too."""
+
+    def __init__(self, worker: OutputWorker, path: Path, every: int = 2, scale: float = 0.5,
+                 crf: int = 23, preset: str = "veryfast") -> None:
+        from perch.sim.outputs import CameraVideo
+
+        CameraVideo(path, every=every, scale=scale, crf=crf, preset=preset)  # its checks only:
+        # it opens nothing before its first frame
+        self.every = every
+        self.path = Path(path)
+        self.frames_written = 0
+        self._worker = worker
+        self._n = 0
+        worker.call(_VIDEO, "open", (self.path,), {"every": 1, "scale": scale, "crf": crf,
+                                                   "preset": preset})
+
+    def _check(self) -> None:
+        reason = self._worker.error(_VIDEO)
+        if reason is not None:
+            from perch.sim.video import VideoError
+
+            raise VideoError(reason)
+
+    def __call__(self, record: FrameRecord) -> None:
+        self._n += 1
+        if (self._n - 1) % self.every:
+            return
+        self._check()
+        # A copy of the image: the sender thread pickles it later, the caller may reuse it.
+        self._worker.call(_VIDEO, "__call__", replace(record, image=record.image.copy()),
+                          now=True)
+        self.frames_written += 1
+
+    def begin_close(self, end_s: float | None = None) -> None:
+        """Ask the worker to finish the file (:meth:`close` waits for it)."""
+        self._worker.begin_close(_VIDEO, end_s)
+
+    def close(self, end_s: float | None = None) -> Path | None:
+        """Finish the file (the last frame lasts until ``end_s``, s, if given; the one given
+        to an earlier :meth:`begin_close` counts) and wait; its path (None if no frame was
+        written)."""
+        self.begin_close(end_s)
+        try:
+            path = self._worker.close(_VIDEO)
+        except RuntimeError as exc:
+            from perch.sim.video import VideoError
+
+            raise VideoError(str(exc)) from None
+        return None if path is None else Path(path)
+
+
+class RemoteFlightLogWriter:
+    """:class:`~perch.logs.FlightLogWriter`'s writing interface, the log written by an
+    :class:`OutputWorker`: the same options (checked here, and the file created, at once:
+    :class:`~perch.logs.FlightLogError` names it), the same file. A write the worker
+    failed raises :class:`~perch.logs.FlightLogError` at the next call (a
+    :class:`~perch.flight.record.FlightRecorder` then stops writing, as with a full disk),
+    :meth:`close` too."""
+
+    def __init__(self, worker: OutputWorker, path: Path, *, camera: CameraModel | None = None,
+                 pattern: Pattern | None = None, clock: str = "monotonic",
+                 image_format: str = "jpeg", jpeg_quality: int = JPEG_QUALITY_DEFAULT,
+                 image_rate_hz: float | None = None, chunk_size_bytes: int = 1 << 20,
+                 metadata: Mapping[str, str] | None = None) -> None:
+        self.path = Path(path)
+        check_writer_options(self.path, image_format=image_format, jpeg_quality=jpeg_quality,
+                             image_rate_hz=image_rate_hz, chunk_size_bytes=chunk_size_bytes)
+        open_log_file(self.path).close()  # created (or refused) now, as in process
+        self.image_rate_hz = None if image_rate_hz is None else float(image_rate_hz)
+        self._frames = FrameGate(self.path, image_rate_hz)
+        self._worker = worker
+        worker.call(_LOG, "open", (self.path,), {
+            "camera": camera, "pattern": pattern, "clock": clock, "image_format": image_format,
+            "jpeg_quality": jpeg_quality, "image_rate_hz": image_rate_hz,
+            "chunk_size_bytes": chunk_size_bytes, "metadata": dict(metadata or {})})
+
+    @property
+    def frames_left_out(self) -> int:
+        """Frames given to :meth:`write_frame` that ``image_rate_hz`` left out."""
+        return self._frames.frames_left_out
+
+    def _send(self, method: str, *args: Any, now: bool = False) -> None:
+        if self._worker.call(_LOG, method, *args, now=now):
+            reason = self._worker.error(_LOG)
+            if reason is not None:
+                raise FlightLogError(reason)
+
+    def write_frame(self, t_s: float, image: NDArray[np.uint8]) -> None:
+        if self._frames.admit(t_s, image) is not None:
+            # A copy: the sender thread pickles it later, the caller may reuse its buffer.
+            self._send("write_frame", t_s, image.copy(), now=True)
+
+    def write_attitude(self, att: Any) -> None:
+        self._send("write_attitude", att)
+
+    def write_estimate(self, est: Any) -> None:
+        self._send("write_estimate", est)
+
+    def write_setpoint(self, sp: Any) -> None:
+        self._send("write_setpoint", sp)
+
+    def write_controller(self, output: Any) -> None:
+        self._send("write_controller", output)
+
+    def write_truth(self, t_s: float, values: Mapping[str, Any]) -> None:
+        self._send("write_truth", t_s, dict(values))
+
+    def write_event(self, t_s: float, text: str) -> None:
+        self._send("write_event", t_s, text)
+
+    def begin_close(self) -> None:
+        """Ask the worker to finish the file (:meth:`close` waits for it)."""
+        self._worker.begin_close(_LOG)
+
+    def close(self) -> None:
+        """Write the summary and close the file in the worker, and wait (idempotent)."""
+        self.begin_close()
+        try:
+            self._worker.close(_LOG)
+        except RuntimeError as exc:
+            raise FlightLogError(str(exc)) from None
