@@ -317,6 +317,11 @@ class OutputWorker:
         return None
 
 
+def _naming(path: Path, reason: str) -> str:
+    """``reason`` starting with the file's name (the worker's own errors already do)."""
+    return reason if reason.startswith(str(path)) else f"{path}: {reason}"
+
+
 def _widen_pipe(conn: Connection) -> None:
     """Ask for a 1 MiB pipe buffer (Linux; elsewhere, or refused: the default)."""
     try:
@@ -352,7 +357,7 @@ class RemoteCameraVideo:
         if reason is not None:
             from perch.sim.video import VideoError
 
-            raise VideoError(reason)
+            raise VideoError(_naming(self.path, reason))
 
     def __call__(self, record: FrameRecord) -> None:
         self._n += 1
@@ -378,7 +383,7 @@ class RemoteCameraVideo:
         except RuntimeError as exc:
             from perch.sim.video import VideoError
 
-            raise VideoError(str(exc)) from None
+            raise VideoError(_naming(self.path, str(exc))) from None
         return None if path is None else Path(path)
 
 
@@ -416,7 +421,7 @@ class RemoteFlightLogWriter:
         if self._worker.call(_LOG, method, *args, now=now):
             reason = self._worker.error(_LOG)
             if reason is not None:
-                raise FlightLogError(reason)
+                raise FlightLogError(_naming(self.path, reason))
 
     def write_frame(self, t_s: float, image: NDArray[np.uint8]) -> None:
         if self._frames.admit(t_s, image) is not None:
@@ -451,4 +456,4 @@ class RemoteFlightLogWriter:
         try:
             self._worker.close(_LOG)
         except RuntimeError as exc:
-            raise FlightLogError(str(exc)) from None
+            raise FlightLogError(_naming(self.path, str(exc))) from None
