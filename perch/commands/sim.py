@@ -233,15 +233,14 @@ def run(args: argparse.Namespace) -> int:
     camera = CameraModel.paper_default()
     log_path = None if args.no_log else out_dir / "log.mcap"
     with ExitStack() as stack:
-        # The video and the log are written by a worker process beside the run
-        # (perch.sim.output_worker): the same files, the run does not wait for them.
-        worker: OutputWorker | None = None
-        if not (args.no_video and args.no_log):
-            try:
-                worker = stack.enter_context(OutputWorker())
-            except OutputWorkerError as exc:
-                print(f"perch sim: {exc}", file=sys.stderr)
-                return 2
+        # The video, the log and the figure are written by a worker process beside the
+        # run (perch.sim.output_worker): the same files, the run does not wait for them.
+        try:
+            worker = stack.enter_context(OutputWorker())
+        except OutputWorkerError as exc:
+            print(f"perch sim: {exc}", file=sys.stderr)
+            return 2
+        figure = worker.figure(out_dir / "figure.png")
         try:
             recorder = None if log_path is None else open_flight_log(
                 log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)},
@@ -249,8 +248,7 @@ def run(args: argparse.Namespace) -> int:
         except FlightLogError as exc:
             print(f"perch sim: {exc}", file=sys.stderr)
             return 2
-        video = None if args.no_video or worker is None else \
-            worker.camera_video(out_dir / "camera.mp4")
+        video = None if args.no_video else worker.camera_video(out_dir / "camera.mp4")
         last_frame_t_s: list[float] = []  # the newest frame's capture time, for an interruption
 
         def on_frame(record: FrameRecord) -> None:
@@ -323,7 +321,12 @@ def run(args: argparse.Namespace) -> int:
                   f"{', '.join(sorted(p.name for p in kept.values())) or 'nothing'} finished "
                   f"up to there, interrupted.json, no metrics", file=sys.stderr)
             return exit_status(interrupted)
-        files = write_outputs(result, out_dir)
+        figure.begin_draw(result)  # drawn by the worker while the tables are written here
+        files = write_outputs(result, out_dir, figure=False)
+        try:
+            files["figure"] = figure.wait()
+        except RuntimeError as exc:
+            failures.append(f"the figure was not drawn: {exc}")
         video_path = finish_outputs()
     if video_path is not None:
         files["video"] = video_path

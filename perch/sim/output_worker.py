@@ -60,7 +60,7 @@ if TYPE_CHECKING:
     from perch.sim.results import FrameRecord
 
 __all__ = ["BATCH_CALLS", "MAX_BATCHES", "OutputWorker", "OutputWorkerError",
-           "RemoteCameraVideo", "RemoteFlightLogWriter"]
+           "RemoteCameraVideo", "RemoteFigure", "RemoteFlightLogWriter"]
 
 #: Calls gathered before a batch is sent (a batch with an image is sent at once).
 BATCH_CALLS = 256
@@ -71,7 +71,7 @@ PIPE_BYTES = 1 << 20
 #: How often a wait for the worker checks that it still runs (s).
 POLL_S = 0.2
 
-_LOG, _VIDEO = "log", "video"
+_LOG, _VIDEO, _FIGURE = "log", "video", "figure"
 
 
 class OutputWorkerError(RuntimeError):
@@ -89,7 +89,8 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
     from perch.logs import FlightLogWriter
     from perch.sim.outputs import CameraVideo
 
-    makers: dict[str, Callable[..., Any]] = {_LOG: FlightLogWriter, _VIDEO: CameraVideo}
+    makers: dict[str, Callable[..., Any]] = {_LOG: FlightLogWriter, _VIDEO: CameraVideo,
+                                             _FIGURE: _FigureFile}
     objects: dict[str, Any] = {}
     failed: set[str] = set()
 
@@ -133,6 +134,27 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
                 outbox.send(("error", name, _reason(exc)))
                 if name == _VIDEO:  # a video that failed is not finished (as in process:
                     objects.pop(name, None)  # VideoWriter closed it when it failed)
+
+
+class _FigureFile:
+    """The worker's side of :class:`RemoteFigure`: matplotlib imported at once (while the
+    run goes), the figure drawn at :meth:`close`."""
+
+    def __init__(self, path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot  # imported now (while the run goes), used by plot_figure
+
+        self.path = path
+
+    def close(self, result: Any = None) -> Path | None:
+        if result is None:  # the run ended without a result (interrupted, failed)
+            return None
+        from perch.sim.outputs import plot_figure
+
+        plot_figure(result, self.path)
+        return self.path
 
 
 def _reason(exc: BaseException) -> str:
@@ -208,6 +230,10 @@ class OutputWorker:
     def camera_video(self, path: Path, **options: Any) -> RemoteCameraVideo:
         """A :class:`~perch.sim.outputs.CameraVideo` of ``path`` written by the worker."""
         return RemoteCameraVideo(self, path, **options)
+
+    def figure(self, path: Path) -> RemoteFigure:
+        """The run's figure (:func:`~perch.sim.outputs.plot_figure`) drawn by the worker."""
+        return RemoteFigure(self, path)
 
     def flight_log_writer(self, path: Path, **options: Any) -> RemoteFlightLogWriter:
         """A :class:`~perch.logs.FlightLogWriter` of ``path`` written by the worker."""
@@ -457,3 +483,27 @@ class RemoteFlightLogWriter:
             self._worker.close(_LOG)
         except RuntimeError as exc:
             raise FlightLogError(_naming(self.path, str(exc))) from None
+
+
+class RemoteFigure:
+    """:func:`~perch.sim.outputs.plot_figure` of a run, drawn by an :class:`OutputWorker`
+    (which imports matplotlib while the run goes) while this process writes the tables."""
+
+    def __init__(self, worker: OutputWorker, path: Path) -> None:
+        self.path = Path(path)
+        self._worker = worker
+        worker.call(_FIGURE, "open", (self.path,), {})
+
+    def begin_draw(self, result: Any) -> None:
+        """Send the run's :class:`~perch.sim.results.SimResult` to be drawn."""
+        self._worker.begin_close(_FIGURE, result)
+
+    def wait(self) -> Path:
+        """Wait for the figure; its path. Raises RuntimeError naming the file if it failed."""
+        try:
+            path = self._worker.close(_FIGURE)
+        except RuntimeError as exc:
+            raise RuntimeError(_naming(self.path, str(exc))) from None
+        if path is None:
+            raise RuntimeError(f"{self.path}: no figure was drawn")
+        return Path(path)

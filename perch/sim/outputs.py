@@ -384,11 +384,13 @@ def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
 
 
 def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
-                  flight_log: Path | None = None) -> dict[str, Path]:
+                  flight_log: Path | None = None, *, figure: bool = True) -> dict[str, Path]:
     """Write ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and
     ``figure.png`` into ``out_dir`` (created); ``video`` is the camera video already
     written by :class:`CameraVideo` and ``flight_log`` the MCAP log written during the
-    run (:func:`open_flight_log`), listed if given. Returns the files by name."""
+    run (:func:`open_flight_log`), listed if given. ``figure=False``: no ``figure.png``
+    (another process draws it: :class:`perch.sim.output_worker.RemoteFigure`). Returns
+    the files by name."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     files["metrics"] = out_dir / "metrics.json"
@@ -403,8 +405,9 @@ def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
         for e in result.events:
             f.write(json.dumps({"t_s": round(e.t_s, 6), "source": e.source, "text": e.text})
                     + "\n")
-    files["figure"] = out_dir / "figure.png"
-    plot_figure(result, files["figure"])
+    if figure:
+        files["figure"] = out_dir / "figure.png"
+        plot_figure(result, files["figure"])
     if video is not None:
         files["video"] = video
     if flight_log is not None:
