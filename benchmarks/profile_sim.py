@@ -8,10 +8,14 @@ does not inflate the figures); each part is the cumulative time of the functions
 are that part (:data:`PARTS`), and "other" is the rest (the loop itself, sensors,
 bookkeeping, imports). Profiling slows Python code more than OpenCV's and x264's C
 code: the shares are the profile's; the real-time factors to quote come from
-``perch bench`` (:func:`perch.evaluation.bench.measure_sim_factor`). The flight log is
-written on a background thread and x264 encodes on its own threads, which cProfile does
-not see (their CPU time lands on whatever the main thread runs): measure those two as the
-difference of whole runs with and without them (``benchmarks/sim_factor.py``).
+``perch bench`` (:func:`perch.evaluation.bench.measure_sim_factor`). The video, the
+flight log and the figure are written by the output worker, another process
+(:mod:`perch.sim.output_worker`) that this profile does not see: here "video" and
+"logging" are what the run's own process spends handing them over; the worker's CPU
+time is the difference of whole runs with and without them, and the main thread's CPU
+time is the critical path (``benchmarks/sim_factor.py``). (Before the worker, the flight
+log was written on a background thread and x264 encoded on its own threads, whose CPU
+time landed on whatever the main thread ran.)
 """
 
 from __future__ import annotations
@@ -33,12 +37,17 @@ PARTS: dict[str, tuple[tuple[str, str], ...]] = {
     "estimator": (("perch/flight/loop.py", "process_frame"),),
     "controller": (("perch/flight/loop.py", "decide"),),
     "physics": (("perch/sim/vehicle.py", "step"),),
-    "video": (("perch/sim/outputs.py", "__call__"), ("perch/sim/outputs.py", "close")),
+    "video": (("perch/sim/outputs.py", "__call__"), ("perch/sim/outputs.py", "close"),
+              ("perch/sim/output_worker.py", "__call__")),
     "logging (MCAP)": (("perch/flight/record.py", "frame"), ("perch/flight/record.py", "step"),
                        ("perch/flight/record.py", "event"), ("perch/flight/record.py", "close"),
                        ("perch/sim/outputs.py", "open_flight_log")),
     "setup": (("perch/sim/loop.py", "__init__"), ("perch/sim/loop.py", "build_world")),
-    "output files": (("perch/sim/outputs.py", "write_outputs"),),
+    "output files": (("perch/sim/outputs.py", "write_outputs"),
+                     ("perch/sim/output_worker.py", "begin_draw"),
+                     ("perch/sim/output_worker.py", "wait")),
+    "output worker (start, stop)": (("perch/sim/output_worker.py", "__init__"),
+                                    ("perch/sim/output_worker.py", "stop")),
 }
 
 

@@ -24,7 +24,6 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-import av
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -97,6 +96,8 @@ class VideoWriter:
         self.close()
 
     def _open(self, width: int, height: int) -> None:
+        import av  # here, not at the top: PyAV loads FFmpeg, which a run without video skips
+
         try:
             self._container = av.open(str(self.path), "w", format="mp4",
                                       options={"movflags": "+faststart"})
@@ -115,6 +116,8 @@ class VideoWriter:
             raise VideoError(f"{self.path}: cannot write an H.264 video: {exc}") from None
 
     def _abort(self) -> None:
+        import av
+
         if self._container is not None:
             try:
                 self._container.close()
@@ -128,6 +131,8 @@ class VideoWriter:
     def write(self, bgr: NDArray[np.uint8], t_s: float) -> None:
         """Add a frame (H, W, 3) BGR uint8 shown from ``t_s`` (s, the run's clock): times
         must increase by at least 1 ms and not precede ``start_s``."""
+        import av
+
         if self._closed:
             raise VideoError(f"{self.path}: the video is closed")
         image = np.asarray(bgr)
@@ -171,6 +176,8 @@ class VideoWriter:
             self._encode(previous[0])
 
     def _encode(self, frame: Any) -> None:
+        import av
+
         try:
             self._packets.extend(self._stream.encode(frame))
             # A packet is muxed once its frame's duration (the next frame's time) is known.
@@ -190,6 +197,8 @@ class VideoWriter:
     def close(self, end_s: float | None = None) -> Path | None:
         """Finish the file; the last frame lasts until ``end_s`` (s, the run's clock; default:
         one median frame interval). Returns the path, None if no frame was written."""
+        import av
+
         if self._closed:
             return self.path if self.frames_written else None
         if self._pending_frame is None:
