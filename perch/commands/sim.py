@@ -11,10 +11,13 @@ and the camera (``docs/mavlink.md``, :mod:`perch.sim.external`). Exit status
 timeline: a Land command means landed on the platform; :mod:`perch.sim.metrics`); 3 it
 completed but did not (it did not land, landed off the platform, followed outside the
 bound, or the end condition did not hold by ``duration_s``: the summary and
-``metrics.json``'s ``goal_reason`` say why); 2 a bad scenario or option, or an output
-folder that already holds a run without ``--overwrite`` (:mod:`perch.commands.outputs`);
+``metrics.json``'s ``goal_reason`` say why); 2 a bad scenario or option, an output
+folder that already holds a run without ``--overwrite`` (:mod:`perch.commands.outputs`),
+or an output that could not be written whole (the camera video, the flight log or the
+figure: one line each naming the file and the reason; the other files are written);
 130 or 143 Ctrl-C or SIGTERM stopped the run (its log and video are finished,
-``interrupted.json`` says so).
+``interrupted.json`` says so). The video, the log and the figure are written by a
+worker process beside the run (:mod:`perch.sim.output_worker`).
 """
 
 from __future__ import annotations
@@ -41,7 +44,8 @@ EXIT_STATUS = ("exit status: 0 the run met the scenario's goal (goal: land, foll
                "3 it completed without meeting it (did not land, landed off the platform, "
                "followed outside the bound, or the end condition did not hold by "
                "duration_s; the reason is printed and in metrics.json); 2 bad scenario, "
-               "option or output folder; 130/143 stopped by Ctrl-C/SIGTERM")
+               "option or output folder, or an output (video, log, figure) not written "
+               "whole; 130/143 stopped by Ctrl-C/SIGTERM")
 #: The flight log's defaults: camera images kept per second, their JPEG quality.
 LOG_IMAGE_RATE_HZ = 3.5
 LOG_JPEG_QUALITY = 60

@@ -11,7 +11,27 @@ station drives (``live``). Nothing outside ``sim``, ``evaluation`` and the comma
 imports this package (``docs/architecture.md``).
 """
 
-from perch.sim.ground import GroundTexture, default_ground, make_ground
-from perch.sim.render import Renderer, RenderError
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from perch.sim.ground import GroundTexture, default_ground, make_ground
+    from perch.sim.render import Renderer, RenderError
 
 __all__ = ["GroundTexture", "RenderError", "Renderer", "default_ground", "make_ground"]
+
+#: Where each name of ``__all__`` lives: imported when first asked for, so that a module
+#: of the package that needs neither (the output worker, ``perch.sim.output_worker``)
+#: does not pay for SciPy's FFT and the renderer.
+_HOMES = {"GroundTexture": "perch.sim.ground", "default_ground": "perch.sim.ground",
+          "make_ground": "perch.sim.ground", "Renderer": "perch.sim.render",
+          "RenderError": "perch.sim.render"}
+
+
+def __getattr__(name: str) -> Any:
+    home = _HOMES.get(name)
+    if home is None:
+        raise AttributeError(f"module 'perch.sim' has no attribute {name!r}")
+    return getattr(importlib.import_module(home), name)

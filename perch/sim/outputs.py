@@ -53,7 +53,7 @@ from perch.geometry import (
 )
 from perch.logs import FlightLogWriter
 from perch.pattern import Pattern
-from perch.sim.runner import FrameRecord, SimEvent, SimResult, Table
+from perch.sim.results import FrameRecord, SimEvent, SimResult, Table
 from perch.sim.video import VideoWriter
 from perch.vision.draw import draw_markers
 
