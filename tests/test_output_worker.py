@@ -227,3 +227,25 @@ def test_ctrl_c_to_the_process_group_finishes_the_log_and_the_video(tmp_path: Pa
 
     with av.open(str(out / "camera.mp4")) as container:
         assert sum(1 for _ in container.decode(video=0)) > 0
+
+
+def test_a_script_without_a_main_guard_starts_the_worker(tmp_path: Path) -> None:
+    # The worker is a new Python running perch.sim.output_worker.serve_main: the caller's
+    # script is not imported again (multiprocessing's spawn would, and fail, without an
+    # ``if __name__ == "__main__"`` guard).
+    script = tmp_path / "unguarded.py"
+    script.write_text(textwrap.dedent("""
+        import sys
+        import numpy as np
+        from perch.sim.output_worker import OutputWorker
+        with OutputWorker() as worker:
+            log = worker.flight_log_writer(sys.argv[1], clock="sim")
+            log.write_frame(0.0, np.zeros((60, 80), np.uint8))
+            log.close()
+        print("done")
+    """))
+    proc = subprocess.run([sys.executable, str(script), str(tmp_path / "log.mcap")],
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and proc.stdout.split() == ["done"], proc.stderr
+    with FlightLogReader(tmp_path / "log.mcap") as log:
+        assert len(list(log.values(TOPICS["image"]))) == 1

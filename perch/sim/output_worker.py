@@ -3,7 +3,8 @@
 Annotating and encoding the camera video (x264) and writing the flight log (JPEG,
 JSON, zstd) cost the paper run about 8 CPU s; done in the simulation's process they
 lengthen it by about that (``docs/simulator.md``, "Where the time goes").
-:class:`OutputWorker` starts one process (:mod:`multiprocessing`, ``spawn``) that owns
+:class:`OutputWorker` starts one process (a new Python running :func:`serve_main`, so
+that no script of the caller's is imported again) that owns
 the real :class:`~perch.sim.outputs.CameraVideo` and
 :class:`~perch.logs.FlightLogWriter`; the run talks to it through two stand-ins with
 their interfaces, :class:`RemoteCameraVideo` (the runner's ``on_frame``) and
@@ -31,9 +32,11 @@ run would write itself (byte for byte: ``tests/test_output_worker.py``).
 
 from __future__ import annotations
 
-import multiprocessing
+import os
 import queue
 import signal
+import subprocess
+import sys
 import threading
 from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
@@ -60,7 +63,7 @@ if TYPE_CHECKING:
     from perch.sim.results import FrameRecord
 
 __all__ = ["BATCH_CALLS", "MAX_BATCHES", "OutputWorker", "OutputWorkerError",
-           "RemoteCameraVideo", "RemoteFigure", "RemoteFlightLogWriter"]
+           "RemoteCameraVideo", "RemoteFigure", "RemoteFlightLogWriter", "serve_main"]
 
 #: Calls gathered before a batch is sent (a batch with an image is sent at once).
 BATCH_CALLS = 256
@@ -81,11 +84,17 @@ class OutputWorkerError(RuntimeError):
 # ------------------------------------------------------------------------ the worker side
 
 
+def serve_main(inbox_fd: int, outbox_fd: int) -> None:
+    """The worker process's entry point: serve the calls read from the pipe ``inbox_fd``,
+    report on ``outbox_fd`` (:class:`OutputWorker` starts it)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run decides (module docstring)
+    _serve(Connection(inbox_fd, writable=False), Connection(outbox_fd, readable=False))
+
+
 def _serve(inbox: Connection, outbox: Connection) -> None:
     """The worker process: make the calls of each batch in order; report every error and
     every close's result on ``outbox``; at the end of ``inbox`` (or a ``stop``) finish
     whatever is still open."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run decides (module docstring)
     from perch.logs import FlightLogWriter
     from perch.sim.outputs import CameraVideo
 
@@ -188,19 +197,26 @@ class OutputWorker:
     """
 
     def __init__(self) -> None:
-        ctx = multiprocessing.get_context("spawn")
-        inbox_r, self._inbox = ctx.Pipe(duplex=False)
-        self._replies, outbox_w = ctx.Pipe(duplex=False)
-        self._process = ctx.Process(target=_serve, args=(inbox_r, outbox_w),
-                                    name="perch-outputs", daemon=True)
+        inbox_r, inbox_w = os.pipe()
+        replies_r, replies_w = os.pipe()
+        here = str(Path(__file__).resolve().parents[2])  # this perch, whatever sys.path says
+        code = (f"import sys; sys.path.insert(0, {here!r}); "
+                f"from perch.sim.output_worker import serve_main; "
+                f"serve_main({inbox_r}, {replies_w})")
         try:
             with _sigint_blocked():
-                self._process.start()
+                self._process = subprocess.Popen([sys.executable, "-c", code],
+                                                 pass_fds=(inbox_r, replies_w),
+                                                 stdin=subprocess.DEVNULL)
         except OSError as exc:
+            for fd in (inbox_w, replies_r):
+                os.close(fd)
             raise OutputWorkerError(f"cannot start the output worker: {exc}") from None
         finally:
-            inbox_r.close()
-            outbox_w.close()
+            os.close(inbox_r)
+            os.close(replies_w)
+        self._inbox = Connection(inbox_w, readable=False)
+        self._replies = Connection(replies_r, writable=False)
         _widen_pipe(self._inbox)
         self._batch: list[tuple[str, str, tuple[Any, ...]]] = []
         self._queue: queue.Queue[list[tuple[str, str, tuple[Any, ...]]] | None] = \
@@ -298,13 +314,15 @@ class OutputWorker:
         self._batch = []
         self._queue.put(None)
         self._sender.join(timeout_s)
-        self._process.join(timeout_s)
-        self._take_reports()
-        if self._process.exitcode is None:
+        try:
+            self._process.wait(timeout_s)
+        except subprocess.TimeoutExpired:
             self._process.kill()
-            self._process.join()
+            self._process.wait()
             raise OutputWorkerError(f"the output worker (pid {self._process.pid}) did not "
-                                    f"end within {timeout_s:g} s; stopped it")
+                                    f"end within {timeout_s:g} s; stopped it") from None
+        finally:
+            self._take_reports()
         self._inbox.close()
         self._replies.close()
 
@@ -336,7 +354,7 @@ class OutputWorker:
     def _lost(self) -> str | None:
         if self._send_error is not None:
             return f"the output worker cannot be sent to ({self._send_error})"
-        code = self._process.exitcode
+        code = self._process.poll()
         if code is not None and not self._stopped:
             self._take_reports()
             return f"the output worker (pid {self._process.pid}) stopped (exit code {code})"
