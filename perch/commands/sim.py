@@ -237,14 +237,18 @@ def run(args: argparse.Namespace) -> int:
     camera = CameraModel.paper_default()
     log_path = None if args.no_log else out_dir / "log.mcap"
     with ExitStack() as stack:
-        # The video, the log and the figure are written by a worker process beside the
-        # run (perch.sim.output_worker): the same files, the run does not wait for them.
-        try:
-            worker = stack.enter_context(OutputWorker())
-        except OutputWorkerError as exc:
-            print(f"perch sim: {exc}", file=sys.stderr)
-            return 2
-        figure = worker.figure(out_dir / "figure.png")
+        # The video and the log, and then the figure, are written by a worker process
+        # beside the run (perch.sim.output_worker): the same files, the run does not wait
+        # for them. Without either, the figure alone is drawn here: a worker's start
+        # (its imports) would cost more CPU time than it saves wall time.
+        worker: OutputWorker | None = None
+        if not (args.no_video and args.no_log):
+            try:
+                worker = stack.enter_context(OutputWorker())
+            except OutputWorkerError as exc:
+                print(f"perch sim: {exc}", file=sys.stderr)
+                return 2
+        figure = None if worker is None else worker.figure(out_dir / "figure.png")
         try:
             recorder = None if log_path is None else open_flight_log(
                 log_path, camera, PAPER_PATTERN, {"scenario": scenario.name, "seed": str(seed)},
@@ -252,7 +256,8 @@ def run(args: argparse.Namespace) -> int:
         except FlightLogError as exc:
             print(f"perch sim: {exc}", file=sys.stderr)
             return 2
-        video = None if args.no_video else worker.camera_video(out_dir / "camera.mp4")
+        video = None if args.no_video or worker is None else \
+            worker.camera_video(out_dir / "camera.mp4")
         last_frame_t_s: list[float] = []  # the newest frame's capture time, for an interruption
 
         def on_frame(record: FrameRecord) -> None:
@@ -292,8 +297,10 @@ def run(args: argparse.Namespace) -> int:
                 # and the figure; they are waited for below.
                 if video is not None:
                     video.begin_close(end_s)
-                if recorder is not None:
-                    recorder.writer.begin_close()  # type: ignore[attr-defined]
+                begin_close = getattr(recorder.writer if recorder is not None else None,
+                                      "begin_close", None)  # the worker's log writer has it
+                if begin_close is not None:
+                    begin_close()
 
         failures: list[str] = []
 
@@ -325,12 +332,14 @@ def run(args: argparse.Namespace) -> int:
                   f"{', '.join(sorted(p.name for p in kept.values())) or 'nothing'} finished "
                   f"up to there, interrupted.json, no metrics", file=sys.stderr)
             return exit_status(interrupted)
-        figure.begin_draw(result)  # drawn by the worker while the tables are written here
-        files = write_outputs(result, out_dir, figure=False)
-        try:
-            files["figure"] = figure.wait()
-        except RuntimeError as exc:
-            failures.append(f"the figure was not drawn: {exc}")
+        if figure is not None:  # drawn by the worker while the tables are written here
+            figure.begin_draw(result)
+        files = write_outputs(result, out_dir, figure=figure is None)
+        if figure is not None:
+            try:
+                files["figure"] = figure.wait()
+            except RuntimeError as exc:
+                failures.append(f"the figure was not drawn: {exc}")
         video_path = finish_outputs()
     if video_path is not None:
         files["video"] = video_path
