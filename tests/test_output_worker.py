@@ -155,11 +155,19 @@ _RUN_THEN_DIE = textwrap.dedent("""
     import os, signal, sys, time
     import numpy as np
     from perch.sim.output_worker import OutputWorker
+    from perch.camera import CameraModel
+    from perch.messages import RelativePose
+    from perch.sim.results import FrameRecord
     worker = OutputWorker()
     log = worker.flight_log_writer(sys.argv[1], image_rate_hz=None, clock="sim")
+    video = worker.camera_video(sys.argv[2], every=1)
+    camera = CameraModel.paper_default()
     for k in range(5):
-        log.write_frame(k * 0.1, np.full((60, 80), 40 * k, np.uint8))
+        image = np.full((60, 80), 40 * k, np.uint8)
+        log.write_frame(k * 0.1, image)
         log.write_event(k * 0.1, f"frame {k}")
+        video(FrameRecord(k * 0.1, k * 0.1, image, None, None, RelativePose(0, 0, 1, 0),
+                          "hold", camera))
     worker.flush()
     while not worker._queue.empty():  # sent (the pipe holds it): then die
         time.sleep(0.01)
@@ -169,9 +177,9 @@ _RUN_THEN_DIE = textwrap.dedent("""
 """)
 
 
-def test_the_worker_finishes_the_log_when_the_run_dies(tmp_path: Path) -> None:
-    path = tmp_path / "log.mcap"
-    proc = subprocess.run([sys.executable, "-c", _RUN_THEN_DIE, str(path)],
+def test_the_worker_finishes_the_log_and_the_video_when_the_run_dies(tmp_path: Path) -> None:
+    path, video = tmp_path / "log.mcap", tmp_path / "camera.mp4"
+    proc = subprocess.run([sys.executable, "-c", _RUN_THEN_DIE, str(path), str(video)],
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     pid = int(proc.stdout.split()[0])
@@ -182,6 +190,10 @@ def test_the_worker_finishes_the_log_when_the_run_dies(tmp_path: Path) -> None:
     with FlightLogReader(path) as log:  # finished: no recover=True needed
         assert len(list(log.values(TOPICS["image"]))) == 5
         assert [e.text for e in log.values(TOPICS["events"])][-1] == "frame 4"
+    import av
+
+    with av.open(str(video)) as container:  # finished too: its index written
+        assert sum(1 for _ in container.decode(video=0)) == 5
 
 
 def _alive(pid: int) -> bool:

@@ -103,18 +103,24 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
     objects: dict[str, Any] = {}
     failed: set[str] = set()
 
+    def report(kind: str, name: str, value: Any) -> None:
+        try:
+            outbox.send((kind, name, value))
+        except OSError:  # the run's process is gone: the files are still finished
+            pass
+
     def close(name: str, args: tuple[Any, ...]) -> None:
         obj = objects.pop(name, None)
         if obj is None:
             if name not in failed:
-                outbox.send(("closed", name, None))
+                report("closed", name, None)
             return
         try:
             value = obj.close(*args)
         except Exception as exc:  # reported to the run, whatever it is
-            outbox.send(("error", name, _reason(exc)))
+            report("error", name, _reason(exc))
             return
-        outbox.send(("closed", name, None if name in failed else value))
+        report("closed", name, None if name in failed else value)
 
     while True:
         try:
@@ -126,7 +132,7 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
             if method == "stop":
                 for left in list(objects):
                     close(left, ())
-                outbox.send(("stopped", "", None))
+                report("stopped", "", None)
                 return
             if method == "close":
                 close(name, args)
@@ -140,7 +146,7 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
                     getattr(objects[name], method)(*args)
             except Exception as exc:  # reported to the run, whatever it is
                 failed.add(name)
-                outbox.send(("error", name, _reason(exc)))
+                report("error", name, _reason(exc))
                 if name == _VIDEO:  # a video that failed is not finished (as in process:
                     objects.pop(name, None)  # VideoWriter closed it when it failed)
 
