@@ -47,6 +47,7 @@ from types import TracebackType
 from typing import TYPE_CHECKING, Any
 
 from perch.camera import CameraModel
+from perch.errors import PerchError
 from perch.logs.mcap_log import (
     JPEG_QUALITY_DEFAULT,
     FlightLogError,
@@ -77,7 +78,7 @@ POLL_S = 0.2
 _LOG, _VIDEO, _FIGURE = "log", "video", "figure"
 
 
-class OutputWorkerError(RuntimeError):
+class OutputWorkerError(PerchError, RuntimeError):
     """The output worker cannot be started or stopped."""
 
 
@@ -174,8 +175,6 @@ class _FigureFile:
 
 def _reason(exc: BaseException) -> str:
     """The message of a perch error (it names the file), else the exception's type too."""
-    from perch.errors import PerchError
-
     text = str(exc)
     return text if isinstance(exc, PerchError) and text else f"{type(exc).__name__}: {text}"
 
