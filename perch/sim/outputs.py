@@ -36,7 +36,7 @@ import math
 import re
 from collections.abc import Iterable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 import cv2
 import numpy as np
@@ -53,9 +53,12 @@ from perch.geometry import (
 )
 from perch.logs import FlightLogWriter
 from perch.pattern import Pattern
-from perch.sim.runner import FrameRecord, SimEvent, SimResult, Table
+from perch.sim.results import FrameRecord, SimEvent, SimResult, Table
 from perch.sim.video import VideoWriter
 from perch.vision.draw import draw_markers
+
+if TYPE_CHECKING:
+    from perch.sim.output_worker import OutputWorker
 
 __all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "notable_events", "open_flight_log",
            "outcome_text", "plot_figure", "run_summary", "write_interrupted", "write_outputs",
@@ -359,26 +362,35 @@ def _fmt(value: Any, unit: str) -> str:
 
 def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
                     metadata: dict[str, str] | None = None,
-                    jpeg_quality: int = 60, image_rate_hz: float | None = 3.5
-                    ) -> FlightRecorder:
+                    jpeg_quality: int = 60, image_rate_hz: float | None = 3.5,
+                    worker: OutputWorker | None = None) -> FlightRecorder:
     """A recorder for the runner's ``recorder``, writing the MCAP flight log ``path``
     (simulator clock; camera and pattern in its metadata, for ``perch replay``).
     Every estimate, attitude and truth record is kept; camera images at most
     ``image_rate_hz`` a second (None: all 14 a second) at ``jpeg_quality``. The
     defaults keep the sensor-noisy paper run near 13 MB (all frames at quality 80:
     81 MB) and replayed estimates within 2 mm RMS of the recorded ones.
+    ``worker``: the log is written by this :class:`~perch.sim.output_worker.OutputWorker`
+    process (the same file), not by a thread of this one.
     Raises :class:`perch.logs.FlightLogError` if the file cannot be created."""
-    return FlightRecorder(FlightLogWriter(path, camera=camera, pattern=pattern, clock="sim",
-                                          jpeg_quality=jpeg_quality,
-                                          image_rate_hz=image_rate_hz, metadata=metadata))
+    options: dict[str, Any] = {"camera": camera, "pattern": pattern, "clock": "sim",
+                               "jpeg_quality": jpeg_quality, "image_rate_hz": image_rate_hz,
+                               "metadata": metadata}
+    if worker is not None:
+        # Duck-typed: the writer's interface, its calls made in the worker (in order).
+        remote = cast(FlightLogWriter, worker.flight_log_writer(path, **options))
+        return FlightRecorder(remote, background=False)
+    return FlightRecorder(FlightLogWriter(path, **options))
 
 
 def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
-                  flight_log: Path | None = None) -> dict[str, Path]:
+                  flight_log: Path | None = None, *, figure: bool = True) -> dict[str, Path]:
     """Write ``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and
     ``figure.png`` into ``out_dir`` (created); ``video`` is the camera video already
     written by :class:`CameraVideo` and ``flight_log`` the MCAP log written during the
-    run (:func:`open_flight_log`), listed if given. Returns the files by name."""
+    run (:func:`open_flight_log`), listed if given. ``figure=False``: no ``figure.png``
+    (another process draws it: :class:`perch.sim.output_worker.RemoteFigure`). Returns
+    the files by name."""
     out_dir.mkdir(parents=True, exist_ok=True)
     files: dict[str, Path] = {}
     files["metrics"] = out_dir / "metrics.json"
@@ -393,8 +405,9 @@ def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
         for e in result.events:
             f.write(json.dumps({"t_s": round(e.t_s, 6), "source": e.source, "text": e.text})
                     + "\n")
-    files["figure"] = out_dir / "figure.png"
-    plot_figure(result, files["figure"])
+    if figure:
+        files["figure"] = out_dir / "figure.png"
+        plot_figure(result, files["figure"])
     if video is not None:
         files["video"] = video
     if flight_log is not None:
