@@ -110,7 +110,8 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
         J[n:] = (D[:, :, 1] - proj[:, 1:2] * D[:, :, 2]) * inv_z[:, None]
         # The normal equations (4 x 4, symmetric positive definite for n >= 2 points
         # not on one ray): OpenCV's Cholesky, a tenth of np.linalg.solve's overhead.
-        ok, step_col = cv2.solve(J.T @ J, -(J.T @ r), flags=cv2.DECOMP_CHOLESKY)
+        # the right-hand side as a column: OpenCV 5 takes a 1-D array as one row
+        ok, step_col = cv2.solve(J.T @ J, -(J.T @ r).reshape(-1, 1), flags=cv2.DECOMP_CHOLESKY)
         if not ok:
             raise ValueError("degenerate corner configuration")
         step = step_col.ravel()
