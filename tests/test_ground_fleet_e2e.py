@@ -11,7 +11,7 @@ from collections.abc import Iterator
 
 import pytest
 from test_fleet_sim import _fleet
-from test_groundstation_e2e import ARGS, CHROMIUM, TIMEOUT_MS, _chromium_or_skip
+from test_groundstation_e2e import ARGS, CHROMIUM, _chromium_or_skip, open_page
 
 from perch.sim.fleet_scenario import fleet_from_dict
 
@@ -48,10 +48,8 @@ def test_the_fleet_page_shows_both_uavs_and_commands_one(
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.set_default_timeout(TIMEOUT_MS)
-            expect.set_options(timeout=TIMEOUT_MS)
-            page.goto(f"{url}#token={token}")
+            page = open_page(browser, f"{url}#token={token}",
+                             viewport={"width": 1280, "height": 900})
             expect(page.locator("#link")).to_have_text("live")
             expect(page.locator("#token-state")).to_have_text("token set")
             cards = page.locator("#vehicles .card")

@@ -15,6 +15,7 @@ import re
 import shutil
 import time
 from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
@@ -47,6 +48,20 @@ def _chromium_or_skip() -> None:
     pytest.skip(f"{CHROMIUM} is not installed (apt-get install -y chromium)")
 
 
+def open_page(browser: Any, url: str, *, viewport: dict[str, int] | None = None,
+              init_script: str | None = None) -> Any:
+    """A new tab of ``browser`` at ``url``, every wait and expectation timed at TIMEOUT_MS."""
+    from playwright.sync_api import expect
+
+    page = browser.new_page(**({} if viewport is None else {"viewport": viewport}))
+    if init_script is not None:
+        page.add_init_script(init_script)
+    page.set_default_timeout(TIMEOUT_MS)
+    expect.set_options(timeout=TIMEOUT_MS)
+    page.goto(url)
+    return page
+
+
 @pytest.fixture
 def flight() -> Iterator[tuple[str, str, object]]:
     from perch.groundstation.server import BackgroundServer, create_app, generate_token
@@ -75,10 +90,7 @@ def test_page_shows_the_camera_and_lands_the_uav(flight: tuple[str, str, object]
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page(viewport={"width": 1280, "height": 900})
-            page.set_default_timeout(TIMEOUT_MS)
-            expect.set_options(timeout=TIMEOUT_MS)
-            page.goto(url)
+            page = open_page(browser, url, viewport={"width": 1280, "height": 900})
             expect(page.locator("#link")).to_have_text("connected")
             expect(page.locator("#mode")).to_have_text("teleoperated")
 
@@ -163,10 +175,7 @@ def test_keyboard_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page()
-            page.set_default_timeout(TIMEOUT_MS)
-            expect.set_options(timeout=TIMEOUT_MS)
-            page.goto(f"{url}#token={token}")
+            page = open_page(browser, f"{url}#token={token}")
             expect(page.locator("#token-state")).to_have_text("token set")
             assert "token" not in page.url  # taken out of the address bar
             expect(page.locator("#state")).to_have_text("teleop")
@@ -235,11 +244,7 @@ def test_gamepad_teleop_from_the_page(flight: tuple[str, str, object]) -> None:
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM, args=ARGS)
         try:
-            page = browser.new_page()
-            page.add_init_script(SCRIPTED_GAMEPAD)
-            page.set_default_timeout(TIMEOUT_MS)
-            expect.set_options(timeout=TIMEOUT_MS)
-            page.goto(f"{url}#token={token}")
+            page = open_page(browser, f"{url}#token={token}", init_script=SCRIPTED_GAMEPAD)
             expect(page.locator("#state")).to_have_text("teleop")
             page.click("#take-control")
             expect(page.locator("#control-state")).to_have_text("in control")
