@@ -576,10 +576,10 @@ def test_descent_pauses_while_off_centre_and_resumes() -> None:
 
 def test_final_phase_is_not_entered_off_centre() -> None:
     # A push just above the final height: the descent pauses there and re-centres in
-    # view; the committed final phase starts only once centred (it used to start at
-    # once, 25 cm off, where the pattern soon leaves the view at 0.35 m).
+    # view; the final phase starts only once centred (it used to start at once, 25 cm
+    # off, where the pattern soon leaves the view).
     ctrl, plant, log = _descending()
-    while plant.uav_in_pattern().z_m > MissionConfig().marker_min_height_m + 0.1:
+    while plant.uav_in_pattern().z_m > MissionConfig().final_gate_height_m + 0.1:
         log = fly(ctrl, plant, DT, log=log)
         assert ctrl.state == "land_descend"
     plant.uav_w[1] += 0.25  # 0.15 m < error < 0.4 m
@@ -686,19 +686,52 @@ def test_final_phase_keeps_centring_on_the_estimates() -> None:
     assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < 0.02
 
 
-def test_final_phase_holds_height_while_off_centre_then_lands_centred() -> None:
+def test_final_phase_backs_up_to_the_gate_while_off_centre_then_lands_centred() -> None:
+    # A late gust (12 cm off): the final descent climbs back to final_gate_height_m and
+    # re-centres there in view (the pattern would leave the view lower down), then
+    # starts again centred and lands centred.
     ctrl, plant, _ = _final()
+    cfg = MissionConfig()
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)
+    assert any("final descent backed up (1 of 3)" in e for e in log.events), log.events
+    k = log.first("land_descend")
+    log = fly(ctrl, plant, 10.0, until="land_final", log=log)
+    assert max(p.z_m for p in log.truth[k:]) > cfg.final_gate_height_m - 0.05  # climbed
+    centred = log.truth[-1]
+    assert math.hypot(centred.x_m, centred.y_m) < cfg.final_xy_max_m
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+    touch = log.truth[-1]
+    assert math.hypot(touch.x_m, touch.y_m) < cfg.final_xy_max_m / 2 + 0.01
+
+
+def test_final_phase_without_back_ups_holds_height_while_off_centre() -> None:
+    # final_backups_max 0: the behaviour before the back-up: the height is held in the
+    # final phase while off-centre, then it lands centred.
+    cfg = MissionConfig(final_backups_max=0, final_gate_height_m=0.35)
+    ctrl, plant, _ = _final(cfg)
     log = _gust(ctrl, plant, (0.4, 0.0), 0.3)  # a late gust: 12 cm off
     assert ctrl.state == "land_final"
     assert any(o.setpoint is not None and o.setpoint.vz_m_s == 0.0 for o in log.outputs)
     log = fly(ctrl, plant, 10.0, until="landed", log=log)
     assert ctrl.state == "landed"  # full speed again once under half of final_xy_max_m
+    assert "land_descend" not in log.states
     touch = log.truth[-1]
-    assert math.hypot(touch.x_m, touch.y_m) < MissionConfig().final_xy_max_m / 2 + 0.01
+    assert math.hypot(touch.x_m, touch.y_m) < cfg.final_xy_max_m / 2 + 0.01
+
+
+def test_final_phase_backs_up_too_often_fails_the_attempt() -> None:
+    ctrl, plant, _ = _final(MissionConfig(final_backups_max=1))
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)
+    assert any("final descent backed up (1 of 1)" in e for e in log.events)
+    log = fly(ctrl, plant, 10.0, until="land_final", log=log)
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.3, log=log)
+    assert any("attempt 1 failed (final descent backed up 1 times" in e for e in log.events)
+    assert "land_abort" in log.states
 
 
 def test_blind_final_phase_steers_to_the_predicted_landing_point() -> None:
-    ctrl, plant, _ = _final()
+    ctrl, plant, _ = _final(MissionConfig(final_backups_max=0))
     plant.occluded = True  # nothing seen from here on
     log = _gust(ctrl, plant, (0.0, 0.3), 0.2)  # 6 cm off, measured by the autopilot only
     log = fly(ctrl, plant, 10.0, until="landed", log=log)
@@ -734,9 +767,10 @@ def test_final_timeout_starts_again_below_the_commit_height() -> None:
     """A final phase that held off-centre for most of final_timeout_s and then goes
     below final_commit_height_m is not aborted 0.2 m above the platform (a climb
     there, with the legs about to touch, is the worst moment for it): the timeout
-    counts again from the commit, and it lands."""
-    ctrl, plant, log = _final()
-    cfg = MissionConfig()
+    counts again from the commit, and it lands (without back-ups, which climb instead of
+    holding)."""
+    cfg = MissionConfig(final_backups_max=0)
+    ctrl, plant, log = _final(cfg)
     t_final = plant.t_s
     # a sustained push holds the descent, seen, above the commit height...
     while plant.t_s < t_final + cfg.final_timeout_s - 0.6:
@@ -751,10 +785,28 @@ def test_final_timeout_starts_again_below_the_commit_height() -> None:
     assert plant.t_s > t_final + cfg.final_timeout_s  # it needed the time after the commit
 
 
-def test_blind_final_phase_above_the_commit_height_still_holds_off_centre() -> None:
-    # Above final_commit_height_m the gate still holds the height while off-centre.
+def test_blind_final_phase_above_the_commit_height_climbs_back_to_the_view() -> None:
+    # Above final_commit_height_m, unseen and pushed off: the final descent backs up and
+    # climbs blind towards final_gate_height_m (where the pattern is in view again),
+    # steering to the predicted landing point; it does not hold where it cannot see.
     ctrl, plant, _ = _final()
-    _fly_blind_down_to(ctrl, plant, MissionConfig().final_commit_height_m + 0.06)
+    cfg = MissionConfig()
+    _fly_blind_down_to(ctrl, plant, cfg.final_commit_height_m + 0.06)
+    log = _gust(ctrl, plant, (0.3, 0.0), 0.2)
+    assert ctrl.state == "land_descend" and any("backed up" in e for e in log.events)
+    sp = log.outputs[-1].setpoint
+    assert sp is not None and sp.vz_m_s == cfg.final_descent_speed_m_s and sp.vx_m_s < -0.03
+    plant.occluded = False  # seen again higher up: re-centres, descends, lands centred
+    log = fly(ctrl, plant, 20.0, until="landed", log=log)
+    assert ctrl.state == "landed", log.events
+    assert math.hypot(log.truth[-1].x_m, log.truth[-1].y_m) < cfg.final_xy_max_m / 2
+
+
+def test_blind_final_phase_without_back_ups_holds_off_centre() -> None:
+    # final_backups_max 0: above final_commit_height_m the gate holds the height.
+    cfg = MissionConfig(final_backups_max=0)
+    ctrl, plant, _ = _final(cfg)
+    _fly_blind_down_to(ctrl, plant, cfg.final_commit_height_m + 0.06)
     log = _gust(ctrl, plant, (0.3, 0.0), 1.0)
     final = [o.setpoint for o in log.outputs[-10:] if o.state == "land_final"]
     assert final and all(sp is not None and sp.vz_m_s == 0.0 for sp in final)

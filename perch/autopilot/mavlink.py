@@ -375,7 +375,10 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
       phase (or at ``final_timeout_s``), AUTO.LAND lands the rest (``autopilot_land``);
     - ``final_timeout_s`` at least :data:`PX4_FINAL_TIMEOUT_S`;
     - ``final_commit_height_m`` at least :data:`PX4_FINAL_COMMIT_HEIGHT_M` (at most
-      ``marker_min_height_m``): no height hold blind just above, or on, the platform.
+      ``marker_min_height_m``): no height hold blind just above, or on, the platform;
+    - the final phase as it was flown and measured on SIH: from ``marker_min_height_m``
+      (``final_gate_height_m``), holding while off-centre (``final_backups_max`` 0: no
+      climb back to the gate, whose hand-off to AUTO.LAND was never tried there).
 
     Values already set in ``config`` (non-zero, or larger) are kept. Used by
     ``perch sim --vehicle external`` and ``perch fly`` when the vehicle is PX4."""
@@ -385,7 +388,8 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
                                                  PX4_FINAL_COMMIT_HEIGHT_M),
                                              config.marker_min_height_m),
                    final_handoff_xy_m=(config.final_handoff_xy_m or
-                                       min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)))
+                                       min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)),
+                   final_gate_height_m=config.marker_min_height_m, final_backups_max=0)
 
 
 def _result_name(result: int) -> str:

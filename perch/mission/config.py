@@ -104,9 +104,8 @@ class MissionConfig:
       its image's capture time) never drives the vehicle; 0.5 s is ~7 frames of
       the 14 Hz detector, well above its 70-100 ms latency.
     - ``marker_min_height_m`` (0.35): lowest height at which the markers are
-      reliably seen (paper: 0.23 m at best; with margin for the Table 1 pattern
-      and camera). Below it the landing is a committed final phase (still
-      centring on the pose while it is seen).
+      reliably seen level and centred (paper: 0.23 m at best; with margin for the
+      Table 1 pattern and camera): the lowest alignment height.
     - ``marker_max_height_m`` (4.0): highest height markers are seen at (section
       5.2); a GoTo above it is refused, and the search never climbs past it.
 
@@ -120,15 +119,15 @@ class MissionConfig:
       and the yaw error stay under these for the dwell time.
     - ``descent_xy_max_m`` (0.15, like ``PLND_XY_DIST_MAX``): the descent pauses
       (height held) while the horizontal error exceeds this, and resumes once it
-      is back under ``land_xy_error_m``; the final phase (below
-      ``marker_min_height_m``) is entered only while the descent is not paused.
+      is back under ``land_xy_error_m``; the final phase (from
+      ``final_gate_height_m``) is entered only while the descent is not paused.
     - ``abort_xy_error_m`` (0.4): a horizontal error past this during the descent
       fails the attempt (the robot accelerated away, a gust).
     - ``descent_lost_s`` (0.5): the pattern unseen for longer than this during the
       centred descent fails the attempt (until then the UAV holds its height and
       steers to the predicted landing point, see ``blind_max_speed_m_s``).
     - ``final_descent_speed_m_s`` (0.5, ArduPilot's ``LAND_SPEED``): committed
-      descent speed below ``marker_min_height_m``; ~0.5 s from 0.4 m to the
+      descent speed from ``final_gate_height_m``; ~0.7 s from 0.5 m to the
       touchdown, so a gust has little time to push the UAV off (0.3 m/s: more
       landings off-centre, ``docs/evaluation.md``).
     - ``final_xy_max_m`` (0.08), ``final_lookahead_s`` (0.5): in the final
@@ -146,6 +145,20 @@ class MissionConfig:
       touch (the default vehicle's camera is 0.15 m above its feet), the pattern
       is out of the camera's view, and holding there only lets the wind push the
       UAV further while it cannot see. It still steers while it descends.
+    - ``final_gate_height_m`` (0.5), ``final_backups_max`` (3): the descent's goal
+      is ``final_gate_height_m``, where the pattern stays in view with the UAV
+      tilted into a strong wind and some centimetres off-centre (at 0.35 m a 9 deg
+      tilt and 9 cm of offset put the Table 1 pattern out of the image). The final
+      phase starts there once the horizontal error is under half of
+      ``final_xy_max_m`` both now and ``final_lookahead_s`` ahead (centred and
+      slow); then it descends without a pause. Above ``final_commit_height_m``, an
+      error ahead past ``final_xy_max_m`` backs the final descent up: the UAV
+      climbs back to ``final_gate_height_m`` (blind: at
+      ``final_descent_speed_m_s``) and re-centres with the pattern in view, rather
+      than holding where it cannot see; more than ``final_backups_max`` back-ups
+      fail the attempt. ``final_backups_max`` 0: the final phase holds instead
+      (the behaviour before; with ``final_gate_height_m`` equal to
+      ``marker_min_height_m`` it starts as before too).
     - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the
@@ -243,6 +256,8 @@ class MissionConfig:
     final_xy_max_m: float = 0.08
     final_lookahead_s: float = 0.5
     final_commit_height_m: float = 0.25
+    final_gate_height_m: float = 0.5
+    final_backups_max: int = 3
     final_handoff_xy_m: float = 0.0
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
@@ -278,8 +293,8 @@ class MissionConfig:
                 if not isinstance(value, bool):
                     raise MissionConfigError(
                         f"land_gain_schedule must be true or false, got {value!r}")
-            elif f.name == "land_retries":
-                whole_number("land_retries", value, MissionConfigError, minimum=0)
+            elif f.name in ("land_retries", "final_backups_max"):
+                whole_number(f.name, value, MissionConfigError, minimum=0)
             else:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
@@ -298,6 +313,9 @@ class MissionConfig:
             ("marker_min_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "abort_height_m"),
             ("final_commit_height_m", "marker_min_height_m"),
+            ("marker_min_height_m", "final_gate_height_m"),
+            ("final_gate_height_m", "abort_height_m"),
+            ("final_gate_height_m", "land_align_max_height_m"),
             ("abort_height_m", "marker_max_height_m"),
             ("marker_min_height_m", "land_align_max_height_m"),
             ("land_align_max_height_m", "marker_max_height_m"),

@@ -39,11 +39,15 @@ States and transitions (``state`` values; each one is tested in ``tests/test_mis
     goto/failsafe/land_abort/lost_*/land_align/land_descend --Hold-> hold
     hold/goto/failsafe/land_abort/lost_* --Land (pattern in view)--> land_align
     land_align   --errors < thresholds for the dwell time---------> land_descend
-    land_descend --height <= marker_min_height_m + 0.05 m---------> land_final
+    land_descend --height <= final_gate_height_m + 0.05 m, centred
+                   and slow------------------------------------> land_final
     land_descend --error > abort_xy_error_m, or pattern lost
                    > descent_lost_s-------------------------------> failed attempt
     land_final   --vehicle reports landed-------------------------> landed
     land_final   --no touchdown within final_timeout_s------------> failed attempt
+    land_final   --error ahead > final_xy_max_m above
+                   final_commit_height_m (back-up)---------------> land_descend
+    land_final   --more than final_backups_max back-ups----------> failed attempt
     failed attempt, strictness retry, attempts left---------------> land_abort (then retry)
     failed attempt, strictness retry, none left-------------------> land_abort (then hold above)
     failed attempt, strictness hover------------------------------> hold
@@ -419,7 +423,7 @@ class HighLevelController:
                 self._landing.resume(d.enter)
             self._enter(d.enter, d.why, Facts(
                 self._cfg, pattern_in_view=d.pattern_in_view, height_m=d.height_m,
-                aligned_s=d.aligned_s, lost_s=d.lost_s))
+                aligned_s=d.aligned_s, lost_s=d.lost_s, backed_up=d.backed_up))
         match d.fly:
             case Fly.GENERATOR:
                 return self._send(g)

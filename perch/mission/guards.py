@@ -25,7 +25,7 @@ __all__ = ["ENTRY_GUARDS", "FINAL_ENTRY_TOLERANCE_M", "Entry", "Facts", "Transit
            "check_entry", "edges", "may_enter"]
 
 #: The final phase starts once the estimated height is within this (m) of
-#: ``marker_min_height_m`` (the generator's PI approaches its goal asymptotically).
+#: ``final_gate_height_m`` (the generator's PI approaches its goal asymptotically).
 FINAL_ENTRY_TOLERANCE_M = 0.05
 
 
@@ -42,7 +42,8 @@ class Facts:
     ``in_air``, ``landed``: as the vehicle reports them; ``takeoff_s``: time since
     the TakeOff (s); ``height_m``: the estimated height above the pattern (m);
     ``aligned_s``: how long the alignment errors stayed under their thresholds (s);
-    ``lost_s``: how long the pattern has been lost (s).
+    ``lost_s``: how long the pattern has been lost (s); ``backed_up``: the final
+    descent backs up to ``final_gate_height_m`` (an error ahead past ``final_xy_max_m``).
     """
 
     cfg: MissionConfig
@@ -54,6 +55,7 @@ class Facts:
     height_m: float | None = None
     aligned_s: float | None = None
     lost_s: float | None = None
+    backed_up: bool | None = None
 
 
 @dataclass(frozen=True)
@@ -85,7 +87,7 @@ def _dwell_done(f: Facts) -> bool:
 
 def _at_final_height(f: Facts) -> bool:
     return f.height_m is not None \
-        and f.height_m <= f.cfg.marker_min_height_m + FINAL_ENTRY_TOLERANCE_M
+        and f.height_m <= f.cfg.final_gate_height_m + FINAL_ENTRY_TOLERANCE_M
 
 
 def _coast_done(f: Facts) -> bool:
@@ -118,11 +120,12 @@ ENTRY_GUARDS: dict[State, Entry] = {
         _COMMANDABLE,
         "autonomous and the pattern in view", _autonomous_in_view),
     State.LAND_DESCEND: Entry(
-        frozenset({State.LAND_ALIGN}),
-        "aligned for land_dwell_s", _dwell_done),
+        frozenset({State.LAND_ALIGN, State.LAND_FINAL}),
+        "aligned for land_dwell_s, or the final descent backed up",
+        lambda f: _dwell_done(f) or f.backed_up is True),
     State.LAND_FINAL: Entry(
         frozenset({State.LAND_DESCEND}),
-        "height <= marker_min_height_m + 0.05 m", _at_final_height),
+        "height <= final_gate_height_m + 0.05 m", _at_final_height),
     State.LAND_ABORT: Entry(
         LANDING | LOST,
         "autonomous (a failed attempt, or AbortLanding)", _autonomous),

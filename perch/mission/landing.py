@@ -36,6 +36,9 @@ from perch.mission.states import Decision, Fly, State
 __all__ = ["Aborting", "Aligning", "Descending", "Final", "LandingInput", "LandingSequence",
            "Phase"]
 
+#: The final phase starts centred and slow: the error now and ``final_lookahead_s`` ahead
+#: under this share of ``final_xy_max_m`` (a back-up needs the error ahead past all of it).
+_FINAL_ENTRY_XY_SHARE = 0.75
 #: The abort climb is done once the estimated height is within this (m) of its goal.
 _ABORT_REACHED_TOLERANCE_M = 0.1
 
@@ -49,10 +52,13 @@ class Aligning:
 
 @dataclass(frozen=True)
 class Descending:
-    """``land_descend``: the descent paused (height held); since when the pattern is unseen."""
+    """``land_descend``: the descent paused (height held); since when the pattern is
+    unseen; ``backed_up``: entered from the final phase, climbing back to
+    ``final_gate_height_m`` (blind: at ``final_descent_speed_m_s``)."""
 
     paused: bool = False
     lost_since_s: float | None = None
+    backed_up: bool = False
 
 
 @dataclass(frozen=True)
@@ -107,6 +113,7 @@ class LandingSequence:
         self._cfg = config
         self.land_target = RelativePose(0.0, 0.0, 1.5, 0.0)
         self.attempt = 0  # failed attempts since the last Land command
+        self.backups = 0  # final descents backed up in this attempt
         self.phase: Phase | None = None  # None: no landing in progress
         self._blind: Prediction | None = None  # the landing point while unseen, descending
         self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
@@ -164,6 +171,7 @@ class LandingSequence:
     # -- the steps ----------------------------------------------------------------------
     def _align(self, why: str, in_view: bool) -> Decision:
         self.phase = Aligning()
+        self.backups = 0
         return Decision(Fly.GENERATOR, generator_target=self.land_target, enter=State.LAND_ALIGN,
                         why=why, pattern_in_view=in_view)
 
@@ -193,7 +201,7 @@ class LandingSequence:
         lt = self.land_target
         self.phase = Descending()
         return Decision(Fly.GENERATOR, enter=State.LAND_DESCEND, aligned_s=aligned_s,
-                        generator_target=RelativePose(lt.x_m, lt.y_m, cfg.marker_min_height_m,
+                        generator_target=RelativePose(lt.x_m, lt.y_m, cfg.final_gate_height_m,
                                                       lt.yaw_rad),
                         why=f"landing accepted: aligned within {cfg.land_xy_error_m} m and "
                             f"{cfg.land_yaw_error_deg} deg for {cfg.land_dwell_s} s "
@@ -210,7 +218,11 @@ class LandingSequence:
             if t_s - phase.lost_since_s > cfg.descent_lost_s:
                 return self._fail(f"pattern lost for more than {cfg.descent_lost_s} s during "
                                   f"the descent")
-            return Decision(Fly.SETPOINT, self._blind_setpoint(inp, 0.0))
+            sp = self._blind_setpoint(inp, 0.0)
+            if phase.backed_up and self._blind is not None \
+                    and self._blind.height_m < cfg.final_gate_height_m:
+                sp = replace(sp, vz_m_s=cfg.final_descent_speed_m_s)  # back to the view
+            return Decision(Fly.SETPOINT, sp)
         phase = self.phase = replace(phase, lost_since_s=None)
         xy, _, h = self._errors(inp.g)
         lt = self.land_target
@@ -221,20 +233,26 @@ class LandingSequence:
         # descent_xy_max_m, or paused and not yet back under land_xy_error_m) the
         # height is held and the UAV re-centres while it still sees the pattern.
         centred = xy < cfg.land_xy_error_m if phase.paused else xy <= cfg.descent_xy_max_m
+        if cfg.final_backups_max > 0:  # and centred and slow, as the final phase needs
+            assert inp.g.estimated is not None
+            r_s = self._offset_s(inp.g.estimated)
+            ahead = float(np.hypot(*self._ahead_s(inp, r_s)))
+            centred = centred and max(ahead, float(np.hypot(*r_s))) \
+                < _FINAL_ENTRY_XY_SHARE * cfg.final_xy_max_m
         if centred and may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
             self.phase = Final(t_s)
             final = self.step_final(inp)
             if final.enter is State.AUTOPILOT_LAND:  # centred already: handed off at once
                 return final
             return replace(final, enter=State.LAND_FINAL, height_m=h,
-                           why=f"height {h:.2f} m: committed final descent at "
+                           why=f"height {h:.2f} m, centred: final descent at "
                                f"{cfg.final_descent_speed_m_s} m/s")
         if phase.paused and xy < cfg.land_xy_error_m:
             self.phase = Descending(paused=False)
             return Decision(Fly.GENERATOR, events=(f"descent resumed: horizontal error "
                                                    f"{xy:.3f} m",),
                             generator_target=RelativePose(lt.x_m, lt.y_m,
-                                                          cfg.marker_min_height_m, lt.yaw_rad))
+                                                          cfg.final_gate_height_m, lt.yaw_rad))
         if not phase.paused and xy > cfg.descent_xy_max_m:
             self.phase = Descending(paused=True)
             return Decision(Fly.GENERATOR, events=(f"descent paused: horizontal error {xy:.3f} "
@@ -267,9 +285,10 @@ class LandingSequence:
         timed_out = t_s - since_s > cfg.final_timeout_s
         if timed_out and cfg.final_handoff_xy_m == 0.0:
             return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
-        # the error ahead: the offset moved by the UAV's velocity relative to the robot
-        ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
+        ahead = self._ahead_s(inp, r_s)
         xy = float(math.hypot(ahead[0], ahead[1]))
+        if not committed and cfg.final_backups_max > 0 and xy > cfg.final_xy_max_m:
+            return self._back_up(inp, xy, height_m)
         # hand-off: centred now and final_lookahead_s ahead (so slow: the autopilot lands
         # where it is when it takes over)
         off = max(xy, float(math.hypot(r_s[0], r_s[1])))
@@ -287,6 +306,36 @@ class LandingSequence:
         vz = -cfg.final_descent_speed_m_s * fraction
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
                                                        sp.wz_rad_s))
+
+    def _ahead_s(self, inp: LandingInput, r_s: np.ndarray) -> np.ndarray:
+        """The offset to the landing point ``final_lookahead_s`` ahead: ``r_s`` moved by
+        the UAV's velocity relative to the robot, (x, y) m in ``s``."""
+        return r_s - (inp.u_s[:2] - inp.robot_v_s) * self._cfg.final_lookahead_s
+
+    def _back_up(self, inp: LandingInput, ahead_m: float, height_m: float | None) -> Decision:
+        """The final descent, not yet committed, would land off-centre: climb back to
+        ``final_gate_height_m`` and re-centre there with the pattern in view (the
+        generator; blind, the prediction steers and the UAV climbs), or fail the
+        attempt after ``final_backups_max`` back-ups."""
+        cfg = self._cfg
+        self.backups += 1
+        at = "" if height_m is None else f" at {height_m:.2f} m"
+        if self.backups > cfg.final_backups_max:
+            return self._fail(f"final descent backed up {cfg.final_backups_max} times "
+                              f"(horizontal error ahead > final_xy_max_m {cfg.final_xy_max_m} m)")
+        lt = self.land_target
+        self.phase = Descending(paused=True, backed_up=True)
+        why = (f"final descent backed up ({self.backups} of {cfg.final_backups_max}): "
+               f"horizontal error {ahead_m:.3f} m {cfg.final_lookahead_s} s ahead > "
+               f"final_xy_max_m {cfg.final_xy_max_m} m{at}; climbing to "
+               f"final_gate_height_m {cfg.final_gate_height_m} m to re-centre in view")
+        target = RelativePose(lt.x_m, lt.y_m, cfg.final_gate_height_m, lt.yaw_rad)
+        if inp.seen:
+            return Decision(Fly.GENERATOR, enter=State.LAND_DESCEND, why=why,
+                            generator_target=target, backed_up=True)
+        return Decision(Fly.SETPOINT, self._blind_setpoint(inp, cfg.final_descent_speed_m_s),
+                        enter=State.LAND_DESCEND, why=why, generator_target=target,
+                        backed_up=True)
 
     def step_abort(self, inp: LandingInput) -> Decision:
         phase = self.phase

@@ -76,7 +76,7 @@ class Decision:
     the UAV in the pattern frame, m and rad), ``events`` (said in order),
     ``enter`` (the state entered, said with ``why``; checked against
     :data:`perch.mission.guards.ENTRY_GUARDS`, with ``height_m``, ``aligned_s``,
-    ``lost_s`` and ``pattern_in_view`` as the facts it judges), then ``fly``.
+    ``lost_s``, ``pattern_in_view`` and ``backed_up`` as the facts it judges), then ``fly``.
     """
 
     fly: Fly
@@ -91,3 +91,4 @@ class Decision:
     aligned_s: float | None = None
     lost_s: float | None = None
     pattern_in_view: bool | None = None
+    backed_up: bool | None = None
