@@ -611,6 +611,30 @@ def test_retries_exhausted_holds_above_the_robot() -> None:
     assert ctrl.state == "goto"
 
 
+def test_alignment_resumes_where_the_pattern_was_regained() -> None:
+    # Lost while aligning (a gust pushed the pattern out of the view): the search climbs
+    # as the view needs; once regained, the alignment stays at that height instead of
+    # going back down to where the pattern was lost (real-land trial 46 lost it again
+    # and again at 0.5 m in a 4.6 m/s wind), and the landing goes on from there.
+    ctrl, plant = airborne(at=P_A)
+    log = fly(ctrl, plant, 0.5, {0.0: Land()})
+    assert ctrl.state == "land_align"
+    plant.occluded = True
+    log = fly(ctrl, plant, 4.0, log=log)
+    assert ctrl.state == "lost_search"
+    h_regained = plant.uav_in_pattern().z_m
+    assert h_regained > P_A.z_m + 0.1  # the search climbed
+    plant.occluded = False
+    log = fly(ctrl, plant, 0.2, log=log)
+    assert ctrl.state == "land_align"
+    assert any(e.startswith("realigning at") and "(was 1.50 m)" in e for e in log.events)
+    assert ctrl._target is not None and ctrl._target.z_m > P_A.z_m + 0.1
+    log = fly(ctrl, plant, 1.0, log=log)
+    assert plant.uav_in_pattern().z_m > P_A.z_m + 0.08  # not back down to 1.5 m
+    log = fly(ctrl, plant, 30.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+
+
 def test_pattern_lost_during_descent_fails_the_attempt() -> None:
     ctrl, plant, _ = _descending()
     plant.occluded = True

@@ -113,7 +113,9 @@ class MissionConfig:
     - ``land_x_m``, ``land_y_m`` (0, 0): where on the pattern to land (the red
       cross, the platform's centre).
     - ``land_align_max_height_m`` (2.0): alignment happens at the current
-      set-point's height, capped at this (the paper aligned at 1.5 m).
+      set-point's height, at least ``final_gate_height_m`` and capped at this (the
+      paper aligned at 1.5 m); after the pattern was lost during the alignment and
+      regained higher up (the search climbs as the view needs), at that height.
     - ``land_xy_error_m`` (0.08), ``land_yaw_error_deg`` (5), ``land_dwell_s``
       (1.5): descent starts once the horizontal distance to the landing point
       and the yaw error stay under these for the dwell time.

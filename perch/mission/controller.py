@@ -411,6 +411,13 @@ class HighLevelController:
         if d.reset_generator:
             self._reset_generator()
         if d.replan and self._target is not None:
+            if d.enter is State.LAND_ALIGN and g.estimated is not None:
+                # the alignment resumes where the pattern was regained, if higher
+                lt = self._landing.land_target
+                self._target = self._landing.realign_at(g.estimated.z_m)
+                if self._target.z_m > lt.z_m:
+                    self._event(f"realigning at {self._target.z_m:.2f} m, where the pattern "
+                                f"was regained (was {lt.z_m:.2f} m)")
             self._gen.command(self._target)  # replan from where the UAV now is
         if d.generator_target is not None:
             self._command_generator(d.generator_target)
@@ -623,7 +630,7 @@ class HighLevelController:
         assert self._est is not None
         cfg = self._cfg
         ref = self._target if self._target is not None else self._est.uav_in_pattern
-        h = min(max(ref.z_m, cfg.marker_min_height_m), cfg.land_align_max_height_m)
+        h = min(max(ref.z_m, cfg.final_gate_height_m), cfg.land_align_max_height_m)
         decision = self._landing.begin(
             RelativePose(cfg.land_x_m, cfg.land_y_m, h, ref.yaw_rad),
             f"Land: aligning over ({cfg.land_x_m}, {cfg.land_y_m}) at {h:.2f} m",

@@ -136,6 +136,16 @@ class LandingSequence:
         if state is State.LAND_ALIGN:
             self.phase = Aligning()
 
+    def realign_at(self, height_m: float) -> RelativePose:
+        """The pattern was regained at ``height_m`` during the alignment (the search
+        climbed as the view needed): align there from now on if it is higher, up to
+        ``land_align_max_height_m``, rather than go back down to where the pattern was
+        lost. The landing point, raised or not."""
+        lt = self.land_target
+        h = min(max(lt.z_m, height_m), max(lt.z_m, self._cfg.land_align_max_height_m))
+        self.land_target = replace(lt, z_m=h)
+        return self.land_target
+
     def lose(self) -> Decision:
         """The pattern is lost in ``land_align`` or ``land_abort``: the dwell restarts."""
         if isinstance(self.phase, Aligning):
