@@ -16,8 +16,6 @@ points, and intersect adjacent lines. Corners are in pixel-centre coordinates
 
 from __future__ import annotations
 
-from typing import Any
-
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +31,22 @@ _FRACTIONS = np.linspace(0.12, 0.88, 16)
 _N_OFFSETS = 17
 _MAX_REACH_PX = 8.0
 _UNIT = np.linspace(-1.0, 1.0, _N_OFFSETS)  # offsets across an edge, in units of its reach
+_UNIT_STEP = float(_UNIT[1] - _UNIT[0])
 _NEXT = np.array([1, 2, 3, 0])  # corner k+1 (np.roll(-1) over the 4 corners, without its cost)
 _PREV = np.array([3, 0, 1, 2])  # corner k-1
-_FRACTIONS_4D = _FRACTIONS[None, None, :, None]
+_NORMAL_SIGN = np.array([-1.0, 1.0])[:, None, None]  # (x, y) -> (-y, x): the left normal
+# Flat indices of the first sample of each profile, by number of profiles (cached).
+_ROW_STARTS: dict[int, NDArray[np.intp]] = {}
+
+
+def _row_starts(n_profiles: int) -> NDArray[np.intp]:
+    starts = _ROW_STARTS.get(n_profiles)
+    if starts is None:
+        starts = np.arange(n_profiles, dtype=np.intp) * _N_OFFSETS
+        starts.setflags(write=False)
+        if len(_ROW_STARTS) < 1024:
+            _ROW_STARTS[n_profiles] = starts
+    return starts
 
 
 def refine_corners_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.float64],
@@ -65,63 +76,60 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     n_markers = len(c)
     if n_markers == 0:
         return c.copy()
-    b = c[:, _NEXT]  # edge k runs from corner k to corner k+1
-    edge = b - c
-    length = np.linalg.norm(edge, axis=2, keepdims=True)  # (n, 4, 1)
-    side = length[..., 0].mean(axis=1)  # (n,)
+    # Coordinates first: (2, n, 4) and deeper, so that one NumPy call does x and y
+    # (the cost of this function is the number of calls, not their size).
+    C = np.ascontiguousarray(c.transpose(2, 0, 1))
+    E = C[:, :, _NEXT] - C  # edge k runs from corner k to corner k+1
+    length = np.sqrt(E[0] * E[0] + E[1] * E[1])  # (n, 4)
+    side = length.sum(axis=1) / 4.0  # (n,) (np.mean's overhead is most of its cost here)
     cell = side / cells
     reach = np.minimum(0.5 * cell, _MAX_REACH_PX)
+    N = E[::-1] / length * _NORMAL_SIGN  # unit normal (-y, x) of each edge, (2, n, 4)
+    mid = C + 0.5 * E - C.sum(axis=2, keepdims=True) / 4.0  # edge midpoint from the centre
+    N *= np.where(N[0] * mid[0] + N[1] * mid[1] >= 0, 1.0, -1.0)  # outwards
+    B = C[..., None] + _FRACTIONS * E[..., None]  # points along each edge, (2, n, 4, m)
     n_off = _N_OFFSETS
-    unit = _UNIT
-    direction = edge / length
-    normal = np.stack([-direction[..., 1], direction[..., 0]], axis=-1)  # (n, 4, 2)
-    centre = c.mean(axis=1, keepdims=True)
-    outwards = np.einsum("nkj,nkj->nk", normal, (c + b) / 2 - centre) >= 0
-    normal = np.where(outwards[..., None], normal, -normal)
+    offsets = _UNIT * reach[:, None]  # (n, s)
+    maps = np.empty((*B.shape, n_off), dtype=np.float32)  # (2, n, 4, m, s)
+    np.add(B[..., None], offsets[:, None, None, :] * N[..., None, None], out=maps,
+           casting="same_kind")
     m = len(_FRACTIONS)
-    base = c[:, :, None, :] + _FRACTIONS_4D * edge[:, :, None, :]
-    offsets = unit[None, :] * reach[:, None]  # (n, s)
-    pts = (base[:, :, :, None, :]
-           + offsets[:, None, None, :, None] * normal[:, :, None, None, :])  # (n, 4, m, s, 2)
-    flat = pts.reshape(-1, n_off, 2).astype(np.float32)
-    # One (x, y) map (no strided copies). map2=None: OpenCV 4's stubs refuse it and
-    # OpenCV 5's accept it, so the call goes through Any (no version-dependent ignore).
-    remap: Any = cv2.remap
-    profile = remap(gray, flat, None, cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-    profile = profile.reshape(n_markers, 4, m, n_off)
-    # Means of two samples written out (np.mean's overhead is most of its cost here).
-    dark = (profile[..., 0] + profile[..., 1]) / 2.0
-    light = (profile[..., -2] + profile[..., -1]) / 2.0
+    n_profiles = n_markers * 4 * m
+    profile = cv2.remap(gray, maps[0].reshape(n_profiles, n_off),
+                        maps[1].reshape(n_profiles, n_off), cv2.INTER_LINEAR,
+                        borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    # Means of two samples written out.
+    dark = (profile[:, 0] + profile[:, 1]) / 2.0
+    light = (profile[:, -2] + profile[:, -1]) / 2.0
     level = (dark + light) / 2.0
-    idx = np.argmax(profile >= level[..., None], axis=-1)  # first dark-to-light crossing
+    idx = np.argmax(profile >= level[:, None], axis=1)  # first dark-to-light crossing
     valid = ((light - dark) > 20.0) & (idx > 0)
     i1 = np.maximum(idx, 1)
-    flat_profile = profile.reshape(-1, n_off)
-    rows = np.arange(len(flat_profile))
-    p0 = flat_profile[rows, i1.ravel() - 1].reshape(i1.shape)
-    p1 = flat_profile[rows, i1.ravel()].reshape(i1.shape)
+    flat = _row_starts(n_profiles) + i1
+    p1 = profile.take(flat)
+    p0 = profile.take(flat - 1)
     frac = (level - p0) / np.maximum(p1 - p0, 1e-9)
-    step = (unit[1] - unit[0]) * reach
-    s = (unit[i1 - 1] * reach[:, None, None]) + frac * step[:, None, None]
-    edge_pts = base + s[..., None] * normal[:, :, None, :]  # (n, 4, m, 2)
-    w = valid.astype(np.float64)
+    # The crossing's offset across the edge, in units of the reach: unit[i - 1] + frac * step.
+    s = ((_UNIT.take(i1 - 1) + frac * _UNIT_STEP)
+         .reshape(n_markers, 4, m) * reach[:, None, None])
+    w = valid.reshape(n_markers, 4, m).astype(np.float64)
+    P = B + s * N[..., None]  # the crossings, (2, n, 4, m)
     count = w.sum(axis=-1)  # (n, 4)
-    mean = (edge_pts * w[..., None]).sum(axis=2) / np.maximum(count, 1)[..., None]
-    d = (edge_pts - mean[:, :, None, :]) * w[..., None]
-    cxx = (d[..., 0] ** 2).sum(axis=-1)
-    cyy = (d[..., 1] ** 2).sum(axis=-1)
-    cxy = (d[..., 0] * d[..., 1]).sum(axis=-1)
+    mean = (P * w).sum(axis=-1) / np.maximum(count, 1.0)  # (2, n, 4)
+    d = (P - mean[..., None]) * w
+    cxx = (d[0] * d[0]).sum(axis=-1)
+    cyy = (d[1] * d[1]).sum(axis=-1)
+    cxy = (d[0] * d[1]).sum(axis=-1)
     angle = 0.5 * np.arctan2(2 * cxy, cxx - cyy)
-    line_dir = np.stack([np.cos(angle), np.sin(angle)], axis=-1)  # (n, 4, 2)
+    L = np.empty_like(mean)  # each edge's line direction, (2, n, 4)
+    np.cos(angle, out=L[0])
+    np.sin(angle, out=L[1])
     # Corner k is where edge k-1 (from corner k-1 to k) meets edge k.
-    p, dp = mean[:, _PREV], line_dir[:, _PREV]
-    q, dq = mean, line_dir
-    det = dp[..., 0] * (-dq[..., 1]) - (-dq[..., 0]) * dp[..., 1]
-    rhs = q - p
-    t = (rhs[..., 0] * (-dq[..., 1]) - (-dq[..., 0]) * rhs[..., 1]) / np.where(
-        np.abs(det) < 1e-6, 1.0, det)
-    refined = p + t[..., None] * dp
-    ok = ((cell >= 1.5) & np.all(count >= 4, axis=1) & np.all(np.abs(det) >= 1e-6, axis=1)
-          & (np.abs(refined - c).max(axis=(1, 2)) <= np.maximum(1.5, 0.5 * cell)))
-    return np.where(ok[:, None, None], refined, c)
+    p, dp = mean[:, :, _PREV], L[:, :, _PREV]
+    det = L[0] * dp[1] - dp[0] * L[1]
+    rhs = mean - p
+    t = (L[0] * rhs[1] - rhs[0] * L[1]) / np.where(np.abs(det) < 1e-6, 1.0, det)
+    refined = p + t * dp
+    ok = ((cell >= 1.5) & (count.min(axis=1) >= 4) & (np.abs(det).min(axis=1) >= 1e-6)
+          & (np.abs(refined - C).max(axis=(0, 2)) <= np.maximum(1.5, 0.5 * cell)))
+    return np.where(ok[:, None, None], refined.transpose(1, 2, 0), c)
