@@ -31,7 +31,6 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.camera import CameraModel
 from perch.checks import is_finite_number
@@ -53,7 +52,7 @@ from perch.vision.detect import (
     Prediction,
 )
 from perch.vision.fusion import fit_level_pattern, fuse_paper, reprojection_rms_px
-from perch.vision.marker_pose import MarkerSolution, solve_marker
+from perch.vision.marker_pose import MarkerSolution, quaternion_xyzw_from_matrix, solve_marker
 
 __all__ = ["METHODS", "DuplicateMarker", "EstimatorConfig", "FrameResult", "PoseEstimator"]
 
@@ -360,12 +359,8 @@ class PoseEstimator:
         pixels = np.vstack([d.corners_px for d in used])
         T_c_p = invert_transform(T_s_c) @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
-        solved = [d for d in markers if d.marker_id in solutions]
-        quats = Rotation.from_matrix(
-            np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved]),
-            assume_valid=True).as_quat()  # products of Rodrigues matrices
-        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], q, d.marker_id in rejected)
-                           for d, q in zip(solved, quats, strict=True))
+        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
+                           for d in markers if d.marker_id in solutions)
         # Both views are 4-DOF and exact inverses: the platform is level, so a
         # residual roll/pitch of the paper's quaternion mean is noise, and
         # inverting the tilted transform would leak it into x, y (tilt x height).
@@ -385,14 +380,15 @@ class PoseEstimator:
         return estimate, None
 
     @staticmethod
-    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, q: NDArray[np.float64],
-                     rejected: bool) -> MarkerPose:
-        p = sol.T_s_p[:3, 3]
+    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, rejected: bool) -> MarkerPose:
+        T = sol.T_s_p
+        x, y, z = T[:3, 3].tolist()
         return MarkerPose(
             marker_id=det.marker_id,
-            position_s_m=(float(p[0]), float(p[1]), float(p[2])),
-            quaternion_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            yaw_rad=yaw_from_rotation(sol.T_s_p[:3, :3]),
+            position_s_m=(x, y, z),
+            # T_s_p's rotation is a product of Rodrigues matrices: a rotation.
+            quaternion_xyzw=quaternion_xyzw_from_matrix(T[:3, :3]),
+            yaw_rad=yaw_from_rotation(T[:3, :3]),
             area_px=det.area_px,
             reprojection_error_px=sol.reprojection_error_px,
             rejected=rejected,

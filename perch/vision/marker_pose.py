@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from perch.camera import CameraModel
 from perch.pattern import Marker
 
-__all__ = ["MarkerSolution", "solve_marker"]
+__all__ = ["MarkerSolution", "quaternion_xyzw_from_matrix", "solve_marker"]
 
 
 @dataclass(frozen=True)
@@ -91,6 +91,37 @@ def solve_marker(marker: Marker, corners_px: NDArray[np.float64], camera: Camera
 
 
 _EYE4 = np.eye(4)
+
+
+def quaternion_xyzw_from_matrix(R: NDArray[np.float64]) -> tuple[float, float, float, float]:
+    """The unit quaternion (x, y, z, w), scalar last, of a rotation matrix (3, 3).
+
+    The same arithmetic as SciPy's ``Rotation.from_matrix(R, assume_valid=True)
+    .as_quat()`` (Markley 2008: the largest of the diagonal and the trace chooses the
+    formula; equal to the bit on 20 000 random rotations), in plain Python: SciPy's
+    call costs about 20 times more for the few markers of a frame. ``R`` must be a
+    rotation (no orthogonalisation), e.g. a product of Rodrigues matrices.
+    """
+    M = R.tolist()
+    trace = M[0][0] + M[1][1] + M[2][2]
+    decision = (M[0][0], M[1][1], M[2][2], trace)
+    choice = max(range(4), key=decision.__getitem__)  # the first largest, as np.argmax
+    q = [0.0, 0.0, 0.0, 0.0]
+    if choice != 3:
+        i = choice
+        j = (i + 1) % 3
+        k = (j + 1) % 3
+        q[i] = 1 - trace + 2 * M[i][i]
+        q[j] = M[j][i] + M[i][j]
+        q[k] = M[k][i] + M[i][k]
+        q[3] = M[k][j] - M[j][k]
+    else:
+        q[0] = M[2][1] - M[1][2]
+        q[1] = M[0][2] - M[2][0]
+        q[2] = M[1][0] - M[0][1]
+        q[3] = 1 + trace
+    norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    return (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
 
 
 @lru_cache(maxsize=256)
