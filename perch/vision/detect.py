@@ -237,12 +237,15 @@ class Prediction:
     both_passes : search a window (``roi``, ``roi-down``) with both threshold windows;
         when False, the second (10 px wider) only if the first misses an expected
         marker (:attr:`DetectorConfig.second_pass_every_frames`).
+    corners_px : (n, 4, 2) the values of ``marker_corners_px`` stacked in their
+        order, or None (then stacked when needed).
     """
 
     outline_px: NDArray[np.float64]
     marker_corners_px: dict[int, NDArray[np.float64]]
     expected_ids: frozenset[int]
     both_passes: bool = True
+    corners_px: NDArray[np.float64] | None = None
 
 
 class MarkerDetector:
@@ -437,7 +440,9 @@ class MarkerDetector:
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
         window = gray[y0:y1, x0:x1]
-        predicted = np.array(list(prediction.marker_corners_px.values()))  # (n, 4, 2)
+        predicted = prediction.corners_px  # (n, 4, 2)
+        if predicted is None:
+            predicted = np.array(list(prediction.marker_corners_px.values()))
         inside = np.all((predicted >= 0) & (predicted < (w, h)), axis=(1, 2))
         if not inside.any():
             return None

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
@@ -238,6 +238,8 @@ class PoseEstimator:
         # The last estimate (pattern in s, the markers used), projected into the
         # next image with that image's own attitude (see :meth:`_predict`).
         self._last: PoseEstimate | None = None
+        # Its pattern pose, level (the 4-DOF view, as transform_from_relative_pose gives it).
+        self._last_T_s_p: NDArray[np.float64] | None = None
         # Side (px) of the largest marker when the pattern was last seen, and the
         # frames since without a pose: they choose the full-image search
         # (MarkerDetector.detect, recent_side_px).
@@ -250,6 +252,7 @@ class PoseEstimator:
     def reset(self) -> None:
         """Forget the tracked pattern (the next frame is searched whole)."""
         self._last = None
+        self._last_T_s_p = None
         self._recent_side_px = None
         self._lost_frames = 0
         self._tracked_frames = 0
@@ -270,14 +273,15 @@ class PoseEstimator:
         if not math.isfinite(t):
             raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
-        prediction = self._predict(self._last, T_s_c) if self._last is not None else None
-        if prediction is not None:
+        T_c_s = invert_transform(T_s_c)  # once a frame: the prediction and the fit's RMS
+        prediction = None
+        if self._last is not None and self._last_T_s_p is not None:
             every = self.config.detector.second_pass_every_frames
-            prediction = replace(prediction,
-                                 both_passes=self._tracked_frames % every == 1 % every)
+            prediction = self._predict(self._last, self._last_T_s_p, T_c_s,
+                                       both_passes=self._tracked_frames % every == 1 % every)
         detections = self.detector.detect(gray, prediction, self._search_size_px())
         diagnostics = _Diagnostics()
-        estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
+        estimate, reason, T_s_p = self._estimate(detections, T_s_c, T_c_s, t, diagnostics)
         foreign = tuple(i for i in detections.unknown_ids if i in self.foreign_ids)
         if foreign and estimate is None and not detections.markers \
                 and not detections.duplicates:
@@ -285,6 +289,7 @@ class PoseEstimator:
                       f"{list(foreign)}")
         self._tracked_frames = self._tracked_frames + 1 if estimate is not None else 0
         self._last = estimate
+        self._last_T_s_p = T_s_p
         if estimate is not None:
             self._recent_side_px = math.sqrt(max(estimate.marker_areas_px))
             self._lost_frames = 0
@@ -315,12 +320,16 @@ class PoseEstimator:
 
     # -- fusion -------------------------------------------------------------------------------
 
-    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64], t_s: float,
-                  diagnostics: _Diagnostics) -> tuple[PoseEstimate | None, str | None]:
+    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64],
+                  T_c_s: NDArray[np.float64], t_s: float, diagnostics: _Diagnostics
+                  ) -> tuple[PoseEstimate | None, str | None, NDArray[np.float64] | None]:
+        """The fused estimate, or None and why; and the estimate's level ``T_s_p``
+        (its 4-DOF view as a transform: the next frame's prediction)."""
         if not detections.markers and not detections.duplicates:
             if detections.unknown_ids:
-                return None, f"only markers not in the pattern: {list(detections.unknown_ids)}"
-            return None, "no pattern marker detected"
+                return (None, f"only markers not in the pattern: {list(detections.unknown_ids)}",
+                        None)
+            return None, "no pattern marker detected", None
         cfg = self.config
         solutions: dict[int, MarkerSolution] = {}
         for det in detections.markers:
@@ -344,11 +353,11 @@ class PoseEstimator:
             if not markers and diagnostics.duplicates:
                 ids = [d.marker_id for d in diagnostics.duplicates]
                 return None, (f"only markers seen at several places {ids}, and no other marker "
-                              f"to tell the genuine copy: all copies dropped")
+                              f"to tell the genuine copy: all copies dropped"), None
             if not solutions:
                 return None, (f"no marker has a finite pose solution: "
-                              f"{sorted(diagnostics.unsolved_ids)}")
-            return None, f"all detected markers rejected: {sorted(rejected)}"
+                              f"{sorted(diagnostics.unsolved_ids)}"), None
+            return None, f"all detected markers rejected: {sorted(rejected)}", None
         if cfg.method == "paper":
             T_s_p = fuse_paper([solutions[d.marker_id].T_s_p for d in used],
                                [d.area_px for d in used])
@@ -357,7 +366,7 @@ class PoseEstimator:
             rejected |= dropped
         points_p = self._points_p(used)
         pixels = np.vstack([d.corners_px for d in used])
-        T_c_p = invert_transform(T_s_c) @ T_s_p
+        T_c_p = T_c_s @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
         per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
                            for d in markers if d.marker_id in solutions)
@@ -365,11 +374,11 @@ class PoseEstimator:
         # residual roll/pitch of the paper's quaternion mean is noise, and
         # inverting the tilted transform would leak it into x, y (tilt x height).
         pattern_in_s = relative_pose_from_transform(T_s_p)
+        T_s_p_level = transform_from_relative_pose(pattern_in_s)
         estimate = PoseEstimate(
             t_s=t_s,
             pattern_in_stabilized=pattern_in_s,
-            uav_in_pattern=relative_pose_from_transform(
-                invert_transform(transform_from_relative_pose(pattern_in_s))),
+            uav_in_pattern=relative_pose_from_transform(invert_transform(T_s_p_level)),
             method=cfg.method,
             marker_ids=tuple(d.marker_id for d in used),
             marker_areas_px=tuple(d.area_px for d in used),
@@ -377,7 +386,7 @@ class PoseEstimator:
             rejected_ids=tuple(sorted(rejected)),
             per_marker=per_marker,
         )
-        return estimate, None
+        return estimate, None, T_s_p_level
 
     @staticmethod
     def _marker_pose(det: MarkerDetection, sol: MarkerSolution, rejected: bool) -> MarkerPose:
@@ -502,18 +511,18 @@ class PoseEstimator:
 
     # -- tracking -----------------------------------------------------------------------------
 
-    def _predict(self, estimate: PoseEstimate, T_s_c: NDArray[np.float64]) -> Prediction:
-        """Project the whole pattern, at the last frame's pose in ``s``, into this frame
-        seen with this frame's camera pose ``T_s_c`` (its own roll and pitch): a change
-        of attitude between frames moves the pattern in the image by about the focal
-        length times the angle (30 px for 3 degrees), which the window then need not
-        cover."""
-        T_c_p = invert_transform(T_s_c) @ transform_from_relative_pose(
-            estimate.pattern_in_stabilized)
+    def _predict(self, estimate: PoseEstimate, T_s_p: NDArray[np.float64],
+                 T_c_s: NDArray[np.float64], both_passes: bool) -> Prediction:
+        """Project the whole pattern, at the last frame's pose in ``s`` (level ``T_s_p``),
+        into this frame seen with this frame's camera pose (``T_c_s``: its own roll and
+        pitch): a change of attitude between frames moves the pattern in the image by
+        about the focal length times the angle (30 px for 3 degrees), which the window
+        then need not cover. ``both_passes``: :attr:`Prediction.both_passes`."""
+        T_c_p = T_c_s @ T_s_p
         pts = self._corners_p.reshape(-1, 3)
         P_c = pts @ T_c_p[:3, :3].T + T_c_p[:3, 3]
         if np.any(P_c[:, 2] <= 1e-3):
-            return Prediction(np.zeros((0, 2)), {}, frozenset())
+            return Prediction(np.zeros((0, 2)), {}, frozenset(), both_passes)
         pixels = self.camera.project(P_c).reshape(-1, 4, 2)
         w, h = self.camera.width_px, self.camera.height_px
         ids = self._ids
@@ -524,4 +533,4 @@ class PoseEstimator:
         inside_ids = {i for i, ok in zip(ids, inside.tolist(), strict=True) if ok}
         expected = frozenset(i for i in estimate.marker_ids if i in inside_ids)
         return Prediction(outline_px=pixels.reshape(-1, 2), marker_corners_px=by_id,
-                          expected_ids=expected)
+                          expected_ids=expected, both_passes=both_passes, corners_px=pixels)
