@@ -27,8 +27,10 @@ __all__ = ["fit_level_pattern", "fuse_paper", "level_transform", "reprojection_r
 
 
 def level_transform(yaw_rad: float, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The level transform (4, 4): rotation ``yaw_rad`` about z, translation ``t_s`` (3,)."""
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)
-    return transform_from(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), t_s)
+    x, y, z = np.asarray(t_s, dtype=np.float64).reshape(3).tolist()
+    return np.array([[c, -s, 0.0, x], [s, c, 0.0, y], [0.0, 0.0, 1.0, z], [0.0, 0.0, 0.0, 1.0]])
 
 
 def fuse_paper(T_s_p_list: list[NDArray[np.float64]], areas_px: list[float]
@@ -120,12 +122,13 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
         # The closed form is within about 1e-4 (m, rad) and each step squares the
         # error: the second step is under 1e-7 (measured on the benchmark's
         # sequences), after which a third changes nothing above 1e-12.
-        if np.abs(step).max() < 1e-7:
+        if max(map(abs, step.tolist())) < 1e-7:
             break
     cy, sy = math.cos(yaw), math.sin(yaw)
     Rz[0, 0], Rz[0, 1], Rz[1, 0], Rz[1, 1] = cy, -sy, sy, cy
     P_c = (Xh @ Rz.T + (t - c_s)) @ R_c_s.T
-    residuals = np.linalg.norm(P_c[:, :2] / P_c[:, 2:3] - measured, axis=1) * f
+    e = P_c[:, :2] / P_c[:, 2:3] - measured
+    residuals = np.sqrt(e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1]) * f  # np.linalg.norm(axis=1)
     return level_transform(yaw, t), residuals
 
 
