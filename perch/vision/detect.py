@@ -27,6 +27,7 @@ bottom-left of the printed marker).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -45,6 +46,7 @@ __all__ = [
     "MarkerDetection",
     "MarkerDetector",
     "plain_detector_parameters",
+    "window_dictionary",
 ]
 
 
@@ -248,10 +250,52 @@ class Prediction:
     corners_px: NDArray[np.float64] | None = None
 
 
-class MarkerDetector:
-    """Detects the pattern's markers; ``detect(gray, prediction)`` per frame."""
+def window_dictionary(dictionary: cv2.aruco.Dictionary, ids: Sequence[int],
+                      error_correction_rate: float
+                      ) -> tuple[cv2.aruco.Dictionary, NDArray[np.int64]] | None:
+    """The dictionary of only ``ids`` (and the table from its indices to the ids), when
+    it identifies every candidate as the whole ``dictionary`` does for these ids: its
+    identification is exact (``maxCorrectionBits`` times ``error_correction_rate``
+    under 1, as for the 4x4 dictionaries) and no other marker of ``dictionary`` is a
+    rotation of one of them (then ArUco returns the lowest id). Otherwise None (use the
+    whole dictionary).
 
-    def __init__(self, pattern: Pattern, config: DetectorConfig | None = None) -> None:
+    ArUco compares each candidate's bits with every marker of the dictionary in its 4
+    rotations, and that is most of a small window's ``detectMarkers`` (1000 markers
+    for ``DICT_4X4_1000``): with the pattern's 4 it costs 0.4 of the time. With exact
+    identification a candidate is id i in the whole dictionary exactly when it is in
+    the small one, unless another marker of the whole one has the same bits in some
+    rotation: refused here.
+    """
+    ids_sorted = sorted(set(int(i) for i in ids))
+    if not ids_sorted or int(dictionary.maxCorrectionBits * error_correction_rate) != 0:
+        return None
+    bytes_list = np.asarray(dictionary.bytesList)  # (n, bytes, 4 rotations)
+    if ids_sorted[0] < 0 or ids_sorted[-1] >= len(bytes_list):
+        return None
+    mine = bytes_list[ids_sorted]  # (k, bytes, 4)
+    # A candidate is marker m when its bits are one of m's 4 stored rotations: two
+    # markers collide when a rotation of one is a rotation of the other.
+    same = (bytes_list[None, :, :, :, None] == mine[:, None, :, None, :]).all(axis=2)
+    same[np.arange(len(ids_sorted)), ids_sorted] = False  # (k, n, 4, 4); itself
+    if same.any():
+        return None
+    small = cv2.aruco.Dictionary(np.ascontiguousarray(mine), dictionary.markerSize,
+                                 dictionary.maxCorrectionBits)
+    return small, np.array(ids_sorted, dtype=np.int64)
+
+
+class MarkerDetector:
+    """Detects the pattern's markers; ``detect(gray, prediction)`` per frame.
+
+    also_ids : ids of the same dictionary that a tracked window must still report
+        (the other robots' patterns, :attr:`PoseEstimator.foreign_ids`): a tracked
+        window looks up only the pattern's ids and these (:func:`window_dictionary`);
+        other ids are reported by the full-image searches.
+    """
+
+    def __init__(self, pattern: Pattern, config: DetectorConfig | None = None,
+                 also_ids: Iterable[int] = ()) -> None:
         self.pattern = pattern
         self.config = config or DetectorConfig()
         params = cv2.aruco.DetectorParameters()
@@ -263,16 +307,30 @@ class MarkerDetector:
         params.adaptiveThreshWinSizeStep = self.config.adaptive_window_step_px
         params.minDistanceToBorder = 1
         self._params = params
-        self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
+        dictionary = pattern.aruco_dictionary()
+        self._detector = cv2.aruco.ArucoDetector(dictionary, params)
+        # The tracked window's detector: the pattern's ids (and also_ids) only, when
+        # that finds what the whole dictionary finds for them (window_dictionary).
+        small = window_dictionary(dictionary, [*pattern.ids, *also_ids],
+                                  params.errorCorrectionRate)
+        self._window_ids: NDArray[np.int64] | None = None
+        self._window_detector = self._detector
+        if small is not None:
+            self._window_detector = cv2.aruco.ArucoDetector(small[0], params)
+            self._window_ids = small[1]
+        # The parameters each detector was last given (a change costs a set-up).
+        self._set_params: dict[int, tuple[float, tuple[int, int, int], float]] = {}
         self._cells = pattern.marker_bits + 2  # marker cells per side, black border included
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
              threshold_window_px: int | None = None, passes: int = 2,
-             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT
+             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT, window: bool = False
              ) -> tuple[list[NDArray[np.float64]], list[int]]:
         """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
         adaptive threshold windows, 10 px apart, instead of the configured range;
-        ``threshold_constant`` is the adaptive threshold's constant (gray levels)."""
+        ``threshold_constant`` is the adaptive threshold's constant (gray levels);
+        ``window``: a tracked window, searched for the pattern's ids (and ``also_ids``)
+        only."""
         cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
         if threshold_window_px is None:
@@ -280,21 +338,24 @@ class MarkerDetector:
                        cfg.adaptive_window_step_px)
         else:
             windows = (threshold_window_px, threshold_window_px + 10 * (passes - 1), 10)
-        p = self._params
-        if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
-                                                           p.adaptiveThreshWinSizeMax,
-                                                           p.adaptiveThreshWinSizeStep)
-                or threshold_constant != p.adaptiveThreshConstant):
+        detector = self._window_detector if window else self._detector
+        wanted = (rate, windows, threshold_constant)
+        if self._set_params.get(id(detector)) != wanted:
+            p = self._params
             p.minMarkerPerimeterRate = rate
             p.adaptiveThreshConstant = threshold_constant
             p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = windows[0], windows[1]
             p.adaptiveThreshWinSizeStep = windows[2]
-            self._detector.setDetectorParameters(p)
-        corners, ids, _ = self._detector.detectMarkers(gray)
+            detector.setDetectorParameters(p)
+            self._set_params[id(detector)] = wanted
+        corners, ids, _ = detector.detectMarkers(gray)
         if ids is None:
             return [], []
+        found = ids.ravel()
+        if window and self._window_ids is not None:
+            found = self._window_ids[found]
         return (list(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)),
-                [int(i) for i in ids.ravel()])
+                [int(i) for i in found.tolist()])
 
     def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
                ) -> Detections:
@@ -410,12 +471,13 @@ class MarkerDetector:
         frame (``prediction.expected_ids``); copies of one marker found by both are
         merged by :meth:`_split`."""
         if prediction.both_passes:
-            return self._run(window, min_perimeter_px, threshold_window_px)
-        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1)
+            return self._run(window, min_perimeter_px, threshold_window_px, window=True)
+        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1,
+                                 window=True)
         if prediction.expected_ids <= set(ids):
             return corners, ids
         more_corners, more_ids = self._run(window, min_perimeter_px, threshold_window_px + 10,
-                                           passes=1)
+                                           passes=1, window=True)
         return corners + more_corners, ids + more_ids
 
     def _downscale_factor(self, smallest_side_px: float) -> int:
@@ -461,7 +523,7 @@ class MarkerDetector:
         if sides.max() < cfg.upsample_below_px and cfg.upsample_factor > 1:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
+            corners, ids = self._run(big, min_perimeter * f, threshold_window(f), window=True)
             corners = [(c + 0.5) / f - 0.5 for c in corners]
             strategy = "roi-up"
         elif (f := self._downscale_factor(float(sides.min()))) > 1:

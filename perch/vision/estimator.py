@@ -228,7 +228,7 @@ class PoseEstimator:
         self.pattern = pattern
         self.config = config or EstimatorConfig()
         self.foreign_ids = _foreign_ids(pattern, foreign)
-        self.detector = MarkerDetector(pattern, self.config.detector)
+        self.detector = MarkerDetector(pattern, self.config.detector, also_ids=self.foreign_ids)
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
         self._corners_p_by_id = {m.marker_id: self._corners_p[k]
                                  for k, m in enumerate(pattern.markers)}
