@@ -216,12 +216,24 @@ _HALF_SIZE_THRESHOLD_CONSTANT = 10.0
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
 
 
+def _centre_and_side(corners_px: NDArray[np.float64]) -> tuple[float, float, float]:
+    """The centre (u, v) and the mean side of 4 corners (4, 2), pixels, in plain Python
+    (the same sums as NumPy's means, a tenth of their cost for 4 points)."""
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners_px.tolist()
+    sides = 0.0
+    for dx, dy in ((x0 - x1, y0 - y1), (x1 - x2, y1 - y2), (x2 - x3, y2 - y3),
+                   (x3 - x0, y3 - y0)):
+        sides += math.sqrt(dx * dx + dy * dy)
+    return (x0 + x1 + x2 + x3) / 4.0, (y0 + y1 + y2 + y3) / 4.0, sides / 4.0
+
+
 def _same_place(a_px: NDArray[np.float64], b_px: NDArray[np.float64]) -> bool:
     """True when two corner sets (4, 2) outline one printed marker: their centres
     are closer than half the smaller one's mean side."""
-    side = min(float(np.linalg.norm(a_px - np.roll(a_px, -1, axis=0), axis=1).mean()),
-               float(np.linalg.norm(b_px - np.roll(b_px, -1, axis=0), axis=1).mean()))
-    return float(np.linalg.norm(a_px.mean(axis=0) - b_px.mean(axis=0))) < 0.5 * side
+    ua, va, side_a = _centre_and_side(a_px)
+    ub, vb, side_b = _centre_and_side(b_px)
+    du, dv = ua - ub, va - vb
+    return math.sqrt(du * du + dv * dv) < 0.5 * min(side_a, side_b)
 
 
 def plain_detector_parameters() -> cv2.aruco.DetectorParameters:
