@@ -214,6 +214,8 @@ _HALF_SIZE_WINDOW_PX = 5
 _HALF_SIZE_THRESHOLD_CONSTANT = 10.0
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
+_NO_CORNERS = np.zeros((0, 4, 2))
+_NO_CORNERS.setflags(write=False)
 
 
 def _centre_and_side(corners_px: NDArray[np.float64]) -> tuple[float, float, float]:
@@ -337,8 +339,10 @@ class MarkerDetector:
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
              threshold_window_px: int | None = None, passes: int = 2,
              threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT, window: bool = False
-             ) -> tuple[list[NDArray[np.float64]], list[int]]:
-        """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
+             ) -> tuple[NDArray[np.float64], list[int]]:
+        """Run ArUco: the corners (n, 4, 2) and ids of the markers found.
+
+        ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
         adaptive threshold windows, 10 px apart, instead of the configured range;
         ``threshold_constant`` is the adaptive threshold's constant (gray levels);
         ``window``: a tracked window, searched for the pattern's ids (and ``also_ids``)
@@ -362,14 +366,14 @@ class MarkerDetector:
             self._set_params[id(detector)] = wanted
         corners, ids, _ = detector.detectMarkers(gray)
         if ids is None:
-            return [], []
+            return _NO_CORNERS, []
         found = ids.ravel()
         if window and self._window_ids is not None:
             found = self._window_ids[found]
-        return (list(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)),
+        return (np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2),
                 [int(i) for i in found.tolist()])
 
-    def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
+    def _split(self, corners: NDArray[np.float64], ids: list[int], strategy: str
                ) -> Detections:
         known = self.pattern.by_id
         copies: dict[int, list[MarkerDetection]] = {}
@@ -423,7 +427,7 @@ class MarkerDetector:
                                                _HALF_SIZE_WINDOW_PX, passes=1,
                                                threshold_constant=_HALF_SIZE_THRESHOLD_CONSTANT)
             # Two outlines of one marker (both passes found it) are merged by _split.
-            corners = corners + [(c + 0.5) * 2.0 - 0.5 for c in more_corners]
+            corners = np.concatenate([corners, (more_corners + 0.5) * 2.0 - 0.5])
             ids = ids + more_ids
         return self._refined(gray, self._split(corners, ids, "full-quick"))
 
@@ -470,14 +474,15 @@ class MarkerDetector:
             predicted = prediction.marker_corners_px.get(marker_id)
             if predicted is None:
                 continue
-            side = float(np.linalg.norm(predicted[0] - predicted[1]))
+            (x0, y0), (x1, y1) = predicted[:2].tolist()
+            side = math.sqrt((x0 - x1) * (x0 - x1) + (y0 - y1) * (y0 - y1))
             if np.abs(m.corners_px - predicted).max() > max(0.5 * side, 8.0):
                 return False
         return True
 
     def _run_passes(self, window: NDArray[Any], min_perimeter_px: float,
                     threshold_window_px: int, prediction: Prediction
-                    ) -> tuple[list[NDArray[np.float64]], list[int]]:
+                    ) -> tuple[NDArray[np.float64], list[int]]:
         """The window's two threshold passes, the second only when it is due
         (``prediction.both_passes``) or when the first missed a marker found last
         frame (``prediction.expected_ids``); copies of one marker found by both are
@@ -490,7 +495,9 @@ class MarkerDetector:
             return corners, ids
         more_corners, more_ids = self._run(window, min_perimeter_px, threshold_window_px + 10,
                                            passes=1, window=True)
-        return corners + more_corners, ids + more_ids
+        both = np.concatenate([np.reshape(corners, (-1, 4, 2)),
+                               np.reshape(more_corners, (-1, 4, 2))])
+        return both, ids + more_ids
 
     def _downscale_factor(self, smallest_side_px: float) -> int:
         """The window's downscale factor (1, 2 or 4) for the smallest marker expected
@@ -521,12 +528,14 @@ class MarkerDetector:
         if not inside.any():
             return None
         corners_in = predicted[inside]
-        sides = np.linalg.norm(corners_in - corners_in[:, _NEXT_CORNER], axis=2).mean(axis=1)
-        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * float(sides.min()))
+        d = corners_in - corners_in[:, _NEXT_CORNER]
+        sides = np.sqrt((d * d).sum(axis=2)).sum(axis=1) / 4.0  # mean side, as norm and mean
+        smallest = float(sides.min())
+        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * smallest)
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
         # markers open), the second 10 px wider, instead of the three passes.
-        cell_px = float(sides.min()) / self._cells
+        cell_px = smallest / self._cells
 
         def threshold_window(scale: float) -> int:
             size = min(max(int(1.5 * cell_px * scale), 3), 23)
@@ -536,18 +545,17 @@ class MarkerDetector:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
             corners, ids = self._run(big, min_perimeter * f, threshold_window(f), window=True)
-            corners = [(c + 0.5) / f - 0.5 for c in corners]
+            corners = (corners + 0.5) / f - 0.5
             strategy = "roi-up"
-        elif (f := self._downscale_factor(float(sides.min()))) > 1:
+        elif (f := self._downscale_factor(smallest)) > 1:
             small = cv2.resize(window, None, fx=1.0 / f, fy=1.0 / f,
                                interpolation=cv2.INTER_AREA)
             corners, ids = self._run_passes(small, min_perimeter / f, threshold_window(1.0 / f),
                                             prediction)
-            corners = [(c + 0.5) * f - 0.5 for c in corners]
+            corners = (corners + 0.5) * f - 0.5
             strategy = "roi-down"
         else:
             corners, ids = self._run_passes(window, min_perimeter, threshold_window(1.0),
                                             prediction)
             strategy = "roi"
-        offset = np.array([x0, y0], dtype=np.float64)
-        return self._split([c + offset for c in corners], ids, strategy)
+        return self._split(corners + np.array([x0, y0], dtype=np.float64), ids, strategy)

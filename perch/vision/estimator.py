@@ -56,6 +56,9 @@ from perch.vision.marker_pose import MarkerSolution, quaternion_xyzw_from_matrix
 
 __all__ = ["METHODS", "DuplicateMarker", "EstimatorConfig", "FrameResult", "PoseEstimator"]
 
+_ZERO3 = np.zeros(3)  # rvec and tvec of the camera frame itself (CameraModel.project)
+_ZERO3.setflags(write=False)
+
 METHODS = ("board", "paper")
 
 
@@ -521,9 +524,11 @@ class PoseEstimator:
         T_c_p = T_c_s @ T_s_p
         pts = self._corners_p.reshape(-1, 3)
         P_c = pts @ T_c_p[:3, :3].T + T_c_p[:3, 3]
-        if np.any(P_c[:, 2] <= 1e-3):
+        if not P_c[:, 2].min() > 1e-3:  # also for NaN
             return Prediction(np.zeros((0, 2)), {}, frozenset(), both_passes)
-        pixels = self.camera.project(P_c).reshape(-1, 4, 2)
+        projected, _ = cv2.projectPoints(P_c.reshape(-1, 1, 3), _ZERO3, _ZERO3,
+                                         self.camera.camera_matrix, self.camera.distortion)
+        pixels = np.asarray(projected, dtype=np.float64).reshape(-1, 4, 2)  # CameraModel.project
         w, h = self.camera.width_px, self.camera.height_px
         ids = self._ids
         by_id = dict(zip(ids, pixels, strict=True))
