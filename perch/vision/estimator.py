@@ -364,11 +364,11 @@ class PoseEstimator:
         if cfg.method == "paper":
             T_s_p = fuse_paper([solutions[d.marker_id].T_s_p for d in used],
                                [d.area_px for d in used])
+            pixels = np.vstack([d.corners_px for d in used])
         else:
-            T_s_p, used, dropped = self._fit_board(used, T_s_c)
+            T_s_p, used, dropped, pixels = self._fit_board(used, T_s_c)
             rejected |= dropped
         points_p = self._points_p(used)
-        pixels = np.vstack([d.corners_px for d in used])
         T_c_p = T_c_s @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
         per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
@@ -486,18 +486,22 @@ class PoseEstimator:
         return chosen
 
     def _fit_board(self, used: list[MarkerDetection], T_s_c: NDArray[np.float64]
-                   ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:
+                   ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int],
+                              NDArray[np.float64]]:
+        """The board fit over ``used``, dropping the marker of largest RMS residual while
+        it exceeds ``max_residual_px``: ``(T_s_p, used, dropped ids, used corners (4 n, 2))``."""
         dropped: set[int] = set()
         while True:
             points_p = self._points_p(used)
             pixels = np.vstack([d.corners_px for d in used])
             T_s_p, residuals = fit_level_pattern(points_p, pixels, self.camera, T_s_c)
             if len(used) < 2:
-                return T_s_p, used, dropped
-            per_marker = np.sqrt((residuals.reshape(-1, 4) ** 2).mean(axis=1))
-            worst = int(np.argmax(per_marker))
+                return T_s_p, used, dropped, pixels
+            squares = residuals * residuals
+            per_marker = np.sqrt(squares.reshape(-1, 4).sum(axis=1) / 4.0)  # RMS per marker
+            worst = int(per_marker.argmax())
             if per_marker[worst] <= self.config.max_residual_px:
-                return T_s_p, used, dropped
+                return T_s_p, used, dropped, pixels
             dropped.add(used[worst].marker_id)
             used = used[:worst] + used[worst + 1:]
 

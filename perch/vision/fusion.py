@@ -70,7 +70,9 @@ def fit_level_pattern(points_p: NDArray[np.float64], pixels: NDArray[np.float64]
     R_s_c = T_s_c[:3, :3]
     c_s = T_s_c[:3, 3]
     rays_s = rays_c @ R_s_c.T
-    if (rays_s[:, 2] >= -1e-6).any():
+    if not rays_s[:, 2].max() < -1e-6:  # also for NaN
+        if not np.isfinite(rays_s).all():
+            raise ValueError("corner pixels must be finite numbers")
         raise ValueError("a corner's ray does not point below the horizon")
     # A corner P = R X + t (level pattern, so P_z = t_z) seen from the camera
     # centre c along a ray of slope u = (P - c)_xy / (P - c)_z. With
