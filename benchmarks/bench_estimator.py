@@ -42,8 +42,9 @@ def main() -> None:
     clock = time.thread_time if args.cpu_time else time.perf_counter
     thr = [measure_throughput(views, 60 if q else 300, 1 if q else 3, name, clock)
            for name in SEQUENCES]
-    print(f"clock: {'thread CPU time' if args.cpu_time else 'wall clock'}; "
-          f"load average {' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end")
+    print(f"clock: {'thread CPU time' if args.cpu_time else 'wall clock'}; OpenCV "
+          f"{cv2.__version__}; load average {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
+          f"at the end")
     print(format_throughput(thr) + "\n")
     if args.throughput_only:
         return

@@ -764,6 +764,10 @@ class BenchConfig:
     """How much :func:`run_all` measures (:data:`FULL`, :data:`QUICK`, or smaller).
 
     throughput_frames, throughput_repeats : per estimator sequence (:data:`SEQUENCES`).
+    throughput_cpu_time : time each estimator frame with the thread's CPU time
+        (``time.thread_time``, as ``benchmarks/bench_estimator.py --cpu-time``): on a
+        shared, busy machine it leaves out the time spent waiting for a core, which the
+        wall clock (False) adds to both sides of the ratio unevenly.
     accuracy_views : views per height (0: no accuracy table).
     range_frames, range_heights_m : the detection range sweep (0 frames: none).
     sim_scenario, sim_seed, sim_duration_s : the ``perch sim`` runs (with and without
@@ -776,6 +780,7 @@ class BenchConfig:
 
     throughput_frames: int = 300
     throughput_repeats: int = 3
+    throughput_cpu_time: bool = True
     accuracy_views: int = 60
     range_frames: int = 20
     range_heights_m: tuple[float, ...] = RANGE_HEIGHTS_M
@@ -875,9 +880,11 @@ def run_all(quick: bool = False, echo: Callable[[str], None] = print,
     cfg = config if config is not None else (QUICK if quick else FULL)
     cv2.setNumThreads(1)
     views = ViewRenderer()
-    thr = [measure_throughput(views, cfg.throughput_frames, cfg.throughput_repeats, name)
+    clock = time.thread_time if cfg.throughput_cpu_time else time.perf_counter
+    thr = [measure_throughput(views, cfg.throughput_frames, cfg.throughput_repeats, name, clock)
            for name in SEQUENCES]
-    echo(format_throughput(thr) + "\n")
+    echo(f"clock: {'thread CPU time' if cfg.throughput_cpu_time else 'wall clock'}, OpenCV "
+         f"{cv2.__version__}\n" + format_throughput(thr) + "\n")
     acc = measure_accuracy(views, cfg.accuracy_views) if cfg.accuracy_views else []
     if acc:
         echo(format_accuracy(acc) + "\n")
