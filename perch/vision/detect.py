@@ -19,6 +19,10 @@ predicted): the window then holds the whole pattern, so a full-image
 detection could not find a pattern marker that the window missed. Otherwise
 the frame is detected again with ``full``.
 
+A tracked window looks up only the pattern's ids (and ``also_ids``, the other robots'
+patterns) in a small dictionary (:func:`window_dictionary`), when that identifies
+exactly as the whole one: the full-image searches report every other id.
+
 Corners are in full-resolution pixel coordinates (pixel centres at integer
 coordinates, OpenCV), ArUco order (top-left, top-right, bottom-right,
 bottom-left of the printed marker).
