@@ -109,13 +109,16 @@ def refine_markers_from_edges(gray: NDArray[np.uint8], corners_px: NDArray[np.fl
     p1 = profile.take(flat)
     p0 = profile.take(flat - 1)
     frac = (level - p0) / np.maximum(p1 - p0, 1e-9)
-    # The crossing's offset across the edge, in units of the reach: unit[i - 1] + frac * step.
-    s = ((_UNIT.take(i1 - 1) + frac * _UNIT_STEP)
-         .reshape(n_markers, 4, m) * reach[:, None, None])
+    # The crossing's offset across the edge (px): unit[i - 1] reach + frac (step reach).
+    r = reach[:, None, None]
+    s = (_UNIT.take(i1 - 1).reshape(n_markers, 4, m) * r
+         + frac.reshape(n_markers, 4, m) * (_UNIT_STEP * r))
     w = valid.reshape(n_markers, 4, m).astype(np.float64)
     P = B + s * N[..., None]  # the crossings, (2, n, 4, m)
     count = w.sum(axis=-1)  # (n, 4)
-    mean = (P * w).sum(axis=-1) / np.maximum(count, 1.0)  # (2, n, 4)
+    # The sum over the samples in their order (accumulate: the sum the per-marker
+    # version made, to the bit; a contiguous sum pairs them differently).
+    mean = np.add.accumulate(P * w, axis=-1)[..., -1] / np.maximum(count, 1.0)  # (2, n, 4)
     d = (P - mean[..., None]) * w
     cxx = (d[0] * d[0]).sum(axis=-1)
     cyy = (d[1] * d[1]).sum(axis=-1)
