@@ -19,6 +19,10 @@ predicted): the window then holds the whole pattern, so a full-image
 detection could not find a pattern marker that the window missed. Otherwise
 the frame is detected again with ``full``.
 
+A tracked window looks up only the pattern's ids (and ``also_ids``, the other robots'
+patterns) in a small dictionary (:func:`window_dictionary`), when that identifies
+exactly as the whole one: the full-image searches report every other id.
+
 Corners are in full-resolution pixel coordinates (pixel centres at integer
 coordinates, OpenCV), ArUco order (top-left, top-right, bottom-right,
 bottom-left of the printed marker).
@@ -27,6 +31,7 @@ bottom-left of the printed marker).
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -45,6 +50,7 @@ __all__ = [
     "MarkerDetection",
     "MarkerDetector",
     "plain_detector_parameters",
+    "window_dictionary",
 ]
 
 
@@ -212,14 +218,28 @@ _HALF_SIZE_WINDOW_PX = 5
 _HALF_SIZE_THRESHOLD_CONSTANT = 10.0
 
 _NEXT_CORNER = np.array([1, 2, 3, 0])  # corner k+1 of 4 (np.roll(-1) without its cost)
+_NO_CORNERS = np.zeros((0, 4, 2))
+_NO_CORNERS.setflags(write=False)
+
+
+def _centre_and_side(corners_px: NDArray[np.float64]) -> tuple[float, float, float]:
+    """The centre (u, v) and the mean side of 4 corners (4, 2), pixels, in plain Python
+    (the same sums as NumPy's means, a tenth of their cost for 4 points)."""
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = corners_px.tolist()
+    sides = 0.0
+    for dx, dy in ((x0 - x1, y0 - y1), (x1 - x2, y1 - y2), (x2 - x3, y2 - y3),
+                   (x3 - x0, y3 - y0)):
+        sides += math.sqrt(dx * dx + dy * dy)
+    return (x0 + x1 + x2 + x3) / 4.0, (y0 + y1 + y2 + y3) / 4.0, sides / 4.0
 
 
 def _same_place(a_px: NDArray[np.float64], b_px: NDArray[np.float64]) -> bool:
     """True when two corner sets (4, 2) outline one printed marker: their centres
     are closer than half the smaller one's mean side."""
-    side = min(float(np.linalg.norm(a_px - np.roll(a_px, -1, axis=0), axis=1).mean()),
-               float(np.linalg.norm(b_px - np.roll(b_px, -1, axis=0), axis=1).mean()))
-    return float(np.linalg.norm(a_px.mean(axis=0) - b_px.mean(axis=0))) < 0.5 * side
+    ua, va, side_a = _centre_and_side(a_px)
+    ub, vb, side_b = _centre_and_side(b_px)
+    du, dv = ua - ub, va - vb
+    return math.sqrt(du * du + dv * dv) < 0.5 * min(side_a, side_b)
 
 
 def plain_detector_parameters() -> cv2.aruco.DetectorParameters:
@@ -237,18 +257,63 @@ class Prediction:
     both_passes : search a window (``roi``, ``roi-down``) with both threshold windows;
         when False, the second (10 px wider) only if the first misses an expected
         marker (:attr:`DetectorConfig.second_pass_every_frames`).
+    corners_px : (n, 4, 2) the values of ``marker_corners_px`` stacked in their
+        order, or None (then stacked when needed).
     """
 
     outline_px: NDArray[np.float64]
     marker_corners_px: dict[int, NDArray[np.float64]]
     expected_ids: frozenset[int]
     both_passes: bool = True
+    corners_px: NDArray[np.float64] | None = None
+
+
+def window_dictionary(dictionary: cv2.aruco.Dictionary, ids: Sequence[int],
+                      error_correction_rate: float
+                      ) -> tuple[cv2.aruco.Dictionary, NDArray[np.int64]] | None:
+    """The dictionary of only ``ids`` (and the table from its indices to the ids), when
+    it identifies every candidate as the whole ``dictionary`` does for these ids: its
+    identification is exact (``maxCorrectionBits`` times ``error_correction_rate``
+    under 1, as for the 4x4 dictionaries) and no other marker of ``dictionary`` is a
+    rotation of one of them (then ArUco returns the lowest id). Otherwise None (use the
+    whole dictionary).
+
+    ArUco compares each candidate's bits with every marker of the dictionary in its 4
+    rotations, and that is most of a small window's ``detectMarkers`` (1000 markers
+    for ``DICT_4X4_1000``): with the pattern's 4 it costs 0.4 of the time. With exact
+    identification a candidate is id i in the whole dictionary exactly when it is in
+    the small one, unless another marker of the whole one has the same bits in some
+    rotation: refused here.
+    """
+    ids_sorted = sorted(set(int(i) for i in ids))
+    if not ids_sorted or int(dictionary.maxCorrectionBits * error_correction_rate) != 0:
+        return None
+    bytes_list = np.asarray(dictionary.bytesList)  # (n, bytes, 4 rotations)
+    if ids_sorted[0] < 0 or ids_sorted[-1] >= len(bytes_list):
+        return None
+    mine = bytes_list[ids_sorted]  # (k, bytes, 4)
+    # A candidate is marker m when its bits are one of m's 4 stored rotations: two
+    # markers collide when a rotation of one is a rotation of the other.
+    same = (bytes_list[None, :, :, :, None] == mine[:, None, :, None, :]).all(axis=2)
+    same[np.arange(len(ids_sorted)), ids_sorted] = False  # (k, n, 4, 4); itself
+    if same.any():
+        return None
+    small = cv2.aruco.Dictionary(np.ascontiguousarray(mine), dictionary.markerSize,
+                                 dictionary.maxCorrectionBits)
+    return small, np.array(ids_sorted, dtype=np.int64)
 
 
 class MarkerDetector:
-    """Detects the pattern's markers; ``detect(gray, prediction)`` per frame."""
+    """Detects the pattern's markers; ``detect(gray, prediction)`` per frame.
 
-    def __init__(self, pattern: Pattern, config: DetectorConfig | None = None) -> None:
+    also_ids : ids of the same dictionary that a tracked window must still report
+        (the other robots' patterns, :attr:`PoseEstimator.foreign_ids`): a tracked
+        window looks up only the pattern's ids and these (:func:`window_dictionary`);
+        other ids are reported by the full-image searches.
+    """
+
+    def __init__(self, pattern: Pattern, config: DetectorConfig | None = None,
+                 also_ids: Iterable[int] = ()) -> None:
         self.pattern = pattern
         self.config = config or DetectorConfig()
         params = cv2.aruco.DetectorParameters()
@@ -260,16 +325,32 @@ class MarkerDetector:
         params.adaptiveThreshWinSizeStep = self.config.adaptive_window_step_px
         params.minDistanceToBorder = 1
         self._params = params
-        self._detector = cv2.aruco.ArucoDetector(pattern.aruco_dictionary(), params)
+        dictionary = pattern.aruco_dictionary()
+        self._detector = cv2.aruco.ArucoDetector(dictionary, params)
+        # The tracked window's detector: the pattern's ids (and also_ids) only, when
+        # that finds what the whole dictionary finds for them (window_dictionary).
+        small = window_dictionary(dictionary, [*pattern.ids, *also_ids],
+                                  params.errorCorrectionRate)
+        self._window_ids: NDArray[np.int64] | None = None
+        self._window_detector = self._detector
+        if small is not None:
+            self._window_detector = cv2.aruco.ArucoDetector(small[0], params)
+            self._window_ids = small[1]
+        # The parameters each detector was last given (a change costs a set-up).
+        self._set_params: dict[int, tuple[float, tuple[int, int, int], float]] = {}
         self._cells = pattern.marker_bits + 2  # marker cells per side, black border included
 
     def _run(self, gray: NDArray[Any], min_perimeter_px: float,
              threshold_window_px: int | None = None, passes: int = 2,
-             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT
-             ) -> tuple[list[NDArray[np.float64]], list[int]]:
-        """Run ArUco; ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
+             threshold_constant: float = _OPENCV_THRESHOLD_CONSTANT, window: bool = False
+             ) -> tuple[NDArray[np.float64], list[int]]:
+        """Run ArUco: the corners (n, 4, 2) and ids of the markers found.
+
+        ``threshold_window_px`` gives the first of ``passes`` (1 or 2)
         adaptive threshold windows, 10 px apart, instead of the configured range;
-        ``threshold_constant`` is the adaptive threshold's constant (gray levels)."""
+        ``threshold_constant`` is the adaptive threshold's constant (gray levels);
+        ``window``: a tracked window, searched for the pattern's ids (and ``also_ids``)
+        only."""
         cfg = self.config
         rate = min_perimeter_px / max(gray.shape[:2])
         if threshold_window_px is None:
@@ -277,23 +358,26 @@ class MarkerDetector:
                        cfg.adaptive_window_step_px)
         else:
             windows = (threshold_window_px, threshold_window_px + 10 * (passes - 1), 10)
-        p = self._params
-        if (rate != p.minMarkerPerimeterRate or windows != (p.adaptiveThreshWinSizeMin,
-                                                           p.adaptiveThreshWinSizeMax,
-                                                           p.adaptiveThreshWinSizeStep)
-                or threshold_constant != p.adaptiveThreshConstant):
+        detector = self._window_detector if window else self._detector
+        wanted = (rate, windows, threshold_constant)
+        if self._set_params.get(id(detector)) != wanted:
+            p = self._params
             p.minMarkerPerimeterRate = rate
             p.adaptiveThreshConstant = threshold_constant
             p.adaptiveThreshWinSizeMin, p.adaptiveThreshWinSizeMax = windows[0], windows[1]
             p.adaptiveThreshWinSizeStep = windows[2]
-            self._detector.setDetectorParameters(p)
-        corners, ids, _ = self._detector.detectMarkers(gray)
+            detector.setDetectorParameters(p)
+            self._set_params[id(detector)] = wanted
+        corners, ids, _ = detector.detectMarkers(gray)
         if ids is None:
-            return [], []
-        return (list(np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2)),
-                [int(i) for i in ids.ravel()])
+            return _NO_CORNERS, []
+        found = ids.ravel()
+        if window and self._window_ids is not None:
+            found = self._window_ids[found]
+        return (np.asarray(corners, dtype=np.float64).reshape(-1, 4, 2),
+                [int(i) for i in found.tolist()])
 
-    def _split(self, corners: list[NDArray[np.float64]], ids: list[int], strategy: str
+    def _split(self, corners: NDArray[np.float64], ids: list[int], strategy: str
                ) -> Detections:
         known = self.pattern.by_id
         copies: dict[int, list[MarkerDetection]] = {}
@@ -347,7 +431,7 @@ class MarkerDetector:
                                                _HALF_SIZE_WINDOW_PX, passes=1,
                                                threshold_constant=_HALF_SIZE_THRESHOLD_CONSTANT)
             # Two outlines of one marker (both passes found it) are merged by _split.
-            corners = corners + [(c + 0.5) * 2.0 - 0.5 for c in more_corners]
+            corners = np.concatenate([corners, (more_corners + 0.5) * 2.0 - 0.5])
             ids = ids + more_ids
         return self._refined(gray, self._split(corners, ids, "full-quick"))
 
@@ -394,26 +478,30 @@ class MarkerDetector:
             predicted = prediction.marker_corners_px.get(marker_id)
             if predicted is None:
                 continue
-            side = float(np.linalg.norm(predicted[0] - predicted[1]))
+            (x0, y0), (x1, y1) = predicted[:2].tolist()
+            side = math.sqrt((x0 - x1) * (x0 - x1) + (y0 - y1) * (y0 - y1))
             if np.abs(m.corners_px - predicted).max() > max(0.5 * side, 8.0):
                 return False
         return True
 
     def _run_passes(self, window: NDArray[Any], min_perimeter_px: float,
                     threshold_window_px: int, prediction: Prediction
-                    ) -> tuple[list[NDArray[np.float64]], list[int]]:
+                    ) -> tuple[NDArray[np.float64], list[int]]:
         """The window's two threshold passes, the second only when it is due
         (``prediction.both_passes``) or when the first missed a marker found last
         frame (``prediction.expected_ids``); copies of one marker found by both are
         merged by :meth:`_split`."""
         if prediction.both_passes:
-            return self._run(window, min_perimeter_px, threshold_window_px)
-        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1)
+            return self._run(window, min_perimeter_px, threshold_window_px, window=True)
+        corners, ids = self._run(window, min_perimeter_px, threshold_window_px, passes=1,
+                                 window=True)
         if prediction.expected_ids <= set(ids):
             return corners, ids
         more_corners, more_ids = self._run(window, min_perimeter_px, threshold_window_px + 10,
-                                           passes=1)
-        return corners + more_corners, ids + more_ids
+                                           passes=1, window=True)
+        both = np.concatenate([np.reshape(corners, (-1, 4, 2)),
+                               np.reshape(more_corners, (-1, 4, 2))])
+        return both, ids + more_ids
 
     def _downscale_factor(self, smallest_side_px: float) -> int:
         """The window's downscale factor (1, 2 or 4) for the smallest marker expected
@@ -437,17 +525,21 @@ class MarkerDetector:
         if x1 - x0 < 8 or y1 - y0 < 8:
             return None
         window = gray[y0:y1, x0:x1]
-        predicted = np.array(list(prediction.marker_corners_px.values()))  # (n, 4, 2)
+        predicted = prediction.corners_px  # (n, 4, 2)
+        if predicted is None:
+            predicted = np.array(list(prediction.marker_corners_px.values()))
         inside = np.all((predicted >= 0) & (predicted < (w, h)), axis=(1, 2))
         if not inside.any():
             return None
         corners_in = predicted[inside]
-        sides = np.linalg.norm(corners_in - corners_in[:, _NEXT_CORNER], axis=2).mean(axis=1)
-        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * float(sides.min()))
+        d = corners_in - corners_in[:, _NEXT_CORNER]
+        sides = np.sqrt((d * d).sum(axis=2)).sum(axis=1) / 4.0  # mean side, as norm and mean
+        smallest = float(sides.min())
+        min_perimeter = max(16.0, cfg.window_perimeter_fraction * 4.0 * smallest)
         # Two adaptive threshold passes, the first window about 1.5 cells of the
         # smallest marker (odd, 3..23 px; narrow enough to keep the gaps between
         # markers open), the second 10 px wider, instead of the three passes.
-        cell_px = float(sides.min()) / self._cells
+        cell_px = smallest / self._cells
 
         def threshold_window(scale: float) -> int:
             size = min(max(int(1.5 * cell_px * scale), 3), 23)
@@ -456,19 +548,18 @@ class MarkerDetector:
         if sides.max() < cfg.upsample_below_px and cfg.upsample_factor > 1:
             f = cfg.upsample_factor
             big = cv2.resize(window, None, fx=f, fy=f, interpolation=cv2.INTER_CUBIC)
-            corners, ids = self._run(big, min_perimeter * f, threshold_window(f))
-            corners = [(c + 0.5) / f - 0.5 for c in corners]
+            corners, ids = self._run(big, min_perimeter * f, threshold_window(f), window=True)
+            corners = (corners + 0.5) / f - 0.5
             strategy = "roi-up"
-        elif (f := self._downscale_factor(float(sides.min()))) > 1:
+        elif (f := self._downscale_factor(smallest)) > 1:
             small = cv2.resize(window, None, fx=1.0 / f, fy=1.0 / f,
                                interpolation=cv2.INTER_AREA)
             corners, ids = self._run_passes(small, min_perimeter / f, threshold_window(1.0 / f),
                                             prediction)
-            corners = [(c + 0.5) * f - 0.5 for c in corners]
+            corners = (corners + 0.5) * f - 0.5
             strategy = "roi-down"
         else:
             corners, ids = self._run_passes(window, min_perimeter, threshold_window(1.0),
                                             prediction)
             strategy = "roi"
-        offset = np.array([x0, y0], dtype=np.float64)
-        return self._split([c + offset for c in corners], ids, strategy)
+        return self._split(corners + np.array([x0, y0], dtype=np.float64), ids, strategy)

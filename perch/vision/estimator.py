@@ -25,13 +25,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from perch.camera import CameraModel
 from perch.checks import is_finite_number
@@ -53,9 +52,12 @@ from perch.vision.detect import (
     Prediction,
 )
 from perch.vision.fusion import fit_level_pattern, fuse_paper, reprojection_rms_px
-from perch.vision.marker_pose import MarkerSolution, solve_marker
+from perch.vision.marker_pose import MarkerSolution, quaternion_xyzw_from_matrix, solve_marker
 
 __all__ = ["METHODS", "DuplicateMarker", "EstimatorConfig", "FrameResult", "PoseEstimator"]
+
+_ZERO3 = np.zeros(3)  # rvec and tvec of the camera frame itself (CameraModel.project)
+_ZERO3.setflags(write=False)
 
 METHODS = ("board", "paper")
 
@@ -229,7 +231,7 @@ class PoseEstimator:
         self.pattern = pattern
         self.config = config or EstimatorConfig()
         self.foreign_ids = _foreign_ids(pattern, foreign)
-        self.detector = MarkerDetector(pattern, self.config.detector)
+        self.detector = MarkerDetector(pattern, self.config.detector, also_ids=self.foreign_ids)
         self._corners_p = np.array([m.corners_p() for m in pattern.markers])  # (n, 4, 3)
         self._corners_p_by_id = {m.marker_id: self._corners_p[k]
                                  for k, m in enumerate(pattern.markers)}
@@ -239,6 +241,8 @@ class PoseEstimator:
         # The last estimate (pattern in s, the markers used), projected into the
         # next image with that image's own attitude (see :meth:`_predict`).
         self._last: PoseEstimate | None = None
+        # Its pattern pose, level (the 4-DOF view, as transform_from_relative_pose gives it).
+        self._last_T_s_p: NDArray[np.float64] | None = None
         # Side (px) of the largest marker when the pattern was last seen, and the
         # frames since without a pose: they choose the full-image search
         # (MarkerDetector.detect, recent_side_px).
@@ -251,6 +255,7 @@ class PoseEstimator:
     def reset(self) -> None:
         """Forget the tracked pattern (the next frame is searched whole)."""
         self._last = None
+        self._last_T_s_p = None
         self._recent_side_px = None
         self._lost_frames = 0
         self._tracked_frames = 0
@@ -271,14 +276,15 @@ class PoseEstimator:
         if not math.isfinite(t):
             raise ValueError(f"t_s must be finite seconds, got {t_s!r}")
         T_s_c = transform_from(rotation_s_b(attitude), [0.0, 0.0, 0.0]) @ self.camera.T_b_c
-        prediction = self._predict(self._last, T_s_c) if self._last is not None else None
-        if prediction is not None:
+        T_c_s = invert_transform(T_s_c)  # once a frame: the prediction and the fit's RMS
+        prediction = None
+        if self._last is not None and self._last_T_s_p is not None:
             every = self.config.detector.second_pass_every_frames
-            prediction = replace(prediction,
-                                 both_passes=self._tracked_frames % every == 1 % every)
+            prediction = self._predict(self._last, self._last_T_s_p, T_c_s,
+                                       both_passes=self._tracked_frames % every == 1 % every)
         detections = self.detector.detect(gray, prediction, self._search_size_px())
         diagnostics = _Diagnostics()
-        estimate, reason = self._estimate(detections, T_s_c, t, diagnostics)
+        estimate, reason, T_s_p = self._estimate(detections, T_s_c, T_c_s, t, diagnostics)
         foreign = tuple(i for i in detections.unknown_ids if i in self.foreign_ids)
         if foreign and estimate is None and not detections.markers \
                 and not detections.duplicates:
@@ -286,6 +292,7 @@ class PoseEstimator:
                       f"{list(foreign)}")
         self._tracked_frames = self._tracked_frames + 1 if estimate is not None else 0
         self._last = estimate
+        self._last_T_s_p = T_s_p
         if estimate is not None:
             self._recent_side_px = math.sqrt(max(estimate.marker_areas_px))
             self._lost_frames = 0
@@ -316,12 +323,16 @@ class PoseEstimator:
 
     # -- fusion -------------------------------------------------------------------------------
 
-    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64], t_s: float,
-                  diagnostics: _Diagnostics) -> tuple[PoseEstimate | None, str | None]:
+    def _estimate(self, detections: Detections, T_s_c: NDArray[np.float64],
+                  T_c_s: NDArray[np.float64], t_s: float, diagnostics: _Diagnostics
+                  ) -> tuple[PoseEstimate | None, str | None, NDArray[np.float64] | None]:
+        """The fused estimate, or None and why; and the estimate's level ``T_s_p``
+        (its 4-DOF view as a transform: the next frame's prediction)."""
         if not detections.markers and not detections.duplicates:
             if detections.unknown_ids:
-                return None, f"only markers not in the pattern: {list(detections.unknown_ids)}"
-            return None, "no pattern marker detected"
+                return (None, f"only markers not in the pattern: {list(detections.unknown_ids)}",
+                        None)
+            return None, "no pattern marker detected", None
         cfg = self.config
         solutions: dict[int, MarkerSolution] = {}
         for det in detections.markers:
@@ -345,36 +356,32 @@ class PoseEstimator:
             if not markers and diagnostics.duplicates:
                 ids = [d.marker_id for d in diagnostics.duplicates]
                 return None, (f"only markers seen at several places {ids}, and no other marker "
-                              f"to tell the genuine copy: all copies dropped")
+                              f"to tell the genuine copy: all copies dropped"), None
             if not solutions:
                 return None, (f"no marker has a finite pose solution: "
-                              f"{sorted(diagnostics.unsolved_ids)}")
-            return None, f"all detected markers rejected: {sorted(rejected)}"
+                              f"{sorted(diagnostics.unsolved_ids)}"), None
+            return None, f"all detected markers rejected: {sorted(rejected)}", None
         if cfg.method == "paper":
             T_s_p = fuse_paper([solutions[d.marker_id].T_s_p for d in used],
                                [d.area_px for d in used])
+            pixels = np.vstack([d.corners_px for d in used])
         else:
-            T_s_p, used, dropped = self._fit_board(used, T_s_c)
+            T_s_p, used, dropped, pixels = self._fit_board(used, T_s_c)
             rejected |= dropped
         points_p = self._points_p(used)
-        pixels = np.vstack([d.corners_px for d in used])
-        T_c_p = invert_transform(T_s_c) @ T_s_p
+        T_c_p = T_c_s @ T_s_p
         rms = reprojection_rms_px(T_c_p, points_p, pixels, self.camera)
-        solved = [d for d in markers if d.marker_id in solutions]
-        quats = Rotation.from_matrix(
-            np.array([solutions[d.marker_id].T_s_p[:3, :3] for d in solved]),
-            assume_valid=True).as_quat()  # products of Rodrigues matrices
-        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], q, d.marker_id in rejected)
-                           for d, q in zip(solved, quats, strict=True))
+        per_marker = tuple(self._marker_pose(d, solutions[d.marker_id], d.marker_id in rejected)
+                           for d in markers if d.marker_id in solutions)
         # Both views are 4-DOF and exact inverses: the platform is level, so a
         # residual roll/pitch of the paper's quaternion mean is noise, and
         # inverting the tilted transform would leak it into x, y (tilt x height).
         pattern_in_s = relative_pose_from_transform(T_s_p)
+        T_s_p_level = transform_from_relative_pose(pattern_in_s)
         estimate = PoseEstimate(
             t_s=t_s,
             pattern_in_stabilized=pattern_in_s,
-            uav_in_pattern=relative_pose_from_transform(
-                invert_transform(transform_from_relative_pose(pattern_in_s))),
+            uav_in_pattern=relative_pose_from_transform(invert_transform(T_s_p_level)),
             method=cfg.method,
             marker_ids=tuple(d.marker_id for d in used),
             marker_areas_px=tuple(d.area_px for d in used),
@@ -382,17 +389,18 @@ class PoseEstimator:
             rejected_ids=tuple(sorted(rejected)),
             per_marker=per_marker,
         )
-        return estimate, None
+        return estimate, None, T_s_p_level
 
     @staticmethod
-    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, q: NDArray[np.float64],
-                     rejected: bool) -> MarkerPose:
-        p = sol.T_s_p[:3, 3]
+    def _marker_pose(det: MarkerDetection, sol: MarkerSolution, rejected: bool) -> MarkerPose:
+        T = sol.T_s_p
+        x, y, z = T[:3, 3].tolist()
         return MarkerPose(
             marker_id=det.marker_id,
-            position_s_m=(float(p[0]), float(p[1]), float(p[2])),
-            quaternion_xyzw=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-            yaw_rad=yaw_from_rotation(sol.T_s_p[:3, :3]),
+            position_s_m=(x, y, z),
+            # T_s_p's rotation is a product of Rodrigues matrices: a rotation.
+            quaternion_xyzw=quaternion_xyzw_from_matrix(T[:3, :3]),
+            yaw_rad=yaw_from_rotation(T[:3, :3]),
             area_px=det.area_px,
             reprojection_error_px=sol.reprojection_error_px,
             rejected=rejected,
@@ -478,18 +486,22 @@ class PoseEstimator:
         return chosen
 
     def _fit_board(self, used: list[MarkerDetection], T_s_c: NDArray[np.float64]
-                   ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int]]:
+                   ) -> tuple[NDArray[np.float64], list[MarkerDetection], set[int],
+                              NDArray[np.float64]]:
+        """The board fit over ``used``, dropping the marker of largest RMS residual while
+        it exceeds ``max_residual_px``: ``(T_s_p, used, dropped ids, used corners (4 n, 2))``."""
         dropped: set[int] = set()
         while True:
             points_p = self._points_p(used)
             pixels = np.vstack([d.corners_px for d in used])
             T_s_p, residuals = fit_level_pattern(points_p, pixels, self.camera, T_s_c)
             if len(used) < 2:
-                return T_s_p, used, dropped
-            per_marker = np.sqrt((residuals.reshape(-1, 4) ** 2).mean(axis=1))
-            worst = int(np.argmax(per_marker))
+                return T_s_p, used, dropped, pixels
+            squares = residuals * residuals
+            per_marker = np.sqrt(squares.reshape(-1, 4).sum(axis=1) / 4.0)  # RMS per marker
+            worst = int(per_marker.argmax())
             if per_marker[worst] <= self.config.max_residual_px:
-                return T_s_p, used, dropped
+                return T_s_p, used, dropped, pixels
             dropped.add(used[worst].marker_id)
             used = used[:worst] + used[worst + 1:]
 
@@ -506,19 +518,21 @@ class PoseEstimator:
 
     # -- tracking -----------------------------------------------------------------------------
 
-    def _predict(self, estimate: PoseEstimate, T_s_c: NDArray[np.float64]) -> Prediction:
-        """Project the whole pattern, at the last frame's pose in ``s``, into this frame
-        seen with this frame's camera pose ``T_s_c`` (its own roll and pitch): a change
-        of attitude between frames moves the pattern in the image by about the focal
-        length times the angle (30 px for 3 degrees), which the window then need not
-        cover."""
-        T_c_p = invert_transform(T_s_c) @ transform_from_relative_pose(
-            estimate.pattern_in_stabilized)
+    def _predict(self, estimate: PoseEstimate, T_s_p: NDArray[np.float64],
+                 T_c_s: NDArray[np.float64], both_passes: bool) -> Prediction:
+        """Project the whole pattern, at the last frame's pose in ``s`` (level ``T_s_p``),
+        into this frame seen with this frame's camera pose (``T_c_s``: its own roll and
+        pitch): a change of attitude between frames moves the pattern in the image by
+        about the focal length times the angle (30 px for 3 degrees), which the window
+        then need not cover. ``both_passes``: :attr:`Prediction.both_passes`."""
+        T_c_p = T_c_s @ T_s_p
         pts = self._corners_p.reshape(-1, 3)
         P_c = pts @ T_c_p[:3, :3].T + T_c_p[:3, 3]
-        if np.any(P_c[:, 2] <= 1e-3):
-            return Prediction(np.zeros((0, 2)), {}, frozenset())
-        pixels = self.camera.project(P_c).reshape(-1, 4, 2)
+        if not P_c[:, 2].min() > 1e-3:  # also for NaN
+            return Prediction(np.zeros((0, 2)), {}, frozenset(), both_passes)
+        projected, _ = cv2.projectPoints(P_c.reshape(-1, 1, 3), _ZERO3, _ZERO3,
+                                         self.camera.camera_matrix, self.camera.distortion)
+        pixels = np.asarray(projected, dtype=np.float64).reshape(-1, 4, 2)  # CameraModel.project
         w, h = self.camera.width_px, self.camera.height_px
         ids = self._ids
         by_id = dict(zip(ids, pixels, strict=True))
@@ -528,4 +542,4 @@ class PoseEstimator:
         inside_ids = {i for i, ok in zip(ids, inside.tolist(), strict=True) if ok}
         expected = frozenset(i for i in estimate.marker_ids if i in inside_ids)
         return Prediction(outline_px=pixels.reshape(-1, 2), marker_corners_px=by_id,
-                          expected_ids=expected)
+                          expected_ids=expected, both_passes=both_passes, corners_px=pixels)
