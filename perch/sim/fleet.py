@@ -275,7 +275,8 @@ class FleetRun:
             loop = SimulationLoop(m.scenario, seed, world=world,
                                   vehicle=BuiltinVehicle(world, camera), clock=LockstepClock(),
                                   camera=camera, pattern=m.pattern, on_frame=frame,
-                                  render=render, keep_records=keep_records)
+                                  render=render, keep_records=keep_records,
+                                  render_ahead=False)  # _FleetRenderer reads the worlds
             foreign = [o.pattern for j, o in enumerate(fleet.members) if j != k]
             loop.flight.estimator = PoseEstimator(
                 camera, m.pattern, EstimatorConfig(method=m.scenario.estimator.method),  # type: ignore[arg-type]

@@ -111,6 +111,9 @@ class SimulationLoop:
     on_frame : called with every frame the estimator consumed.
     flight_log : an MCAP flight log to record to (the caller closes it).
     keep_records : keep only about the newest this many records (live runs).
+    render_ahead : each consumed frame's pixels drawn on a thread beside the loop
+        (:class:`~perch.sim.pipeline.EstimatorPipeline`; the same run, bit for bit);
+        False draws them at the capture (a fleet, whose cameras read the other worlds).
 
     The parts are public attributes: :attr:`vehicle`, :attr:`clock`, :attr:`flight`
     (the onboard loop), :attr:`pipeline`, :attr:`timeline`, :attr:`records`,
@@ -123,7 +126,7 @@ class SimulationLoop:
                  clock: SimClock, camera: CameraModel, pattern: Pattern, render: bool = True,
                  on_frame: Callable[[FrameRecord], None] | None = None,
                  flight_log: FlightRecorder | None = None,
-                 keep_records: int | None = None) -> None:
+                 keep_records: int | None = None, render_ahead: bool = True) -> None:
         seeds = RunSeeds.from_seed(seed)
         self.scenario = scenario
         self.seed = seed
@@ -151,7 +154,7 @@ class SimulationLoop:
         self.pipeline = EstimatorPipeline(scenario, camera, pattern, render, seeds.image,
                                           seeds.ground, world, vehicle,
                                           self.flight.process_frame, self.records,
-                                          self.timing)
+                                          self.timing, render_ahead=render_ahead)
         self.timeline = Timeline(scenario, self.controller, world, self.records,
                                  lambda: vehicle.climbed(self.flight.pending))
         self.control_steps = world.steps_per(1.0 / scenario.control.dt_s, "control rate")
@@ -316,6 +319,7 @@ class SimulationLoop:
         """The run's :class:`SimResult` (``scenario`` as the caller gave it; metrics with
         ``metrics_extra`` as their extra keys)."""
         records, timeline = self.records, self.timeline
+        self.pipeline.close()
         records.end_run()
         log = Table.from_rows(LOG_COLUMNS, records.rows)
         frames = Table.from_rows(FRAME_COLUMNS, records.frame_rows)

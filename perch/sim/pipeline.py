@@ -13,6 +13,13 @@ between the vehicle and the controller:
   started and carries its image's capture time.
 - **Estimator**: run through :meth:`perch.flight.loop.FlightLoop.process_frame` (the
   attitude at the capture time paired with the image, as on a real flight).
+- **Rendering ahead** (``render_ahead``): a consumed frame's pixels are drawn on a
+  thread of their own while the loop goes on (physics, control, the previous frame's
+  estimator), since its estimate is due only ``estimator.delay_s`` later; everything the
+  image depends on (the poses, the motion blur, the noise field's draw) is taken at the
+  capture, on the loop's thread, so the image is the same bytes as drawn at once, and
+  the run the same (OpenCV's warps release the GIL: on two cores the warps run beside
+  the loop). The estimator waits for the image when it is not drawn yet.
 
 Every consumed frame goes to the run's records (:class:`perch.sim.records.SimRecords`).
 """
@@ -23,6 +30,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import TYPE_CHECKING
 
 import cv2
@@ -120,8 +128,18 @@ class NoiseBank:
         self.negative = np.maximum(-noise, 0).astype(np.uint8)
 
     def add(self, image: NDArray[np.uint8], rng: np.random.Generator) -> NDArray[np.uint8]:
+        """``image`` plus the noise of the next draw from ``rng`` (:meth:`draw`, :meth:`apply`)."""
+        return self.apply(image, self.draw(rng))
+
+    def draw(self, rng: np.random.Generator) -> tuple[int, int, int]:
+        """The next frame's noise: (field, row shift, column shift), drawn from ``rng``."""
         k, dy, dx = (int(v) for v in rng.integers(0, (len(self.positive), self.margin,
                                                       self.margin)))
+        return k, dy, dx
+
+    def apply(self, image: NDArray[np.uint8], draw: tuple[int, int, int]) -> NDArray[np.uint8]:
+        """``image`` plus the noise ``draw`` (from :meth:`draw`), saturated."""
+        k, dy, dx = draw
         h, w = self.shape
         brighter = cv2.add(image, self.positive[k, dy:dy + h, dx:dx + w])
         return np.asarray(cv2.subtract(brighter, self.negative[k, dy:dy + h, dx:dx + w]),
@@ -141,13 +159,18 @@ class EstimatorPipeline:
     process : the estimator on one image at its capture time (``FlightLoop.process_frame``).
     records : where every consumed frame goes.
     timing : wall seconds spent, added to its ``"render"`` and ``"estimator"`` keys.
+    render_ahead : draw each consumed frame's pixels on a thread of the pipeline's own
+        while the loop goes on (module docstring; the same images): for a loop whose
+        renderer reads nothing but the poses it is given (not a fleet's, which reads the
+        other robots when it draws). :meth:`close` ends that thread.
     """
 
     def __init__(self, scenario: Scenario, camera: CameraModel, pattern: Pattern, render: bool,
                  image_seed: np.random.SeedSequence, ground_seed: np.random.SeedSequence,
                  world: World, vehicle: SimVehicle,
                  process: Callable[[NDArray[np.uint8], float], FrameEstimate],
-                 records: SimRecords, timing: dict[str, float]) -> None:
+                 records: SimRecords, timing: dict[str, float], *,
+                 render_ahead: bool = False) -> None:
         sc = scenario
         self.scenario = scenario
         self.camera = camera
@@ -168,8 +191,12 @@ class EstimatorPipeline:
         self.delay_s = sc.estimator.delay_s
         #: When the modelled estimator is free again (s).
         self.est_free_t = -math.inf
-        #: Frames being processed: (delivery time, capture time, image, truth, blur px).
-        self.jobs: deque[tuple[float, float, NDArray[np.uint8], RelativePose, float]] = deque()
+        #: Frames being processed: (delivery time, capture time, image (or the image being
+        #: drawn, with ``render_ahead``), truth, blur px).
+        self.jobs: deque[tuple[float, float, NDArray[np.uint8] | Future[NDArray[np.uint8]],
+                               RelativePose, float]] = deque()
+        self.render_ahead = bool(render_ahead) and self.renderer is not None
+        self._drawer: ThreadPoolExecutor | None = None
         #: The newest estimate not yet handed to the controller.
         self.mailbox: PoseEstimate | None = None
         #: The newest estimate delivered.
@@ -183,6 +210,13 @@ class EstimatorPipeline:
         self.est_free_t = start + self.busy_s
         deliver = start + self.delay_s
         T_w_b, truth = self.vehicle.camera_pose(t)
+        if self.render_ahead:
+            draw, blur = self._frame_inputs(t, T_w_b)
+            if self._drawer is None:
+                self._drawer = ThreadPoolExecutor(1, thread_name_prefix="perch-render")
+            self.jobs.append((deliver, t, self._drawer.submit(self._timed_draw, draw), truth,
+                              blur))
+            return
         t0 = time.perf_counter()
         image, blur = self.render_frame(t, T_w_b)
         self.timing["render"] += time.perf_counter() - t0
@@ -192,19 +226,47 @@ class EstimatorPipeline:
                      T_w_b: NDArray[np.float64]) -> tuple[NDArray[np.uint8], float]:
         """The camera image from ``T_w_b`` at ``t`` (blurred, noisy as the scenario says)
         and its image motion (px); black without a renderer."""
+        draw, blur = self._frame_inputs(t, T_w_b)
+        return draw(), blur
+
+    def _frame_inputs(self, t: float, T_w_b: NDArray[np.float64],
+                      ) -> tuple[Callable[[], NDArray[np.uint8]], float]:
+        """What the frame at ``t`` depends on, taken now (the robot's pose, the motion blur,
+        the noise's draw from the image generator): a function that draws its image, and
+        the blur's length (px)."""
         cam = self.scenario.camera
-        if self.renderer is None:
-            return np.zeros((self.camera.height_px, self.camera.width_px), np.uint8), 0.0
+        renderer, noise = self.renderer, self.noise
+        if renderer is None:
+            shape = (self.camera.height_px, self.camera.width_px)
+            return (lambda: np.zeros(shape, np.uint8)), 0.0
         T_w_p = self.world.robot.T_w_p()
         blur = (0.0, 0.0)
         if cam.motion_blur and cam.exposure_s > 0:
             blur = self.vehicle.blur_px(t, T_w_b, T_w_p, cam.exposure_s)
-        image = self.renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur,
-                                               exposure_gain=cam.exposure_gain,
-                                               exposure_offset=cam.exposure_offset)
-        if self.noise is not None:
-            image = self.noise.add(image, self.image_rng)
-        return image, math.hypot(*blur)
+        noise_draw = None if noise is None else noise.draw(self.image_rng)
+
+        def draw() -> NDArray[np.uint8]:
+            image = renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur,
+                                              exposure_gain=cam.exposure_gain,
+                                              exposure_offset=cam.exposure_offset)
+            if noise is not None and noise_draw is not None:
+                image = noise.apply(image, noise_draw)
+            return image
+
+        return draw, math.hypot(*blur)
+
+    def _timed_draw(self, draw: Callable[[], NDArray[np.uint8]]) -> NDArray[np.uint8]:
+        t0 = time.perf_counter()
+        image = draw()
+        self.timing["render"] += time.perf_counter() - t0  # this thread alone writes it then
+        return image
+
+    def close(self) -> None:
+        """End the drawing thread (``render_ahead``; idempotent): frames still queued are
+        drawn first."""
+        if self._drawer is not None:
+            self._drawer.shutdown(wait=True)
+            self._drawer = None
 
     def due(self, t: float) -> bool:
         """An estimate is due by ``t``."""
@@ -213,7 +275,8 @@ class EstimatorPipeline:
     def deliver(self, t: float) -> None:
         """Run the estimator on every frame whose estimate is due by ``t``."""
         while self.jobs and self.jobs[0][0] <= t + EPS_S:
-            deliver_t, t_capture, image, truth, blur = self.jobs.popleft()
+            deliver_t, t_capture, pending, truth, blur = self.jobs.popleft()
+            image = pending.result() if isinstance(pending, Future) else pending
             t0 = time.perf_counter()
             frame = self.process(image, t_capture)
             self.timing["estimator"] += time.perf_counter() - t0
