@@ -118,8 +118,7 @@ def test_two_uavs_in_one_world_see_their_own_robot_and_keep_apart():
 
 def test_perch_sim_refuses_what_a_fleet_cannot_do(tmp_path, capsys):
     for extra, said in ((["--ground-station"], "--ground-station"),
-                        (["--autopilot", "mavlink"], "--autopilot"),
-                        (["--log-image-rate", "2"], "--log-*")):
+                        (["--autopilot", "mavlink"], "--autopilot")):
         assert main(["sim", "--scenario", "fleet-land", "--out", str(tmp_path / "r"),
                      *extra]) == 2
         err = capsys.readouterr().err

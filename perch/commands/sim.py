@@ -219,6 +219,7 @@ def run(args: argparse.Namespace) -> int:
         OUTPUT_NAMES,
         open_flight_log,
         run_summary,
+        video_end_s,
         write_interrupted,
         write_outputs,
     )
@@ -283,7 +284,7 @@ def run(args: argparse.Namespace) -> int:
                     result = run_scenario(scenario, seed, progress=not args.quiet,
                                           on_frame=on_frame, camera=camera, recorder=recorder,
                                           autopilot=args.autopilot)
-                end_s = _flight_end_s(result.log, last_frame_t_s)
+                end_s = video_end_s(result.log, last_frame_t_s[0] if last_frame_t_s else None)
             except (ValueError, AutopilotError) as exc:  # a rate that does not divide the
                 print(f"perch sim: {scenario.source}: {exc}", file=sys.stderr)  # physics
                 return 2  # rate; a dead link; the video that failed
@@ -356,12 +357,3 @@ def run(args: argparse.Namespace) -> int:
               f"{result.metrics.goal_reason}", file=sys.stderr)
         return EXIT_GOAL_NOT_MET
     return 0
-
-
-def _flight_end_s(log: Any, last_frame_t_s: list[float]) -> float | None:
-    """The last control step's time (s, the run's clock), for the video's end; None when
-    it is not after the last frame (the video then ends one frame interval after it)."""
-    if not len(log):
-        return None
-    end = float(log["t_s"][-1])
-    return end if not last_frame_t_s or end > last_frame_t_s[0] + 1e-3 else None

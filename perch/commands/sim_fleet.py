@@ -3,14 +3,20 @@ world, :mod:`perch.sim.fleet`) and write its outputs.
 
 ``--out DIR`` (default ``runs/NAME-SEED``) gets the fleet's ``metrics.json``
 (:func:`perch.sim.fleet.fleet_metrics`) and one folder per UAV with that UAV's
-``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl`` and ``figure.png``, as a
-single run writes them. The UAVs' cameras and estimators run on as many threads as
+``metrics.json``, ``log.csv``, ``frames.csv``, ``events.jsonl``, ``figure.png``,
+``camera.mp4`` (its camera) and ``log.mcap`` (its MCAP flight log, its own pattern in
+the metadata: ``perch replay`` reruns its estimator), as a single run writes them
+(``--no-video``, ``--no-log``, ``--log-image-rate``, ``--log-jpeg-quality`` as for one
+UAV). The videos, the logs and the figures are written by one output worker process
+for the fleet (:class:`perch.sim.output_worker.OutputWorker`, each UAV's files under its
+name: ``docs/fleet.md``). The UAVs' cameras and estimators run on as many threads as
 there are UAVs and cores (:func:`perch.sim.fleet.run_fleet` ``threads``: the same run
-whatever the number). A fleet run writes no camera video and no MCAP flight log (it
-says so unless ``--no-video --no-log``); it runs in perch's own simulator only. Exit
-status as ``perch sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or
-option. ``--ground-station`` flies the fleet in real time instead, every UAV on the fleet
-ground station's page (:func:`perch.sim.live_fleet.serve_live_fleet`), until Ctrl-C.
+whatever the number); it runs in perch's own simulator only. Exit status as ``perch
+sim``: 0 every UAV met its goal, 3 one did not, 2 a bad scenario or option or an output
+file that could not be written whole (one line each, naming the file), 130 / 143 Ctrl-C
+/ SIGTERM (every video and log finished up to there, no metrics). ``--ground-station``
+flies the fleet in real time instead, every UAV on the fleet ground station's page
+(:func:`perch.sim.live_fleet.serve_live_fleet`), until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -19,9 +25,12 @@ import argparse
 import json
 import os
 import sys
+from contextlib import ExitStack
 from pathlib import Path
 
+from perch.commands.interrupt import exit_status, signal_name, sigterm_as_interrupt
 from perch.commands.outputs import OutputError, prepare_output_folder
+from perch.commands.sim import _log_options
 from perch.sim.fleet_scenario import load_fleet_scenario
 from perch.sim.scenario import ScenarioError
 
@@ -38,8 +47,6 @@ def _refusal(args: argparse.Namespace) -> str:
     if args.autopilot != "sim" or args.vehicle != "sim":
         return ("a fleet scenario flies perch's own simulated vehicles; --autopilot and "
                 "--vehicle are for one vehicle")
-    if args.log_image_rate is not None or args.log_jpeg_quality is not None:
-        return "a fleet run writes no flight log: the --log-* options do not apply"
     return ""
 
 
@@ -61,11 +68,14 @@ def run_fleet_command(args: argparse.Namespace) -> int:
 
         return serve_live_fleet(fleet, args.seed, host=args.host, port=args.port,
                                 speedup=args.speedup)
-    if not (args.no_video and args.no_log):
-        print("perch sim: a fleet run writes no camera video and no flight log (yet): "
-              "only metrics and each UAV's log, frames, events and figure", file=sys.stderr)
+    try:
+        log_image_rate_hz, log_jpeg_quality = _log_options(args)
+    except ValueError as exc:
+        print(f"perch sim: {exc}", file=sys.stderr)
+        return 2
     from perch.sim.fleet import run_fleet
-    from perch.sim.outputs import OUTPUT_NAMES, run_summary, write_outputs
+    from perch.sim.fleet_outputs import FleetOutputs, OutputSetupError
+    from perch.sim.outputs import OUTPUT_NAMES, run_summary
 
     seed = fleet.seed if args.seed is None else args.seed
     out_dir: Path = args.out if args.out is not None else Path("runs") / f"{fleet.name}-{seed}"
@@ -78,13 +88,41 @@ def run_fleet_command(args: argparse.Namespace) -> int:
     if note := prepared.note("perch sim"):
         print(note, file=sys.stderr)
     threads = min(len(fleet.members), os.cpu_count() or 1)  # the cameras at once
-    try:
-        result = run_fleet(fleet, seed, progress=not args.quiet, threads=threads)
-    except ValueError as exc:  # rates that differ between the UAVs, or do not divide
-        print(f"perch sim: {fleet.source}: {exc}", file=sys.stderr)
-        return 2
+    with ExitStack() as stack:
+        try:
+            outputs = FleetOutputs.open(stack, fleet, seed, out_dir, video=not args.no_video,
+                                        log=not args.no_log, log_image_rate_hz=log_image_rate_hz,
+                                        log_jpeg_quality=log_jpeg_quality)
+        except OutputSetupError as exc:
+            print(f"perch sim: {exc}", file=sys.stderr)
+            return 2
+        interrupted: KeyboardInterrupt | None = None
+        result = None
+        with sigterm_as_interrupt():  # SIGTERM finishes the logs and the videos, as Ctrl-C
+            try:
+                result = run_fleet(fleet, seed, progress=not args.quiet, threads=threads,
+                                   on_frame=outputs.on_frame, recorders=outputs.recorders)
+            except ValueError as exc:  # rates that differ between the UAVs, or do not divide
+                print(f"perch sim: {fleet.source}: {exc}", file=sys.stderr)
+                return 2
+            except KeyboardInterrupt as exc:
+                interrupted = exc
+                outputs.interrupted(signal_name(exc))
+            finally:
+                outputs.begin_close(result)  # None: interrupted, or refused
+        if interrupted is not None:
+            failures = outputs.finish()
+            for failure in failures:
+                print(f"perch sim: {failure}", file=sys.stderr)
+            print(f"perch sim: interrupted by {signal_name(interrupted)}; in {out_dir}/: "
+                  f"each UAV's {outputs.kept_text() or 'nothing'} finished up to there, "
+                  f"no metrics", file=sys.stderr)
+            return exit_status(interrupted)
+        assert result is not None  # not interrupted, not refused: the run returned
+        for name, res in result.results.items():
+            outputs.write_tables(name, res)
+        failures = outputs.finish()
     for name, res in result.results.items():
-        write_outputs(res, out_dir / name)
         print(f"{name}: {run_summary(res)}")
     (out_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n",
                                           encoding="utf-8")
@@ -93,7 +131,12 @@ def run_fleet_command(args: argparse.Namespace) -> int:
           f"{m['all_landed_on_own_robot']}, min separation {m['min_separation_m']} m, "
           f"time to land all {m['time_to_land_all_s']} s, {m['realtime_factor']}x real time")
     print(f"outputs in {out_dir}/: metrics.json and "
-          f"{', '.join(mb.name + '/' for mb in fleet.members)}")
+          f"{', '.join(mb.name + '/' for mb in fleet.members)} (each: "
+          f"{', '.join(outputs.files_of(fleet.members[0].name))})")
+    if failures:  # one line each, naming the file and the reason
+        for failure in failures:
+            print(f"perch sim: {failure}", file=sys.stderr)
+        return 2
     if not m["goal_met"]:
         failed = [f"{n} ({r.metrics.goal_reason})" for n, r in result.results.items()
                   if not r.metrics.goal_met]

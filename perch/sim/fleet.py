@@ -42,10 +42,10 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -64,6 +64,9 @@ from perch.sim.results import FrameRecord, SimResult
 from perch.sim.vehicle import BuiltinVehicle
 from perch.sim.world import World
 from perch.vision import EstimatorConfig, PoseEstimator
+
+if TYPE_CHECKING:
+    from perch.flight.record import FlightRecorder
 
 __all__ = ["MIN_SEPARATION_M", "FleetResult", "FleetRun", "fleet_metrics", "run_fleet"]
 
@@ -216,14 +219,18 @@ def _member_seeds(seed: int, k: int) -> RunSeeds:
 def run_fleet(fleet: FleetScenario, seed: int | None = None, *, progress: bool = False,
               camera: CameraModel | None = None,
               on_frame: Callable[[str, FrameRecord], None] | None = None,
-              threads: int = 1) -> FleetResult:
+              threads: int = 1,
+              recorders: Mapping[str, FlightRecorder] | None = None) -> FleetResult:
     """Fly every UAV of ``fleet`` in one world (module docstring); ``seed`` defaults to
     the fleet's. ``on_frame(name, record)`` is called with every frame a UAV's estimator
     consumed (from a worker thread when ``threads`` > 1: the UAVs' cameras and estimators
-    run on that many threads; the same run whatever the number)."""
+    run on that many threads; the same run whatever the number). ``recorders``: a UAV's
+    MCAP flight log by its name (the caller closes them; a name not in the fleet is a
+    ``ValueError``)."""
     from tqdm import tqdm
 
-    run = FleetRun(fleet, seed, camera=camera, on_frame=on_frame, threads=threads)
+    run = FleetRun(fleet, seed, camera=camera, on_frame=on_frame, threads=threads,
+                   recorders=recorders)
     bar = tqdm(total=round(fleet.duration_s), unit="sim s", disable=not progress, leave=False,
                desc=fleet.name, dynamic_ncols=True)
     shown = 0
@@ -250,12 +257,18 @@ class FleetRun:
                  camera: CameraModel | None = None,
                  on_frame: Callable[[str, FrameRecord], None] | None = None,
                  threads: int = 1, keep_records: int | None = None,
-                 render: bool = True) -> None:
+                 render: bool = True,
+                 recorders: Mapping[str, FlightRecorder] | None = None) -> None:
         seed = fleet.seed if seed is None else int(seed)
         if seed < 0:
             raise ValueError(f"seed must be >= 0, got {seed!r}")
         if not (isinstance(threads, int) and not isinstance(threads, bool) and threads >= 1):
             raise ValueError(f"threads must be a whole number >= 1, got {threads!r}")
+        recorders = dict(recorders or {})
+        unknown = sorted(set(recorders) - {m.name for m in fleet.members})
+        if unknown:
+            raise ValueError(f"recorders for {unknown}: no such UAV in the fleet "
+                             f"({', '.join(m.name for m in fleet.members)})")
         self.fleet, self.seed = fleet, seed
         camera = camera if camera is not None else CameraModel.paper_default()
         self._wall0 = time.perf_counter()
@@ -276,6 +289,7 @@ class FleetRun:
                                   vehicle=BuiltinVehicle(world, camera), clock=LockstepClock(),
                                   camera=camera, pattern=m.pattern, on_frame=frame,
                                   render=render, keep_records=keep_records,
+                                  flight_log=recorders.get(m.name),
                                   render_ahead=False)  # _FleetRenderer reads the worlds
             foreign = [o.pattern for j, o in enumerate(fleet.members) if j != k]
             loop.flight.estimator = PoseEstimator(

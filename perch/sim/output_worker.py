@@ -24,6 +24,10 @@ run would write itself (byte for byte: ``tests/test_output_worker.py``).
   (:class:`~perch.sim.video.VideoError`, :class:`~perch.logs.FlightLogError`, naming
   the file and the reason), at the stand-in's next call or at its close; nothing more
   is written to that file, and ``perch sim`` says so and exits with 2.
+- **Several runs' files**: one worker writes the files of several vehicles (a fleet),
+  each opened with its ``key`` (:meth:`OutputWorker.camera_video` ``key="uav-1"``...);
+  the stand-ins may be called from several threads (one vehicle's calls from one thread
+  at a time: each file's calls stay in order).
 - **Ctrl-C and SIGTERM**: the worker blocks SIGINT (a Ctrl-C reaches the whole process
   group): the run decides, finishes both files as before (its last event, the video's
   end) and the worker writes everything it was sent. If the run's process dies without
@@ -100,7 +104,7 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
     from perch.sim.outputs import CameraVideo
 
     makers: dict[str, Callable[..., Any]] = {_LOG: FlightLogWriter, _VIDEO: CameraVideo,
-                                             _FIGURE: _FigureFile}
+                                             _FIGURE: _FigureFile}  # by kind (_kind)
     objects: dict[str, Any] = {}
     failed: set[str] = set()
 
@@ -142,13 +146,13 @@ def _serve(inbox: Connection, outbox: Connection) -> None:
                 continue
             try:
                 if method == "open":
-                    objects[name] = makers[name](*args[0], **args[1])
+                    objects[name] = makers[_kind(name)](*args[0], **args[1])
                 else:
                     getattr(objects[name], method)(*args)
             except Exception as exc:  # reported to the run, whatever it is
                 failed.add(name)
                 report("error", name, _reason(exc))
-                if name == _VIDEO:  # a video that failed is not finished (as in process:
+                if _kind(name) == _VIDEO:  # a video that failed is not finished (as in process:
                     objects.pop(name, None)  # VideoWriter closed it when it failed)
 
 
@@ -171,6 +175,19 @@ class _FigureFile:
 
         plot_figure(result, self.path)
         return self.path
+
+
+def _file_name(kind: str, key: str | None) -> str:
+    """The name of a file in the worker's protocol: its kind, and its vehicle's key."""
+    if key is None:
+        return kind
+    if not isinstance(key, str) or not key or ":" in key:
+        raise ValueError(f"an output key must be a non-empty name without ':', got {key!r}")
+    return f"{kind}:{key}"
+
+
+def _kind(name: str) -> str:
+    return name.split(":", 1)[0]
 
 
 def _reason(exc: BaseException) -> str:
@@ -224,6 +241,8 @@ class OutputWorker:
         self._replies = Connection(replies_r, writable=False)
         _widen_pipe(self._inbox)
         self._batch: list[tuple[str, str, tuple[Any, ...]]] = []
+        #: The run's threads share the batch and the reports (a fleet's cameras).
+        self._lock = threading.RLock()
         self._queue: queue.Queue[list[tuple[str, str, tuple[Any, ...]]] | None] = \
             queue.Queue(maxsize=MAX_BATCHES)
         self._send_error: str | None = None
@@ -248,45 +267,53 @@ class OutputWorker:
 
     # -- files ---------------------------------------------------------------------------------
 
-    def camera_video(self, path: Path, **options: Any) -> RemoteCameraVideo:
-        """A :class:`~perch.sim.outputs.CameraVideo` of ``path`` written by the worker."""
-        return RemoteCameraVideo(self, path, **options)
+    def camera_video(self, path: Path, *, key: str | None = None,
+                     **options: Any) -> RemoteCameraVideo:
+        """A :class:`~perch.sim.outputs.CameraVideo` of ``path`` written by the worker;
+        ``key`` names the vehicle when the worker writes several (one video per key)."""
+        return RemoteCameraVideo(self, path, name=_file_name(_VIDEO, key), **options)
 
-    def figure(self, path: Path) -> RemoteFigure:
-        """The run's figure (:func:`~perch.sim.outputs.plot_figure`) drawn by the worker."""
-        return RemoteFigure(self, path)
+    def figure(self, path: Path, *, key: str | None = None) -> RemoteFigure:
+        """The run's figure (:func:`~perch.sim.outputs.plot_figure`) drawn by the worker
+        (``key``: as :meth:`camera_video`'s)."""
+        return RemoteFigure(self, path, name=_file_name(_FIGURE, key))
 
-    def flight_log_writer(self, path: Path, **options: Any) -> RemoteFlightLogWriter:
-        """A :class:`~perch.logs.FlightLogWriter` of ``path`` written by the worker."""
-        return RemoteFlightLogWriter(self, path, **options)
+    def flight_log_writer(self, path: Path, *, key: str | None = None,
+                          **options: Any) -> RemoteFlightLogWriter:
+        """A :class:`~perch.logs.FlightLogWriter` of ``path`` written by the worker
+        (``key``: as :meth:`camera_video`'s)."""
+        return RemoteFlightLogWriter(self, path, name=_file_name(_LOG, key), **options)
 
     # -- calls ---------------------------------------------------------------------------------
 
     def call(self, name: str, method: str, *args: Any, now: bool = False) -> bool:
         """Queue ``method(*args)`` of the file ``name`` (sent with the batch, or at once
         with ``now``); True if the batch was sent (then :meth:`error` is worth asking)."""
-        self._batch.append((name, method, args))
-        if now or len(self._batch) >= BATCH_CALLS:
-            self.flush()
-            return True
-        return False
+        with self._lock:
+            self._batch.append((name, method, args))
+            if now or len(self._batch) >= BATCH_CALLS:
+                self.flush()
+                return True
+            return False
 
     def flush(self) -> None:
         """Hand the gathered calls to the sender thread; take in the worker's reports."""
-        if self._batch:
-            batch, self._batch = self._batch, []
-            self._queue.put(batch)
-        self._take_reports()
+        with self._lock:
+            if self._batch:
+                batch, self._batch = self._batch, []
+                self._queue.put(batch)
+            self._take_reports()
 
     def error(self, name: str) -> str | None:
         """The first error of the file ``name`` (the worker's words, naming the file), or
         None; a worker that died or a pipe that broke is an error of every file."""
-        self._take_reports()
-        if name not in self.errors and name not in self._closed:
-            lost = self._lost()
-            if lost is not None:
-                self.errors[name] = lost
-        return self.errors.get(name)
+        with self._lock:
+            self._take_reports()
+            if name not in self.errors and name not in self._closed:
+                lost = self._lost()
+                if lost is not None:
+                    self.errors[name] = lost
+            return self.errors.get(name)
 
     def close(self, name: str, *args: Any) -> Any:
         """Close the file ``name`` in the worker (after every call sent before) and wait:
@@ -311,13 +338,14 @@ class OutputWorker:
     def stop(self, timeout_s: float = 60.0) -> None:
         """Finish every file still open and end the worker (idempotent). Raises
         :class:`OutputWorkerError` if it does not end within ``timeout_s``."""
-        if self._stopped:
-            return
-        self._stopped = True
-        self._batch.append(("", "stop", ()))
-        self._queue.put(self._batch)
-        self._batch = []
-        self._queue.put(None)
+        with self._lock:
+            if self._stopped:
+                return
+            self._stopped = True
+            self._batch.append(("", "stop", ()))
+            self._queue.put(self._batch)
+            self._batch = []
+            self._queue.put(None)
         self._sender.join(timeout_s)
         try:
             self._process.wait(timeout_s)
@@ -346,15 +374,16 @@ class OutputWorker:
                 self._send_error = f"{type(exc).__name__}: {exc}"
 
     def _take_reports(self) -> None:
-        try:
-            while self._replies.poll():
-                kind, name, value = self._replies.recv()
-                if kind == "error":
-                    self.errors.setdefault(name, value)
-                elif kind == "closed":
-                    self._closed[name] = value
-        except (EOFError, OSError):
-            pass  # the worker is gone: _lost() says why
+        with self._lock:
+            try:
+                while self._replies.poll():
+                    kind, name, value = self._replies.recv()
+                    if kind == "error":
+                        self.errors.setdefault(name, value)
+                    elif kind == "closed":
+                        self._closed[name] = value
+            except (EOFError, OSError):
+                pass  # the worker is gone: _lost() says why
 
     def _lost(self) -> str | None:
         if self._send_error is not None:
@@ -388,7 +417,7 @@ class RemoteCameraVideo:
     write the video; :meth:`close` too."""
 
     def __init__(self, worker: OutputWorker, path: Path, every: int = 2, scale: float = 0.5,
-                 crf: int = 23, preset: str = "veryfast") -> None:
+                 crf: int = 23, preset: str = "veryfast", *, name: str = _VIDEO) -> None:
         from perch.sim.outputs import CameraVideo
 
         CameraVideo(path, every=every, scale=scale, crf=crf, preset=preset)  # its checks only:
@@ -397,12 +426,13 @@ class RemoteCameraVideo:
         self.path = Path(path)
         self.frames_written = 0
         self._worker = worker
+        self._name = name
         self._n = 0
-        worker.call(_VIDEO, "open", (self.path,), {"every": 1, "scale": scale, "crf": crf,
-                                                   "preset": preset})
+        worker.call(name, "open", (self.path,), {"every": 1, "scale": scale, "crf": crf,
+                                                 "preset": preset})
 
     def _check(self) -> None:
-        reason = self._worker.error(_VIDEO)
+        reason = self._worker.error(self._name)
         if reason is not None:
             from perch.sim.video import VideoError
 
@@ -414,13 +444,13 @@ class RemoteCameraVideo:
             return
         self._check()
         # A copy of the image: the sender thread pickles it later, the caller may reuse it.
-        self._worker.call(_VIDEO, "__call__", replace(record, image=record.image.copy()),
+        self._worker.call(self._name, "__call__", replace(record, image=record.image.copy()),
                           now=True)
         self.frames_written += 1
 
     def begin_close(self, end_s: float | None = None) -> None:
         """Ask the worker to finish the file (:meth:`close` waits for it)."""
-        self._worker.begin_close(_VIDEO, end_s)
+        self._worker.begin_close(self._name, end_s)
 
     def close(self, end_s: float | None = None) -> Path | None:
         """Finish the file (the last frame lasts until ``end_s``, s, if given; the one given
@@ -428,7 +458,7 @@ class RemoteCameraVideo:
         written)."""
         self.begin_close(end_s)
         try:
-            path = self._worker.close(_VIDEO)
+            path = self._worker.close(self._name)
         except RuntimeError as exc:
             from perch.sim.video import VideoError
 
@@ -448,7 +478,7 @@ class RemoteFlightLogWriter:
                  pattern: Pattern | None = None, clock: str = "monotonic",
                  image_format: str = "jpeg", jpeg_quality: int = JPEG_QUALITY_DEFAULT,
                  image_rate_hz: float | None = None, chunk_size_bytes: int = 1 << 20,
-                 metadata: Mapping[str, str] | None = None) -> None:
+                 metadata: Mapping[str, str] | None = None, name: str = _LOG) -> None:
         self.path = Path(path)
         check_writer_options(self.path, image_format=image_format, jpeg_quality=jpeg_quality,
                              image_rate_hz=image_rate_hz, chunk_size_bytes=chunk_size_bytes)
@@ -456,7 +486,8 @@ class RemoteFlightLogWriter:
         self.image_rate_hz = None if image_rate_hz is None else float(image_rate_hz)
         self._frames = FrameGate(self.path, image_rate_hz)
         self._worker = worker
-        worker.call(_LOG, "open", (self.path,), {
+        self._name = name
+        worker.call(name, "open", (self.path,), {
             "camera": camera, "pattern": pattern, "clock": clock, "image_format": image_format,
             "jpeg_quality": jpeg_quality, "image_rate_hz": image_rate_hz,
             "chunk_size_bytes": chunk_size_bytes, "metadata": dict(metadata or {})})
@@ -467,8 +498,8 @@ class RemoteFlightLogWriter:
         return self._frames.frames_left_out
 
     def _send(self, method: str, *args: Any, now: bool = False) -> None:
-        if self._worker.call(_LOG, method, *args, now=now):
-            reason = self._worker.error(_LOG)
+        if self._worker.call(self._name, method, *args, now=now):
+            reason = self._worker.error(self._name)
             if reason is not None:
                 raise FlightLogError(_naming(self.path, reason))
 
@@ -497,13 +528,13 @@ class RemoteFlightLogWriter:
 
     def begin_close(self) -> None:
         """Ask the worker to finish the file (:meth:`close` waits for it)."""
-        self._worker.begin_close(_LOG)
+        self._worker.begin_close(self._name)
 
     def close(self) -> None:
         """Write the summary and close the file in the worker, and wait (idempotent)."""
         self.begin_close()
         try:
-            self._worker.close(_LOG)
+            self._worker.close(self._name)
         except RuntimeError as exc:
             raise FlightLogError(_naming(self.path, str(exc))) from None
 
@@ -512,19 +543,20 @@ class RemoteFigure:
     """:func:`~perch.sim.outputs.plot_figure` of a run, drawn by an :class:`OutputWorker`
     (which imports matplotlib while the run goes) while this process writes the tables."""
 
-    def __init__(self, worker: OutputWorker, path: Path) -> None:
+    def __init__(self, worker: OutputWorker, path: Path, *, name: str = _FIGURE) -> None:
         self.path = Path(path)
         self._worker = worker
-        worker.call(_FIGURE, "open", (self.path,), {})
+        self._name = name
+        worker.call(name, "open", (self.path,), {})
 
     def begin_draw(self, result: Any) -> None:
         """Send the run's :class:`~perch.sim.results.SimResult` to be drawn."""
-        self._worker.begin_close(_FIGURE, result)
+        self._worker.begin_close(self._name, result)
 
     def wait(self) -> Path:
         """Wait for the figure; its path. Raises RuntimeError naming the file if it failed."""
         try:
-            path = self._worker.close(_FIGURE)
+            path = self._worker.close(self._name)
         except RuntimeError as exc:
             raise RuntimeError(_naming(self.path, str(exc))) from None
         if path is None:

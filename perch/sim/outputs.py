@@ -61,8 +61,8 @@ if TYPE_CHECKING:
     from perch.sim.output_worker import OutputWorker
 
 __all__ = ["OUTPUT_NAMES", "CameraVideo", "annotate_frame", "notable_events", "open_flight_log",
-           "outcome_text", "plot_figure", "run_summary", "write_interrupted", "write_outputs",
-           "write_table"]
+           "outcome_text", "plot_figure", "run_summary", "video_end_s", "write_interrupted",
+           "write_outputs", "write_table"]
 
 #: Every file a simulated run may write in its folder (whatever its options).
 OUTPUT_NAMES = ("metrics.json", "log.csv", "frames.csv", "events.jsonl", "figure.png",
@@ -363,7 +363,8 @@ def _fmt(value: Any, unit: str) -> str:
 def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
                     metadata: dict[str, str] | None = None,
                     jpeg_quality: int = 60, image_rate_hz: float | None = 3.5,
-                    worker: OutputWorker | None = None) -> FlightRecorder:
+                    worker: OutputWorker | None = None,
+                    key: str | None = None) -> FlightRecorder:
     """A recorder for the runner's ``recorder``, writing the MCAP flight log ``path``
     (simulator clock; camera and pattern in its metadata, for ``perch replay``).
     Every estimate, attitude and truth record is kept; camera images at most
@@ -371,16 +372,27 @@ def open_flight_log(path: Path, camera: CameraModel, pattern: Pattern,
     defaults keep the sensor-noisy paper run near 13 MB (all frames at quality 80:
     81 MB) and replayed estimates within 2 mm RMS of the recorded ones.
     ``worker``: the log is written by this :class:`~perch.sim.output_worker.OutputWorker`
-    process (the same file), not by a thread of this one.
+    process (the same file), not by a thread of this one; ``key`` names the vehicle when
+    that worker writes several vehicles' logs (a fleet: its UAV's name).
     Raises :class:`perch.logs.FlightLogError` if the file cannot be created."""
     options: dict[str, Any] = {"camera": camera, "pattern": pattern, "clock": "sim",
                                "jpeg_quality": jpeg_quality, "image_rate_hz": image_rate_hz,
                                "metadata": metadata}
     if worker is not None:
         # Duck-typed: the writer's interface, its calls made in the worker (in order).
-        remote = cast(FlightLogWriter, worker.flight_log_writer(path, **options))
+        remote = cast(FlightLogWriter, worker.flight_log_writer(path, key=key, **options))
         return FlightRecorder(remote, background=False)
     return FlightRecorder(FlightLogWriter(path, **options))
+
+
+def video_end_s(log: Table, last_frame_t_s: float | None) -> float | None:
+    """When a run's camera video ends (s, the run's clock): its last control step's time
+    (``log``'s last ``t_s``); None when that is not after the last frame's capture time
+    ``last_frame_t_s`` (then the video ends one frame interval after its last frame)."""
+    if not len(log):
+        return None
+    end = float(log["t_s"][-1])
+    return end if last_frame_t_s is None or end > last_frame_t_s + 1e-3 else None
 
 
 def write_outputs(result: SimResult, out_dir: Path, video: Path | None = None,
