@@ -6,8 +6,11 @@ The ``perch sim`` command runs in this process under :mod:`cProfile` with a CPU-
 timer (``time.process_time``: the whole process's user + sys, so that a loaded machine
 does not inflate the figures); each part is the cumulative time of the functions that
 are that part (:data:`PARTS`), and "other" is the rest (the loop itself, sensors,
-bookkeeping, imports). Profiling slows Python code more than OpenCV's and x264's C
-code: the shares are the profile's; the real-time factors to quote come from
+bookkeeping, imports). The frames are drawn at the capture, on the main thread (``perch
+sim`` draws them on a thread beside the loop, ``render_ahead``: the same CPU work, which
+a process-wide CPU timer would count in whatever the main thread runs meanwhile;
+``--render-ahead`` profiles that anyway). Profiling slows Python code more than OpenCV's
+and x264's C code: the shares are the profile's; the real-time factors to quote come from
 ``perch bench`` (:func:`perch.evaluation.bench.measure_sim_factor`). The video, the
 flight log and the figure are written by the output worker, another process
 (:mod:`perch.sim.output_worker`) that this profile does not see: here "video" and
@@ -73,8 +76,23 @@ def main() -> int:
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument("--no-log", action="store_true")
     parser.add_argument("--dump", type=Path, default=None, help="write the raw profile here")
+    parser.add_argument("--render-ahead", action="store_true",
+                        help="draw the frames on their thread as perch sim does (the profile's "
+                             "CPU timer then counts that thread's time in whatever the main "
+                             "thread runs meanwhile); default: at the capture")
     args = parser.parse_args()
     from perch.cli import main as perch_main
+
+    if not args.render_ahead:  # every part on the main thread, seen alone by the profile
+        from perch.sim.pipeline import EstimatorPipeline
+
+        init = EstimatorPipeline.__init__
+
+        def at_capture(self: EstimatorPipeline, *a: object, **k: object) -> None:
+            k["render_ahead"] = False
+            init(self, *a, **k)  # type: ignore[arg-type]
+
+        EstimatorPipeline.__init__ = at_capture  # type: ignore[method-assign]
 
     with tempfile.TemporaryDirectory() as tmp:
         argv = ["sim", "--scenario", args.scenario, "--seed", str(args.seed), "--quiet",

@@ -10,7 +10,10 @@ that calls ``perch.cli.main``): the simulation's critical path, what the wall ti
 on an idle machine when the other threads and processes (x264, the flight log, the
 output worker) keep up on the other cores. The factors are simulated seconds per wall
 second, per CPU second (the figure to trust on a shared machine) and per main-thread
-CPU second. ``--baseline DIR`` (another checkout, e.g. ``git archive OLD | tar -x -C
+CPU second (since the frames are drawn on a thread beside the loop, ``render_ahead``,
+the main thread is not the whole critical path: read the wall factor of an idle
+machine). Each run's line ends with the load average (1 min) as it ended.
+``--baseline DIR`` (another checkout, e.g. ``git archive OLD | tar -x -C
 DIR``) runs its code too, interleaved with this one's (baseline, this, baseline, this,
 ...), so that a change of load affects both alike; medians of ``--repeats``. ``--jobs N``
 keeps N runs going at once (in that interleaved order): on a loaded machine the CPU
@@ -102,7 +105,8 @@ def main() -> int:
                   f"wall {r.wall_s:6.1f} s ({r.sim_time_s / r.wall_s:5.1f}x) "
                   f"cpu {r.cpu_s:6.1f} s ({r.sim_time_s / r.cpu_s:5.1f}x) "
                   f"main thread {r.main_thread_s:6.1f} s "
-                  f"({r.sim_time_s / r.main_thread_s:5.1f}x)", flush=True)
+                  f"({r.sim_time_s / r.main_thread_s:5.1f}x) "
+                  f"load {os.getloadavg()[0]:4.1f}", flush=True)
     print(f"\n{args.scenario}, seed {args.seed}, {os.cpu_count()} cores, load average "
           f"{os.getloadavg()[0]:.1f}; medians of {args.repeats}")
     print("| code | outputs | wall s | wall factor | CPU s | CPU factor | main thread CPU s "
