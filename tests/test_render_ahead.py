@@ -89,3 +89,26 @@ def test_a_render_error_of_the_drawing_thread_reaches_the_run() -> None:
     with pytest.raises(RenderError, match="motion_blur_px must be finite"):
         loop.run()
     loop.pipeline.close()
+
+
+def test_poses_the_simulator_checked_render_the_same_image_unchecked() -> None:
+    from perch.geometry import transform_from
+    from perch.sim.ground import GroundTexture
+    from perch.sim.render import Renderer
+
+    camera = CameraModel.paper_default()
+    renderer = Renderer(camera, PAPER_PATTERN, GroundTexture.uniform(texels=256))
+    c, s = np.cos(0.4), np.sin(0.4)
+    T_w_b = transform_from(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]),
+                           [0.1, -0.2, 2.0])
+    T_w_p = transform_from(np.eye(3), [0.0, 0.0, 0.3])
+    T_w_q = transform_from(np.eye(3), [0.6, 0.2, 0.3])  # another robot's platform, in view
+    options = {"motion_blur_px": (1.5, -0.5), "others": [(renderer, T_w_q)]}
+    checked = renderer.render_from_body(T_w_b, T_w_p, **options)  # type: ignore[arg-type]
+    trusted = renderer.render_from_body(T_w_b, T_w_p, poses_checked=True,
+                                        **options)  # type: ignore[arg-type]
+    assert np.array_equal(checked, trusted) and checked.std() > 10
+    bad = T_w_b.copy()
+    bad[0, 0] = np.nan  # not given as checked: refused, naming what is wrong
+    with pytest.raises(ValueError, match="non-finite"):
+        renderer.render_from_body(bad, T_w_p)

@@ -244,11 +244,15 @@ class EstimatorPipeline:
         if cam.motion_blur and cam.exposure_s > 0:
             blur = self.vehicle.blur_px(t, T_w_b, T_w_p, cam.exposure_s)
         noise_draw = None if noise is None else noise.draw(self.image_rng)
+        # The simulator's poses are rigid by construction (T_w_b_from_attitude, the robot's
+        # T_w_p); a non-finite one (an external vehicle's bad report) is checked, and named.
+        finite = bool(np.isfinite(T_w_b).all() and np.isfinite(T_w_p).all())
 
         def draw() -> NDArray[np.uint8]:
             image = renderer.render_from_body(T_w_b, T_w_p, motion_blur_px=blur,
                                               exposure_gain=cam.exposure_gain,
-                                              exposure_offset=cam.exposure_offset)
+                                              exposure_offset=cam.exposure_offset,
+                                              poses_checked=finite)
             if noise is not None and noise_draw is not None:
                 image = noise.apply(image, noise_draw)
             return image

@@ -538,8 +538,9 @@ class Renderer:
 
     def _render_clean(self, T_w_c: NDArray[np.float64], T_w_p: NDArray[np.float64] | None,
                       others: Sequence[tuple[Renderer, ArrayLike]] = (),
-                      ) -> NDArray[np.uint8]:
-        """:meth:`render_clean` of poses already checked (:func:`check_transform`)."""
+                      others_checked: bool = False) -> NDArray[np.uint8]:
+        """:meth:`render_clean` of poses already checked (:func:`check_transform`; the
+        others' too with ``others_checked``)."""
         width, height = self._ideal_size
         image = np.empty((height, width), np.uint8)
         self._draw_ground(image, T_w_c)
@@ -547,7 +548,8 @@ class Renderer:
             if other._ideal_size != self._ideal_size or not np.array_equal(
                     other._K_ideal, self._K_ideal):
                 raise RenderError(f"others[{k}]: its renderer has another camera")
-            other._draw_platform(image, T_w_c, check_transform(T_w_q))
+            other._draw_platform(image, T_w_c, np.asarray(T_w_q) if others_checked
+                                 else check_transform(T_w_q))
         if T_w_p is not None:
             self._draw_platform(image, T_w_c, T_w_p)
         if self._remap is not None:
@@ -587,9 +589,19 @@ class Renderer:
                          motion_blur_px: tuple[float, float] = (0.0, 0.0),
                          exposure_gain: float = 1.0, exposure_offset: float = 0.0,
                          others: Sequence[tuple[Renderer, ArrayLike]] = (),
-                         ) -> NDArray[np.uint8]:
+                         poses_checked: bool = False) -> NDArray[np.uint8]:
         """:meth:`render` from the UAV body pose ``T_w_b`` (FLU) through the camera's
-        mounting ``T_b_c``."""
+        mounting ``T_b_c``. ``poses_checked``: every pose (``T_w_b``, ``T_w_p``, the
+        others') is already a float (4, 4) rigid transform, as the simulator makes them
+        (:func:`~perch.geometry.check_transform` is not run again: the same image)."""
+        if poses_checked:
+            T_w_c = np.asarray(T_w_b) @ self.camera.T_b_c
+            image = self._render_clean(T_w_c, None if T_w_p is None else np.asarray(T_w_p),
+                                       others, others_checked=True)
+            return self.apply_effects(image, rng=rng, noise_sigma=noise_sigma,
+                                      motion_blur_px=motion_blur_px,
+                                      exposure_gain=exposure_gain,
+                                      exposure_offset=exposure_offset)
         # Each pose is checked once: T_w_b @ T_b_c is rigid when both are (T_b_c is the
         # camera model's, checked when it was made).
         T_w_c = check_transform(T_w_b) @ self.camera.T_b_c
