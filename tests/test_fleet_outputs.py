@@ -180,3 +180,38 @@ def test_log_options_with_no_log_are_refused_for_a_fleet(
         err = capsys.readouterr().err
         assert said in err and err.count("\n") == 1
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.slow
+def test_an_interrupted_fleet_run_finishes_every_uavs_video_and_log(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    from perch.sim.fleet_outputs import FleetOutputs
+
+    real_on_frame = FleetOutputs.on_frame
+    seen: list[str] = []
+
+    def ctrl_c_after_a_few_frames(self: FleetOutputs, name: str, record: FrameRecord) -> None:
+        real_on_frame(self, name, record)
+        seen.append(name)
+        if len(seen) == 8:
+            raise KeyboardInterrupt  # as Ctrl-C would, mid-run
+
+    monkeypatch.setattr(FleetOutputs, "on_frame", ctrl_c_after_a_few_frames)
+    out = tmp_path / "run"
+    assert main(["sim", "--scenario", str(_fleet_file(tmp_path, 5.0)), "--out", str(out),
+                 "--quiet"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f"perch sim: interrupted by SIGINT; in {out}/: each UAV's camera.mp4, "
+                       f"log.mcap finished up to there, no metrics")
+    assert not (out / "metrics.json").exists()
+    for name in ("uav-1", "uav-2"):
+        info = json.loads((out / name / "interrupted.json").read_text())
+        assert info["interrupted_by"] == "SIGINT" and info["complete"] is False
+        assert info["files"] == ["camera.mp4", "log.mcap"]
+        with av.open(str(out / name / "camera.mp4")) as container:
+            assert len(list(container.decode(video=0))) >= 1
+        with FlightLogReader(out / name / "log.mcap") as log:  # finished: no recover needed
+            events = list(log.messages([TOPICS["events"]]))
+        assert "interrupted by SIGINT" in str(events[-1])
+        assert not (out / name / "metrics.json").exists()

@@ -577,8 +577,9 @@ FLEET_TARGET_REALTIME_FACTOR = 3.0
 
 @dataclass(frozen=True)
 class FleetFactor:
-    """A fleet scenario's ``perch sim`` runs (:func:`measure_sim_factor`, default outputs),
-    against one-UAV runs of its first UAV measured in the same bench run (a one-UAV fleet
+    """A fleet scenario's ``perch sim`` runs (:func:`measure_sim_factor`, default outputs:
+    every UAV's camera video, MCAP log and figure, by one output worker), against one-UAV
+    runs of its first UAV measured in the same bench run (a one-UAV fleet
     flies exactly as ``perch sim`` flies that UAV's scenario alone).
 
     fleet, single : the runs (``repeats`` each, alternated); ``uavs`` the fleet's UAVs.
