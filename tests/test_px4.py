@@ -38,6 +38,8 @@ import pytest
 
 from perch.cli import main as cli_main
 from perch.sim.external import TRUTH_POSE_SOURCE, run_external
+from perch.sim.outputs import write_outputs
+from perch.sim.runner import SimResult
 from perch.sim.scenario import load_scenario
 from perch.sim.sitl import bound_udp_ports
 
@@ -174,11 +176,16 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
         _taken.discard(instance)
 
 
-def _landed_well(metrics: Mapping[str, object], px4: Px4 | None = None) -> None:
+def _keep(result: SimResult, px4: Px4) -> None:
+    """The run's files (metrics.json, log.csv, frames.csv, events.jsonl) in ``px4``'s
+    working directory, for the measurements table (docs/mavlink.md)."""
+    out = px4.workdir / "run"
+    write_outputs(result, out, figure=False)
+    print(f"PX4 run: {out}")
+
+
+def _landed_well(metrics: Mapping[str, object]) -> None:
     """``metrics``: metrics.json's dict, or a run's typed SimMetrics (read as a mapping)."""
-    if px4 is not None:  # kept for the measurements table (docs/mavlink.md)
-        (px4.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
-        print(f"PX4 metrics: {px4.workdir / 'metrics.json'}")
     assert metrics["vehicle"] == "external"
     # scored against SIH's own state (HIL_STATE_QUATERNION), not PX4's estimate
     assert metrics["pose_source"] == TRUTH_POSE_SOURCE
@@ -195,21 +202,24 @@ def test_px4_land_static_through_the_cli(px4: Px4, tmp_path: Path,
                      "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "connected: px4" in err and "the vehicle is ready to arm" in err
+    print(f"PX4 run: {out}")
     metrics = json.loads((out / "metrics.json").read_text())
-    _landed_well(metrics, px4)
+    _landed_well(metrics)
     assert metrics["follow_rms_error_m"] is None  # the robot never moved
 
 
 def test_px4_paper_scenario_follows_the_circle_and_lands(px4: Px4) -> None:
     result = run_external(load_scenario("paper"), px4.url)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
 
 def test_px4_follow_circle_at_1_m_s(px4: Px4) -> None:
     result = run_external(load_scenario("follow-circle"), px4.url)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
@@ -219,7 +229,8 @@ def test_px4_real_land_from_an_airborne_start(px4: Px4) -> None:
     # has no wind model (no SIM_WIND_*): the scenario's 2 m/s breeze is not flown
     # (wind=False, as --external-wind off; a windy scenario is refused otherwise).
     result = run_external(load_scenario("real-land"), px4.url, wind=False)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
 
 
 def test_px4_precland_land_static_with_auto_precland(px4: Px4) -> None:
@@ -229,4 +240,5 @@ def test_px4_precland_land_static_with_auto_precland(px4: Px4) -> None:
     assert result.metrics["guidance"] == "precland"
     targets = result.metrics["landing_targets_sent"]
     assert isinstance(targets, int) and targets > 100
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)

@@ -163,6 +163,17 @@ class MissionConfig:
       landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).
+    - ``final_entry_xy_m`` (0.0: off), ``final_entry_wait_s`` (4.0): the final phase
+      is entered only once the horizontal error, now and ``final_lookahead_s`` ahead,
+      is under ``final_entry_xy_m``; until then the UAV holds at
+      ``marker_min_height_m`` and centres while it sees the pattern, at most
+      ``final_entry_wait_s``, then enters it anyway (off: ``descent_xy_max_m`` is the
+      only gate). PX4 on SIH entered the final phase 7-8 cm off-centre and touched down
+      there.
+    - ``final_commit_latch`` (false): once below ``final_commit_height_m`` the final
+      phase stays committed (full descent speed) even if the height read later rises
+      above it again (PX4's estimated height rose 0.13 m with the UAV standing on the
+      platform, and the final phase held its height on the ground).
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
       start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``); it counts
       again from when the UAV goes below ``final_commit_height_m``, so that a descent
@@ -244,6 +255,9 @@ class MissionConfig:
     final_lookahead_s: float = 0.5
     final_commit_height_m: float = 0.25
     final_handoff_xy_m: float = 0.0
+    final_entry_xy_m: float = 0.0
+    final_entry_wait_s: float = 4.0
+    final_commit_latch: bool = False
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -274,17 +288,17 @@ class MissionConfig:
                 _coerce_enum(self, f.name, LandStrictness, value)
             elif f.name == "failsafe":
                 _coerce_enum(self, f.name, Failsafe, value)
-            elif f.name == "land_gain_schedule":
+            elif f.name in ("land_gain_schedule", "final_commit_latch"):
                 if not isinstance(value, bool):
                     raise MissionConfigError(
-                        f"land_gain_schedule must be true or false, got {value!r}")
+                        f"{f.name} must be true or false, got {value!r}")
             elif f.name == "land_retries":
                 whole_number("land_retries", value, MissionConfigError, minimum=0)
             else:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
-                if f.name == "final_handoff_xy_m" and value == 0.0:
+                if f.name in ("final_handoff_xy_m", "final_entry_xy_m") and value == 0.0:
                     continue  # the defaults: off
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
@@ -306,6 +320,7 @@ class MissionConfig:
             ("descent_xy_max_m", "abort_xy_error_m"),
             ("search_speed_m_s", "search_max_speed_m_s"),
             ("final_handoff_xy_m", "final_xy_max_m"),
+            ("final_entry_xy_m", "descent_xy_max_m"),
         ]
         for low, high in pairs:
             a, b = getattr(self, low), getattr(self, high)
