@@ -124,15 +124,32 @@ SIH_PARAMS: tuple[tuple[str, str], ...] = (
     ("EKF2_HGT_REF", "0"), ("EKF2_ACC_NOISE", "1.0"), ("EKF2_GYR_NOISE", "0.1"))
 
 
-def _set_sih_params(binary: Path, instance: int, workdir: Path) -> None:
-    """:data:`SIH_PARAMS` on instance ``instance`` through PX4's ``px4-param`` client."""
+def _sih_param_env() -> dict[str, str]:
+    """:data:`SIH_PARAMS` as PX4's start-up reads them (``PX4_PARAM_<name>``, set by its
+    ``rcS`` before any module starts), as on a configured vehicle: set with ``px4-param``
+    once PX4 ran, EKF2 had already started on GPS height and switched in flight."""
+    return {f"PX4_PARAM_{name}": value for name, value in SIH_PARAMS}
+
+
+def _check_sih_params(binary: Path, instance: int, workdir: Path) -> None:
+    """:data:`SIH_PARAMS` read back from instance ``instance`` (``px4-param show``)."""
     client = binary.parent / "px4-param"
     for name, value in SIH_PARAMS:
-        done = subprocess.run([str(client), "--instance", str(instance), "set", name, value],
+        done = subprocess.run([str(client), "--instance", str(instance), "show", name],
                               cwd=workdir, capture_output=True, text=True, timeout=30)
-        if done.returncode != 0:
-            pytest.fail(f"{client} could not set {name} on instance {instance}: "
-                        f"{(done.stdout + done.stderr)[-300:]}")
+        shown = done.stdout + done.stderr
+        numbers = [w for line in shown.splitlines() if name in line
+                   for w in line.replace(":", " ").split()[1:]]
+        if done.returncode != 0 or not any(_same_number(w, value) for w in numbers):
+            pytest.fail(f"instance {instance}: {name} is not {value} after PX4's start "
+                        f"(PX4_PARAM_{name}): {shown[-300:]!r}")
+
+
+def _same_number(text: str, value: str) -> bool:
+    try:
+        return float(text) == float(value)
+    except ValueError:
+        return False
 
 
 @pytest.fixture
@@ -148,7 +165,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
     workdir.mkdir()
     log_path = workdir / "px4.log"
     env = dict(os.environ, PX4_SYS_AUTOSTART=airframe, PX4_SIMULATOR="sihsim",
-               PX4_SIM_SPEED_FACTOR=_speed_factor())
+               PX4_SIM_SPEED_FACTOR=_speed_factor(), **_sih_param_env())
     cmd = [str(binary), "-d", "-i", str(instance), "-w", str(workdir), str(etc)]
     with log_path.open("wb") as log:
         proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
@@ -163,7 +180,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
                 pytest.fail(f"PX4 not listening on UDP {14580 + instance} within 30 s "
                             f"({log_path})")
             time.sleep(0.1)
-        _set_sih_params(binary, instance, workdir)
+        _check_sih_params(binary, instance, workdir)
         yield Px4(url=f"udpin:127.0.0.1:{14540 + instance}", instance=instance,
                   workdir=workdir, log=log_path)
     finally:

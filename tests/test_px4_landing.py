@@ -8,24 +8,21 @@ unchanged."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 
 import numpy as np
 import pytest
 import test_mission
-from test_mission import Log, Plant, _descending, fly
+from test_mission import Plant, _descending, fly
 
 from perch.autopilot.mavlink import (
     PX4_FINAL_COMMIT_HEIGHT_M,
-    PX4_FINAL_ENTRY_WAIT_S,
-    PX4_FINAL_ENTRY_XY_M,
     PX4_FINAL_HANDOFF_XY_M,
     PX4_FINAL_TIMEOUT_S,
     px4_mission_config,
 )
 from perch.messages import VehicleStatus
-from perch.mission import Action, HighLevelController
+from perch.mission import Action
 from perch.mission.config import MissionConfig, MissionConfigError
 
 
@@ -106,70 +103,10 @@ def test_px4_final_phase_keeps_descending_blind_on_the_platform(
             assert all(v == pytest.approx(-0.5) for v in on_ground)
 
 
-def _near_final_height(config: MissionConfig, above_m: float = 0.06) -> tuple[
-        HighLevelController, Plant, Log]:
-    """Descending under ``config`` to ``above_m`` above ``marker_min_height_m``."""
-    ctrl, plant, log = _descending(config)
-    while plant.uav_in_pattern().z_m > config.marker_min_height_m + above_m:
-        log = fly(ctrl, plant, 0.05, log=log)
-        assert ctrl.state == "land_descend"
-    return ctrl, plant, log
-
-
-def test_px4_final_phase_begins_centred_not_where_the_descent_arrived() -> None:
-    # SIH: runs entered the final phase 7-8 cm off-centre (inside the descent's 15 cm
-    # gate) and touched down there. With final_entry_xy_m the UAV holds at
-    # marker_min_height_m and centres to 5 cm (now and 0.5 s ahead) first.
-    cfg = px4_mission_config(MissionConfig())
-    assert (cfg.final_entry_xy_m, cfg.final_entry_wait_s) == (PX4_FINAL_ENTRY_XY_M,
-                                                              PX4_FINAL_ENTRY_WAIT_S)
-    assert cfg.final_commit_latch is True
-    default = MissionConfig()
-    assert (default.final_entry_xy_m, default.final_commit_latch) == (0.0, False)  # off
-    entry_m = {}
-    gate = replace(cfg, final_handoff_xy_m=0.0)  # no hand-off: see where land_final begins
-    for name, config in (("off", replace(gate, final_entry_xy_m=0.0)), ("px4", gate)):
-        ctrl, plant, log = _near_final_height(config, above_m=0.25)
-        plant.drift_w = np.array([0.0, 0.15])  # PX4 flying its velocity estimate, 0.15 off
-        log = fly(ctrl, plant, 15.0, until="land_final", log=log)
-        assert ctrl.state == "land_final"
-        k = log.first("land_final")
-        entry_m[name] = math.hypot(log.truth[k].x_m, log.truth[k].y_m)
-        waited = any("final phase waits" in e and "final_entry_xy_m 0.05" in e
-                     for e in log.events)
-        assert waited is (name == "px4")
-        if name == "px4":
-            z = [t.z_m for t in log.truth[k - 10:k]]
-            assert min(z) > cfg.marker_min_height_m - 0.03  # held at the gate's height
-            assert any("at the final gate" in e for e in log.events)
-    # (the gate reads vision, 0.08 s late: the truth may be a little further off)
-    assert entry_m["off"] > 0.07 and entry_m["px4"] < PX4_FINAL_ENTRY_XY_M + 0.005
-
-
-def test_px4_final_gate_gives_way_after_its_wait() -> None:
-    # never centred to 1 um: the final phase begins anyway after final_entry_wait_s
-    cfg = replace(px4_mission_config(MissionConfig()), final_entry_xy_m=1e-6,
-                  final_entry_wait_s=2.0, final_handoff_xy_m=0.0)
-    ctrl, plant, log = _near_final_height(cfg)
-    log = fly(ctrl, plant, 10.0, until="land_final", log=log)
-    assert ctrl.state == "land_final"
-    i = next(i for i, o in enumerate(log.outputs) if any("final phase waits" in e
-                                                         for e in o.events))
-    k = log.first("land_final")
-    assert 2.0 <= (k - i) * test_mission.DT <= 2.0 + 2 * test_mission.DT
-    assert any("after 2.0 s at the final gate" in e for e in log.events)
-    log = fly(ctrl, plant, 15.0, until="landed", log=log)
-    assert ctrl.state == "landed"
-
-
-@pytest.mark.parametrize(("field", "value"), [
-    ("final_entry_xy_m", -0.01), ("final_entry_xy_m", 0.2), ("final_entry_xy_m", float("nan")),
-    ("final_entry_wait_s", 0.0), ("final_entry_wait_s", float("inf")),
-    ("final_commit_latch", 1), ("final_commit_latch", "yes")])
-def test_final_entry_and_latch_out_of_range_are_refused_with_their_name(
-        field: str, value: object) -> None:
-    with pytest.raises(MissionConfigError, match=field):
-        MissionConfig(**{field: value})
+@pytest.mark.parametrize("value", [1, "yes", None])
+def test_final_commit_latch_not_a_bool_is_refused_with_its_name(value: object) -> None:
+    with pytest.raises(MissionConfigError, match="final_commit_latch must be true or false"):
+        MissionConfig(final_commit_latch=value)  # type: ignore[arg-type]
 
 
 class _RisingPlant(Plant):
@@ -189,8 +126,9 @@ def test_px4_final_phase_stays_committed_when_the_height_read_rises(
     # the blind height went back above the commit height and the final phase held 0 m/s
     # on the ground (PX4's land detector needs a commanded descent). Latched: it stays.
     monkeypatch.setattr(test_mission, "Plant", _RisingPlant)
-    px4 = replace(px4_mission_config(MissionConfig()), final_handoff_xy_m=1e-6,
-                  final_entry_xy_m=0.0)
+    assert px4_mission_config(MissionConfig()).final_commit_latch is True
+    assert MissionConfig().final_commit_latch is False  # off unless flying PX4
+    px4 = replace(px4_mission_config(MissionConfig()), final_handoff_xy_m=1e-6)
     for config, held in ((replace(px4, final_commit_latch=False), True), (px4, False)):
         ctrl, plant, log = _descending(config)
         plant.detect_touchdown = False  # PX4 reports landed only after a commanded descent

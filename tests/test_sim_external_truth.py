@@ -91,6 +91,9 @@ def test_px4_run_renders_and_scores_from_the_truth_while_flying_the_estimate() -
     # What limits PX4 SIH, measured in the run: the estimate against the truth in the air.
     assert m["estimate_vs_truth_xy_rms_m"] == pytest.approx(math.hypot(0.3, 0.2), abs=0.02)
     assert m["estimate_vs_truth_z_mean_m"] == pytest.approx(-0.1, abs=0.02)  # 0.1 m low
+    # its velocity is the truth's here (a constant offset): no vertical bias either
+    assert m["estimate_vs_truth_vz_mean_m_s"] == pytest.approx(0.0, abs=0.03)
+    assert 0.0 <= m["estimate_vs_truth_vz_rms_m_s"] < 0.1
     assert m["estimate_vs_truth_samples"] > 50
 
 

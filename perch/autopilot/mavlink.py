@@ -362,15 +362,6 @@ PX4_FINAL_HANDOFF_XY_M = 0.025
 #: commanded descent, never fired (run 43: 6 s to final_timeout_s, landed 10 s after
 #: contact).
 PX4_FINAL_COMMIT_HEIGHT_M = 0.32
-#: Horizontal error (m), now and ``final_lookahead_s`` ahead, under which perch's final
-#: phase on PX4 begins (``MissionConfig.final_entry_xy_m``; the descent's own gate,
-#: ``descent_xy_max_m``, is 0.15 m): on SIH runs entered it 7-8 cm off-centre and touched
-#: down there, the last 0.4 m taking 0.6-1.5 s with PX4's velocity estimate 0.1-0.16 m/s
-#: off. Until then perch holds at ``marker_min_height_m`` and centres, at most
-#: :data:`PX4_FINAL_ENTRY_WAIT_S`.
-PX4_FINAL_ENTRY_XY_M = 0.05
-#: The longest wait (s) at that gate before the final phase begins anyway.
-PX4_FINAL_ENTRY_WAIT_S = 4.0
 
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:
@@ -386,10 +377,7 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
     - ``final_commit_height_m`` at least :data:`PX4_FINAL_COMMIT_HEIGHT_M` (at most
       ``marker_min_height_m``): no height hold blind just above, or on, the platform;
       ``final_commit_latch``: once below it, committed for good (PX4's estimated height
-      rose 0.13 m with the UAV on the platform, and the final phase held 0 m/s there);
-    - ``final_entry_xy_m`` :data:`PX4_FINAL_ENTRY_XY_M` (at most ``descent_xy_max_m``),
-      ``final_entry_wait_s`` :data:`PX4_FINAL_ENTRY_WAIT_S`: the final phase begins
-      centred, or after that wait at ``marker_min_height_m``.
+      rose 0.13 m with the UAV on the platform, and the final phase held 0 m/s there).
 
     Values already set in ``config`` (non-zero, or larger) are kept. Used by
     ``perch sim --vehicle external`` and ``perch fly`` when the vehicle is PX4."""
@@ -400,11 +388,7 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
                                              config.marker_min_height_m),
                    final_handoff_xy_m=(config.final_handoff_xy_m or
                                        min(PX4_FINAL_HANDOFF_XY_M, config.final_xy_max_m)),
-                   final_commit_latch=True,
-                   final_entry_xy_m=(config.final_entry_xy_m or
-                                     min(PX4_FINAL_ENTRY_XY_M, config.descent_xy_max_m)),
-                   final_entry_wait_s=(config.final_entry_wait_s
-                                       if config.final_entry_xy_m else PX4_FINAL_ENTRY_WAIT_S))
+                   final_commit_latch=True)
 
 
 def _result_name(result: int) -> str:

@@ -163,13 +163,6 @@ class MissionConfig:
       landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).
-    - ``final_entry_xy_m`` (0.0: off), ``final_entry_wait_s`` (4.0): the final phase
-      is entered only once the horizontal error, now and ``final_lookahead_s`` ahead,
-      is under ``final_entry_xy_m``; until then the UAV holds at
-      ``marker_min_height_m`` and centres while it sees the pattern, at most
-      ``final_entry_wait_s``, then enters it anyway (off: ``descent_xy_max_m`` is the
-      only gate). PX4 on SIH entered the final phase 7-8 cm off-centre and touched down
-      there.
     - ``final_commit_latch`` (false): once below ``final_commit_height_m`` the final
       phase stays committed (full descent speed) even if the height read later rises
       above it again (PX4's estimated height rose 0.13 m with the UAV standing on the
@@ -255,8 +248,6 @@ class MissionConfig:
     final_lookahead_s: float = 0.5
     final_commit_height_m: float = 0.25
     final_handoff_xy_m: float = 0.0
-    final_entry_xy_m: float = 0.0
-    final_entry_wait_s: float = 4.0
     final_commit_latch: bool = False
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
@@ -298,7 +289,7 @@ class MissionConfig:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
-                if f.name in ("final_handoff_xy_m", "final_entry_xy_m") and value == 0.0:
+                if f.name == "final_handoff_xy_m" and value == 0.0:
                     continue  # the defaults: off
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
@@ -320,7 +311,6 @@ class MissionConfig:
             ("descent_xy_max_m", "abort_xy_error_m"),
             ("search_speed_m_s", "search_max_speed_m_s"),
             ("final_handoff_xy_m", "final_xy_max_m"),
-            ("final_entry_xy_m", "descent_xy_max_m"),
         ]
         for low, high in pairs:
             a, b = getattr(self, low), getattr(self, high)

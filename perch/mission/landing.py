@@ -49,12 +49,10 @@ class Aligning:
 
 @dataclass(frozen=True)
 class Descending:
-    """``land_descend``: the descent paused (height held); since when the pattern is unseen;
-    since when the final phase waits for ``final_entry_xy_m`` (None: not waiting)."""
+    """``land_descend``: the descent paused (height held); since when the pattern is unseen."""
 
     paused: bool = False
     lost_since_s: float | None = None
-    gated_since_s: float | None = None
 
 
 @dataclass(frozen=True)
@@ -224,18 +222,13 @@ class LandingSequence:
         # height is held and the UAV re-centres while it still sees the pattern.
         centred = xy < cfg.land_xy_error_m if phase.paused else xy <= cfg.descent_xy_max_m
         if centred and may_enter(State.LAND_FINAL, Facts(cfg, height_m=h)):
-            wait = self._final_gate(inp, phase)
-            if wait is not None:
-                return wait
-            waited = ("" if phase.gated_since_s is None else
-                      f" (after {t_s - phase.gated_since_s:.1f} s at the final gate)")
             self.phase = Final(t_s)
             final = self.step_final(inp)
             if final.enter is State.AUTOPILOT_LAND:  # centred already: handed off at once
                 return final
             return replace(final, enter=State.LAND_FINAL, height_m=h,
                            why=f"height {h:.2f} m: committed final descent at "
-                               f"{cfg.final_descent_speed_m_s} m/s{waited}")
+                               f"{cfg.final_descent_speed_m_s} m/s")
         if phase.paused and xy < cfg.land_xy_error_m:
             self.phase = Descending(paused=False)
             return Decision(Fly.GENERATOR, events=(f"descent resumed: horizontal error "
@@ -249,30 +242,6 @@ class LandingSequence:
                                                    f"{cfg.descent_xy_max_m} m",),
                             generator_target=RelativePose(lt.x_m, lt.y_m, h, lt.yaw_rad))
         return Decision(Fly.GENERATOR)
-
-    def _final_gate(self, inp: LandingInput, phase: Descending) -> Decision | None:
-        """``final_entry_xy_m``: at the final phase's height, hold (the generator's target
-        is ``marker_min_height_m``) and centre until the horizontal error, now and
-        ``final_lookahead_s`` ahead, is under it, at most ``final_entry_wait_s``; None:
-        enter the final phase (also when the gate is off)."""
-        cfg, t_s = self._cfg, inp.t_s
-        if cfg.final_entry_xy_m == 0.0:
-            return None
-        assert inp.g.estimated is not None
-        r_s = self._offset_s(inp.g.estimated)
-        ahead = r_s - (inp.u_s[:2] - inp.robot_v_s) * cfg.final_lookahead_s
-        off = max(float(math.hypot(r_s[0], r_s[1])), float(math.hypot(ahead[0], ahead[1])))
-        since = t_s if phase.gated_since_s is None else phase.gated_since_s
-        if off < cfg.final_entry_xy_m or t_s - since >= cfg.final_entry_wait_s:
-            return None
-        if phase.gated_since_s is not None:
-            return Decision(Fly.GENERATOR)
-        self.phase = replace(phase, gated_since_s=t_s)
-        return Decision(Fly.GENERATOR, events=(
-            f"final phase waits: horizontal error {off:.3f} m (now or "
-            f"{cfg.final_lookahead_s} s ahead) >= final_entry_xy_m {cfg.final_entry_xy_m} m; "
-            f"centring at {cfg.marker_min_height_m} m for at most "
-            f"{cfg.final_entry_wait_s} s",))
 
     def step_final(self, inp: LandingInput) -> Decision:
         phase = self.phase

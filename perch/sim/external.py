@@ -400,7 +400,7 @@ class ExternalVehicle:
         self._truth_stale = False
         self._est_t = -math.inf
         #: (horizontal m, height m, horizontal velocity m/s): estimate minus truth.
-        self._est_err: list[tuple[float, float, float]] = []
+        self._est_err: list[tuple[float, float, float, float]] = []
 
     def begin(self, t0_s: float, anchor: Anchor,
               estimate_anchor: Anchor | None = None) -> None:
@@ -437,22 +437,29 @@ class ExternalVehicle:
             return
         e = world_pose(self._estimate_anchor, est)
         self._est_err.append((math.hypot(e.x_m - tr.x_m, e.y_m - tr.y_m), e.z_m - tr.z_m,
-                              math.hypot(e.vx_m_s - tr.vx_m_s, e.vy_m_s - tr.vy_m_s)))
+                              math.hypot(e.vx_m_s - tr.vx_m_s, e.vy_m_s - tr.vy_m_s),
+                              e.vz_m_s - tr.vz_m_s))
 
     def estimate_vs_truth(self) -> dict[str, float | int | None]:
         """The autopilot's estimate against the truth in the air (metrics; all None
         without a truth): horizontal position error RMS and max (m), height error mean
-        (m, + estimate above the truth), horizontal velocity error RMS (m/s), samples."""
+        (m, + estimate above the truth), horizontal velocity error RMS (m/s), vertical
+        velocity error mean and RMS (m/s, + the estimate climbing faster than the truth:
+        PX4 then sinks under a zero set-point), samples."""
         err = self._est_err
         if self._estimate_anchor is None or not err:
             return {"estimate_vs_truth_xy_rms_m": None, "estimate_vs_truth_xy_max_m": None,
                     "estimate_vs_truth_z_mean_m": None,
-                    "estimate_vs_truth_v_xy_rms_m_s": None, "estimate_vs_truth_samples": 0}
+                    "estimate_vs_truth_v_xy_rms_m_s": None,
+                    "estimate_vs_truth_vz_mean_m_s": None,
+                    "estimate_vs_truth_vz_rms_m_s": None, "estimate_vs_truth_samples": 0}
         a = np.asarray(err)
         return {"estimate_vs_truth_xy_rms_m": float(np.sqrt(np.mean(a[:, 0] ** 2))),
                 "estimate_vs_truth_xy_max_m": float(a[:, 0].max()),
                 "estimate_vs_truth_z_mean_m": float(a[:, 1].mean()),
                 "estimate_vs_truth_v_xy_rms_m_s": float(np.sqrt(np.mean(a[:, 2] ** 2))),
+                "estimate_vs_truth_vz_mean_m_s": float(a[:, 3].mean()),
+                "estimate_vs_truth_vz_rms_m_s": float(np.sqrt(np.mean(a[:, 3] ** 2))),
                 "estimate_vs_truth_samples": len(err)}
 
     # -- the SimVehicle part -----------------------------------------------------------------------
