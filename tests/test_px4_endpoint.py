@@ -170,7 +170,8 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
     # PX4's velocity loop follows 0.55 s late at 0.74-0.81 of the command (SIH): perch adds
     # gain x (commanded - measured velocity) as PX4's acceleration feed-forward, level, in
     # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
-    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0)
+    config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0,
+                     px4_z_accel_gain_per_s=0.0)
     with linked(config=config) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
@@ -196,7 +197,7 @@ def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_ho
     # ki x the integral of (commanded - measured velocity), in s, restarted at every hold.
     ki = 2.0
     config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=ki,
-                     px4_keepalive_s=0.45)
+                     px4_z_accel_gain_per_s=0.0, px4_keepalive_s=0.45)
     with linked(config=config, speedup=SLOW) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
@@ -223,6 +224,39 @@ def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_ho
         ap.send_velocity(forward)
         assert wait_for(lambda: len(ep.px4_accelerations) > n)
         assert ep.px4_accelerations[-1][2] == pytest.approx((0.0, 0.0, 0.0), abs=1e-6)
+
+
+@pytest.mark.parametrize("gain", [2.0, 0.0])
+def test_px4_vertical_velocity_set_points_carry_a_vertical_feed_forward(gain: float) -> None:
+    # SIH: PX4's vertical velocity followed perch's 0.4-0.75 s late, so real-land's descent
+    # to 0.5 m went on to 0.24-0.30 m (the pattern leaves the view at ~0.3 m): perch adds
+    # gain x (commanded - measured vertical velocity) to the feed-forward, down in FRD.
+    config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=0.0,
+                     px4_z_accel_gain_per_s=gain)
+    with linked(config=config) as (ep, ap):
+        ap.arm_and_takeoff(1.5)
+        vehicle_s(ep, 0.5)
+        n = len(ep.accepted_targets)
+        ap.send_velocity(VelocitySetpoint(0.0, 0.0, 0.0, -0.5, 0.0))  # 0.5 m/s down
+        assert wait_for(lambda: len(ep.accepted_targets) > n)
+        velocity = [t for t in ep.accepted_targets[n:] if t[1] == mavlink.MAV_FRAME_BODY_NED]
+        assert velocity and velocity[0][2] == (0x0407 if gain else 0x05C7)
+        if not gain:
+            assert ep.px4_accelerations == []
+            return
+        _, _, (ax, ay, az) = ep.px4_accelerations[-1]
+        status = ap.status()
+        assert status.velocity_s is not None  # the shortfall as measured (it settles still)
+        assert az == pytest.approx(gain * (0.5 + status.velocity_s[2]), abs=0.15)
+        assert az > 0.6  # down (FRD): hovering, about 0.5 m/s short
+        assert abs(ax) < 0.2 and abs(ay) < 0.2  # no horizontal part with its gains at 0
+
+
+@pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])
+def test_px4_z_accel_gain_out_of_range_is_refused(gain: float) -> None:
+    with pytest.raises(ValueError, match=r"px4_z_accel_gain_per_s must be a number in "
+                                         r"\[0, 10\] 1/s \(0: off\), got"):
+        MavlinkConfig(px4_z_accel_gain_per_s=gain)
 
 
 @pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])

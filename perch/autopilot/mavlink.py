@@ -189,6 +189,9 @@ _TIMESYNC_PERIOD_S = 1.0  # s between TIMESYNC requests (clock="companion" only)
 _PX4_KEEPALIVE_MAX_S = 0.5  # s: PX4 wants OFFBOARD set-points at > 2 Hz
 _PX4_ACCEL_GAIN_MAX = 10.0  # 1/s: a sanity bound on the feed-forward gain
 _PX4_ACCEL_INT_GAIN_MAX = 10.0  # 1/s^2: a sanity bound on its integral gain
+#: PX4's vertical acceleration feed-forward per m/s of vertical velocity error (1/s,
+#: :attr:`MavlinkConfig.px4_z_accel_gain_per_s`).
+PX4_Z_ACCEL_GAIN_PER_S = 2.0
 #: |integral part| of PX4's acceleration feed-forward (m/s^2): anti-windup bound, about
 #: the drag of 2 m/s on SIH (``SIH_KDV`` 1 N s/m on 1 kg)
 PX4_ACCEL_INT_MAX_M_S2 = 2.0
@@ -448,6 +451,11 @@ class MavlinkConfig:
         velocity integrator (``MPC_XY_VEL_I_ACC`` 0.4 1/s^2) takes ~10 s to learn a drag,
         so on SIH (drag 1 m/s^2 per m/s, ``SIH_KDV``) the vehicle kept flying 16-26 % slower
         than commanded and fell 0.2-0.6 m behind a robot that had started or turned.
+    px4_z_accel_gain_per_s : PX4 only: the feed-forward also carries this x (commanded -
+        measured vertical velocity) (1/s; 0: off; no integral: PX4's height loop has no
+        drag to learn). On SIH PX4's vertical velocity followed perch's 0.4-0.75 s late,
+        so a descent to 0.5 m (real-land) went on to 0.24-0.30 m, where the pattern
+        leaves the view.
     px4_mode_timeout_s : PX4 only: how long (s) :meth:`MavlinkAutopilot.set_mode` waits for
         the HEARTBEAT to show the mode after PX4 accepted it (PX4 acknowledges OFFBOARD
         ``ACCEPTED`` even when it stays where it is).
@@ -478,6 +486,7 @@ class MavlinkConfig:
     px4_mode_timeout_s: float = 3.0
     px4_xy_accel_gain_per_s: float = 1.8
     px4_xy_accel_int_gain_per_s2: float = 2.0
+    px4_z_accel_gain_per_s: float = PX4_Z_ACCEL_GAIN_PER_S
     takeoff_tolerance_m: float = TAKEOFF_TOLERANCE_M
     stale_after_s: float | None = None
 
@@ -509,6 +518,10 @@ class MavlinkConfig:
         if not (isinstance(gain, (int, float)) and 0.0 <= gain <= _PX4_ACCEL_GAIN_MAX):
             raise ValueError(f"MavlinkConfig.px4_xy_accel_gain_per_s must be a number in "
                              f"[0, {_PX4_ACCEL_GAIN_MAX:g}] 1/s (0: off), got {gain!r}")
+        gz = self.px4_z_accel_gain_per_s
+        if not (isinstance(gz, (int, float)) and 0.0 <= gz <= _PX4_ACCEL_GAIN_MAX):
+            raise ValueError(f"MavlinkConfig.px4_z_accel_gain_per_s must be a number in "
+                             f"[0, {_PX4_ACCEL_GAIN_MAX:g}] 1/s (0: off), got {gz!r}")
         ki = self.px4_xy_accel_int_gain_per_s2
         if not (isinstance(ki, (int, float)) and 0.0 <= ki <= _PX4_ACCEL_INT_GAIN_MAX):
             raise ValueError(f"MavlinkConfig.px4_xy_accel_int_gain_per_s2 must be a number "
@@ -1553,19 +1566,21 @@ class MavlinkAutopilot:
 
     def _px4_accel_feedforward(self, setpoint: VelocitySetpoint,
                                ) -> tuple[float, float, float] | None:
-        """PX4's horizontal acceleration feed-forward for ``setpoint`` (body FRD, m/s^2), in
-        ``s``, level, no vertical part: ``px4_xy_accel_gain_per_s`` x (commanded - measured
-        velocity), plus ``px4_xy_accel_int_gain_per_s2`` x its time integral (on the
-        adapter's clock, at most :data:`PX4_ACCEL_INT_MAX_M_S2`). None when both gains are
-        0 or when the velocity or attitude is not fresh (then nothing is integrated)."""
+        """PX4's acceleration feed-forward for ``setpoint`` (body FRD, m/s^2), in ``s``:
+        horizontally ``px4_xy_accel_gain_per_s`` x (commanded - measured velocity), plus
+        ``px4_xy_accel_int_gain_per_s2`` x its time integral (on the adapter's clock, at
+        most :data:`PX4_ACCEL_INT_MAX_M_S2`); vertically ``px4_z_accel_gain_per_s`` x
+        (commanded - measured vertical velocity). None when all gains are 0 or when the
+        velocity or attitude is not fresh (then nothing is integrated)."""
         gain = self.config.px4_xy_accel_gain_per_s
         ki = self.config.px4_xy_accel_int_gain_per_s2
-        if gain == 0.0 and ki == 0.0:
+        gz = self.config.px4_z_accel_gain_per_s
+        if gain == 0.0 and ki == 0.0 and gz == 0.0:
             return None
         status = self.status()
         if status.velocity_s is None or status.attitude is None:
             return None
-        vx, vy, _ = status.velocity_s
+        vx, vy, vz = status.velocity_s
         ex, ey = setpoint.vx_m_s - vx, setpoint.vy_m_s - vy
         now = self.time_s()
         with self._lock:
@@ -1575,7 +1590,7 @@ class MavlinkAutopilot:
                 ix, iy = _clip_norm(ix + ki * ex * dt, iy + ki * ey * dt,
                                     PX4_ACCEL_INT_MAX_M_S2)
             self._px4_accel_int_s, self._px4_accel_int_t = (ix, iy), now
-        a_s = (gain * ex + ix, gain * ey + iy, 0.0)
+        a_s = (gain * ex + ix, gain * ey + iy, gz * (setpoint.vz_m_s - vz))
         return body_frd_from_stabilized(a_s, status.attitude)
 
     def _send_setpoint(self, setpoint: VelocitySetpoint,
