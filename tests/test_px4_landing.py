@@ -29,9 +29,6 @@ from perch.mission.config import MissionConfig, MissionConfigError
 def test_px4_mission_config_hands_the_touchdown_to_px4() -> None:
     cfg = px4_mission_config(MissionConfig())
     assert cfg.final_handoff_xy_m == PX4_FINAL_HANDOFF_XY_M < MissionConfig().final_xy_max_m
-    # 5 cm: perch's final descent is nearly all blind on PX4's velocity estimate; SIH
-    # landed 2.3 and 0.8 cm off handed over at 5 cm (runs 90, 92 in docs/mavlink.md)
-    assert PX4_FINAL_HANDOFF_XY_M == 0.05
     assert cfg.final_timeout_s == PX4_FINAL_TIMEOUT_S > MissionConfig().final_timeout_s
     assert MissionConfig().final_handoff_xy_m == 0.0  # off unless flying PX4
     user = px4_mission_config(MissionConfig(final_timeout_s=10.0, final_handoff_xy_m=0.05))

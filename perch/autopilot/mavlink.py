@@ -355,12 +355,10 @@ def px4_mode_name(custom_mode: int) -> str:
 PX4_FINAL_TIMEOUT_S = 6.0
 #: Horizontal error (m), now and ``final_lookahead_s`` ahead, under which perch hands the
 #: final phase to PX4's AUTO.LAND (``MissionConfig.final_handoff_xy_m``): PX4 then lands
-#: where it is, and reports it. 5 cm (was 2.5): the final phase begins at ~0.4 m and the
-#: pattern leaves the view at ~0.3 m, so perch's own final descent is nearly all blind,
-#: flown on PX4's velocity estimate (0.10-0.15 m/s RMS off SIH's truth: runs entered it
-#: 7-8 cm off and drifted), while AUTO.LAND holds PX4's position estimate, which wanders
-#: less over that second; at 2.5 cm the hand-off rarely came before the touchdown.
-PX4_FINAL_HANDOFF_XY_M = 0.05
+#: where it is, and reports it. 5 cm was tried (docs/mavlink.md, runs 90-105): AUTO.LAND
+#: then took ~1.2 s from 0.4 m on PX4's wandering position estimate (9-17 cm off in 4 of
+#: the 7 runs handed over); at 2.5 cm perch's committed 0.5 m/s descent mostly lands first.
+PX4_FINAL_HANDOFF_XY_M = 0.025
 #: Height (m, vision's) under which perch's final phase on PX4 descends at full speed
 #: whatever the horizontal error (``MissionConfig.final_commit_height_m``, default 0.25):
 #: on SIH the pattern left the view at 0.24-0.31 m of estimated height, with the gear
