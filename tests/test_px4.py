@@ -38,6 +38,8 @@ import pytest
 
 from perch.cli import main as cli_main
 from perch.sim.external import TRUTH_POSE_SOURCE, run_external
+from perch.sim.outputs import write_outputs
+from perch.sim.runner import SimResult
 from perch.sim.scenario import load_scenario
 from perch.sim.sitl import bound_udp_ports
 
@@ -122,15 +124,32 @@ SIH_PARAMS: tuple[tuple[str, str], ...] = (
     ("EKF2_HGT_REF", "0"), ("EKF2_ACC_NOISE", "1.0"), ("EKF2_GYR_NOISE", "0.1"))
 
 
-def _set_sih_params(binary: Path, instance: int, workdir: Path) -> None:
-    """:data:`SIH_PARAMS` on instance ``instance`` through PX4's ``px4-param`` client."""
+def _sih_param_env() -> dict[str, str]:
+    """:data:`SIH_PARAMS` as PX4's start-up reads them (``PX4_PARAM_<name>``, set by its
+    ``rcS`` before any module starts), as on a configured vehicle: set with ``px4-param``
+    once PX4 ran, EKF2 had already started on GPS height and switched in flight."""
+    return {f"PX4_PARAM_{name}": value for name, value in SIH_PARAMS}
+
+
+def _check_sih_params(binary: Path, instance: int, workdir: Path) -> None:
+    """:data:`SIH_PARAMS` read back from instance ``instance`` (``px4-param show``)."""
     client = binary.parent / "px4-param"
     for name, value in SIH_PARAMS:
-        done = subprocess.run([str(client), "--instance", str(instance), "set", name, value],
+        done = subprocess.run([str(client), "--instance", str(instance), "show", name],
                               cwd=workdir, capture_output=True, text=True, timeout=30)
-        if done.returncode != 0:
-            pytest.fail(f"{client} could not set {name} on instance {instance}: "
-                        f"{(done.stdout + done.stderr)[-300:]}")
+        shown = done.stdout + done.stderr
+        numbers = [w for line in shown.splitlines() if name in line
+                   for w in line.replace(":", " ").split()[1:]]
+        if done.returncode != 0 or not any(_same_number(w, value) for w in numbers):
+            pytest.fail(f"instance {instance}: {name} is not {value} after PX4's start "
+                        f"(PX4_PARAM_{name}): {shown[-300:]!r}")
+
+
+def _same_number(text: str, value: str) -> bool:
+    try:
+        return float(text) == float(value)
+    except ValueError:
+        return False
 
 
 @pytest.fixture
@@ -146,7 +165,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
     workdir.mkdir()
     log_path = workdir / "px4.log"
     env = dict(os.environ, PX4_SYS_AUTOSTART=airframe, PX4_SIMULATOR="sihsim",
-               PX4_SIM_SPEED_FACTOR=_speed_factor())
+               PX4_SIM_SPEED_FACTOR=_speed_factor(), **_sih_param_env())
     cmd = [str(binary), "-d", "-i", str(instance), "-w", str(workdir), str(etc)]
     with log_path.open("wb") as log:
         proc = subprocess.Popen(cmd, cwd=workdir, stdout=log, stderr=subprocess.STDOUT,
@@ -161,7 +180,7 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
                 pytest.fail(f"PX4 not listening on UDP {14580 + instance} within 30 s "
                             f"({log_path})")
             time.sleep(0.1)
-        _set_sih_params(binary, instance, workdir)
+        _check_sih_params(binary, instance, workdir)
         yield Px4(url=f"udpin:127.0.0.1:{14540 + instance}", instance=instance,
                   workdir=workdir, log=log_path)
     finally:
@@ -174,11 +193,16 @@ def px4(tmp_path: Path) -> Iterator[Px4]:
         _taken.discard(instance)
 
 
-def _landed_well(metrics: Mapping[str, object], px4: Px4 | None = None) -> None:
+def _keep(result: SimResult, px4: Px4) -> None:
+    """The run's files (metrics.json, log.csv, frames.csv, events.jsonl) in ``px4``'s
+    working directory, for the measurements table (docs/mavlink.md)."""
+    out = px4.workdir / "run"
+    write_outputs(result, out, figure=False)
+    print(f"PX4 run: {out}")
+
+
+def _landed_well(metrics: Mapping[str, object]) -> None:
     """``metrics``: metrics.json's dict, or a run's typed SimMetrics (read as a mapping)."""
-    if px4 is not None:  # kept for the measurements table (docs/mavlink.md)
-        (px4.workdir / "metrics.json").write_text(json.dumps(dict(metrics), indent=1))
-        print(f"PX4 metrics: {px4.workdir / 'metrics.json'}")
     assert metrics["vehicle"] == "external"
     # scored against SIH's own state (HIL_STATE_QUATERNION), not PX4's estimate
     assert metrics["pose_source"] == TRUTH_POSE_SOURCE
@@ -195,21 +219,24 @@ def test_px4_land_static_through_the_cli(px4: Px4, tmp_path: Path,
                      "--quiet"]) == 0
     err = capsys.readouterr().err
     assert "connected: px4" in err and "the vehicle is ready to arm" in err
+    print(f"PX4 run: {out}")
     metrics = json.loads((out / "metrics.json").read_text())
-    _landed_well(metrics, px4)
+    _landed_well(metrics)
     assert metrics["follow_rms_error_m"] is None  # the robot never moved
 
 
 def test_px4_paper_scenario_follows_the_circle_and_lands(px4: Px4) -> None:
     result = run_external(load_scenario("paper"), px4.url)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
 
 def test_px4_follow_circle_at_1_m_s(px4: Px4) -> None:
     result = run_external(load_scenario("follow-circle"), px4.url)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
     rms = result.metrics["follow_rms_error_m"]
     assert isinstance(rms, float) and rms < 0.15
 
@@ -219,7 +246,8 @@ def test_px4_real_land_from_an_airborne_start(px4: Px4) -> None:
     # has no wind model (no SIM_WIND_*): the scenario's 2 m/s breeze is not flown
     # (wind=False, as --external-wind off; a windy scenario is refused otherwise).
     result = run_external(load_scenario("real-land"), px4.url, wind=False)
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)
 
 
 def test_px4_precland_land_static_with_auto_precland(px4: Px4) -> None:
@@ -229,4 +257,5 @@ def test_px4_precland_land_static_with_auto_precland(px4: Px4) -> None:
     assert result.metrics["guidance"] == "precland"
     targets = result.metrics["landing_targets_sent"]
     assert isinstance(targets, int) and targets > 100
-    _landed_well(result.metrics, px4)
+    _keep(result, px4)
+    _landed_well(result.metrics)

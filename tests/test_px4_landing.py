@@ -101,3 +101,46 @@ def test_px4_final_phase_keeps_descending_blind_on_the_platform(
         assert (min(abs(v) for v in on_ground) < 0.05) is held
         if not held:
             assert all(v == pytest.approx(-0.5) for v in on_ground)
+
+
+@pytest.mark.parametrize("value", [1, "yes", None])
+def test_final_commit_latch_not_a_bool_is_refused_with_its_name(value: object) -> None:
+    with pytest.raises(MissionConfigError, match="final_commit_latch must be true or false"):
+        MissionConfig(final_commit_latch=value)  # type: ignore[arg-type]
+
+
+class _RisingPlant(Plant):
+    """PX4 on SIH standing on the platform: its velocity estimate drifts sideways
+    (0.1 m/s) and its estimated height rises (0.2 m/s: run 57 rose 0.13 m)."""
+
+    def status(self) -> VehicleStatus:
+        st = super().status()
+        if self.uav_w[2] <= 1e-9:
+            st = replace(st, velocity_s=(0.1, 0.0, 0.2))
+        return st
+
+
+def test_px4_final_phase_stays_committed_when_the_height_read_rises(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    # Run 57: committed below 0.32 m, then PX4's estimated height rose on the platform,
+    # the blind height went back above the commit height and the final phase held 0 m/s
+    # on the ground (PX4's land detector needs a commanded descent). Latched: it stays.
+    monkeypatch.setattr(test_mission, "Plant", _RisingPlant)
+    assert px4_mission_config(MissionConfig()).final_commit_latch is True
+    assert MissionConfig().final_commit_latch is False  # off unless flying PX4
+    px4 = replace(px4_mission_config(MissionConfig()), final_handoff_xy_m=1e-6)
+    for config, held in ((replace(px4, final_commit_latch=False), True), (px4, False)):
+        ctrl, plant, log = _descending(config)
+        plant.detect_touchdown = False  # PX4 reports landed only after a commanded descent
+        on_ground: list[float] = []
+        for _ in range(160):
+            plant.occluded = plant.uav_in_pattern().z_m < 0.30
+            n = len(log.outputs)
+            log = fly(ctrl, plant, 0.05, log=log)
+            if plant.uav_w[2] <= 1e-9:
+                on_ground += [o.setpoint.vz_m_s for o in log.outputs[n:]
+                              if o.setpoint is not None and o.state == "land_final"]
+        assert len(on_ground) > 20
+        assert (min(abs(v) for v in on_ground) < 0.05) is held
+        if not held:
+            assert all(v == pytest.approx(-0.5) for v in on_ground)

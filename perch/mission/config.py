@@ -178,6 +178,10 @@ class MissionConfig:
       landing to the autopilot's own (``autopilot_land``: PX4 AUTO.LAND, whose land
       detector then sees its own landing; perch's horizontal corrections on the
       ground kept PX4's thrust up, so it never reported landed).
+    - ``final_commit_latch`` (false): once below ``final_commit_height_m`` the final
+      phase stays committed (full descent speed) even if the height read later rises
+      above it again (PX4's estimated height rose 0.13 m with the UAV standing on the
+      platform, and the final phase held its height on the ground).
     - ``final_timeout_s`` (3.0): no touchdown within this of the final phase's
       start fails the attempt (ArduPilot's blind-descent ``PLND_TIMEOUT``); it counts
       again from when the UAV goes below ``final_commit_height_m``, so that a descent
@@ -261,6 +265,7 @@ class MissionConfig:
     final_gate_height_m: float = 0.5
     final_backups_max: int = 3
     final_handoff_xy_m: float = 0.0
+    final_commit_latch: bool = False
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
     land_kp_xy_per_s: float = 1.0
@@ -291,10 +296,10 @@ class MissionConfig:
                 _coerce_enum(self, f.name, LandStrictness, value)
             elif f.name == "failsafe":
                 _coerce_enum(self, f.name, Failsafe, value)
-            elif f.name == "land_gain_schedule":
+            elif f.name in ("land_gain_schedule", "final_commit_latch"):
                 if not isinstance(value, bool):
                     raise MissionConfigError(
-                        f"land_gain_schedule must be true or false, got {value!r}")
+                        f"{f.name} must be true or false, got {value!r}")
             elif f.name in ("land_retries", "final_backups_max"):
                 whole_number(f.name, value, MissionConfigError, minimum=0)
             else:

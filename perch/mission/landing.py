@@ -287,6 +287,9 @@ class LandingSequence:
             r_s = self._offset_s(g.estimated)
             height_m = g.estimated.z_m
         committed = height_m is not None and height_m < cfg.final_commit_height_m
+        if cfg.final_commit_latch and phase.committed_t_s is not None:
+            committed = True  # once below the commit height, a height read higher later
+            # (PX4's estimate rising with the UAV on the platform) does not hold it again
         if committed and phase.committed_t_s is None:
             # the legs are about to touch: the timeout starts again, so that a descent
             # that held off-centre for most of it is not aborted 0.2 m above the platform
