@@ -729,6 +729,30 @@ def test_final_phase_backs_up_to_the_gate_while_off_centre_then_lands_centred() 
     assert math.hypot(touch.x_m, touch.y_m) < cfg.final_xy_max_m / 2 + 0.01
 
 
+def test_back_up_climbs_to_the_gate_briskly_even_when_pushed_off_centre_again() -> None:
+    # Backed up below the gate, the UAV climbs to the gate at up to final_descent_speed_m_s
+    # (the generator's height loop is slow, and the pattern leaves the view low down),
+    # and a second push past descent_xy_max_m on the way does not hold it low.
+    ctrl, plant, log = _final()
+    cfg = MissionConfig()
+    log = fly(ctrl, plant, 0.3, log=log)  # the final descent under way
+    log = _gust(ctrl, plant, (0.8, 0.0), 0.15, log=log)
+    assert ctrl.state == "land_descend", log.events
+    k = len(log.outputs)
+    low = log.truth[-1].z_m
+    assert low < cfg.final_gate_height_m - 0.1
+    log = _gust(ctrl, plant, (0.0, 0.8), 0.3, log=log)  # pushed ~0.2 m sideways
+    log = fly(ctrl, plant, 1.5, until="land_final", log=log)
+    climb = [o.setpoint.vz_m_s for o in log.outputs[k:k + 5] if o.setpoint is not None]
+    # brisk from the start: 2 1/s x the height below the gate (the generator's height
+    # loop gave 0.5 1/s, ~0.06 m/s here)
+    assert climb and climb[0] > 0.15, climb
+    assert not any(o.setpoint is not None and o.setpoint.vz_m_s <= 0.0
+                   for o, p in zip(log.outputs[k:], log.truth[k:])
+                   if p.z_m < cfg.final_gate_height_m - 0.1)
+    assert max(p.z_m for p in log.truth[k:]) > cfg.final_gate_height_m - 0.06
+
+
 def test_final_phase_without_back_ups_holds_height_while_off_centre() -> None:
     # final_backups_max 0: the behaviour before the back-up: the height is held in the
     # final phase while off-centre, then it lands centred.

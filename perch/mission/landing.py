@@ -39,6 +39,10 @@ __all__ = ["Aborting", "Aligning", "Descending", "Final", "LandingInput", "Landi
 #: The final phase starts centred and slow: the error now and ``final_lookahead_s`` ahead
 #: under this share of ``final_xy_max_m`` (a back-up needs the error ahead past all of it).
 _FINAL_ENTRY_XY_SHARE = 0.75
+#: A back-up's climb is at the final gate once within this (m) of its height.
+_GATE_REACHED_TOLERANCE_M = 0.05
+#: A back-up's climb speed per m below the final gate (1/s; at most final_descent_speed_m_s).
+_BACKUP_CLIMB_GAIN_PER_S = 2.0
 #: The abort climb is done once the estimated height is within this (m) of its goal.
 _ABORT_REACHED_TOLERANCE_M = 0.1
 
@@ -257,6 +261,16 @@ class LandingSequence:
             return replace(final, enter=State.LAND_FINAL, height_m=h,
                            why=f"height {h:.2f} m, centred: final descent at "
                                f"{cfg.final_descent_speed_m_s} m/s")
+        if phase.backed_up:
+            if h < cfg.final_gate_height_m - _GATE_REACHED_TOLERANCE_M:
+                # backed up below the gate: climb back to it briskly (the generator's
+                # height loop is slow, and the view shrinks the lower it is), centring
+                # as the generator says
+                assert inp.g.setpoint is not None
+                vz = min(cfg.final_descent_speed_m_s,
+                         _BACKUP_CLIMB_GAIN_PER_S * (cfg.final_gate_height_m - h))
+                return Decision(Fly.SETPOINT, replace(inp.g.setpoint, vz_m_s=vz))
+            phase = self.phase = replace(phase, backed_up=False)  # at the gate
         if phase.paused and xy < cfg.land_xy_error_m:
             self.phase = Descending(paused=False)
             return Decision(Fly.GENERATOR, events=(f"descent resumed: horizontal error "
