@@ -73,11 +73,18 @@ def test_refused_where_it_would_identify_differently():
     # A marker that is another's rotation: the whole dictionary returns the lower id.
     bits = (np.random.default_rng(0).random((4, 4)) > 0.5).astype(np.uint8)
     other = (np.random.default_rng(1).random((4, 4)) > 0.5).astype(np.uint8)
-    rows = [cv2.aruco.Dictionary.getByteListFromBits(np.ascontiguousarray(b))
-            for b in (bits, other, np.rot90(bits))]
-    collide = cv2.aruco.Dictionary(np.concatenate(rows), 4, 0)
-    assert window_dictionary(collide, [2], 0.6) is None
-    assert window_dictionary(collide, [1], 0.6) is not None
+    for turns in (1, 2, 3):  # each rotation (OpenCV stores them one after the other)
+        rows = [cv2.aruco.Dictionary.getByteListFromBits(np.ascontiguousarray(b))
+                for b in (np.rot90(bits, turns), other, bits)]
+        collide = cv2.aruco.Dictionary(np.concatenate(rows), 4, 0)
+        assert window_dictionary(collide, [2], 0.6) is None, turns
+        assert window_dictionary(collide, [0], 0.6) is None, turns
+        assert window_dictionary(collide, [1], 0.6) is not None
+        small, ids = window_dictionary(collide, [1], 0.6)  # type: ignore[misc]
+        assert ids.tolist() == [1]
+        assert np.array_equal(np.asarray(small.bytesList)[0], np.asarray(collide.bytesList)[1])
+    # DICT_4X4_1000 has no two markers that are rotations of each other: no id refused.
+    assert all(window_dictionary(d4, [i], 0.6) is not None for i in range(1000))
     # Ids outside the dictionary, or none.
     assert window_dictionary(d4, [1000], 0.6) is None
     assert window_dictionary(d4, [], 0.6) is None

@@ -288,17 +288,22 @@ def window_dictionary(dictionary: cv2.aruco.Dictionary, ids: Sequence[int],
     ids_sorted = sorted(set(int(i) for i in ids))
     if not ids_sorted or int(dictionary.maxCorrectionBits * error_correction_rate) != 0:
         return None
-    bytes_list = np.asarray(dictionary.bytesList)  # (n, bytes, 4 rotations)
+    bytes_list = np.asarray(dictionary.bytesList)  # (n, bytes, 4) as OpenCV shapes it
     if ids_sorted[0] < 0 or ids_sorted[-1] >= len(bytes_list):
         return None
-    mine = bytes_list[ids_sorted]  # (k, bytes, 4)
+    # OpenCV stores each marker's 4 rotations one after the other in its row (rotation r
+    # is bytes r * nbytes to (r + 1) * nbytes, Dictionary::getByteListFromBits), not one
+    # per channel: (n, 4 rotations, bytes).
+    rotations = bytes_list.reshape(len(bytes_list), 4, -1)
+    mine = rotations[ids_sorted]  # (k, 4, bytes)
     # A candidate is marker m when its bits are one of m's 4 stored rotations: two
     # markers collide when a rotation of one is a rotation of the other.
-    same = (bytes_list[None, :, :, :, None] == mine[:, None, :, None, :]).all(axis=2)
+    same = (rotations[None, :, :, None, :] == mine[:, None, None, :, :]).all(axis=-1)
     same[np.arange(len(ids_sorted)), ids_sorted] = False  # (k, n, 4, 4); itself
     if same.any():
         return None
-    small = cv2.aruco.Dictionary(np.ascontiguousarray(mine), dictionary.markerSize,
+    small = cv2.aruco.Dictionary(np.ascontiguousarray(bytes_list[ids_sorted]),
+                                 dictionary.markerSize,
                                  dictionary.maxCorrectionBits)
     return small, np.array(ids_sorted, dtype=np.int64)
 
