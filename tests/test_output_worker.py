@@ -208,7 +208,10 @@ def _alive(pid: int) -> bool:
         return False
 
 
-def test_ctrl_c_to_the_process_group_finishes_the_log_and_the_video(tmp_path: Path) -> None:
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_to_the_process_group_finishes_the_log_and_the_video(
+        tmp_path: Path, signum: signal.Signals) -> None:
+    # SIGINT: a terminal's Ctrl-C; SIGTERM to the group: GNU timeout, systemd's stop.
     scenario = tmp_path / "hover.yaml"
     scenario.write_text("name: hover\nduration_s: 120\nvehicle: {airborne: true, height_m: 1.2}\n"
                         "timeline: [{at_s: 0.1, command: hold}]\n")
@@ -223,18 +226,19 @@ def test_ctrl_c_to_the_process_group_finishes_the_log_and_the_video(tmp_path: Pa
             assert proc.poll() is None and time.monotonic() < deadline
             time.sleep(0.05)
         time.sleep(0.5)  # a few frames more
-        os.killpg(proc.pid, signal.SIGINT)  # what a terminal's Ctrl-C does: the whole group
+        os.killpg(proc.pid, signum)  # the whole group: the worker gets it too
         _, err = proc.communicate(timeout=60.0)
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert proc.returncode == 130, err
-    assert "interrupted by SIGINT" in err and "Traceback" not in err
+    name = signal.Signals(signum).name
+    assert proc.returncode == 128 + int(signum), err
+    assert f"interrupted by {name}" in err and "Traceback" not in err
     status = json.loads((out / "interrupted.json").read_text())
     assert status["files"] == ["camera.mp4", "log.mcap"]
     with FlightLogReader(out / "log.mcap") as log:  # finished: no recover=True needed
         events = [e.text for e in log.values(TOPICS["events"])]
-    assert events[-1] == "perch: interrupted by SIGINT: the run did not end"
+    assert events[-1] == f"perch: interrupted by {name}: the run did not end"
     import av
 
     with av.open(str(out / "camera.mp4")) as container:

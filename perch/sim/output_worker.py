@@ -28,9 +28,10 @@ run would write itself (byte for byte: ``tests/test_output_worker.py``).
   each opened with its ``key`` (:meth:`OutputWorker.camera_video` ``key="uav-1"``...);
   the stand-ins may be called from several threads (one vehicle's calls from one thread
   at a time: each file's calls stay in order).
-- **Ctrl-C and SIGTERM**: the worker blocks SIGINT (a Ctrl-C reaches the whole process
-  group): the run decides, finishes both files as before (its last event, the video's
-  end) and the worker writes everything it was sent. If the run's process dies without
+- **Ctrl-C and SIGTERM**: the worker ignores SIGINT and SIGTERM (a Ctrl-C, or a
+  SIGTERM to the process group, reaches it too): the run decides, finishes both files
+  as before (its last event, the video's end) and the worker writes everything it was
+  sent. If the run's process dies without
   closing, the worker sees the pipe's end and finishes both files.
 """
 
@@ -92,7 +93,10 @@ class OutputWorkerError(PerchError, RuntimeError):
 def serve_main(inbox_fd: int, outbox_fd: int) -> None:
     """The worker process's entry point: serve the calls read from the pipe ``inbox_fd``,
     report on ``outbox_fd`` (:class:`OutputWorker` starts it)."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the run decides (module docstring)
+    # the run decides (module docstring): a Ctrl-C, or a SIGTERM sent to the whole process
+    # group (GNU timeout, systemd's stop), reaches the worker too
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _serve(Connection(inbox_fd, writable=False), Connection(outbox_fd, readable=False))
 
 
