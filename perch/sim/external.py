@@ -780,6 +780,7 @@ def run_external(scenario: Scenario, url: str, seed: int | None = None, *,
         sim_end = loop.now_s()
     finally:
         if loop is not None:
+            loop.close()  # the drawing thread (result() closes it too)
             done = loop.flight.shutdown(loop.now_s())
             if done == "hold":
                 try:

@@ -203,6 +203,12 @@ class LiveSimulation(BackgroundRun):
                        should_stop=self._stop.is_set)
         return self._loop.now_s()
 
+    def stop(self, timeout_s: float = 10.0) -> None:
+        """Stop the run, then end its drawing thread (a later :meth:`run` starts another)."""
+        super().stop(timeout_s)
+        if not self.running:
+            self._loop.close()
+
     _thread_name = "perch-live-sim"
 
     def _failed(self, exc: BaseException) -> None:

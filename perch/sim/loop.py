@@ -312,6 +312,11 @@ class SimulationLoop:
         self.run(until_s=t_s)
         return self.now_s()
 
+    def close(self) -> None:
+        """End the pipeline's drawing thread (``render_ahead``; idempotent, and
+        :meth:`result` does it): for a run that ends without a result (an error, a stop)."""
+        self.pipeline.close()
+
     # -- the result ------------------------------------------------------------------------------
 
     def result(self, scenario: Scenario, ended: bool, sim_time_s: float,

@@ -103,12 +103,17 @@ def run_scenario(scenario: Scenario, seed: int | None = None, *, progress: bool 
     world = build_world(scenario, RunSeeds.from_seed(seed))
     vehicle: SimVehicle = (LoopbackVehicle(world, camera, scenario.vehicle.airborne)
                            if autopilot == "mavlink" else BuiltinVehicle(world, camera))
+    loop: SimulationLoop | None = None
     try:
         loop = SimulationLoop(scenario, seed, world=world, vehicle=vehicle,
                               clock=LockstepClock(), camera=camera, pattern=pattern,
                               render=render, on_frame=on_frame, flight_log=recorder)
         loop.setup_time_s = time.perf_counter() - wall0
         ended = loop.run(progress=progress)
+    except BaseException:
+        if loop is not None:
+            loop.close()
+        raise
     finally:
         vehicle.close()
     wall = time.perf_counter() - wall0
