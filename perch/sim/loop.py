@@ -343,7 +343,9 @@ class SimulationLoop:
                                    f"{scenario.duration_s:g} s")
         timing = dict(self.timing)
         timing["setup"] = self.setup_time_s
-        timing["other"] = wall_time_s - sum(timing.values())  # physics, sensors, bookkeeping
+        beside = ("render",) if self.pipeline.render_ahead else ()  # on its own thread
+        timing["other"] = wall_time_s - sum(v for k, v in timing.items()
+                                            if k not in beside)  # physics, sensors, bookkeeping
         return SimResult(scenario=scenario, seed=self.seed, log=log, frames=frames,
                          events=tuple(records.events), phases=tuple(records.phases),
                          metrics=metrics, wall_time_s=wall_time_s, sim_time_s=sim_time_s,

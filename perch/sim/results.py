@@ -141,7 +141,9 @@ class SimResult:
     wall_time_s: float
     sim_time_s: float
     landing_yaw_rad: float | None = None
-    #: ``timing_s``: wall-clock seconds by part (setup, render, estimator, controller, other).
+    #: ``timing_s``: wall-clock seconds by part (setup, render, estimator, controller, other;
+    #: with ``render_ahead`` the render's seconds ran beside the loop, so ``other`` is the
+    #: wall time less the other parts only).
     extra: dict[str, Any] = field(default_factory=dict)
 
 
