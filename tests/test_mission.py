@@ -482,13 +482,16 @@ def test_land_aligns_with_dwell_descends_and_touches_down_centred() -> None:
     assert ctrl.state == "landed" and plant.landed
     order = ["land_align", "land_descend", "land_final", "landed"]
     assert [s for i, s in enumerate(log.states) if i == 0 or log.states[i - 1] != s] == order
-    # the descent began only after the errors stayed under the thresholds for the dwell
+    # the descent began only after the dwell: the horizontal error's RMS under
+    # land_xy_error_m, none past descent_xy_max_m, the last under land_xy_error_m
     cfg = MissionConfig()
     k = log.first("land_descend")
     n_dwell = round(cfg.land_dwell_s / DT)
-    window = log.truth[k - n_dwell:k]
-    assert all(math.hypot(p.x_m, p.y_m) < cfg.land_xy_error_m + 0.02 for p in window)
-    assert all(abs(wrap_angle(p.yaw_rad - 0.3)) < cfg.land_yaw_error_rad + 0.01 for p in window)
+    window = [math.hypot(p.x_m, p.y_m) for p in log.truth[k - n_dwell:k]]
+    assert math.sqrt(sum(e * e for e in window) / len(window)) < cfg.land_xy_error_m + 0.02
+    assert max(window) < cfg.descent_xy_max_m + 0.02 and window[-1] < cfg.land_xy_error_m
+    assert all(abs(wrap_angle(p.yaw_rad - 0.3)) < cfg.land_yaw_error_rad + 0.01
+               for p in log.truth[k - n_dwell:k])
     assert any("landing accepted" in e for e in log.events)
     # the final phase is blind at the configured speed; touchdown on the pattern's centre
     final = [o for o in log.outputs if o.state == "land_final"]
@@ -497,6 +500,37 @@ def test_land_aligns_with_dwell_descends_and_touches_down_centred() -> None:
     touch = log.truth[-1]
     assert math.hypot(touch.x_m, touch.y_m) < 0.08
     assert ctrl.command(TakeOff(1.5), plant.t_s).accepted  # and it can fly again
+
+
+def test_alignment_takes_the_error_rms_over_the_dwell_not_each_sample() -> None:
+    # Turbulence: the error swings 1-13 cm (RMS ~8 cm). Each sample under 8 cm for 1.5 s
+    # never happens; the RMS over the dwell under land_xy_error_m (and the newest sample)
+    # starts the descent. A swing past descent_xy_max_m starts the dwell again; a steady
+    # 9 cm never aligns.
+    from types import SimpleNamespace
+
+    from perch.mission.landing import LandingInput, LandingSequence
+    from perch.mission.states import State
+
+    cfg = MissionConfig()
+    seq = LandingSequence(cfg)
+
+    def step(t: float, x: float) -> bool:
+        g = SimpleNamespace(estimated=RelativePose(x, 0.0, 1.5, 0.0))
+        inp = LandingInput(t, g, True, np.zeros(3), 0.0, np.zeros(2), 1.0)  # type: ignore[arg-type]
+        return seq.step_align(inp).enter is State.LAND_DESCEND
+
+    seq.begin(RelativePose(0.0, 0.0, 1.5, 0.0), "test", True)
+    swing = [0.065 + 0.06 * math.sin(2 * math.pi * 1.3 * k * 0.02) for k in range(300)]
+    entered = next((k for k, x in enumerate(swing) if step(k * 0.02, x)), None)
+    assert entered is not None and entered * 0.02 >= cfg.land_dwell_s
+    assert max(swing[entered - 75:entered]) > cfg.land_xy_error_m  # the old rule waits
+
+    seq.begin(RelativePose(0.0, 0.0, 1.5, 0.0), "test", True)
+    assert not any(step(10 + k * 0.02, 0.09) for k in range(200))
+    seq.begin(RelativePose(0.0, 0.0, 1.5, 0.0), "test", True)
+    pushes = [0.16 if k % 60 == 59 else 0.02 for k in range(200)]  # past 0.15 every 1.2 s
+    assert not any(step(20 + k * 0.02, x) for k, x in enumerate(pushes))
 
 
 def test_land_on_a_moving_robot() -> None:
@@ -714,15 +748,16 @@ def test_final_phase_backs_up_to_the_gate_while_off_centre_then_lands_centred() 
     # A late gust (12 cm off): the final descent climbs back to final_gate_height_m and
     # re-centres there in view (the pattern would leave the view lower down), then
     # starts again centred and lands centred.
-    ctrl, plant, _ = _final()
+    ctrl, plant, log = _final()
     cfg = MissionConfig()
-    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)
+    log = fly(ctrl, plant, 0.3, log=log)  # the final descent under way, below the gate
+    log = _gust(ctrl, plant, (0.8, 0.0), 0.15, log=log)
     assert any("final descent backed up (1 of 3)" in e for e in log.events), log.events
     k = log.first("land_descend")
     log = fly(ctrl, plant, 10.0, until="land_final", log=log)
     assert max(p.z_m for p in log.truth[k:]) > cfg.final_gate_height_m - 0.05  # climbed
-    centred = log.truth[-1]
-    assert math.hypot(centred.x_m, centred.y_m) < cfg.final_xy_max_m
+    centred = log.truth[-1]  # swinging back (the estimates' latency): near, not yet at 0
+    assert math.hypot(centred.x_m, centred.y_m) < cfg.final_xy_max_m + 0.01
     log = fly(ctrl, plant, 10.0, until="landed", log=log)
     assert ctrl.state == "landed"
     touch = log.truth[-1]
@@ -748,7 +783,7 @@ def test_back_up_climbs_to_the_gate_briskly_even_when_pushed_off_centre_again() 
     # loop gave 0.5 1/s, ~0.06 m/s here)
     assert climb and climb[0] > 0.15, climb
     assert not any(o.setpoint is not None and o.setpoint.vz_m_s <= 0.0
-                   for o, p in zip(log.outputs[k:], log.truth[k:])
+                   for o, p in zip(log.outputs[k:], log.truth[k:], strict=True)
                    if p.z_m < cfg.final_gate_height_m - 0.1)
     assert max(p.z_m for p in log.truth[k:]) > cfg.final_gate_height_m - 0.06
 
@@ -768,14 +803,34 @@ def test_final_phase_without_back_ups_holds_height_while_off_centre() -> None:
     assert math.hypot(touch.x_m, touch.y_m) < cfg.final_xy_max_m / 2 + 0.01
 
 
-def test_final_phase_backs_up_too_often_fails_the_attempt() -> None:
-    ctrl, plant, _ = _final(MissionConfig(final_backups_max=1))
-    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)
+def test_final_phase_holds_once_its_back_ups_are_used_and_still_lands() -> None:
+    # final_backups_max back-ups an attempt; the next push holds the height while
+    # off-centre (as with final_backups_max 0), said once, and the landing goes on.
+    ctrl, plant, log = _final(MissionConfig(final_backups_max=1))
+    log = fly(ctrl, plant, 0.3, log=log)
+    log = _gust(ctrl, plant, (0.8, 0.0), 0.15, log=log)
     assert any("final descent backed up (1 of 1)" in e for e in log.events)
     log = fly(ctrl, plant, 10.0, until="land_final", log=log)
-    log = _gust(ctrl, plant, (0.4, 0.0), 0.3, log=log)
-    assert any("attempt 1 failed (final descent backed up 1 times" in e for e in log.events)
-    assert "land_abort" in log.states
+    log = fly(ctrl, plant, 0.3, log=log)
+    k = len(log.outputs)
+    log = _gust(ctrl, plant, (0.8, 0.0), 0.15, log=log)
+    assert sum("back-ups used; holding while off-centre" in e for e in log.events) == 1
+    assert "land_descend" not in log.states[k:]  # no second back-up
+    assert any(o.setpoint is not None and o.setpoint.vz_m_s > -0.5 * MissionConfig()
+               .final_descent_speed_m_s for o in log.outputs[k:])  # held or slowed
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"
+    assert not any("attempt 1 failed" in e for e in log.events)
+
+
+def test_final_phase_at_the_gate_holds_instead_of_backing_up() -> None:
+    # Pushed off-centre while still at the gate: the hold keeps the pattern in view
+    # there, so no back-up is spent.
+    ctrl, plant, _ = _final()
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.3)
+    assert not any("backed up" in e for e in log.events), log.events
+    log = fly(ctrl, plant, 10.0, until="landed", log=log)
+    assert ctrl.state == "landed"
 
 
 def test_blind_final_phase_steers_to_the_predicted_landing_point() -> None:

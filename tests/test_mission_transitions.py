@@ -248,6 +248,6 @@ def test_each_landing_state_holds_only_its_own_data() -> None:
     assert {"land_align", "land_descend", "land_final", "landed"} <= set(states)
     _check_phases(states, phases)
     aligning = [p for s, p in zip(states, phases, strict=True) if s == "land_align"]
-    assert isinstance(aligning[-1], Aligning) and aligning[-1].aligned_since_s is not None
+    assert isinstance(aligning[-1], Aligning) and len(aligning[-1].samples) > 1
     final = next(p for s, p in zip(states, phases, strict=True) if s == "land_final")
     assert isinstance(final, Final) and final.t0_s > 0.0

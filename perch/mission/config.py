@@ -117,8 +117,10 @@ class MissionConfig:
       paper aligned at 1.5 m); after the pattern was lost during the alignment and
       regained higher up (the search climbs as the view needs), at that height.
     - ``land_xy_error_m`` (0.08), ``land_yaw_error_deg`` (5), ``land_dwell_s``
-      (1.5): descent starts once the horizontal distance to the landing point
-      and the yaw error stay under these for the dwell time.
+      (1.5): descent starts after the dwell time in which the horizontal
+      distance to the landing point has an RMS under ``land_xy_error_m`` (none
+      past ``descent_xy_max_m``, the newest under ``land_xy_error_m``) and the
+      yaw error stays under ``land_yaw_error_deg``.
     - ``descent_xy_max_m`` (0.15, like ``PLND_XY_DIST_MAX``): the descent pauses
       (height held) while the horizontal error exceeds this, and resumes once it
       is back under ``land_xy_error_m``; the final phase (from
@@ -151,16 +153,18 @@ class MissionConfig:
       is ``final_gate_height_m``, where the pattern stays in view with the UAV
       tilted into a strong wind and some centimetres off-centre (at 0.35 m a 9 deg
       tilt and 9 cm of offset put the Table 1 pattern out of the image). The final
-      phase starts there once the horizontal error is under half of
+      phase starts there once the horizontal error is under 0.75 of
       ``final_xy_max_m`` both now and ``final_lookahead_s`` ahead (centred and
-      slow); then it descends without a pause. Above ``final_commit_height_m``, an
-      error ahead past ``final_xy_max_m`` backs the final descent up: the UAV
-      climbs back to ``final_gate_height_m`` (blind: at
-      ``final_descent_speed_m_s``) and re-centres with the pattern in view, rather
-      than holding where it cannot see; more than ``final_backups_max`` back-ups
-      fail the attempt. ``final_backups_max`` 0: the final phase holds instead
-      (the behaviour before; with ``final_gate_height_m`` equal to
-      ``marker_min_height_m`` it starts as before too).
+      slow); then it descends without a pause. Below the gate and above
+      ``final_commit_height_m``, an error ahead past ``final_xy_max_m`` backs the
+      final descent up: the UAV climbs back to ``final_gate_height_m`` (2 1/s x the
+      height below it, at most ``final_descent_speed_m_s``) and re-centres with the
+      pattern in view, rather than holding where it cannot see; at the gate, and
+      once ``final_backups_max`` back-ups of an attempt are used, the final phase
+      holds while off-centre instead (until ``final_timeout_s``).
+      ``final_backups_max`` 0: the final phase holds throughout (the behaviour
+      before; with ``final_gate_height_m`` equal to ``marker_min_height_m`` it
+      starts as before too).
     - ``blind_max_speed_m_s`` (0.5): while the pattern is unseen during the
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the

@@ -38,16 +38,16 @@ States and transitions (``state`` values; each one is tested in ``tests/test_mis
     land_align/land_descend       --GoTo (pattern in view)---------> goto   (landing cancelled)
     goto/failsafe/land_abort/lost_*/land_align/land_descend --Hold-> hold
     hold/goto/failsafe/land_abort/lost_* --Land (pattern in view)--> land_align
-    land_align   --errors < thresholds for the dwell time---------> land_descend
+    land_align   --errors aligned for the dwell time (RMS)--------> land_descend
     land_descend --height <= final_gate_height_m + 0.05 m, centred
                    and slow------------------------------------> land_final
     land_descend --error > abort_xy_error_m, or pattern lost
                    > descent_lost_s-------------------------------> failed attempt
     land_final   --vehicle reports landed-------------------------> landed
     land_final   --no touchdown within final_timeout_s------------> failed attempt
-    land_final   --error ahead > final_xy_max_m above
-                   final_commit_height_m (back-up)---------------> land_descend
-    land_final   --more than final_backups_max back-ups----------> failed attempt
+    land_final   --error ahead > final_xy_max_m below the gate, above
+                   final_commit_height_m, a back-up left (at most
+                   final_backups_max an attempt)-----------------> land_descend
     failed attempt, strictness retry, attempts left---------------> land_abort (then retry)
     failed attempt, strictness retry, none left-------------------> land_abort (then hold above)
     failed attempt, strictness hover------------------------------> hold

@@ -21,7 +21,8 @@ is unseen during the descent (from the last pose seen, :meth:`observe`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from collections import deque
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -49,9 +50,11 @@ _ABORT_REACHED_TOLERANCE_M = 0.1
 
 @dataclass(frozen=True)
 class Aligning:
-    """``land_align``: the time (s) since which the errors stay under their thresholds."""
+    """``land_align``: the samples (t s, horizontal error m) since the last one past
+    ``descent_xy_max_m`` or ``land_yaw_error_deg`` (or the pattern's loss), the oldest
+    at most ``land_dwell_s`` before the newest but one."""
 
-    aligned_since_s: float | None = None
+    samples: deque[tuple[float, float]] = field(default_factory=deque)
 
 
 @dataclass(frozen=True)
@@ -118,6 +121,7 @@ class LandingSequence:
         self.land_target = RelativePose(0.0, 0.0, 1.5, 0.0)
         self.attempt = 0  # failed attempts since the last Land command
         self.backups = 0  # final descents backed up in this attempt
+        self._backups_spent = False  # said that they are used up (this attempt)
         self.phase: Phase | None = None  # None: no landing in progress
         self._blind: Prediction | None = None  # the landing point while unseen, descending
         self._last_seen: tuple[float, RelativePose] | None = None  # (t_s, generator's T_p_s)
@@ -186,6 +190,7 @@ class LandingSequence:
     def _align(self, why: str, in_view: bool) -> Decision:
         self.phase = Aligning()
         self.backups = 0
+        self._backups_spent = False
         return Decision(Fly.GENERATOR, generator_target=self.land_target, enter=State.LAND_ALIGN,
                         why=why, pattern_in_view=in_view)
 
@@ -203,23 +208,28 @@ class LandingSequence:
             return self.lose()
         cfg, t_s = self._cfg, inp.t_s
         xy, yaw, _ = self._errors(inp.g)
-        if not (xy < cfg.land_xy_error_m and yaw < cfg.land_yaw_error_rad):
-            self.phase = Aligning()
+        if not (xy <= cfg.descent_xy_max_m and yaw < cfg.land_yaw_error_rad):
+            self.phase = Aligning()  # the dwell starts again
             return Decision(Fly.GENERATOR)
-        if phase.aligned_since_s is None:
-            self.phase = Aligning(t_s)
-            return Decision(Fly.GENERATOR)
-        aligned_s = t_s - phase.aligned_since_s
-        if not may_enter(State.LAND_DESCEND, Facts(cfg, aligned_s=aligned_s)):
+        samples = phase.samples
+        samples.append((t_s, xy))
+        while len(samples) > 2 and t_s - samples[1][0] >= cfg.land_dwell_s:
+            samples.popleft()  # the window: the newest land_dwell_s (and one before)
+        aligned_s = t_s - samples[0][0]
+        rms_m = math.sqrt(sum(e * e for _, e in samples) / len(samples))
+        if rms_m >= cfg.land_xy_error_m or xy >= cfg.land_xy_error_m \
+                or not may_enter(State.LAND_DESCEND, Facts(cfg, aligned_s=aligned_s)):
             return Decision(Fly.GENERATOR)
         lt = self.land_target
         self.phase = Descending()
         return Decision(Fly.GENERATOR, enter=State.LAND_DESCEND, aligned_s=aligned_s,
                         generator_target=RelativePose(lt.x_m, lt.y_m, cfg.final_gate_height_m,
                                                       lt.yaw_rad),
-                        why=f"landing accepted: aligned within {cfg.land_xy_error_m} m and "
-                            f"{cfg.land_yaw_error_deg} deg for {cfg.land_dwell_s} s "
-                            f"(now {xy:.3f} m, {math.degrees(yaw):.1f} deg); descending")
+                        why=f"landing accepted: aligned for {cfg.land_dwell_s} s (horizontal "
+                            f"error RMS {rms_m:.3f} m < land_xy_error_m "
+                            f"{cfg.land_xy_error_m} m, none past descent_xy_max_m "
+                            f"{cfg.descent_xy_max_m} m; yaw within {cfg.land_yaw_error_deg} "
+                            f"deg; now {xy:.3f} m, {math.degrees(yaw):.1f} deg); descending")
 
     def step_descend(self, inp: LandingInput) -> Decision:
         phase = self.phase
@@ -314,8 +324,17 @@ class LandingSequence:
             return self._fail(f"no touchdown within final_timeout_s {cfg.final_timeout_s} s")
         ahead = self._ahead_s(inp, r_s)
         xy = float(math.hypot(ahead[0], ahead[1]))
-        if not committed and cfg.final_backups_max > 0 and xy > cfg.final_xy_max_m:
-            return self._back_up(inp, xy, height_m)
+        events: tuple[str, ...] = ()
+        below_gate = height_m is not None \
+            and height_m < cfg.final_gate_height_m - _GATE_REACHED_TOLERANCE_M
+        if not committed and cfg.final_backups_max > 0 and xy > cfg.final_xy_max_m \
+                and below_gate:  # at the gate the hold below keeps the pattern in view
+            if self.backups < cfg.final_backups_max:
+                return self._back_up(inp, xy, height_m)
+            if not self._backups_spent:  # then the hold below, until final_timeout_s
+                self._backups_spent = True
+                events = (f"final descent: final_backups_max {cfg.final_backups_max} "
+                          f"back-ups used; holding while off-centre ({xy:.3f} m ahead)",)
         # hand-off: centred now and final_lookahead_s ahead (so slow: the autopilot lands
         # where it is when it takes over)
         off = max(xy, float(math.hypot(r_s[0], r_s[1])))
@@ -332,7 +351,7 @@ class LandingSequence:
             fraction = 1.0  # the legs are about to touch: no holding blind above them
         vz = -cfg.final_descent_speed_m_s * fraction
         return Decision(Fly.SETPOINT, VelocitySetpoint(t_s, sp.vx_m_s, sp.vy_m_s, vz,
-                                                       sp.wz_rad_s))
+                                                       sp.wz_rad_s), events=events)
 
     def _ahead_s(self, inp: LandingInput, r_s: np.ndarray) -> np.ndarray:
         """The offset to the landing point ``final_lookahead_s`` ahead: ``r_s`` moved by
@@ -342,14 +361,12 @@ class LandingSequence:
     def _back_up(self, inp: LandingInput, ahead_m: float, height_m: float | None) -> Decision:
         """The final descent, not yet committed, would land off-centre: climb back to
         ``final_gate_height_m`` and re-centre there with the pattern in view (the
-        generator; blind, the prediction steers and the UAV climbs), or fail the
-        attempt after ``final_backups_max`` back-ups."""
+        generator; blind, the prediction steers and the UAV climbs); at most
+        ``final_backups_max`` times an attempt (then the final phase holds while
+        off-centre, :meth:`step_final`)."""
         cfg = self._cfg
         self.backups += 1
         at = "" if height_m is None else f" at {height_m:.2f} m"
-        if self.backups > cfg.final_backups_max:
-            return self._fail(f"final descent backed up {cfg.final_backups_max} times "
-                              f"(horizontal error ahead > final_xy_max_m {cfg.final_xy_max_m} m)")
         lt = self.land_target
         self.phase = Descending(paused=True, backed_up=True)
         why = (f"final descent backed up ({self.backups} of {cfg.final_backups_max}): "
