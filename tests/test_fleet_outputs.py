@@ -215,3 +215,23 @@ def test_an_interrupted_fleet_run_finishes_every_uavs_video_and_log(
             events = list(log.messages([TOPICS["events"]]))
         assert "interrupted by SIGINT" in str(events[-1])
         assert not (out / name / "metrics.json").exists()
+
+
+def test_an_interrupt_while_the_outputs_are_written_exits_130_with_one_line(
+        monkeypatch: pytest.MonkeyPatch, tmp_path: Path,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    # Ctrl-C after the flight ended, while the tables are written and the worker finishes
+    # the videos: the status of an interruption and one line, not a traceback and 1.
+    from perch.sim.fleet_outputs import FleetOutputs
+
+    def ctrl_c(self: FleetOutputs, name: str, result: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(FleetOutputs, "write_tables", ctrl_c)
+    out = tmp_path / "run"
+    assert main(["sim", "--scenario", str(_fleet_file(tmp_path, 0.8)), "--out", str(out),
+                 "--quiet"]) == 130
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("perch sim: interrupted by SIGINT while writing the outputs")
+    assert "(the flight had ended)" in err[-1]
+    assert not (out / "metrics.json").exists()

@@ -119,9 +119,16 @@ def run_fleet_command(args: argparse.Namespace) -> int:
                   f"no metrics", file=sys.stderr)
             return exit_status(interrupted)
         assert result is not None  # not interrupted, not refused: the run returned
-        for name, res in result.results.items():
-            outputs.write_tables(name, res)
-        failures = outputs.finish()
+        with sigterm_as_interrupt():
+            try:
+                for name, res in result.results.items():
+                    outputs.write_tables(name, res)
+                failures = outputs.finish()
+            except KeyboardInterrupt as exc:  # the workers finish what they were sent
+                print(f"perch sim: interrupted by {signal_name(exc)} while writing the "
+                      f"outputs in {out_dir}/ (the flight had ended): tables, figures and "
+                      f"videos may be incomplete, no metrics.json", file=sys.stderr)
+                return exit_status(exc)
     for name, res in result.results.items():
         print(f"{name}: {run_summary(res)}")
     (out_dir / "metrics.json").write_text(json.dumps(result.metrics, indent=2) + "\n",
