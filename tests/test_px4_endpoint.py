@@ -21,7 +21,7 @@ import pytest
 
 from perch.autopilot.base import AutopilotError
 from perch.autopilot.mavlink import MavlinkAutopilot, MavlinkConfig, mavutil
-from perch.messages import PoseEstimate, RelativePose, VelocitySetpoint
+from perch.messages import PoseEstimate, RelativePose, VehicleStatus, VelocitySetpoint
 from perch.mission.takeoff import takeoff_reached
 from perch.sim.mavlink_endpoint import EndpointConfig, MavlinkSimEndpoint
 from perch.sim.multirotor import FlightMode, Multirotor, MultirotorConfig
@@ -172,23 +172,38 @@ def test_px4_velocity_set_points_carry_the_acceleration_feed_forward(gain: float
     # body FRD (PX4 rotates it by the attitude); 0 sends the plain velocity (0x05C7).
     config = replace(FAST, px4_xy_accel_gain_per_s=gain, px4_xy_accel_int_gain_per_s2=0.0,
                      px4_z_accel_gain_per_s=0.0)
+    sent = _feed_forward_sent(config, VelocitySetpoint(0.0, 1.0, -0.5, 0.0, 0.0))  # fwd, right
+    if not gain:
+        assert sent is None
+        return
+    assert sent is not None
+    frame, (ax, ay, az), _ = sent
+    assert frame == mavlink.MAV_FRAME_BODY_NED
+    assert ax == pytest.approx(gain * 1.0, abs=0.3)  # forward: hovering, 1 m/s short
+    assert ay == pytest.approx(gain * 0.5, abs=0.3)  # right = -left
+    assert abs(az) < 0.2  # no vertical feed-forward (level, small tilt)
+
+
+def _feed_forward_sent(config: MavlinkConfig, setpoint: VelocitySetpoint,
+                       ) -> tuple[int, tuple[float, float, float], VehicleStatus] | None:
+    """Hover, send ``setpoint``: the velocity set-point's type mask checked (0x0407 with
+    a feed-forward, 0x05C7 without), then (frame, the feed-forward, the status right
+    after), or None when none was sent."""
+    gains = (config.px4_xy_accel_gain_per_s, config.px4_xy_accel_int_gain_per_s2,
+             config.px4_z_accel_gain_per_s)
     with linked(config=config) as (ep, ap):
         ap.arm_and_takeoff(1.5)
         vehicle_s(ep, 0.5)
         n = len(ep.accepted_targets)
-        ap.send_velocity(VelocitySetpoint(0.0, 1.0, -0.5, 0.0, 0.0))  # 1 m/s forward, 0.5 right
+        ap.send_velocity(setpoint)
         assert wait_for(lambda: len(ep.accepted_targets) > n)
         velocity = [t for t in ep.accepted_targets[n:] if t[1] == mavlink.MAV_FRAME_BODY_NED]
-        assert velocity and velocity[0][2] == (0x0407 if gain else 0x05C7)
-        if not gain:
+        assert velocity and velocity[0][2] == (0x0407 if any(gains) else 0x05C7)
+        if not any(gains):
             assert ep.px4_accelerations == []
-            return
-        _, frame, (ax, ay, az) = ep.px4_accelerations[-1]
-        status = ap.status()
-        assert frame == mavlink.MAV_FRAME_BODY_NED and status.velocity_s is not None
-        assert ax == pytest.approx(gain * 1.0, abs=0.3)  # forward: hovering, 1 m/s short
-        assert ay == pytest.approx(gain * 0.5, abs=0.3)  # right = -left
-        assert abs(az) < 0.2  # no vertical feed-forward (level, small tilt)
+            return None
+        _, frame, accel = ep.px4_accelerations[-1]
+        return frame, accel, ap.status()
 
 
 def test_px4_feed_forward_integrates_the_velocity_shortfall_and_restarts_at_a_hold() -> None:
@@ -233,23 +248,16 @@ def test_px4_vertical_velocity_set_points_carry_a_vertical_feed_forward(gain: fl
     # gain x (commanded - measured vertical velocity) to the feed-forward, down in FRD.
     config = replace(FAST, px4_xy_accel_gain_per_s=0.0, px4_xy_accel_int_gain_per_s2=0.0,
                      px4_z_accel_gain_per_s=gain)
-    with linked(config=config) as (ep, ap):
-        ap.arm_and_takeoff(1.5)
-        vehicle_s(ep, 0.5)
-        n = len(ep.accepted_targets)
-        ap.send_velocity(VelocitySetpoint(0.0, 0.0, 0.0, -0.5, 0.0))  # 0.5 m/s down
-        assert wait_for(lambda: len(ep.accepted_targets) > n)
-        velocity = [t for t in ep.accepted_targets[n:] if t[1] == mavlink.MAV_FRAME_BODY_NED]
-        assert velocity and velocity[0][2] == (0x0407 if gain else 0x05C7)
-        if not gain:
-            assert ep.px4_accelerations == []
-            return
-        _, _, (ax, ay, az) = ep.px4_accelerations[-1]
-        status = ap.status()
-        assert status.velocity_s is not None  # the shortfall as measured (it settles still)
-        assert az == pytest.approx(gain * (0.5 + status.velocity_s[2]), abs=0.15)
-        assert az > 0.6  # down (FRD): hovering, about 0.5 m/s short
-        assert abs(ax) < 0.2 and abs(ay) < 0.2  # no horizontal part with its gains at 0
+    sent = _feed_forward_sent(config, VelocitySetpoint(0.0, 0.0, 0.0, -0.5, 0.0))  # down
+    if not gain:
+        assert sent is None
+        return
+    assert sent is not None
+    _, (ax, ay, az), status = sent
+    assert status.velocity_s is not None  # the shortfall as measured (it settles still)
+    assert az == pytest.approx(gain * (0.5 + status.velocity_s[2]), abs=0.15)
+    assert az > 0.6  # down (FRD): hovering, about 0.5 m/s short
+    assert abs(ax) < 0.2 and abs(ay) < 0.2  # no horizontal part with its gains at 0
 
 
 @pytest.mark.parametrize("gain", [-1.0, math.nan, 11.0])

@@ -63,12 +63,14 @@ def test_final_handoff_out_of_range_is_refused_with_its_name(value: float) -> No
 
 class _GroundedPlant(Plant):
     """PX4 on SIH: on the ground its velocity estimate still drifts (0.1 m/s here) and
-    its vertical speed reads 0."""
+    its vertical speed reads 0 (``on_ground_velocity_s``)."""
+
+    on_ground_velocity_s: tuple[float, float, float] = (0.1, 0.0, 0.0)
 
     def status(self) -> VehicleStatus:
         st = super().status()
         if self.uav_w[2] <= 1e-9:
-            st = replace(st, velocity_s=(0.1, 0.0, 0.0))
+            st = replace(st, velocity_s=self.on_ground_velocity_s)
         return st
 
 
@@ -109,15 +111,11 @@ def test_final_commit_latch_not_a_bool_is_refused_with_its_name(value: object) -
         MissionConfig(final_commit_latch=value)  # type: ignore[arg-type]
 
 
-class _RisingPlant(Plant):
+class _RisingPlant(_GroundedPlant):
     """PX4 on SIH standing on the platform: its velocity estimate drifts sideways
     (0.1 m/s) and its estimated height rises (0.2 m/s: run 57 rose 0.13 m)."""
 
-    def status(self) -> VehicleStatus:
-        st = super().status()
-        if self.uav_w[2] <= 1e-9:
-            st = replace(st, velocity_s=(0.1, 0.0, 0.2))
-        return st
+    on_ground_velocity_s = (0.1, 0.0, 0.2)
 
 
 def test_px4_final_phase_stays_committed_when_the_height_read_rises(
