@@ -108,7 +108,8 @@ def test_local_pose_is_the_reported_position_in_enu(sitl: MavlinkSimEndpoint) ->
         # stamped on the vehicle's clock.
         assert (pose.x_e_m, pose.y_n_m, pose.z_u_m) == pytest.approx((0, 0, 0), abs=1e-6)
         assert pose.yaw_enu_rad == pytest.approx(0.7, abs=1e-6)
-        assert 0 < pose.t_s <= sitl.t_s
+        # time_boot_ms is the vehicle's time rounded to whole ms: up to 0.5 ms ahead of it
+        assert 0 < pose.t_s <= sitl.t_s + 0.0005
 
 
 def test_external_vehicle_flies_a_scenario_on_its_own_clock(
