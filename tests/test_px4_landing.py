@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 import test_mission
-from test_mission import Plant, _descending, fly
+from test_mission import Log, Plant, _descending, fly
 
 from perch.autopilot.mavlink import (
     PX4_FINAL_COMMIT_HEIGHT_M,
@@ -22,7 +22,7 @@ from perch.autopilot.mavlink import (
     px4_mission_config,
 )
 from perch.messages import VehicleStatus
-from perch.mission import Action
+from perch.mission import Action, HighLevelController
 from perch.mission.config import MissionConfig, MissionConfigError
 
 
@@ -74,6 +74,21 @@ class _GroundedPlant(Plant):
         return st
 
 
+def _vz_on_the_ground(ctrl: HighLevelController, plant: Plant, log: Log,
+                      state: str | None = None) -> list[float]:
+    """Fly 8 s with the pattern unseen below 0.30 m: the vertical set-points sent while the
+    UAV stands on the platform (those of ``state`` only, if given)."""
+    on_ground: list[float] = []
+    for _ in range(160):
+        plant.occluded = plant.uav_in_pattern().z_m < 0.30
+        n = len(log.outputs)
+        log = fly(ctrl, plant, 0.05, log=log)
+        if plant.uav_w[2] <= 1e-9:
+            on_ground += [o.setpoint.vz_m_s for o in log.outputs[n:]
+                          if o.setpoint is not None and state in (None, o.state)]
+    return on_ground
+
+
 def test_px4_final_phase_keeps_descending_blind_on_the_platform(
         monkeypatch: pytest.MonkeyPatch) -> None:
     # SIH: the pattern leaves the view at ~0.3 m of vision's height and vision reads the
@@ -91,14 +106,7 @@ def test_px4_final_phase_keeps_descending_blind_on_the_platform(
         ctrl, plant, log = _descending(replace(config, final_handoff_xy_m=1e-6))
         plant.detect_touchdown = False  # PX4 reports landed only after a commanded descent
         plant.pattern_w[2] = -0.27  # vision: 0.27 m high with the gear on the platform
-        on_ground: list[float] = []
-        for _ in range(160):
-            plant.occluded = plant.uav_in_pattern().z_m < 0.30
-            n = len(log.outputs)
-            log = fly(ctrl, plant, 0.05, log=log)
-            if plant.uav_w[2] <= 1e-9:
-                on_ground += [o.setpoint.vz_m_s for o in log.outputs[n:]
-                              if o.setpoint is not None]
+        on_ground = _vz_on_the_ground(ctrl, plant, log)
         assert len(on_ground) > 20
         assert (min(abs(v) for v in on_ground) < 0.05) is held
         if not held:
@@ -130,14 +138,7 @@ def test_px4_final_phase_stays_committed_when_the_height_read_rises(
     for config, held in ((replace(px4, final_commit_latch=False), True), (px4, False)):
         ctrl, plant, log = _descending(config)
         plant.detect_touchdown = False  # PX4 reports landed only after a commanded descent
-        on_ground: list[float] = []
-        for _ in range(160):
-            plant.occluded = plant.uav_in_pattern().z_m < 0.30
-            n = len(log.outputs)
-            log = fly(ctrl, plant, 0.05, log=log)
-            if plant.uav_w[2] <= 1e-9:
-                on_ground += [o.setpoint.vz_m_s for o in log.outputs[n:]
-                              if o.setpoint is not None and o.state == "land_final"]
+        on_ground = _vz_on_the_ground(ctrl, plant, log, state="land_final")
         assert len(on_ground) > 20
         assert (min(abs(v) for v in on_ground) < 0.05) is held
         if not held:
