@@ -718,8 +718,10 @@ def test_landing_flies_stiffer_horizontal_gains_and_goto_flies_table_2() -> None
     kp, ki = ctrl.gains
     assert kp[:2] == (cfg.land_kp_xy_per_s,) * 2 and ki[:2] == (cfg.land_ki_xy_per_s2,) * 2
     assert kp[2:] == table2[0][2:] and ki[2:] == table2[1][2:]  # z and yaw untouched
+    assert ctrl.damping == (cfg.land_kd_xy, cfg.land_kd_xy, 0.0, 0.0) and cfg.land_kd_xy > 0
     fly(ctrl, plant, 0.2, {0.0: GoTo(P_A)})  # landing cancelled: back to Table 2
     assert ctrl.state == "goto" and ctrl.gains == table2
+    assert ctrl.damping == (0.0,) * 4
     off, off_plant = airborne(MissionConfig(land_gain_schedule=False), at=P_A)
     fly(off, off_plant, 0.2, {0.0: Land()})
     assert off.gains == table2
@@ -872,7 +874,10 @@ def test_final_timeout_starts_again_below_the_commit_height() -> None:
     there, with the legs about to touch, is the worst moment for it): the timeout
     counts again from the commit, and it lands (without back-ups, which climb instead of
     holding)."""
-    cfg = MissionConfig(final_backups_max=0)
+    # the push below holds the UAV ~9 cm off with these gains (the stiffer, damped
+    # defaults hold it closer, under the final phase's limit)
+    cfg = MissionConfig(final_backups_max=0, land_kp_xy_per_s=1.0, land_ki_xy_per_s2=0.5,
+                        land_kd_xy=0.0)
     ctrl, plant, log = _final(cfg)
     t_final = plant.t_s
     # a sustained push holds the descent, seen, above the commit height...

@@ -19,6 +19,7 @@ from perch.autopilot.mavlink import (
     PX4_FINAL_COMMIT_HEIGHT_M,
     PX4_FINAL_HANDOFF_XY_M,
     PX4_FINAL_TIMEOUT_S,
+    PX4_LAND_GAINS,
     px4_mission_config,
 )
 from perch.messages import VehicleStatus
@@ -33,6 +34,17 @@ def test_px4_mission_config_hands_the_touchdown_to_px4() -> None:
     assert MissionConfig().final_handoff_xy_m == 0.0  # off unless flying PX4
     user = px4_mission_config(MissionConfig(final_timeout_s=10.0, final_handoff_xy_m=0.05))
     assert (user.final_timeout_s, user.final_handoff_xy_m) == (10.0, 0.05)  # kept
+
+
+def test_px4_lands_with_the_gains_flown_on_sih_unless_the_config_sets_others() -> None:
+    # the damped, stiffer defaults were never flown on PX4; PX4's drifting velocity
+    # estimate would bias the damping term
+    cfg = px4_mission_config(MissionConfig())
+    assert (cfg.land_kp_xy_per_s, cfg.land_ki_xy_per_s2, cfg.land_kd_xy) == PX4_LAND_GAINS
+    assert PX4_LAND_GAINS[2] == 0.0 < MissionConfig().land_kd_xy
+    user = px4_mission_config(MissionConfig(land_kd_xy=0.1))
+    assert (user.land_kp_xy_per_s, user.land_ki_xy_per_s2, user.land_kd_xy) == (
+        MissionConfig().land_kp_xy_per_s, MissionConfig().land_ki_xy_per_s2, 0.1)  # kept
 
 
 def test_px4_hands_the_centred_final_phase_to_the_autopilots_landing() -> None:

@@ -264,6 +264,85 @@ def test_gain_override_is_used_kept_continuous_and_restored():
         gen.set_gains(-kp)
 
 
+def _gust_on_a_lagged_vehicle(kp: float, ki: float, kd: float) -> np.ndarray:
+    """|xy error| per step of a UAV held at p_a whose velocity follows the set-point with a
+    0.5 s lag (ArduPilot's guided shaping) and that a gust pushes at 0.3 m/s for 2 s; the
+    detector at 14 Hz, 70 ms late; the vehicle reports what it really does."""
+    cfg = ControlConfig(target_feedforward=False)
+    gen = SetpointGenerator(cfg)
+    kp4, ki4 = cfg.axis_array("kp_per_s"), cfg.axis_array("ki_per_s2")
+    kp4[:2], ki4[:2] = kp, ki
+    gen.set_gains(kp4, ki4, [kd, kd, 0.0, 0.0])
+    world = static_world(P_A, pattern_yaw_w=0.7)
+    gen.command(P_A)
+    dt, tau = cfg.dt_s, 0.5
+    v = np.zeros(4)
+    pending: deque[tuple[float, PoseEstimate]] = deque()
+    next_capture, errors = 0.0, []
+    for _ in range(round(8.0 / dt)):
+        t = world.t_s
+        while next_capture <= t + 1e-9:
+            pending.append((next_capture + 0.07,
+                            make_estimate(next_capture, world.T_w_s(), world.T_w_p())))
+            next_capture += 1.0 / 14.0
+        estimate = None
+        while pending and pending[0][0] <= t + 1e-9:
+            estimate = pending.popleft()[1]
+        sp = gen.update(t, estimate).setpoint  # None until the first estimate arrives
+        wanted = np.zeros(4) if sp is None else np.array([sp.vx_m_s, sp.vy_m_s, sp.vz_m_s,
+                                                          sp.wz_rad_s])
+        v += (wanted - v) * dt / tau
+        moved = v + (np.array([0.3, 0.0, 0.0, 0.0]) if 1.0 <= t < 3.0 else 0.0)
+        gen.report_velocity(VelocitySetpoint(t, *moved))
+        world.step(moved, dt)
+        u = world.uav_in_pattern()
+        errors.append(math.hypot(u.x_m, u.y_m))
+    return np.array(errors)
+
+
+def test_damping_holds_a_lagged_vehicle_closer_in_a_gust():
+    # the landing's stiffer gains: damping on the measured velocity takes a quarter off the
+    # gust's peak and off the error's RMS (a wrong sign would make both worse)
+    plain = _gust_on_a_lagged_vehicle(1.5, 0.8, 0.0)
+    damped = _gust_on_a_lagged_vehicle(1.5, 0.8, 0.3)
+    assert 0.20 < plain.max() < 0.25  # the physics of the model (0.23 m)
+    assert damped.max() < 0.8 * plain.max()
+    assert np.sqrt(np.mean(damped ** 2)) < 0.9 * np.sqrt(np.mean(plain ** 2))
+    assert damped[-20:].max() < 0.1  # and it comes back
+
+
+def test_damping_acts_on_the_velocity_relative_to_the_robot():
+    # a UAV moving with the robot is not damped: the term is kd (v_d - (u - v_t))
+    cfg = ControlConfig(latency_compensation=False)
+    world = static_world(P_A)
+    world.pattern_v_p = np.array([0.8, 0.0, 0.0])
+    outs = {}
+    for kd in (0.0, 0.5):
+        gen = SetpointGenerator(cfg)
+        gen.set_gains(damping=[kd, kd, 0.0, 0.0])
+        assert np.array_equal(gen.damping, [kd, kd, 0.0, 0.0])
+        w = World(world.uav_w.copy(), world.pattern_w.copy(), world.pattern_v_p.copy())
+        out, _ = run(gen, w, P_A, 6.0, report=True)  # the vehicle reports what it does
+        outs[kd] = out[-1]
+    plain, damped = outs[0.0], outs[0.5]
+    assert plain.feedforward_s is not None and math.hypot(
+        plain.feedforward_s.vx_m_s, plain.feedforward_s.vy_m_s) == pytest.approx(0.8, abs=0.05)
+    # riding along with the robot, both send the robot's velocity
+    assert damped.setpoint.vx_m_s == pytest.approx(plain.setpoint.vx_m_s, abs=0.02)
+    assert damped.setpoint.vy_m_s == pytest.approx(plain.setpoint.vy_m_s, abs=0.02)
+    # and a vehicle drifting 0.2 m/s relative to it is pushed back by kd x 0.2
+    gen = SetpointGenerator(ControlConfig(target_feedforward=False, latency_compensation=False))
+    gen.set_gains(damping=[0.5, 0.5, 0.0, 0.0])
+    still = static_world(P_A, pattern_yaw_w=0.0)
+    gen.command(P_A)
+    gen.update(0.0, make_estimate(0.0, still.T_w_s(), still.T_w_p()))
+    gen.report_velocity(VelocitySetpoint(0.05, 0.2, 0.0, 0.0, 0.0))
+    sp = gen.update(0.05).setpoint
+    assert sp.vx_m_s == pytest.approx(-0.1, abs=1e-6) and sp.vy_m_s == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(ValueError, match="damping"):
+        gen.set_gains(damping=[-0.1, 0.0, 0.0, 0.0])
+
+
 def test_bad_times_refused():
     gen = SetpointGenerator()
     world = static_world(P_A)

@@ -369,6 +369,12 @@ PX4_FINAL_HANDOFF_XY_M = 0.025
 #: contact).
 PX4_FINAL_COMMIT_HEIGHT_M = 0.32
 
+#: The landing's horizontal gains as flown on PX4 SIH (``land_kp_xy_per_s``,
+#: ``land_ki_xy_per_s2``, ``land_kd_xy``): no damping. PX4's velocity estimate was
+#: 0.10-0.16 m/s RMS off SIH's truth (docs/mavlink.md), and damping on it would push
+#: the UAV by ``land_kd_xy`` times that; the stiffer, damped defaults were never flown there.
+PX4_LAND_GAINS = (1.0, 0.5, 0.0)
+
 
 def px4_mission_config(config: MissionConfig) -> MissionConfig:
     """``config`` for a PX4 vehicle, so that PX4's land detector reports the touchdown
@@ -386,11 +392,18 @@ def px4_mission_config(config: MissionConfig) -> MissionConfig:
       rose 0.13 m with the UAV on the platform, and the final phase held 0 m/s there);
     - the final phase as it was flown and measured on SIH: from ``marker_min_height_m``
       (``final_gate_height_m``), holding while off-centre (``final_backups_max`` 0: no
-      climb back to the gate, whose hand-off to AUTO.LAND was never tried there).
+      climb back to the gate, whose hand-off to AUTO.LAND was never tried there);
+    - the landing gains :data:`PX4_LAND_GAINS` while ``config``'s are
+      :class:`MissionConfig`'s defaults (gains set in ``config`` are kept).
 
     Values already set in ``config`` (non-zero, or larger) are kept. Used by
     ``perch sim --vehicle external`` and ``perch fly`` when the vehicle is PX4."""
-    return replace(config,
+    default = MissionConfig()
+    gains = (config.land_kp_xy_per_s, config.land_ki_xy_per_s2, config.land_kd_xy)
+    if gains == (default.land_kp_xy_per_s, default.land_ki_xy_per_s2, default.land_kd_xy):
+        gains = PX4_LAND_GAINS
+    return replace(config, land_kp_xy_per_s=gains[0], land_ki_xy_per_s2=gains[1],
+                   land_kd_xy=gains[2],
                    final_timeout_s=max(config.final_timeout_s, PX4_FINAL_TIMEOUT_S),
                    final_commit_height_m=min(max(config.final_commit_height_m,
                                                  PX4_FINAL_COMMIT_HEIGHT_M),

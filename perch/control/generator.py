@@ -259,6 +259,7 @@ class SetpointGenerator:
         self._pi.reset()
         self._pi.set_gains(self._config.axis_array("kp_per_s"),
                            self._config.axis_array("ki_per_s2"))
+        self._kd = np.zeros(4)  # damping gains (set_gains); Table 2 has none
         self._reported.clear()
         self._sent.clear()
         self._target_estimator.reset()
@@ -271,8 +272,15 @@ class SetpointGenerator:
         :data:`~perch.control.config.AXES`: the config's unless :meth:`set_gains` changed them."""
         return self._pi.kp, self._pi.ki
 
+    @property
+    def damping(self) -> NDArray[np.float64]:
+        """The damping gains in use (shape (4,), order x, y, z, yaw; zero unless
+        :meth:`set_gains` gave some): see :meth:`set_gains`."""
+        return self._kd.copy()
+
     def set_gains(self, kp_per_s: ArrayLike | None = None,
-                  ki_per_s2: ArrayLike | None = None) -> None:
+                  ki_per_s2: ArrayLike | None = None,
+                  damping: ArrayLike | None = None) -> None:
         """Override the PI gains (shape (4,), order x, y, z, yaw; >= 0); None: the config's.
 
         A gain schedule for phases that need a stiffer loop than the set-point's
@@ -281,12 +289,24 @@ class SetpointGenerator:
         so what it learned does not jump. ``set_gains()`` restores the config's
         gains; so does :meth:`reset`. Raises ``ValueError`` on a negative or
         non-finite gain.
+
+        ``damping`` (shape (4,), dimensionless, >= 0; None: none, as Table 2): a
+        derivative term on the error's rate, ``kd (v_d - (u - v_t))``, from the
+        vehicle's *measured* velocity ``u`` (:meth:`report_velocity`, the newest
+        report; no term before any) against the robot's carried velocity ``v_t`` and
+        the trajectory's ``v_d``. It damps the loop around the autopilot's velocity
+        lag, so a larger ``kp`` holds the UAV closer in gusts without ringing
+        (``docs/control.md``, "Damping").
         """
         cfg = self._config
         kp = cfg.axis_array("kp_per_s") if kp_per_s is None else kp_per_s
         ki = cfg.axis_array("ki_per_s2") if ki_per_s2 is None else ki_per_s2
+        kd = np.zeros(4) if damping is None else np.asarray(damping, dtype=float).reshape(4)
+        if not (np.all(np.isfinite(kd)) and np.all(kd >= 0.0)):
+            raise ValueError(f"damping must be finite and >= 0, got {kd.tolist()}")
         self._pi.set_gains(np.asarray(kp, dtype=float).reshape(4),
                            np.asarray(ki, dtype=float).reshape(4))
+        self._kd = kd
 
     def _pi_integral_p(self) -> NDArray[np.float64]:
         c_s = self._pi.integral
@@ -376,7 +396,14 @@ class SetpointGenerator:
             limit = np.array([band.integral_band_m, band.integral_band_m, math.inf,
                               band.integral_band_rad])
             integrand = np.clip(e_s, -limit, limit)
-        step = self._pi.step(e_s, feedforward=_p_to_s(yaw_hat, v_d_p) + ff_s, integrand=integrand,
+        v_d_s = _p_to_s(yaw_hat, v_d_p)
+        feedforward = v_d_s + ff_s
+        measured = self._reported.latest() if np.any(self._kd) else None
+        if measured is not None:  # damping: kd times the error's rate, measured
+            u_s = np.array([measured.vx_m_s, measured.vy_m_s, measured.vz_m_s,
+                            measured.wz_rad_s])
+            feedforward = feedforward + self._kd * (v_d_s - (u_s - carried_s))
+        step = self._pi.step(e_s, feedforward=feedforward, integrand=integrand,
                              elapsed_s=elapsed_s, center=ff_s)
         v, capped = _cap_speed_xy(step.output, self._config.max_speed_xy_m_s)
         setpoint = VelocitySetpoint(t_s, float(v[0]), float(v[1]), float(v[2]), float(v[3]))

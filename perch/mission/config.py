@@ -169,13 +169,18 @@ class MissionConfig:
       descent or the final phase, the UAV steers (at most this fast on top of the
       robot's velocity) towards where the landing point is predicted from the
       last estimate and its own measured motion.
-    - ``land_gain_schedule`` (true), ``land_kp_xy_per_s`` (1.0),
-      ``land_ki_xy_per_s2`` (0.5): while landing (``land_align``,
+    - ``land_gain_schedule`` (true), ``land_kp_xy_per_s`` (1.5),
+      ``land_ki_xy_per_s2`` (0.8), ``land_kd_xy`` (0.3): while landing (``land_align``,
       ``land_descend``, ``land_final``, ``land_abort``, and a target loss during
       them) the generator's horizontal (x, y) PI gains are raised to at least
-      these; Table 2's (kp 0.4 /s, ki 0.14 /s^2) remain the gains of every other
-      state. Table 2's loop is too slow to hold the UAV within a few
-      centimetres in gusty wind (``docs/mission.md``, "Landing in wind").
+      these, with ``land_kd_xy`` (dimensionless, >= 0; 0: none) of damping on the
+      UAV's measured velocity relative to the robot
+      (:meth:`perch.control.generator.SetpointGenerator.set_gains`); Table 2's (kp
+      0.4 /s, ki 0.14 /s^2, no damping) remain the gains of every other state.
+      Table 2's loop is too slow to hold the UAV within a few centimetres in gusty
+      wind, and the stiffer loop rings around the autopilot's velocity lag without
+      the damping (``docs/mission.md``, "Landing in wind"; ``docs/control.md``,
+      "Damping").
     - ``final_handoff_xy_m`` (0.0: off): in the final phase, once the horizontal
       error, now and ``final_lookahead_s`` ahead, is under this (centred and slow), or
       at ``final_timeout_s``, hand the rest of the
@@ -272,8 +277,9 @@ class MissionConfig:
     final_commit_latch: bool = False
     blind_max_speed_m_s: float = 0.5
     land_gain_schedule: bool = True
-    land_kp_xy_per_s: float = 1.0
-    land_ki_xy_per_s2: float = 0.5
+    land_kp_xy_per_s: float = 1.5
+    land_ki_xy_per_s2: float = 0.8
+    land_kd_xy: float = 0.3
     final_timeout_s: float = 3.0
     abort_height_m: float = 1.5
     land_retries: int = 2
@@ -310,8 +316,8 @@ class MissionConfig:
                 finite_number(f.name, value, MissionConfigError)
                 if f.name in ("land_x_m", "land_y_m"):
                     continue
-                if f.name == "final_handoff_xy_m" and value == 0.0:
-                    continue  # the defaults: off
+                if f.name in ("final_handoff_xy_m", "land_kd_xy") and value == 0.0:
+                    continue  # off
                 if value <= 0.0:
                     raise MissionConfigError(f"{f.name} must be > 0, got {value!r}")
         self._check_order()

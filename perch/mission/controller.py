@@ -93,8 +93,9 @@ What each state sends:
   would stop following the robot horizontally.
 - Landing gain schedule (``land_gain_schedule``): in the landing states (and a
   loss during them) the generator's x, y PI gains are raised to
-  ``land_kp_xy_per_s``, ``land_ki_xy_per_s2``; every other state flies
-  ``ControlConfig``'s (Table 2).
+  ``land_kp_xy_per_s``, ``land_ki_xy_per_s2``, with ``land_kd_xy`` of damping on
+  the measured velocity relative to the robot; every other state flies
+  ``ControlConfig``'s (Table 2, no damping).
 - ``land_abort``: the generator's speeds up to ``abort_height_m`` over the landing point.
 - ``autopilot_land``: a single ``Action.LAND``, then nothing.
 - ``lost_coast``: the last generator speeds, height held.
@@ -278,6 +279,12 @@ class HighLevelController:
         return tuple(float(v) for v in kp), tuple(float(v) for v in ki)
 
     @property
+    def damping(self) -> tuple[float, ...]:
+        """The generator's damping gains as of the last step, per axis (x, y, z, yaw):
+        none (Table 2), or the landing's ``land_kd_xy`` on x and y."""
+        return tuple(float(v) for v in self._gen.damping)
+
+    @property
     def landing_phase(self) -> Phase | None:
         """The landing sequence's data for its state (``Aligning``, ``Descending``,
         ``Final``, ``Aborting`` of :mod:`perch.mission.landing`; kept while the pattern
@@ -343,7 +350,8 @@ class HighLevelController:
 
     def _schedule_gains(self) -> None:
         """The generator's PI gains for the state: Table 2's (the config's) except while
-        landing, where x and y are raised to ``land_kp_xy_per_s``/``land_ki_xy_per_s2``."""
+        landing, where x and y are raised to ``land_kp_xy_per_s``/``land_ki_xy_per_s2``
+        and damped by ``land_kd_xy``."""
         wanted = self._landing_gains_wanted()
         if wanted == self._landing_gains:
             return
@@ -356,7 +364,8 @@ class HighLevelController:
         ki = ccfg.axis_array("ki_per_s2")
         kp[:2] = np.maximum(kp[:2], cfg.land_kp_xy_per_s)
         ki[:2] = np.maximum(ki[:2], cfg.land_ki_xy_per_s2)
-        self._gen.set_gains(kp, ki)
+        kd = np.array([cfg.land_kd_xy, cfg.land_kd_xy, 0.0, 0.0])
+        self._gen.set_gains(kp, ki, kd)
 
     def _fresh(self, t_s: float) -> bool:
         return self._est is not None and t_s - self._est.t_s <= self._cfg.estimate_max_age_s

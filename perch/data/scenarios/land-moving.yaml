@@ -9,7 +9,7 @@ robot:
   segments:
     - {type: straight, speed_m_s: 1.0, distance_m: 120.0}
 # Control: the paper's Table 2 (perch's defaults) plus perch's target-motion feed-forward;
-# the landing flies the mission's landing gains (land_kp_xy_per_s, land_ki_xy_per_s2).
+# the landing flies the mission's landing gains (land_kp_xy_per_s, land_ki_xy_per_s2, land_kd_xy).
 timeline:
   - {label: take-off, at_s: 1.0, command: {type: takeoff, height_m: 3.0}}
   - {when: reached, delay_s: 1.0, command: {type: set_mode, mode: autonomous}}
