@@ -790,6 +790,23 @@ def test_back_up_climbs_to_the_gate_briskly_even_when_pushed_off_centre_again() 
     assert max(p.z_m for p in log.truth[k:]) > cfg.final_gate_height_m - 0.06
 
 
+def test_back_up_enters_the_final_phase_again_only_from_the_gate() -> None:
+    # A short push backs the final descent up at 0.37 m; the UAV is centred again long
+    # before it is back at the gate. It climbs on to the gate and starts the final phase
+    # from there, with the pattern in view (before: from 0.35 m, where land-moving-gusty
+    # trial 105 re-entered at 0.24 m with no back-up left and landed 11 cm off).
+    ctrl, plant, log = _final()
+    cfg = MissionConfig()
+    log = fly(ctrl, plant, 0.3, log=log)
+    log = _gust(ctrl, plant, (0.4, 0.0), 0.1, log=log)
+    assert ctrl.state == "land_descend", log.events
+    k = len(log.outputs)
+    log = fly(ctrl, plant, 3.0, until="land_final", log=log)
+    assert ctrl.state == "land_final", log.events
+    assert log.truth[-1].z_m >= cfg.final_gate_height_m - 0.05 - 0.005
+    assert min(p.z_m for p in log.truth[k:]) < cfg.final_gate_height_m - 0.1  # it was low
+
+
 def test_final_phase_without_back_ups_holds_height_while_off_centre() -> None:
     # final_backups_max 0: the behaviour before the back-up: the height is held in the
     # final phase while off-centre, then it lands centred.

@@ -161,7 +161,8 @@ class MissionConfig:
       height below it, at most ``final_descent_speed_m_s``) and re-centres with the
       pattern in view, rather than holding where it cannot see; at the gate, and
       once ``final_backups_max`` back-ups of an attempt are used, the final phase
-      holds while off-centre instead (until ``final_timeout_s``).
+      holds while off-centre instead (until ``final_timeout_s``). A backed-up UAV
+      starts the final phase again only from the gate (centred below it, it climbs on).
       ``final_backups_max`` 0: the final phase holds throughout (the behaviour
       before; with ``final_gate_height_m`` equal to ``marker_min_height_m`` it
       starts as before too).

@@ -253,6 +253,14 @@ class LandingSequence:
         if xy > cfg.abort_xy_error_m:
             return self._fail(f"horizontal error {xy:.3f} m > abort_xy_error_m "
                               f"{cfg.abort_xy_error_m} m during the descent")
+        if phase.backed_up and h < cfg.final_gate_height_m - _GATE_REACHED_TOLERANCE_M:
+            # backed up below the gate: climb back to it briskly (the generator's
+            # height loop is slow, and the view shrinks the lower it is), centring
+            # as the generator says; the final phase starts again from the gate only
+            assert inp.g.setpoint is not None
+            vz = min(cfg.final_descent_speed_m_s,
+                     _BACKUP_CLIMB_GAIN_PER_S * (cfg.final_gate_height_m - h))
+            return Decision(Fly.SETPOINT, replace(inp.g.setpoint, vz_m_s=vz))
         # The committed final phase only starts centred: off-centre (past
         # descent_xy_max_m, or paused and not yet back under land_xy_error_m) the
         # height is held and the UAV re-centres while it still sees the pattern.
@@ -272,14 +280,6 @@ class LandingSequence:
                            why=f"height {h:.2f} m, centred: final descent at "
                                f"{cfg.final_descent_speed_m_s} m/s")
         if phase.backed_up:
-            if h < cfg.final_gate_height_m - _GATE_REACHED_TOLERANCE_M:
-                # backed up below the gate: climb back to it briskly (the generator's
-                # height loop is slow, and the view shrinks the lower it is), centring
-                # as the generator says
-                assert inp.g.setpoint is not None
-                vz = min(cfg.final_descent_speed_m_s,
-                         _BACKUP_CLIMB_GAIN_PER_S * (cfg.final_gate_height_m - h))
-                return Decision(Fly.SETPOINT, replace(inp.g.setpoint, vz_m_s=vz))
             phase = self.phase = replace(phase, backed_up=False)  # at the gate
         if phase.paused and xy < cfg.land_xy_error_m:
             self.phase = Descending(paused=False)
