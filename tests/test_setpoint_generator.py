@@ -339,6 +339,10 @@ def test_damping_acts_on_the_velocity_relative_to_the_robot():
     gen.report_velocity(VelocitySetpoint(0.05, 0.2, 0.0, 0.0, 0.0))
     sp = gen.update(0.05).setpoint
     assert sp.vx_m_s == pytest.approx(-0.1, abs=1e-6) and sp.vy_m_s == pytest.approx(0.0, abs=1e-9)
+    # a report older than estimate_timeout_s is not damped on (the link stopped them)
+    gen.update(0.4, make_estimate(0.4, still.T_w_s(), still.T_w_p()))
+    sp = gen.update(0.4 + gen.config.estimate_timeout_s).setpoint
+    assert sp.vx_m_s == pytest.approx(0.0, abs=1e-6)
     with pytest.raises(ValueError, match="damping"):
         gen.set_gains(damping=[-0.1, 0.0, 0.0, 0.0])
 

@@ -293,7 +293,8 @@ class SetpointGenerator:
         ``damping`` (shape (4,), dimensionless, >= 0; None: none, as Table 2): a
         derivative term on the error's rate, ``kd (v_d - (u - v_t))``, from the
         vehicle's *measured* velocity ``u`` (:meth:`report_velocity`, the newest
-        report; no term before any) against the robot's carried velocity ``v_t`` and
+        report; no term before any, nor on one older than ``estimate_timeout_s``)
+        against the robot's carried velocity ``v_t`` and
         the trajectory's ``v_d``. It damps the loop around the autopilot's velocity
         lag, so a larger ``kp`` holds the UAV closer in gusts without ringing
         (``docs/control.md``, "Damping").
@@ -399,7 +400,9 @@ class SetpointGenerator:
         v_d_s = _p_to_s(yaw_hat, v_d_p)
         feedforward = v_d_s + ff_s
         measured = self._reported.latest() if np.any(self._kd) else None
-        if measured is not None:  # damping: kd times the error's rate, measured
+        if measured is not None and t_s - measured.t_s <= self._config.estimate_timeout_s:
+            # damping: kd times the error's rate, measured (a report older than the
+            # estimates' timeout says nothing of now: no damping on it)
             u_s = np.array([measured.vx_m_s, measured.vy_m_s, measured.vz_m_s,
                             measured.wz_rad_s])
             feedforward = feedforward + self._kd * (v_d_s - (u_s - carried_s))
