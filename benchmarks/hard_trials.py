@@ -7,14 +7,14 @@ Run: ``python benchmarks/hard_trials.py --scenario real-land --method paper --mi
 It draws exactly the trial scenarios of ``perch campaign --scenario S --trials N --seed K``
 (:func:`perch.evaluation.campaign.make_trials`), keeps those whose mean wind is at least
 ``--min-wind`` m/s (in campaign seed 0, 58 of 200 from 3.5 m/s: every miss of the
-stopped-robot landing campaigns is among them), applies each ``--set KEY=VALUE`` to the trial's scenario data
-(dotted keys into the scenario file's layout, the value as JSON: ``mission.land_kp_xy_per_s=1.5``,
-``control.x.kp_per_s=1.0``) and flies them with :func:`perch.evaluation.campaign.run_trial`
-as the campaign does. It prints how many land on the platform within ``--max-error`` of the
-centre, the touchdown error's p50 / p95 / max, the time from the Land command to the
-touchdown (p50 / p90) and how many needed more than one attempt; ``--json FILE`` writes
-each trial's figures. The trials are the campaign's, so a trial index here is the index
-in the campaign's ``trials.csv``.
+stopped-robot landing campaigns is among them), applies each ``--set KEY=VALUE`` to the
+trial's scenario data (dotted keys into the scenario file's layout, the value as JSON:
+``mission.land_kp_xy_per_s=1.5``, ``control.x.kp_per_s=1.0``) and flies them with
+:func:`perch.evaluation.campaign.run_trial` as the campaign does. It prints how many land on
+the platform within ``--max-error`` of the centre, the touchdown error's p50 / p95 / max,
+the time from the Land command to the touchdown (p50 / p90) and how many needed more than
+one attempt; ``--json FILE`` writes each trial's figures. The trials are the campaign's, so
+a trial index here is the index in the campaign's ``trials.csv``.
 """
 
 from __future__ import annotations
