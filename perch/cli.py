@@ -11,6 +11,7 @@ import argparse
 import importlib
 import os
 import sys
+import warnings
 from collections.abc import Sequence
 from typing import Any
 
@@ -71,12 +72,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _warning_line(command: str, default: Any) -> Any:
+    """A ``warnings.formatwarning`` that prints perch's own warnings (a scenario's, a
+    pattern's) as one line naming the command, without Python's source line."""
+    def formatwarning(message: Warning | str, category: type[Warning], filename: str,
+                      lineno: int, line: str | None = None) -> str:
+        if category.__module__.split(".")[0] == "perch":
+            return f"perch {command}: warning: {message}\n"
+        return str(default(message, category, filename, lineno, line))
+    return formatwarning
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):
         parser.print_help(sys.stderr)
         return 2
+    default_format = warnings.formatwarning
+    warnings.formatwarning = _warning_line(args.command, default_format)
     try:
         return int(args.func(args))
     except PerchError as exc:
@@ -91,6 +105,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
         return 0
+    finally:
+        warnings.formatwarning = default_format
 
 
 if __name__ == "__main__":

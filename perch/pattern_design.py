@@ -40,6 +40,7 @@ import math
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -60,6 +61,9 @@ __all__ = [
     "hamming_distance",
     "merge_altitude_m",
     "min_gap_m",
+    "mission_heights_m",
+    "mission_heights_problem",
+    "view_height_m",
     "write_pattern",
 ]
 
@@ -281,6 +285,66 @@ def _view_half_m(camera: CameraModel, height_m: float) -> float:
     half_u = min(K[0, 2], camera.width_px - 1 - K[0, 2]) / K[0, 0]
     half_v = min(K[1, 2], camera.height_px - 1 - K[1, 2]) / K[1, 1]
     return 0.95 * height_m * float(min(half_u, half_v))
+
+
+def view_height_m(pattern: Pattern, camera: CameraModel, offset_m: float = 0.0,
+                  land_xy_m: tuple[float, float] = (0.0, 0.0)) -> float:
+    """The lowest height (m) at which some marker of ``pattern`` lies wholly in a level,
+    downward ``camera``'s view with the camera ``offset_m`` (m, any direction) from the
+    landing point ``land_xy_m`` (pattern frame): the designer's rule for the smallest
+    marker (the narrower half of the view less 5 %, so whatever the heading along the
+    pattern's axes), over every marker. Table 1 with the paper's camera: 0.25 m centred,
+    0.47 m 8 cm off; the designed ``fleet-*.yaml``: 0.44 m and 0.65 m."""
+    per_m = _view_half_m(camera, 1.0)
+    lx, ly = land_xy_m
+    return min((max(abs(m.x_m - lx), abs(m.y_m - ly)) + m.side_m / 2.0 + offset_m) / per_m
+               for m in pattern.markers)
+
+
+def mission_heights_m(pattern: Pattern, camera: CameraModel, final_xy_max_m: float = 0.08,
+                      land_xy_m: tuple[float, float] = (0.0, 0.0)) -> dict[str, float]:
+    """The lowest mission heights (m, up to the next 5 cm) that ``pattern`` allows:
+    ``marker_min_height_m``, where a marker is in view level and centred over the landing
+    point, and ``final_gate_height_m``, where it still is with the UAV ``final_xy_max_m``
+    off (a backed-up final descent climbs there to see the pattern again;
+    :class:`perch.mission.config.MissionConfig`)."""
+    def up(h: float) -> float:
+        return math.ceil(h / 0.05 - 1e-9) * 0.05
+    return {"marker_min_height_m": round(up(view_height_m(pattern, camera, 0.0, land_xy_m)), 2),
+            "final_gate_height_m": round(up(view_height_m(pattern, camera, final_xy_max_m,
+                                                          land_xy_m)), 2)}
+
+
+def mission_heights_problem(pattern: Pattern, camera: CameraModel, mission: Any) -> str:
+    """What is wrong with ``mission``'s heights (a
+    :class:`perch.mission.config.MissionConfig`) for ``pattern`` seen by ``camera`` (""
+    when nothing): ``marker_min_height_m`` below :func:`view_height_m` level and centred
+    over the landing point (no marker is whole in view there), or, when the final descent
+    may back up (``final_backups_max`` > 0), ``final_gate_height_m`` below it
+    ``final_xy_max_m`` off (a back-up climbs to the gate to see the pattern again, and
+    fails on the lost pattern where it cannot). The text names the fields and the heights
+    to set."""
+    land_xy_m = (float(mission.land_x_m), float(mission.land_y_m))
+    xy_max_m = float(mission.final_xy_max_m)
+    need = mission_heights_m(pattern, camera, xy_max_m, land_xy_m)
+    low = []
+    centred = view_height_m(pattern, camera, 0.0, land_xy_m)
+    if mission.marker_min_height_m < centred - 1e-9:
+        low.append(f"marker_min_height_m {mission.marker_min_height_m:g} m is below "
+                   f"{centred:.2f} m, the lowest height at which one of the pattern's "
+                   f"markers is wholly in view level and centred over the landing point")
+    off = view_height_m(pattern, camera, xy_max_m, land_xy_m)
+    if mission.final_backups_max > 0 and mission.final_gate_height_m < off - 1e-9:
+        low.append(f"final_gate_height_m {mission.final_gate_height_m:g} m is below "
+                   f"{off:.2f} m, where one is still in view with the UAV final_xy_max_m "
+                   f"{xy_max_m:g} m off (a backed-up final descent climbs to the gate to see "
+                   f"the pattern again)")
+    if not low:
+        return ""
+    return ("; ".join(low) + ": set mission: {marker_min_height_m: "
+            f"{max(need['marker_min_height_m'], mission.marker_min_height_m):g}, "
+            f"final_gate_height_m: "
+            f"{max(need['final_gate_height_m'], mission.final_gate_height_m):g}}}")
 
 
 def design_patterns(request: DesignRequest, camera: CameraModel | None = None

@@ -34,7 +34,8 @@ def _tiny_landing(n: int = 2, duration_s: float = 6.0) -> dict:
                 {"at_s": 0.1, "command": "land"}, {"when": "landed"}]
     return {"name": "tiny-land", "duration_s": duration_s,
             "vehicle": {"airborne": True, "height_m": 0.6},
-            "mission": {"marker_max_height_m": 8.0}, "end": {"when": "landed"},
+            "mission": {"marker_max_height_m": 8.0, "marker_min_height_m": 0.45,
+                        "final_gate_height_m": 0.7}, "end": {"when": "landed"},
             "fleet": [{"name": f"uav-{k + 1}", "pattern": f"fleet-{k + 1}.yaml",
                        "robot": {"x_m": 0.0, "y_m": 6.0 * k}, "timeline": timeline}
                       for k in range(n)]}

@@ -18,7 +18,8 @@ def _hover() -> list[dict]:
 def _choosing(starts=((5.5, 0.5), (0.5, -0.5)), robots=("auto", "auto")) -> dict:
     """Robots a (at the origin) and b (6 m east); uav-1 starts near b, uav-2 near a."""
     return {"name": "choose", "duration_s": 0.4, "goal": "none",
-            "mission": {"marker_max_height_m": 8.0},
+            "mission": {"marker_max_height_m": 8.0, "marker_min_height_m": 0.45,
+                        "final_gate_height_m": 0.7},
             "vehicle": {"airborne": True, "height_m": 3.0},
             "robots": [{"name": "robot-a", "pattern": "fleet-1.yaml", "robot": {"x_m": 0.0}},
                        {"name": "robot-b", "pattern": "fleet-2.yaml",

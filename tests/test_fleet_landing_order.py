@@ -110,7 +110,8 @@ def _near_pair(retry_s: float = 0.5) -> dict:
         return [{"at_s": 0.0, "command": {"type": "set_mode", "mode": "autonomous"}},
                 {"at_s": 0.1, "command": "land", **land}]
     return {"name": "near", "duration_s": 4.0, "goal": "none",
-            "mission": {"marker_max_height_m": 8.0},
+            "mission": {"marker_max_height_m": 8.0, "marker_min_height_m": 0.45,
+                        "final_gate_height_m": 0.7},
             "fleet": [
                 {"name": "uav-1", "pattern": "fleet-1.yaml", "robot": {"x_m": 0.0},
                  "vehicle": {"airborne": True, "height_m": 0.45},

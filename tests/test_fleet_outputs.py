@@ -104,7 +104,9 @@ def _fleet_file(tmp_path: Path, duration_s: float = 1.2) -> Path:
                for k in range(2)]
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump({"name": "tiny", "duration_s": duration_s, "goal": "none",
-                                    "mission": {"marker_max_height_m": 8.0},
+                                    "mission": {"marker_max_height_m": 8.0,
+                                                "marker_min_height_m": 0.45,
+                                                "final_gate_height_m": 0.7},
                                     "fleet": members}))
     return path
 

@@ -17,6 +17,8 @@ from perch.sim.runner import run_scenario
 from perch.sim.scenario import ScenarioError, list_scenarios, load_scenario
 
 PATTERNS = Path(__file__).resolve().parents[1] / "perch" / "data" / "patterns"
+#: The mission heights the designed patterns allow (docs/fleet.md).
+FLEET_HEIGHTS = {"marker_min_height_m": 0.45, "final_gate_height_m": 0.7}
 
 
 def _hover(height_m: float) -> list[dict]:
@@ -31,7 +33,8 @@ def _fleet(n: int = 2, duration_s: float = 7.0, **shared) -> dict:
                 "robot": {"x_m": 1.2 * k, "y_m": 0.0}, "timeline": _hover(1.5 + 2.0 * k)}
                for k in range(n)]
     return {"name": "tiny", "duration_s": duration_s, "goal": "none",
-            "mission": {"marker_max_height_m": 8.0}, **shared, "fleet": members}
+            "mission": {"marker_max_height_m": 8.0, **FLEET_HEIGHTS}, **shared,
+            "fleet": members}
 
 
 def test_the_shipped_fleet_scenarios_load_with_disjoint_patterns():
@@ -45,6 +48,45 @@ def test_the_shipped_fleet_scenarios_load_with_disjoint_patterns():
     assert not is_fleet_scenario("paper")
     listed = dict(list_scenarios())
     assert "fleet-land" in listed and "land on three moving robots" in listed["fleet-land"]
+
+
+def test_mission_heights_below_what_the_pattern_allows_are_said_at_the_start(recwarn):
+    for name in ("fleet-follow", "fleet-land", "fleet-swap"):
+        for m in load_fleet_scenario(name).members:
+            assert (m.scenario.mission.marker_min_height_m,
+                    m.scenario.mission.final_gate_height_m) == (0.45, 0.7)
+    data = _fleet(n=2, duration_s=0.2)
+    data["mission"] = {"marker_max_height_m": 8.0}  # perch's defaults: Table 1's heights
+    data["fleet"][1]["mission"] = FLEET_HEIGHTS
+    with pytest.warns(UserWarning) as said:
+        result = run_fleet(fleet_from_dict(data, "low.yaml"), 0)
+    texts = [str(w.message) for w in said if "mission heights" in str(w.message)
+             or "marker_min_height_m" in str(w.message)]
+    assert len(texts) == 1 and texts[0].startswith("low.yaml: fleet[0] (uav-1): mission: "
+                                                   "marker_min_height_m 0.35 m is below 0.44 m")
+    assert texts[0].endswith("set mission: {marker_min_height_m: 0.45, "
+                             "final_gate_height_m: 0.7}")
+    first = result.results["uav-1"].events[0]
+    assert (first.source, first.t_s) == ("mission", 0.0)
+    assert first.text.startswith("heights for this pattern: marker_min_height_m 0.35 m")
+    assert all(e.source != "mission" for e in result.results["uav-2"].events)
+
+
+def test_the_cli_says_a_perch_warning_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    data = _fleet(n=1, duration_s=0.2)
+    data["mission"] = {"marker_max_height_m": 8.0}
+    (tmp_path / "low.yaml").write_text(yaml.safe_dump(data))
+    run = subprocess.run([sys.executable, "-m", "perch", "sim", "--scenario",
+                          str(tmp_path / "low.yaml"), "--no-video", "--no-log", "--quiet",
+                          "--out", str(tmp_path / "out")],
+                         capture_output=True, text=True, timeout=120)
+    said = [line for line in run.stderr.splitlines() if "marker_min_height_m" in line]
+    assert len(said) == 1, run.stderr
+    assert said[0].startswith("perch sim: warning: ") and "low.yaml" in said[0]
+    assert "SimulationLoop(" not in run.stderr  # no Python source line
 
 
 def test_a_single_uav_command_refuses_a_fleet_scenario_naming_it():

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import warnings
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -23,6 +24,9 @@ from perch.pattern_design import (
     hamming_distance,
     merge_altitude_m,
     min_gap_m,
+    mission_heights_m,
+    mission_heights_problem,
+    view_height_m,
     write_pattern,
 )
 
@@ -188,3 +192,71 @@ def test_bad_design_options_exit_2_with_one_line(tmp_path, capsys, argv, said):
     err = capsys.readouterr().err
     assert said in err and err.count("\n") == 1 and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------- the heights a pattern allows
+
+FLEET_1 = load_pattern(Path(__file__).parent.parent / "perch/data/patterns/fleet-1.yaml")
+
+
+def _poses(pattern, height_m: float, aside_xy_m: tuple[float, float] = (0.0, 0.0),
+           yaw_deg: float = 0.0) -> bool:
+    """A level view rendered at ``height_m`` above the pattern, the camera ``aside_xy_m``
+    from its origin and turned ``yaw_deg``: does the estimator give a pose?"""
+    from scipy.spatial.transform import Rotation
+
+    from perch.geometry import transform_from
+    from perch.messages import Attitude
+    from perch.sim.render import Renderer
+    from perch.vision import PoseEstimator
+
+    renderer = Renderer(CAMERA, pattern, platform_size_m=(0.5, 0.56))
+    T_w_p = transform_from(np.eye(3), [0.0, 0.0, 0.4])
+    R_w_b = Rotation.from_euler("z", yaw_deg, degrees=True).as_matrix()
+    T_w_b = transform_from(R_w_b, [aside_xy_m[0], aside_xy_m[1], 0.4 + height_m])
+    image = renderer.render_from_body(T_w_b, T_w_p, rng=np.random.default_rng(0),
+                                      noise_sigma=0.0)
+    return PoseEstimator(CAMERA, pattern).process(image, Attitude(0.0, 0.0, 0.0)).estimate \
+        is not None
+
+
+@pytest.mark.parametrize("pattern", [PAPER_PATTERN, FLEET_1], ids=["table1", "fleet-1"])
+def test_view_height_is_where_the_rendered_pattern_starts_giving_a_pose(pattern) -> None:
+    # The independent truth: perch's renderer and estimator. Level and centred, a pose 5 %
+    # above the height, none 10 % below it (no marker is whole in the image there).
+    h = view_height_m(pattern, CAMERA)
+    assert _poses(pattern, 1.05 * h)
+    assert not _poses(pattern, 0.9 * h)
+    # 8 cm off, in any of eight directions and with the UAV turned along either of the
+    # pattern's axes: a pose at the height for that offset (a bound, the narrower half
+    # of the view both ways: along the wider one the pattern is seen lower).
+    h8 = view_height_m(pattern, CAMERA, offset_m=0.08)
+    assert h8 > h + 0.15
+    sides = [(0.08 * math.cos(a), 0.08 * math.sin(a)) for a in np.radians(range(0, 360, 45))]
+    assert all(_poses(pattern, h8, aside, yaw) for aside in sides for yaw in (0.0, 90.0))
+    assert not all(_poses(pattern, 0.6 * h8, aside) for aside in sides)
+
+
+def test_the_mission_heights_of_table_1_are_perchs_defaults_and_the_fleets_higher() -> None:
+    from perch.mission.config import MissionConfig
+
+    defaults = MissionConfig()
+    table1 = mission_heights_m(PAPER_PATTERN, CAMERA)
+    assert table1["marker_min_height_m"] <= defaults.marker_min_height_m
+    assert table1["final_gate_height_m"] <= defaults.final_gate_height_m
+    assert mission_heights_problem(PAPER_PATTERN, CAMERA, defaults) == ""
+    assert mission_heights_m(FLEET_1, CAMERA) == {"marker_min_height_m": 0.45,
+                                                  "final_gate_height_m": 0.7}
+    problem = mission_heights_problem(FLEET_1, CAMERA, defaults)
+    assert "marker_min_height_m 0.35 m is below 0.44 m" in problem
+    assert "final_gate_height_m 0.5 m is below 0.65 m" in problem
+    assert problem.endswith("set mission: {marker_min_height_m: 0.45, final_gate_height_m: 0.7}")
+    # Without back-ups the gate is not climbed back to: only the lowest height is checked.
+    no_backups = MissionConfig(final_backups_max=0, marker_min_height_m=0.45)
+    assert mission_heights_problem(FLEET_1, CAMERA, no_backups) == ""
+    raised = MissionConfig(marker_min_height_m=0.45, final_gate_height_m=0.7)
+    assert mission_heights_problem(FLEET_1, CAMERA, raised) == ""
+    # Measured from the landing point: landing off the origin, on the side away from the
+    # markers, needs more height.
+    far = MissionConfig(marker_min_height_m=0.45, final_gate_height_m=0.7, land_y_m=0.2)
+    assert "marker_min_height_m 0.45 m is below" in mission_heights_problem(FLEET_1, CAMERA, far)

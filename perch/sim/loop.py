@@ -29,6 +29,7 @@ mode                        vehicle                                         cloc
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -43,12 +44,13 @@ from perch.messages import PoseEstimate
 from perch.mission.controller import HighLevelController
 from perch.mission.types import ControllerOutput
 from perch.pattern import Pattern
+from perch.pattern_design import mission_heights_problem
 from perch.sim.clock import SimClock
 from perch.sim.pipeline import EstimatorPipeline
 from perch.sim.records import SimRecords, compute_metrics
 from perch.sim.results import FRAME_COLUMNS, LOG_COLUMNS, FrameRecord, SimResult, Table
 from perch.sim.robot import Robot
-from perch.sim.scenario import Scenario
+from perch.sim.scenario import Scenario, ScenarioWarning
 from perch.sim.timeline import Timeline
 from perch.sim.vehicle import SimVehicle
 from perch.sim.wind import Wind
@@ -145,6 +147,13 @@ class SimulationLoop:
                                   EstimatorConfig(method=scenario.estimator.method))  # type: ignore[arg-type]
         self.controller = HighLevelController(scenario.mission, control=scenario.control,
                                               camera=camera)
+        #: What is wrong with the mission's heights for this pattern and camera ("": none;
+        #: :func:`perch.pattern_design.mission_heights_problem`): warned here, and the
+        #: run's first event.
+        self.heights_problem = mission_heights_problem(pattern, camera, scenario.mission)
+        if self.heights_problem:
+            warnings.warn(ScenarioWarning(f"{scenario.source}: mission: "
+                                          f"{self.heights_problem}"), stacklevel=2)
         #: The onboard control step, shared with ``perch fly`` (perch.flight.loop).
         self.flight = FlightLoop(self.controller, vehicle.autopilot, estimator,
                                  background_commands=vehicle.background_commands,
@@ -236,6 +245,8 @@ class SimulationLoop:
         self.vehicle.start()
         self.n = round(self.now_s() * self.physics_hz)  # > 0 after connecting over MAVLink
         self.vehicle.sync()
+        if self.heights_problem:
+            self.records.event("mission", f"heights for this pattern: {self.heights_problem}")
         self.control(self.now_s())
 
     def run(self, *, until_s: float | None = None, to_end: bool = True,

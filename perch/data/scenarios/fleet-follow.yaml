@@ -6,7 +6,9 @@ description: |
   cameras, and no UAV takes another robot's markers for its own.
 seed: 0
 duration_s: 75
-mission: {marker_max_height_m: 8.0}
+# The designed patterns are seen from 0.44 m (level, centred) and 0.65 m 8 cm off
+# (perch.pattern_design.mission_heights_m): the mission heights for them.
+mission: {marker_max_height_m: 8.0, marker_min_height_m: 0.45, final_gate_height_m: 0.7}
 control:
   x: {kp_per_s: 1.0, ki_per_s2: 0.5}
   y: {kp_per_s: 1.0, ki_per_s2: 0.5}

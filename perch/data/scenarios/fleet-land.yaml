@@ -6,7 +6,9 @@ description: |
   (landing order: the lowest layer first, docs/fleet.md), the robots still driving.
 seed: 0
 duration_s: 110
-mission: {marker_max_height_m: 8.0}
+# The designed patterns are seen from 0.44 m (level, centred) and 0.65 m 8 cm off
+# (perch.pattern_design.mission_heights_m): the mission heights for them.
+mission: {marker_max_height_m: 8.0, marker_min_height_m: 0.45, final_gate_height_m: 0.7}
 end: {when: landed, delay_s: 1.0}
 fleet:
   - name: uav-1
