@@ -18,9 +18,14 @@ down to a few texels.
 
 from __future__ import annotations
 
+import hashlib
+import logging
 import math
+import os
+import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -31,14 +36,18 @@ from perch.checks import is_finite_number
 from perch.errors import ConfigError
 
 __all__ = [
+    "CACHE_DIR_ENV",
     "GROUND_KINDS",
     "GroundError",
     "GroundTexture",
     "default_ground",
     "grass_ground",
+    "ground_cache_dir",
     "make_ground",
     "solar_farm_ground",
 ]
+
+_log = logging.getLogger(__name__)
 
 GroundKind = Literal["solar_farm", "grass"]
 #: The kinds :func:`make_ground` knows.
@@ -241,9 +250,68 @@ def make_ground(kind: GroundKind, rng: np.random.Generator, size_m: float = 20.4
     raise GroundError(f"unknown ground kind {kind!r}; use one of {', '.join(GROUND_KINDS)}")
 
 
+#: Environment variable naming the folder generated textures are kept in between runs
+#: (default ``$XDG_CACHE_HOME/perch``, else ``~/.cache/perch``); ``off``: none kept.
+CACHE_DIR_ENV = "PERCH_CACHE_DIR"
+
+
+def ground_cache_dir() -> Path | None:
+    """The folder :func:`default_ground` keeps its textures in (:data:`CACHE_DIR_ENV`),
+    or None when turned off."""
+    named = os.environ.get(CACHE_DIR_ENV, "").strip()
+    if named.lower() == "off":
+        return None
+    if named:
+        return Path(named).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME", "").strip()
+    return (Path(base) if base else Path.home() / ".cache") / "perch"
+
+
+def _cache_name(kind: str, seed: int, size_m: float, m_per_texel: float) -> str:
+    """The texture's file name: its arguments and everything that decides its bytes (this
+    module's code, NumPy's and SciPy's versions), hashed."""
+    code = Path(__file__).read_bytes()
+    key = f"{kind}|{seed}|{size_m!r}|{m_per_texel!r}|{np.__version__}|{scipy.__version__}"
+    digest = hashlib.sha256(code + key.encode()).hexdigest()[:20]
+    return f"ground-{kind}-{seed}-{digest}.npy"
+
+
+def cached_ground(kind: GroundKind, seed: int, size_m: float, m_per_texel: float,
+                  folder: Path | None) -> GroundTexture:
+    """:func:`make_ground` with ``np.random.default_rng(seed)``, kept in ``folder`` (None:
+    not kept): the same bytes as generating it (about 1 CPU s for the default tile),
+    read in milliseconds. A file that cannot be read, or is not the texture's shape, is
+    generated again and replaced; a folder that cannot be written is said in the log and
+    the texture is still returned."""
+    if folder is None:
+        return make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel)
+    path = folder / _cache_name(kind, seed, size_m, m_per_texel)
+    n = _texel_count(size_m, m_per_texel)
+    try:
+        image = np.load(path, allow_pickle=False)
+        if image.shape == (n, n) and image.dtype == np.uint8:
+            return GroundTexture(image, m_per_texel)
+        _log.warning("ground texture %s: shape %s %s, not (%d, %d) uint8: generating it "
+                     "again", path, image.shape, image.dtype, n, n)
+    except FileNotFoundError:
+        pass
+    except (OSError, ValueError) as exc:
+        _log.warning("ground texture %s unreadable (%s): generating it again", path, exc)
+    ground = make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, suffix=".npy.tmp", delete=False) as f:
+            np.save(f, ground.image, allow_pickle=False)
+        os.replace(f.name, path)
+    except OSError as exc:
+        _log.info("ground texture not kept in %s (%s); set %s", folder, exc, CACHE_DIR_ENV)
+    return ground
+
+
 @lru_cache(maxsize=8)
 def default_ground(kind: GroundKind = "solar_farm", seed: int = 0, size_m: float = 20.48,
                    m_per_texel: float = 0.01) -> GroundTexture:
-    """:func:`make_ground` with ``np.random.default_rng(seed)``, cached (the texture is
-    read-only, so sharing it is safe)."""
-    return make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel)
+    """:func:`make_ground` with ``np.random.default_rng(seed)``, cached in the process (the
+    texture is read-only, so sharing it is safe) and between runs in
+    :func:`ground_cache_dir` (:func:`cached_ground`)."""
+    return cached_ground(kind, seed, size_m, m_per_texel, ground_cache_dir())
