@@ -351,3 +351,32 @@ def test_fly_never_shows_the_camera_password_replaces_a_log_only_when_told_and_s
         events = [e.text for e in reader.values(TOPICS["events"])]
     assert any("1 scheduled command(s) not sent" in e and "Land at 100 s" in e
                for e in events)
+
+
+@pytest.mark.parametrize("kind", ["ardupilot", "px4"])
+def test_fly_says_mission_heights_lower_than_its_pattern_allows(
+        kind: str, capsys: pytest.CaptureFixture[str]) -> None:
+    from types import SimpleNamespace
+
+    from perch.autopilot.mavlink import AutopilotKind
+    from perch.commands.fly import _controller
+    from perch.mission.config import MissionConfig
+    from perch.pattern import load_pattern
+
+    designed = load_pattern(Path(__file__).parent.parent / "perch/data/patterns/fleet-1.yaml")
+    vehicle = SimpleNamespace(kind=AutopilotKind(kind))
+    args = SimpleNamespace(guidance="perch")
+    camera = CameraModel.paper_default()
+    for pattern, mission, said in (
+            (PAPER_PATTERN, MissionConfig(), False),  # Table 1: perch's defaults suit it
+            (designed, MissionConfig(), True),
+            (designed, MissionConfig(marker_min_height_m=0.45, final_gate_height_m=0.7), False)):
+        _controller(args, vehicle, {"mission": mission, "control": ControlConfig(),
+                                    "pattern": pattern}, camera)
+        err = capsys.readouterr().err
+        assert ("perch fly: warning: mission: marker_min_height_m 0.35 m is below 0.44 m"
+                in err) is said, err
+        if said and kind == "ardupilot":  # PX4 never backs up: the gate is not checked
+            assert "final_gate_height_m 0.5 m is below 0.65 m" in err
+        if said and kind == "px4":
+            assert "final_gate_height_m" not in err.split("set mission")[0]

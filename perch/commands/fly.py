@@ -395,6 +395,11 @@ def _controller(args: argparse.Namespace, autopilot: Any, loaded: dict[str, Any]
         print(f"{prefix}PX4: the centred final phase hands the touchdown to AUTO.LAND "
               f"(final_handoff_xy_m {mission.final_handoff_xy_m} m, final_timeout_s "
               f"{mission.final_timeout_s} s; docs/mavlink.md)", flush=True)
+    from perch.pattern_design import mission_heights_problem
+
+    problem = mission_heights_problem(loaded["pattern"], camera, mission)
+    if problem:  # flown as asked: the operator's mission, said before the flight
+        print(f"{prefix}warning: mission: {problem}", file=sys.stderr, flush=True)
     controller: Any = HighLevelController(mission, control=loaded["control"],
                                           strict_transitions=False,  # never ends it
                                           camera=camera)
