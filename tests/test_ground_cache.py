@@ -69,3 +69,20 @@ def test_the_folder_comes_from_the_environment(monkeypatch, tmp_path: Path) -> N
     monkeypatch.delenv(CACHE_DIR_ENV)
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
     assert ground_cache_dir() == tmp_path / "xdg" / "perch"
+
+
+def test_only_the_most_recently_used_textures_are_kept(tmp_path: Path, monkeypatch) -> None:
+    import os
+
+    import perch.sim.ground as ground_module
+
+    monkeypatch.setattr(ground_module, "CACHE_MAX_FILES", 3)
+    for seed in range(3):
+        cached_ground("grass", seed, 3.2, 0.05, tmp_path)
+    first = next(tmp_path.glob("ground-grass-0-*.npy"))
+    os.utime(first, (1, 1))  # seed 0 used long ago ...
+    cached_ground("grass", 1, 3.2, 0.05, tmp_path)  # ... seed 1 just now, read from its file
+    cached_ground("grass", 9, 3.2, 0.05, tmp_path)  # a fourth: the least recently used goes
+    names = sorted(p.name.split("-")[2] for p in tmp_path.glob("ground-*.npy"))
+    assert names == ["1", "2", "9"]
+    assert all(p.stat().st_mode & 0o777 == 0o644 for p in tmp_path.glob("*.npy"))

@@ -253,6 +253,9 @@ def make_ground(kind: GroundKind, rng: np.random.Generator, size_m: float = 20.4
 #: Environment variable naming the folder generated textures are kept in between runs
 #: (default ``$XDG_CACHE_HOME/perch``, else ``~/.cache/perch``); ``off``: none kept.
 CACHE_DIR_ENV = "PERCH_CACHE_DIR"
+#: Textures kept at most (4 MB each for the default tile): the least recently used go
+#: first. A campaign draws a ground per trial, so it keeps only its last ones.
+CACHE_MAX_FILES = 16
 
 
 def ground_cache_dir() -> Path | None:
@@ -290,6 +293,7 @@ def cached_ground(kind: GroundKind, seed: int, size_m: float, m_per_texel: float
     try:
         image = np.load(path, allow_pickle=False)
         if image.shape == (n, n) and image.dtype == np.uint8:
+            _touch(path)
             return GroundTexture(image, m_per_texel)
         _log.warning("ground texture %s: shape %s %s, not (%d, %d) uint8: generating it "
                      "again", path, image.shape, image.dtype, n, n)
@@ -302,10 +306,35 @@ def cached_ground(kind: GroundKind, seed: int, size_m: float, m_per_texel: float
         folder.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(dir=folder, suffix=".npy.tmp", delete=False) as f:
             np.save(f, ground.image, allow_pickle=False)
+        os.chmod(f.name, 0o644)
         os.replace(f.name, path)
+        _evict(folder)
     except OSError as exc:
         _log.info("ground texture not kept in %s (%s); set %s", folder, exc, CACHE_DIR_ENV)
     return ground
+
+
+def _touch(path: Path) -> None:
+    """Mark ``path`` used now (its modification time: the eviction's order)."""
+    try:
+        os.utime(path)
+    except OSError:
+        pass
+
+
+def _evict(folder: Path) -> None:
+    """Keep the :data:`CACHE_MAX_FILES` most recently used textures in ``folder``."""
+    def used(p: Path) -> float:
+        try:
+            return p.stat().st_mtime
+        except OSError:
+            return 0.0
+    kept = sorted(folder.glob("ground-*.npy"), key=used, reverse=True)
+    for old in kept[CACHE_MAX_FILES:]:
+        try:
+            old.unlink()
+        except OSError:
+            pass
 
 
 @lru_cache(maxsize=8)
