@@ -123,12 +123,16 @@ def _port(ep: MavlinkSimEndpoint) -> int:
 def _fleet_file(tmp_path: Path, frames: dict[int, Path], connects: list[str],
                 system_ids: list[int | None], extra: str = "") -> Path:
     (tmp_path / "takeoff.yaml").write_text(TAKEOFF)
+    # the designed patterns' mission heights (docs/fleet.md): no warning before the flight
+    (tmp_path / "mission.yaml").write_text("marker_min_height_m: 0.45\n"
+                                           "final_gate_height_m: 0.7\n")
     lines = ["separation_m: 2.0", "vehicles:"]
     for k, (connect, sysid) in enumerate(zip(connects, system_ids, strict=True), start=1):
         lines += [f"  - id: uav-{k}", f"    connect: {connect}",
                   f"    camera: {frames[k]}", "    camera_rate_hz: 10",
                   f"    pattern: fleet-{k}.yaml", f"    robot: robot-{k}",
-                  f"    origin_m: [{3.0 * (k - 1)}, 0]", "    commands: takeoff.yaml"]
+                  f"    origin_m: [{3.0 * (k - 1)}, 0]", "    mission: mission.yaml",
+                  "    commands: takeoff.yaml"]
         if sysid is not None:
             lines.append(f"    system_id: {sysid}")
     path = tmp_path / "fleet.yaml"
