@@ -315,6 +315,16 @@ def mission_heights_m(pattern: Pattern, camera: CameraModel, final_xy_max_m: flo
                                                           land_xy_m)), 2)}
 
 
+def suggested_mission_heights_m(pattern: Pattern, camera: CameraModel, mission: Any
+                                ) -> dict[str, float]:
+    """:func:`mission_heights_m` for ``mission``'s landing point and ``final_xy_max_m``
+    (a :class:`perch.mission.config.MissionConfig`), never below its own heights: what
+    to set."""
+    need = mission_heights_m(pattern, camera, float(mission.final_xy_max_m),
+                             (float(mission.land_x_m), float(mission.land_y_m)))
+    return {name: max(value, float(getattr(mission, name))) for name, value in need.items()}
+
+
 def mission_heights_problem(pattern: Pattern, camera: CameraModel, mission: Any) -> str:
     """What is wrong with ``mission``'s heights (a
     :class:`perch.mission.config.MissionConfig`) for ``pattern`` seen by ``camera`` (""
@@ -326,7 +336,6 @@ def mission_heights_problem(pattern: Pattern, camera: CameraModel, mission: Any)
     to set."""
     land_xy_m = (float(mission.land_x_m), float(mission.land_y_m))
     xy_max_m = float(mission.final_xy_max_m)
-    need = mission_heights_m(pattern, camera, xy_max_m, land_xy_m)
     low = []
     centred = view_height_m(pattern, camera, 0.0, land_xy_m)
     if mission.marker_min_height_m < centred - 1e-9:
@@ -341,10 +350,10 @@ def mission_heights_problem(pattern: Pattern, camera: CameraModel, mission: Any)
                    f"the pattern again)")
     if not low:
         return ""
-    return ("; ".join(low) + ": set mission: {marker_min_height_m: "
-            f"{max(need['marker_min_height_m'], mission.marker_min_height_m):g}, "
-            f"final_gate_height_m: "
-            f"{max(need['final_gate_height_m'], mission.final_gate_height_m):g}}}")
+    need = suggested_mission_heights_m(pattern, camera, mission)
+    return ("; ".join(low) + f": set mission: {{marker_min_height_m: "
+            f"{need['marker_min_height_m']:g}, final_gate_height_m: "
+            f"{need['final_gate_height_m']:g}}}")
 
 
 def design_patterns(request: DesignRequest, camera: CameraModel | None = None

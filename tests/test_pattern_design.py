@@ -167,6 +167,9 @@ def test_perch_pattern_design_writes_files_perch_pattern_prints(tmp_path, capsys
     text = capsys.readouterr().out
     assert "fleet-1.yaml" in text and "Table 1" in text and "merge above 1.84 m" in text
     first, second = load_pattern(tmp_path / "fleet-1.yaml"), load_pattern(tmp_path / "fleet-2.yaml")
+    heights = mission_heights_m(first, CAMERA)  # what to fly them with, said
+    assert (f"mission: {{marker_min_height_m: {max(heights['marker_min_height_m'], 0.35):g}, "
+            f"final_gate_height_m: {max(heights['final_gate_height_m'], 0.5):g}}}") in text
     assert not set(first.ids) & set(second.ids)
     assert main(["pattern", "--pattern", str(tmp_path / "fleet-1.yaml"),
                  "--out", str(tmp_path / "sheet"), "--dpi", "50"]) == 0

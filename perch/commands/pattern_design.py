@@ -18,7 +18,7 @@ from perch.pattern_design import (
     hamming_distance,
     merge_altitude_m,
     min_gap_m,
-    mission_heights_m,
+    suggested_mission_heights_m,
     write_pattern,
 )
 
@@ -120,12 +120,11 @@ def run_design(args: argparse.Namespace) -> int:
     from perch.camera import CameraModel
     from perch.mission.config import MissionConfig
 
-    heights = mission_heights_m(design.patterns[0], CameraModel.paper_default())
     d = MissionConfig()
+    heights = suggested_mission_heights_m(design.patterns[0], CameraModel.paper_default(), d)
     print(f"Land on them with the mission heights they allow (the paper's camera; the "
           f"defaults {d.marker_min_height_m:g} and {d.final_gate_height_m:g} m suit Table 1): "
-          f"mission: {{marker_min_height_m: "
-          f"{max(heights['marker_min_height_m'], d.marker_min_height_m):g}, "
-          f"final_gate_height_m: {max(heights['final_gate_height_m'], d.final_gate_height_m):g}}}")
+          f"mission: {{marker_min_height_m: {heights['marker_min_height_m']:g}, "
+          f"final_gate_height_m: {heights['final_gate_height_m']:g}}}")
     print(f"Print one with: perch pattern --pattern {paths[0]} --out SHEET")
     return 0
