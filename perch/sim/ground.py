@@ -18,11 +18,7 @@ down to a few texels.
 
 from __future__ import annotations
 
-import hashlib
-import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
@@ -34,20 +30,18 @@ from numpy.typing import NDArray
 
 from perch.checks import is_finite_number
 from perch.errors import ConfigError
+from perch.sim.texture_cache import cache_dir, cached_array
 
 __all__ = [
-    "CACHE_DIR_ENV",
     "GROUND_KINDS",
     "GroundError",
     "GroundTexture",
+    "cached_ground",
     "default_ground",
     "grass_ground",
-    "ground_cache_dir",
     "make_ground",
     "solar_farm_ground",
 ]
-
-_log = logging.getLogger(__name__)
 
 GroundKind = Literal["solar_farm", "grass"]
 #: The kinds :func:`make_ground` knows.
@@ -250,91 +244,18 @@ def make_ground(kind: GroundKind, rng: np.random.Generator, size_m: float = 20.4
     raise GroundError(f"unknown ground kind {kind!r}; use one of {', '.join(GROUND_KINDS)}")
 
 
-#: Environment variable naming the folder generated textures are kept in between runs
-#: (default ``$XDG_CACHE_HOME/perch``, else ``~/.cache/perch``); ``off``: none kept.
-CACHE_DIR_ENV = "PERCH_CACHE_DIR"
-#: Textures kept at most (4 MB each for the default tile): the least recently used go
-#: first. A campaign draws a ground per trial, so it keeps only its last ones.
-CACHE_MAX_FILES = 16
-
-
-def ground_cache_dir() -> Path | None:
-    """The folder :func:`default_ground` keeps its textures in (:data:`CACHE_DIR_ENV`),
-    or None when turned off."""
-    named = os.environ.get(CACHE_DIR_ENV, "").strip()
-    if named.lower() == "off":
-        return None
-    if named:
-        return Path(named).expanduser()
-    base = os.environ.get("XDG_CACHE_HOME", "").strip()
-    return (Path(base) if base else Path.home() / ".cache") / "perch"
-
-
-def _cache_name(kind: str, seed: int, size_m: float, m_per_texel: float) -> str:
-    """The texture's file name: its arguments and everything that decides its bytes (this
-    module's code, NumPy's and SciPy's versions), hashed."""
-    code = Path(__file__).read_bytes()
-    key = f"{kind}|{seed}|{size_m!r}|{m_per_texel!r}|{np.__version__}|{scipy.__version__}"
-    digest = hashlib.sha256(code + key.encode()).hexdigest()[:20]
-    return f"ground-{kind}-{seed}-{digest}.npy"
-
-
 def cached_ground(kind: GroundKind, seed: int, size_m: float, m_per_texel: float,
                   folder: Path | None) -> GroundTexture:
     """:func:`make_ground` with ``np.random.default_rng(seed)``, kept in ``folder`` (None:
-    not kept): the same bytes as generating it (about 1 CPU s for the default tile),
-    read in milliseconds. A file that cannot be read, or is not the texture's shape, is
-    generated again and replaced; a folder that cannot be written is said in the log and
-    the texture is still returned."""
-    if folder is None:
-        return make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel)
-    path = folder / _cache_name(kind, seed, size_m, m_per_texel)
+    not kept; :func:`perch.sim.texture_cache.cached_array`): the same bytes as generating
+    it (about 1 CPU s for the default tile), read in milliseconds."""
     n = _texel_count(size_m, m_per_texel)
-    try:
-        image = np.load(path, allow_pickle=False)
-        if image.shape == (n, n) and image.dtype == np.uint8:
-            _touch(path)
-            return GroundTexture(image, m_per_texel)
-        _log.warning("ground texture %s: shape %s %s, not (%d, %d) uint8: generating it "
-                     "again", path, image.shape, image.dtype, n, n)
-    except FileNotFoundError:
-        pass
-    except (OSError, ValueError) as exc:
-        _log.warning("ground texture %s unreadable (%s): generating it again", path, exc)
-    ground = make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=folder, suffix=".npy.tmp", delete=False) as f:
-            np.save(f, ground.image, allow_pickle=False)
-        os.chmod(f.name, 0o644)
-        os.replace(f.name, path)
-        _evict(folder)
-    except OSError as exc:
-        _log.info("ground texture not kept in %s (%s); set %s", folder, exc, CACHE_DIR_ENV)
-    return ground
 
-
-def _touch(path: Path) -> None:
-    """Mark ``path`` used now (its modification time: the eviction's order)."""
-    try:
-        os.utime(path)
-    except OSError:
-        pass
-
-
-def _evict(folder: Path) -> None:
-    """Keep the :data:`CACHE_MAX_FILES` most recently used textures in ``folder``."""
-    def used(p: Path) -> float:
-        try:
-            return p.stat().st_mtime
-        except OSError:
-            return 0.0
-    kept = sorted(folder.glob("ground-*.npy"), key=used, reverse=True)
-    for old in kept[CACHE_MAX_FILES:]:
-        try:
-            old.unlink()
-        except OSError:
-            pass
+    def make() -> NDArray[np.uint8]:
+        return make_ground(kind, np.random.default_rng(seed), size_m, m_per_texel).image
+    image = cached_array(f"ground-{kind}-{seed}", f"{kind}|{seed}|{size_m!r}|{m_per_texel!r}",
+                         Path(__file__), (n, n), make, folder)
+    return GroundTexture(image, m_per_texel)
 
 
 @lru_cache(maxsize=8)
@@ -342,5 +263,5 @@ def default_ground(kind: GroundKind = "solar_farm", seed: int = 0, size_m: float
                    m_per_texel: float = 0.01) -> GroundTexture:
     """:func:`make_ground` with ``np.random.default_rng(seed)``, cached in the process (the
     texture is read-only, so sharing it is safe) and between runs in
-    :func:`ground_cache_dir` (:func:`cached_ground`)."""
-    return cached_ground(kind, seed, size_m, m_per_texel, ground_cache_dir())
+    :func:`perch.sim.texture_cache.cache_dir` (:func:`cached_ground`)."""
+    return cached_ground(kind, seed, size_m, m_per_texel, cache_dir())

@@ -32,10 +32,12 @@ frame (top of the platform, z up) in the world. See ``docs/renderer.md``.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import lru_cache
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -47,6 +49,7 @@ from perch.errors import PerchError
 from perch.geometry import check_transform, invert_transform
 from perch.pattern import PAPER_PATTERN, Pattern
 from perch.sim.ground import GroundTexture, default_ground
+from perch.sim.texture_cache import cache_dir, cached_array
 
 __all__ = ["RenderError", "Renderer", "motion_blur_kernel"]
 
@@ -238,6 +241,24 @@ def _platform_plane(pattern: Pattern, size_m: tuple[float, float], m_per_texel: 
     cols = math.ceil((2.0 * half_x / m_per_texel + 4) / align) * align
     rows = math.ceil((2.0 * half_y / m_per_texel + 4) / align) * align
     x_min, y_max = -cols * m_per_texel / 2.0, rows * m_per_texel / 2.0
+    key = (f"{json.dumps(pattern.to_dict(), sort_keys=True)}|{size_m!r}|{m_per_texel!r}|"
+           f"{board_gray}|{ink_gray}|{rows}|{cols}")
+    texture_u8 = cached_array("platform", key, Path(__file__), (rows, cols, 2),
+                              lambda: _platform_texture(pattern, size_m, m_per_texel,
+                                                        board_gray, ink_gray, rows, cols),
+                              cache_dir())
+    levels = _halvings(texture_u8, min_texels=8)[:n_levels]
+    return _MipPlane(tuple(levels), m_per_texel, x_min, y_max, (0,) * len(levels), None,
+                     cv2.BORDER_CONSTANT)
+
+
+def _platform_texture(pattern: Pattern, size_m: tuple[float, float], m_per_texel: float,
+                      board_gray: int, ink_gray: int, rows: int, cols: int
+                      ) -> NDArray[np.uint8]:
+    """The board's premultiplied (gray * alpha, 255 * alpha) texture, (rows, cols, 2)
+    uint8, centred on the pattern's origin."""
+    half_x, half_y = size_m[0] / 2.0, size_m[1] / 2.0
+    x_min, y_max = -cols * m_per_texel / 2.0, rows * m_per_texel / 2.0
     # Area coverage of the board (alpha) and of black ink, texel by texel.
     cov_x = _coverage_1d(np.array([-half_x, half_x]), x_min, m_per_texel, cols)[:, 0]
     # Rows go down: texel row v covers y in (y_max - (v + 1) t, y_max - v t]; use -y.
@@ -268,9 +289,7 @@ def _platform_plane(pattern: Pattern, size_m: tuple[float, float], m_per_texel: 
     for channel, value in enumerate((gray * alpha, 255.0 * alpha)):
         np.rint(value, out=value)
         texture_u8[..., channel] = np.clip(value, 0, 255)
-    levels = _halvings(texture_u8, min_texels=8)[:n_levels]
-    return _MipPlane(tuple(levels), m_per_texel, x_min, y_max, (0,) * len(levels), None,
-                     cv2.BORDER_CONSTANT)
+    return texture_u8
 
 
 # ---------------------------------------------------------------------------
