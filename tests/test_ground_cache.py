@@ -74,6 +74,9 @@ def test_only_the_most_recently_used_textures_are_kept(tmp_path: Path, monkeypat
     import perch.sim.texture_cache as texture_cache
 
     monkeypatch.setattr(texture_cache, "CACHE_MAX_FILES", 3)
+    mine = tmp_path / "results.npy"  # a user's own file in the folder: never removed
+    np.save(mine, np.arange(3))
+    os.utime(mine, (0, 0))
     for seed in range(3):
         cached_ground("grass", seed, 3.2, 0.05, tmp_path)
     first = next(tmp_path.glob("ground-grass-0-*.npy"))
@@ -82,7 +85,8 @@ def test_only_the_most_recently_used_textures_are_kept(tmp_path: Path, monkeypat
     cached_ground("grass", 9, 3.2, 0.05, tmp_path)  # a fourth: the least recently used goes
     names = sorted(p.name.split("-")[2] for p in tmp_path.glob("ground-*.npy"))
     assert names == ["1", "2", "9"]
-    assert all(p.stat().st_mode & 0o777 == 0o644 for p in tmp_path.glob("*.npy"))
+    assert np.array_equal(np.load(mine), np.arange(3))
+    assert all(p.stat().st_mode & 0o777 == 0o644 for p in tmp_path.glob("ground-*.npy"))
 
 
 def test_the_platform_texture_kept_is_the_drawn_one(tmp_path: Path, monkeypatch) -> None:

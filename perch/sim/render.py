@@ -234,7 +234,8 @@ def _platform_plane(pattern: Pattern, size_m: tuple[float, float], m_per_texel: 
     """Premultiplied (gray * alpha, alpha) texture of the board and its markers.
 
     Cached, like :func:`_ground_plane`: renderers of the same scene share their
-    (read-only) mip levels.
+    (read-only) mip levels; the texture itself is also kept between runs
+    (:func:`perch.sim.texture_cache.cached_array`).
     """
     align = 2 ** (n_levels - 1)
     half_x, half_y = size_m[0] / 2.0, size_m[1] / 2.0

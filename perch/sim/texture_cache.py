@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import os
+import re
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -34,6 +35,9 @@ CACHE_DIR_ENV = "PERCH_CACHE_DIR"
 #: Textures kept at most (4 MB for the default ground tile): the least recently used go
 #: first.
 CACHE_MAX_FILES = 16
+#: The names :func:`cached_array` writes (``<prefix>-<20 hex digits>.npy``): only these
+#: are ever removed, whatever else the folder holds.
+_OWN_FILE = re.compile(r".+-[0-9a-f]{20}\.npy")
 
 
 def cache_dir() -> Path | None:
@@ -95,13 +99,15 @@ def _touch(path: Path) -> None:
 
 
 def _evict(folder: Path) -> None:
-    """Keep the :data:`CACHE_MAX_FILES` most recently used textures in ``folder``."""
+    """Keep the :data:`CACHE_MAX_FILES` most recently used textures in ``folder`` (its
+    other files are never touched)."""
     def used(p: Path) -> float:
         try:
             return p.stat().st_mtime
         except OSError:
             return 0.0
-    kept = sorted(folder.glob("*.npy"), key=used, reverse=True)
+    kept = sorted((p for p in folder.glob("*.npy") if _OWN_FILE.fullmatch(p.name)),
+                  key=used, reverse=True)
     for old in kept[CACHE_MAX_FILES:]:
         try:
             old.unlink()
